@@ -1,0 +1,1 @@
+"""Command-line tools of pip_rover_control (no rclpy)."""

@@ -1,0 +1,71 @@
+"""Model files: the YAML that ``identify`` writes and ``pip_design`` and the controller read.
+
+Layout (the ``model`` block is the controller node's ``model.*`` parameters)::
+
+    model:
+      a: [-0.2507]
+      b: [0.9572]
+      delay: 1
+      sample_time_s: 0.05
+      y_unit: rpm
+      u_unit: percent
+    identification:          # optional: written by identify
+      rt2: 0.97
+      ...
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .model import TransferFunction
+
+
+def load_model(path: str | os.PathLike) -> TransferFunction:
+    """Read the ``model`` block of a model file; errors name the file and what is wrong."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ValueError(f'cannot read model file {p}: {exc.strerror}') from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f'model file {p} is not valid YAML: {exc}'.splitlines()[0]) from exc
+    if not isinstance(data, dict) or 'model' not in data:
+        raise ValueError(f'model file {p} must have a top-level "model:" mapping')
+    try:
+        return TransferFunction.from_dict(data['model'])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'model file {p}: {exc}') from exc
+
+
+def write_yaml_atomic(path: str | os.PathLike, data: Any) -> None:
+    """Write ``data`` as YAML to ``path`` through a temporary file and a rename."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', dir=p.parent)
+    try:
+        with os.fdopen(fd, 'w') as fh:
+            yaml.safe_dump(data, fh, sort_keys=False, default_flow_style=None)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_model(path: str | os.PathLike, model: TransferFunction,
+               identification: dict | None = None) -> None:
+    """Write a model file atomically."""
+    data: dict[str, Any] = {'model': model.to_dict()}
+    if identification:
+        data['identification'] = identification
+    write_yaml_atomic(path, data)

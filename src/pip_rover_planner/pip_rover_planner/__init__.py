@@ -1,0 +1,1 @@
+"""pip_rover_planner: Obstacle-avoidance path planner and odometry nodes."""

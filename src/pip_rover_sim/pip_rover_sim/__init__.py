@@ -1,0 +1,1 @@
+"""pip_rover_sim: Simulated rover plant node."""

@@ -1,0 +1,88 @@
+"""``pip_design`` as the user runs it: the installed console script."""
+
+import json
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pip_rover_control.tdc import TransferFunction, save_model
+
+
+def exe(pkg: str, name: str) -> str:
+    """What ``ros2 run`` does: resolve the package prefix, then lib/<pkg>/<exe>."""
+    from ament_index_python.packages import get_package_prefix
+    path = Path(get_package_prefix(pkg)) / 'lib' / pkg / name
+    assert os.access(path, os.X_OK), path
+    return str(path)
+
+
+def pip_design(*args, check=True):
+    out = subprocess.run([exe('pip_rover_control', 'pip_design'), *map(str, args)],
+                         capture_output=True, text=True, timeout=60)
+    if check:
+        assert out.returncode == 0, out.stderr
+    return out
+
+
+def test_reproduces_eq16_right():
+    out = pip_design('--a', -0.2507, '--b', 0.9572, '--q', 700, 1, '--r', 10, '--json')
+    data = json.loads(out.stdout)
+    np.testing.assert_allclose(np.round(data['gains'], 4), [0.2580, -0.0384])
+    assert set(data) == {'gains', 'closed_loop_poles', 'settling_samples', 'overshoot',
+                         'peak_control'}
+    assert data['settling_samples'] == 104
+    assert all(len(p) == 2 for p in data['closed_loop_poles'])
+
+
+def test_text_output_and_left_wheel():
+    out = pip_design('--a', -0.25, '--b', 1.2639, '--q', 50, 1, '--r', 1)
+    assert 'k = [0.1957, -0.1036]' in out.stdout
+    assert '28 samples' in out.stdout
+
+
+def test_poles_and_gains_methods():
+    data = json.loads(pip_design('--a', -0.2507, '--b', 0.9572, '--poles', 0.8, 0.8,
+                                 '--json').stdout)
+    np.testing.assert_allclose([p[0] for p in data['closed_loop_poles']], [0.8, 0.8], atol=1e-6)
+    data = json.loads(pip_design('--a', -0.2507, '--b', 0.9572, '--gains', 0.2580, -0.0384,
+                                 '--json').stdout)
+    assert data['settling_samples'] == 105
+
+
+def test_model_file(tmp_path):
+    f = tmp_path / 'm.yaml'
+    save_model(f, TransferFunction(a=[-0.2507], b=[0.9572]), {'rt2': 0.97})
+    data = json.loads(pip_design('--model', f, '--q', 700, 1, '--r', 10, '--json').stdout)
+    np.testing.assert_allclose(np.round(data['gains'], 4), [0.2580, -0.0384])
+
+
+@pytest.mark.parametrize('args, words', [
+    (['--a', -0.2507, '--b', 0.9572, '--q', 700, 1, 5, '--r', 10], 'q must have 2 entries'),
+    (['--a', -0.2507, '--b', 0.9572, '--q', 700, 1, '--r', 0], 'r must be > 0'),
+    (['--a', -0.2507, '--b', 0.9572, '--q', 700, 'nan', '--r', 1], 'must be finite'),
+    (['--a', -0.5, '--b', 1, -0.5, '--q', 1, 1, 1, '--r', 1], 'pole-zero cancellation'),
+    (['--a', -0.2507, '--b', 0.9572, '--poles', 1.5, 0.1], 'inside the unit circle'),
+    (['--a', -0.2507, '--b', 0.9572, '--gains', 0.258, 2.0], 'unstable'),
+    (['--a', -0.2507, '--b', 0.9572], 'exactly one design'),
+    (['--model', '/nonexistent/model.yaml', '--poles', 0.5, 0.5], 'cannot read model file'),
+    (['--a', -0.2507, '--b', 0.9572, '--bogus'], 'unrecognized arguments'),
+])
+def test_bad_input_is_one_line_exit_2(args, words):
+    out = pip_design(*args, check=False)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert words in lines[0]
+    assert 'Traceback' not in out.stderr
+    assert out.stdout == ''
+
+
+def test_bad_model_file_layout(tmp_path):
+    f = tmp_path / 'bad.yaml'
+    f.write_text('model: {a: [-0.2], b: [1.0], colour: blue}\n')
+    out = pip_design('--model', f, '--poles', 0.5, 0.5, check=False)
+    assert out.returncode == 2 and 'unknown keys' in out.stderr

@@ -1,0 +1,162 @@
+"""PIP design: the paper's gains (16), scipy's DARE, closed forms, pole assignment."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from pip_rover_control.tdc import (DesignError, TransferFunction, gains_design, lq_design,
+                                   matched_design, nmss, pole_design)
+
+RIGHT = TransferFunction(a=[-0.2507], b=[0.9572])
+LEFT = TransferFunction(a=[-0.25], b=[1.2639])
+
+
+@pytest.mark.parametrize('model, q, r, k_paper', [
+    (RIGHT, [700, 1], 10, [0.2580, -0.0384]),     # paper section 7, eq. (16), right motor
+    (LEFT, [50, 1], 1, [0.1957, -0.1036]),         # paper section 7, eq. (16), left motor
+])
+def test_paper_gains_eq16(model, q, r, k_paper):
+    d = lq_design(model, q, r)
+    np.testing.assert_allclose(np.round(d.k, 4), k_paper, atol=1e-12)
+    assert d.dare_mismatch < 1e-9
+    assert d.iterations > 1
+
+
+def test_paper_settling_from_its_own_gains():
+    # Computed from the gains (16) themselves: 104 and 28 samples to the 2 % band
+    # (the paper's text says "about 40" for both).
+    assert lq_design(RIGHT, [700, 1], 10).metrics.settling_samples == 104
+    assert lq_design(LEFT, [50, 1], 1).metrics.settling_samples == 28
+
+
+def _random_model(rng):
+    n = int(rng.integers(1, 4))
+    nb = int(rng.integers(1, 3))
+    delay = int(rng.integers(1, 4))
+    poles = rng.uniform(-0.9, 0.95, size=n)
+    a = np.poly(poles)[1:]
+    b = rng.uniform(0.2, 1.5, size=nb) * rng.choice([-1, 1])
+    b[0] = abs(b[0]) + 0.1
+    return TransferFunction(a=a, b=b, delay=delay)
+
+
+@pytest.mark.parametrize('seed', range(12))
+def test_lq_matches_scipy_dare_on_random_models(seed):
+    rng = np.random.default_rng(seed)
+    model = _random_model(rng)
+    N = model.n + model.m
+    q = rng.uniform(0.1, 10, size=N)
+    r = float(rng.uniform(0.1, 10))
+    d = lq_design(model, q, r)
+    s = nmss(model)
+    P = scipy.linalg.solve_discrete_are(s.F, s.g[:, None], np.diag(q), np.array([[r]]))
+    k_dare = (s.g @ P @ s.F) / (s.g @ P @ s.g + r)
+    np.testing.assert_allclose(d.k, k_dare, rtol=1e-6, atol=1e-9)
+    assert np.all(np.abs(d.closed_loop_poles) < 1)
+
+
+def test_lq_accepts_full_symmetric_q_and_checks_it():
+    Q = np.array([[700.0, 5.0], [5.0, 1.0]])
+    d = lq_design(RIGHT, Q, 10)
+    s = nmss(RIGHT)
+    P = scipy.linalg.solve_discrete_are(s.F, s.g[:, None], Q, np.array([[10.0]]))
+    np.testing.assert_allclose(d.k, (s.g @ P @ s.F) / (s.g @ P @ s.g + 10), rtol=1e-7)
+    with pytest.raises(ValueError, match='symmetric'):
+        lq_design(RIGHT, [[1, 2], [0, 1]], 1)
+    with pytest.raises(ValueError, match='positive semi-definite'):
+        lq_design(RIGHT, [[1, 2], [2, 1]], 1)
+    with pytest.raises(ValueError, match='2x2'):
+        lq_design(RIGHT, np.eye(3), 1)
+    with pytest.raises(ValueError, match='q must have 2 entries'):
+        lq_design(RIGHT, [1, 2, 3], 1)
+    with pytest.raises(ValueError, match='r must be > 0'):
+        lq_design(RIGHT, [1, 1], 0)
+    with pytest.raises(ValueError, match='must be finite'):
+        lq_design(RIGHT, [1, np.inf], 1)
+
+
+def test_lq_reports_non_convergence():
+    with pytest.raises(DesignError, match='did not converge'):
+        lq_design(RIGHT, [700, 1], 10, max_iter=3)
+
+
+@pytest.mark.parametrize('p1, p2', [(0.5, 0.5), (0.8, 0.2), (0.0, 0.0), (0.9, -0.3)])
+def test_pole_assignment_first_order_closed_form(p1, p2):
+    # For n = m = 1: det(F - g k) = -(a1 + b1 f0), tr = 1 - a1 - b1 (f0 + k_I), so
+    # f0 = -(p1 p2 + a1)/b1 and k_I = (1 - p1)(1 - p2)/b1.
+    a1, b1 = -0.2507, 0.9572
+    d = pole_design(RIGHT, [p1, p2])
+    np.testing.assert_allclose(d.k, [-(p1 * p2 + a1) / b1, -(1 - p1) * (1 - p2) / b1],
+                               rtol=1e-10, atol=1e-12)
+
+
+def test_step_metrics_closed_forms():
+    # Deadbeat (both poles at 0): y_k = r_(k-1), settled at k = 1.
+    d = pole_design(RIGHT, [0.0, 0.0])
+    assert d.metrics.settling_samples == 1
+    assert d.metrics.overshoot == pytest.approx(0.0, abs=1e-12)
+    # Poles (p, 0): y_k = 1 - p^k, so k_s = ceil(log 0.02 / log p) and no overshoot.
+    p = 0.9
+    d = pole_design(RIGHT, [p, 0.0])
+    assert d.metrics.settling_samples == int(np.ceil(np.log(0.02) / np.log(p)))
+    np.testing.assert_allclose(d.metrics.y[:20], 1 - p ** np.arange(20), atol=1e-10)
+    # Peak control of (p, 0): u settles at 1/dc_gain from below.
+    assert d.metrics.peak_control == pytest.approx(1 / RIGHT.dc_gain, rel=1e-6)
+
+
+@pytest.mark.parametrize('poles', [
+    [0.5, 0.5, 0.5, 0.5],
+    [0.7, 0.7, 0.2 + 0.3j, 0.2 - 0.3j],
+    [0.6, 0.6, 0.6, 0.1],
+])
+def test_pole_assignment_repeated_poles_high_order(poles):
+    model = TransferFunction(a=[-1.5, 0.7], b=[0.5, 0.3], delay=2)   # n = 2, m = 3 -> N = 5
+    with pytest.raises(ValueError, match='n \\+ m = 5'):
+        pole_design(model, poles)
+    model = TransferFunction(a=[-1.5, 0.7], b=[0.5, 0.3], delay=1)   # n = 2, m = 2 -> N = 4
+    d = pole_design(model, poles)
+    s = nmss(model)
+    # Characteristic polynomials agree (eigenvalues of repeated poles are ill-conditioned).
+    np.testing.assert_allclose(np.poly(s.F - np.outer(s.g, d.k)), np.real(np.poly(poles)),
+                               atol=1e-9)
+    np.testing.assert_allclose(np.sort_complex(d.closed_loop_poles), np.sort_complex(poles),
+                               atol=2e-4)
+
+
+def test_pole_assignment_rejects_bad_poles():
+    with pytest.raises(ValueError, match='inside the unit circle'):
+        pole_design(RIGHT, [1.2, 0.1])
+    with pytest.raises(ValueError, match='conjugate pairs'):
+        pole_design(RIGHT, [0.2 + 0.1j, 0.3])
+    with pytest.raises(ValueError, match='finite'):
+        pole_design(RIGHT, [np.nan, 0.3])
+
+
+def test_explicit_gains_and_unstable_result():
+    d = gains_design(RIGHT, [0.2580, -0.0384])
+    assert d.metrics.settling_samples == 105
+    assert d.k_i == pytest.approx(0.0384)
+    np.testing.assert_allclose(d.f, [0.2580])
+    np.testing.assert_allclose(d.g_poly, [1.0])
+    with pytest.raises(DesignError, match='unstable'):
+        gains_design(RIGHT, [0.2580, 3.0])
+    with pytest.raises(ValueError, match='gains must have 2 entries'):
+        gains_design(RIGHT, [0.2580])
+
+
+def test_polynomials_eq11_for_higher_order():
+    model = TransferFunction(a=[-1.5, 0.7], b=[0.5, 0.3], delay=1)
+    d = lq_design(model, [1, 1, 1, 0.1], 1)
+    np.testing.assert_allclose(d.f, d.k[:2])
+    np.testing.assert_allclose(d.g_poly, [1.0, d.k[2]])
+    assert d.k_i == pytest.approx(-d.k[3])
+
+
+def test_matched_design_equalises_the_transient():
+    left = lq_design(LEFT, [50, 1], 1)
+    right = matched_design(left, RIGHT)
+    np.testing.assert_allclose(np.sort_complex(right.closed_loop_poles),
+                               np.sort_complex(left.closed_loop_poles), atol=1e-9)
+    # First-order, one-sample delay: same poles and unit DC gain give the same step response.
+    np.testing.assert_allclose(right.metrics.y[:200], left.metrics.y[:200], atol=1e-9)
+    assert right.metrics.settling_samples == left.metrics.settling_samples == 28
