@@ -6,8 +6,44 @@ bare ``pytest`` obeys them as well as ``scripts/test``.
 
 import os
 
+import pytest
+
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'   # forced: never off this host
 os.environ.pop('ROS_STATIC_PEERS', None)
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+# --- fixtures for in-process ROS tests (STYLE.md rule 9) ------------------------------
+
+
+@pytest.fixture
+def ros_context():
+    """A private rclpy Context, shut down in ``finally`` whatever the test did."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    try:
+        yield ctx
+    finally:
+        ctx.try_shutdown()
+
+
+@pytest.fixture
+def executor(ros_context):
+    """A single-threaded executor on the test's context; its nodes are destroyed afterwards."""
+    from rclpy.executors import SingleThreadedExecutor
+    ex = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield ex
+    finally:
+        for node in list(ex.get_nodes()):
+            stop = getattr(node, 'safe_stop', None)
+            if callable(stop):
+                stop()
+            ex.remove_node(node)
+            node.destroy_node()
+        ex.shutdown(timeout_sec=1.0)
+

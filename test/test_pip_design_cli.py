@@ -1,27 +1,17 @@
 """``pip_design`` as the user runs it: the installed console script."""
 
 import json
-import os
-import shutil
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from helpers import executable
 from pip_rover_control.tdc import TransferFunction, save_model
 
 
-def exe(pkg: str, name: str) -> str:
-    """What ``ros2 run`` does: resolve the package prefix, then lib/<pkg>/<exe>."""
-    from ament_index_python.packages import get_package_prefix
-    path = Path(get_package_prefix(pkg)) / 'lib' / pkg / name
-    assert os.access(path, os.X_OK), path
-    return str(path)
-
-
 def pip_design(*args, check=True):
-    out = subprocess.run([exe('pip_rover_control', 'pip_design'), *map(str, args)],
+    out = subprocess.run([executable('pip_rover_control', 'pip_design'), *map(str, args)],
                          capture_output=True, text=True, timeout=60)
     if check:
         assert out.returncode == 0, out.stderr

@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'pip_design = pip_rover_control.cli.pip_design:main',
             'wheel_demo = pip_rover_control.cli.wheel_demo:main',
+            'pip_controller = pip_rover_control.controller_node:main',
         ],
     },
 )

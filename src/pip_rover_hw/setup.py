@@ -18,6 +18,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'wheel_io = pip_rover_hw.wheel_io_node:main',
         ],
     },
 )

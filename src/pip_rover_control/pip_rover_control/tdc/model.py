@@ -188,6 +188,16 @@ class ModelSimulator:
         self._y = [y0] * len(self._den)               # y_k .. y_(k-n+1)
         self.y = y0
 
+    def set_model(self, model: TransferFunction) -> None:
+        """Swap the model in flight; the input and output histories carry over (padded)."""
+        def fit(values: list[float], size: int) -> list[float]:
+            return (values + [values[-1]] * size)[:size] if values else [0.0] * size
+        self.model = model
+        self._num = model.numerator[1:].tolist()
+        self._den = model.denominator[1:].tolist()
+        self._u = fit(self._u, len(self._num))
+        self._y = fit(self._y, len(self._den))
+
     def advance(self, u: float) -> float:
         """Apply ``u_k``; return ``y_(k+1) = -sum a_i y_(k+1-i) + sum b_i u_(k+1-i)``."""
         self._u = [float(u)] + self._u[:-1]

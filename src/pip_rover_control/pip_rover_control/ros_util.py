@@ -1,0 +1,146 @@
+"""rclpy helpers shared by every pip-rover node (not part of the numpy core).
+
+* :func:`run_node`: the one ``main`` of every executable: clean shutdown on
+  SIGINT and SIGTERM with the node's ``safe_stop()`` run *before* the context
+  goes down (so a last zero command can still be published or written), and a
+  one-line error with exit code 2 for a bad configuration.
+* :func:`declare`: parameters with a description and, where there is one, a range.
+* :func:`diagnostic_status`: the one way a node reports on ``diagnostics``.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+STALE = DiagnosticStatus.STALE
+
+
+class NodeExit(Exception):
+    """Raised by a node to end its process with a one-line message and an exit code."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def steady_clock() -> Clock:
+    """A monotonic wall clock, for watchdogs that must not stop with sim time."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def declare(node: Node, name: str, default: Any, description: str, *,
+            lo: float | None = None, hi: float | None = None, read_only: bool = False,
+            dynamic_typing: bool = False) -> Any:
+    """Declare ``name`` with a description and an optional inclusive range; return its value."""
+    desc = ParameterDescriptor(description=description, read_only=read_only,
+                               dynamic_typing=dynamic_typing)
+    if lo is not None and hi is not None:
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        elif isinstance(default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                            to_value=float(hi), step=0.0)]
+    if isinstance(default, (list, tuple)) and len(default) == 0:
+        # An empty default has no type; say which one it is.
+        value: Any = Parameter.Type.DOUBLE_ARRAY
+    else:
+        value = default
+    return node.declare_parameter(name, value, desc).value
+
+
+def parameter_values(node: Node, names: Iterable[str],
+                     overrides: Sequence[Parameter] = ()) -> dict[str, Any]:
+    """Current values of ``names``, with ``overrides`` (a pending change) applied on top."""
+    values = {n: node.get_parameter(n).value for n in names}
+    for p in overrides:
+        if p.name in values:
+            values[p.name] = p.value
+    return values
+
+
+def rejected(reason: str) -> SetParametersResult:
+    return SetParametersResult(successful=False, reason=reason)
+
+
+def accepted() -> SetParametersResult:
+    return SetParametersResult(successful=True)
+
+
+def diagnostic_status(name: str, hardware_id: str, level: int, message: str,
+                      values: dict[str, Any]) -> DiagnosticStatus:
+    """A DiagnosticStatus with ``values`` as key-value strings."""
+    return DiagnosticStatus(
+        level=level, name=name, message=message, hardware_id=hardware_id,
+        values=[KeyValue(key=str(k), value=(f'{v:.6g}' if isinstance(v, float) else str(v)))
+                for k, v in values.items()])
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
+             prog: str) -> int:
+    """Create the node, spin it until SIGINT/SIGTERM, then ``safe_stop()`` and shut down.
+
+    rclpy's own signal handlers would shut the context down before the node
+    can act, so they are replaced: a signal sets a flag, the spin loop ends,
+    ``node.safe_stop()`` (if the node has one) drives outputs to 0 while the
+    context is still up, and only then is the node destroyed.
+    """
+    rclpy.init(args=list(args) if args is not None else None,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):       # noqa: ARG001 - signal handler signature
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = None
+    code = 0
+    executor = SingleThreadedExecutor()
+    try:
+        try:
+            node = factory()
+        except NodeExit as exc:
+            print(f'{prog}: error: {exc}', file=sys.stderr)
+            return exc.code
+        except (ValueError, TypeError) as exc:       # a bad configuration: the user's to fix
+            print(f'{prog}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
+            return 2
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+            if getattr(node, 'finished', False):
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            stop_fn = getattr(node, 'safe_stop', None)
+            if callable(stop_fn):
+                try:
+                    stop_fn()
+                except Exception as exc:  # noqa: BLE001 - shutting down: report and go on
+                    print(f'{prog}: warning: safe stop failed: {exc}', file=sys.stderr)
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=0.5)
+        rclpy.try_shutdown()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return code

@@ -1,0 +1,197 @@
+"""The wheel-I/O core shared by ``wheel_io`` and ``rover_sim`` (pure Python, no rclpy).
+
+* :class:`DeadlineLoop`: the sample clock.  Deadlines are absolute,
+  ``t0 + k T``, so sleep errors never accumulate; the last millisecond is
+  spun on ``perf_counter`` for sub-millisecond sampling instants.
+* :class:`CommandGate`: the latest valid command of one motor, with the
+  watchdog that drives it to 0 when commands stop.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One sampling instant.
+
+    ``k`` is the sample index, ``deadline`` the planned instant and ``lateness``
+    how late the loop woke (s).  ``missed`` counts deadlines skipped since the
+    previous tick because the loop overran.
+    """
+
+    k: int
+    deadline: float
+    lateness: float
+    missed: int
+
+
+class DeadlineLoop:
+    """Absolute-deadline periodic schedule.
+
+    Parameters
+    ----------
+    period_s : float
+        Sampling interval.
+    spin_s : float
+        The loop sleeps until ``deadline - spin_s`` and spins the rest, which
+        costs about ``spin_s / period_s`` of one core (2 % for the defaults).
+    """
+
+    def __init__(self, period_s: float, *, spin_s: float = 0.001,
+                 clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f'period_s must be > 0, found {period_s}')
+        if not (0 <= spin_s < period_s):
+            raise ValueError(f'spin_s must be in [0, period_s), found {spin_s}')
+        self.period_s = period_s
+        self.spin_s = spin_s
+        self._clock = clock
+        self._sleep = sleep
+        self._t0: float | None = None
+        self._k = -1
+        self.missed_total = 0
+
+    def start(self, t0: float | None = None) -> None:
+        self._t0 = self._clock() if t0 is None else t0
+        self._k = -1
+
+    def wait(self) -> Tick:
+        """Block until the next deadline and return it."""
+        if self._t0 is None:
+            self.start()
+        assert self._t0 is not None
+        k = self._k + 1
+        deadline = self._t0 + k * self.period_s
+        now = self._clock()
+        missed = 0
+        if now - deadline > 0.5 * self.period_s:
+            # Overran: skip to the next deadline still ahead rather than bursting to
+            # catch up; a deadline passed by less than half a period runs late instead.
+            missed = int((now - deadline) // self.period_s) + 1
+            k += missed
+            deadline = self._t0 + k * self.period_s
+            self.missed_total += missed
+        coarse = deadline - self.spin_s - now
+        if coarse > 0:
+            self._sleep(coarse)
+        while (now := self._clock()) < deadline:
+            pass
+        self._k = k
+        return Tick(k=k, deadline=deadline, lateness=now - deadline, missed=missed)
+
+
+class CommandGate:
+    """The command of one motor: validated, latest wins, zero when commands stop.
+
+    Parameters
+    ----------
+    u_min, u_max : float
+        Valid command range in percent; values outside it (or NaN/Inf) are
+        rejected and counted, never applied.
+    timeout_samples : int
+        When no valid command has arrived in the last ``timeout_samples``
+        sample periods, :meth:`take` returns 0 and reports the gate stale.
+    """
+
+    def __init__(self, *, u_min: float = 0.0, u_max: float = 100.0,
+                 timeout_samples: int = 2) -> None:
+        if not u_min < u_max:
+            raise ValueError(f'u_min must be < u_max, found {u_min} and {u_max}')
+        if timeout_samples < 1:
+            raise ValueError(f'timeout_samples must be >= 1, found {timeout_samples}')
+        self.u_min, self.u_max = float(u_min), float(u_max)
+        self.timeout_samples = int(timeout_samples)
+        self._u = 0.0
+        self._fresh = False
+        self._missing = timeout_samples      # stale until the first command
+        self.rejected = 0
+        self.accepted = 0
+        self.stale_events = 0
+
+    def offer(self, value: float) -> bool:
+        """A command arrived; True if it is valid (and becomes the latest)."""
+        if not (np.isfinite(value) and self.u_min <= value <= self.u_max):
+            self.rejected += 1
+            return False
+        self._u = float(value)
+        self._fresh = True
+        self.accepted += 1
+        return True
+
+    @property
+    def fresh(self) -> bool:
+        """A valid command arrived since the last :meth:`take`."""
+        return self._fresh
+
+    @property
+    def stale(self) -> bool:
+        return self._missing >= self.timeout_samples
+
+    def take(self) -> float:
+        """The command to apply at this sample (called once per sample)."""
+        if self._fresh:
+            self._missing = 0
+        else:
+            was_stale = self.stale
+            self._missing += 1
+            if self.stale and not was_stale:
+                self.stale_events += 1
+        self._fresh = False
+        return 0.0 if self.stale else self._u
+
+    def zero(self) -> None:
+        """Forget the last command (shutdown, device error): the next take gives 0."""
+        self._u = 0.0
+        self._fresh = False
+        self._missing = self.timeout_samples
+
+
+@dataclass
+class LoopStats:
+    """Sampling-instant statistics for diagnostics and benchmarks."""
+
+    samples: int = 0
+    missed: int = 0
+    max_lateness_s: float = 0.0
+    overruns: int = 0
+
+    def record(self, tick: Tick) -> None:
+        self.samples += 1
+        self.missed += tick.missed
+        self.overruns += int(tick.missed > 0)
+        self.max_lateness_s = max(self.max_lateness_s, tick.lateness)
+
+
+class Backoff:
+    """Retry schedule after a device error: ``initial_s``, doubling up to ``max_s``."""
+
+    def __init__(self, *, initial_s: float = 0.1, max_s: float = 2.0) -> None:
+        if not 0 < initial_s <= max_s:
+            raise ValueError(f'need 0 < initial_s <= max_s, found {initial_s} and {max_s}')
+        self.initial_s, self.max_s = initial_s, max_s
+        self._delay = initial_s
+        self._next = -math.inf
+        self.failures = 0
+
+    def ready(self, now: float) -> bool:
+        return now >= self._next
+
+    def failed(self, now: float) -> float:
+        """Record a failure at ``now``; returns the delay before the next try."""
+        self.failures += 1
+        delay = self._delay
+        self._next = now + delay
+        self._delay = min(2 * self._delay, self.max_s)
+        return delay
+
+    def succeeded(self) -> None:
+        self._delay = self.initial_s
+        self._next = -math.inf

@@ -1,0 +1,161 @@
+"""LabJack U12 backend: tachometer inputs and motor-drive outputs (no rclpy).
+
+Uses LabJackPython's ``u12`` module, which on Linux reaches the U12 through
+the Exodriver (liblabjackusb, libusb-1.0).  There only the ``e*`` and
+``raw*`` calls work, so the backend uses exactly two per sample:
+
+* ``rawAISample`` reads both tachometers in one USB transaction (it samples
+  four single-ended channels at once; ``eAnalogIn`` would take one each);
+* ``eAnalogOut`` writes both motor drives (AO0, AO1, 0-5 V) in one transaction.
+
+One U12 command-response takes on the order of 20 ms, so the two calls use
+most of the 50 ms period at 20 Hz; the node measures them and reports
+overruns.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+#: U12 analog outputs span 0 to 5 V.
+AO_MAX_V = 5.0
+#: Single-ended AI channels 0-7 are MUX codes 8-15 (U12 User's Guide, section 5.1).
+SINGLE_ENDED_MUX_OFFSET = 8
+
+
+class LabJackUnavailable(RuntimeError):
+    """The library, the Exodriver or the device is missing; the message says which."""
+
+
+class LabJackIOError(RuntimeError):
+    """A read or write failed on an open device."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Channel map and scaling of the rover's signal-conditioning boards.
+
+    Tachometer: ``speed_rad_s = tach_gain_rad_s_per_v * volts + tach_offset_rad_s``.
+    Drive: ``volts = drive_v_per_percent * percent`` (100 % -> full scale).
+    """
+
+    left_ai: int = 0
+    right_ai: int = 1
+    left_ao: int = 0
+    right_ao: int = 1
+    left_tach_gain_rad_s_per_v: float = 1.6
+    right_tach_gain_rad_s_per_v: float = 1.6
+    left_tach_offset_rad_s: float = 0.0
+    right_tach_offset_rad_s: float = 0.0
+    drive_v_per_percent: float = AO_MAX_V / 100.0
+
+    def __post_init__(self) -> None:
+        for name in ('left_ai', 'right_ai'):
+            ch = getattr(self, name)
+            if not (isinstance(ch, int) and 0 <= ch <= 7):
+                raise ValueError(f'{name} must be a single-ended U12 channel 0-7, found {ch!r}')
+        if self.left_ai == self.right_ai:
+            raise ValueError(f'left_ai and right_ai must differ, both are {self.left_ai}')
+        if {self.left_ao, self.right_ao} != {0, 1}:
+            raise ValueError('left_ao and right_ao must be 0 and 1 (AO0 and AO1), found '
+                             f'{self.left_ao} and {self.right_ao}')
+        for name in ('left_tach_gain_rad_s_per_v', 'right_tach_gain_rad_s_per_v',
+                     'left_tach_offset_rad_s', 'right_tach_offset_rad_s',
+                     'drive_v_per_percent'):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f'{name} must be finite, found {getattr(self, name)}')
+        if not 0 < self.drive_v_per_percent * 100.0 <= AO_MAX_V + 1e-9:
+            raise ValueError(f'drive_v_per_percent must map 100 % into (0, {AO_MAX_V}] V, '
+                             f'found {self.drive_v_per_percent * 100.0:g} V')
+
+
+def load_u12() -> Any:
+    """Import ``u12``; LabJackUnavailable with what to install if that fails."""
+    sink = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(sink):     # u12 prints its driver errors
+            import u12  # type: ignore[import-not-found]
+    except ImportError as exc:
+        raise LabJackUnavailable('LabJackPython is not installed; run: pip install '
+                                 'LabJackPython (see README, "LabJack U12")') from exc
+    if getattr(u12, 'staticLib', None) is None:
+        raise LabJackUnavailable('the LabJack Exodriver (liblabjackusb) is not installed; '
+                                 'build it from LabJack\'s exodriver with libusb-1.0 and add '
+                                 'the udev rule (see README, "LabJack U12")')
+    return u12
+
+
+class U12Backend:
+    """Both wheels through one U12.
+
+    Parameters
+    ----------
+    calibration : Calibration
+    device_factory : callable, optional
+        Returns an object with the ``u12.U12`` API; the default opens the first U12.
+    """
+
+    def __init__(self, calibration: Calibration,
+                 device_factory: Callable[[], Any] | None = None) -> None:
+        self.cal = calibration
+        self._factory = device_factory or self._open_first
+        self._dev: Any = None
+
+    @staticmethod
+    def _open_first() -> Any:
+        u12 = load_u12()
+        try:
+            return u12.U12()
+        except Exception as exc:  # noqa: BLE001 - u12 raises bare Exceptions too
+            raise LabJackUnavailable(f'no LabJack U12 found on USB ({exc}); check the cable '
+                                     'and the udev rule (see README, "LabJack U12")') from exc
+
+    @property
+    def is_open(self) -> bool:
+        return self._dev is not None
+
+    def open(self) -> None:
+        if self._dev is None:
+            self._dev = self._factory()
+
+    def close(self) -> None:
+        dev, self._dev = self._dev, None
+        if dev is not None:
+            with contextlib.suppress(Exception):
+                dev.close()
+
+    def read_speeds(self) -> tuple[float, float]:
+        """Both tachometers in rad/s, (left, right)."""
+        self.open()
+        try:
+            res = self._dev.rawAISample(channel0PGAMUX=self.cal.left_ai + SINGLE_ENDED_MUX_OFFSET,
+                                        channel1PGAMUX=self.cal.right_ai + SINGLE_ENDED_MUX_OFFSET)
+            v_left, v_right = float(res['Channel0']), float(res['Channel1'])
+        except Exception as exc:  # noqa: BLE001 - any device failure is an I/O error here
+            self.close()
+            raise LabJackIOError(f'tachometer read failed: {exc}') from exc
+        return (self.cal.left_tach_gain_rad_s_per_v * v_left + self.cal.left_tach_offset_rad_s,
+                self.cal.right_tach_gain_rad_s_per_v * v_right + self.cal.right_tach_offset_rad_s)
+
+    def drive_volts(self, left_percent: float, right_percent: float) -> tuple[float, float]:
+        """(AO0, AO1) volts for the two commands, clipped to the U12's 0-5 V."""
+        def volts(p: float) -> float:
+            return min(max(p * self.cal.drive_v_per_percent, 0.0), AO_MAX_V)
+        out = [0.0, 0.0]
+        out[self.cal.left_ao] = volts(left_percent)
+        out[self.cal.right_ao] = volts(right_percent)
+        return out[0], out[1]
+
+    def write_commands(self, left_percent: float, right_percent: float) -> None:
+        """Drive both motors (percent of full voltage)."""
+        self.open()
+        ao0, ao1 = self.drive_volts(left_percent, right_percent)
+        try:
+            self._dev.eAnalogOut(ao0, ao1)
+        except Exception as exc:  # noqa: BLE001
+            self.close()
+            raise LabJackIOError(f'motor write failed: {exc}') from exc

@@ -1,0 +1,87 @@
+"""Differential-drive kinematics, eqs. (1)-(5) of the paper, and exact pose integration.
+
+Pure numpy (no rclpy).  Signs: a turn radius ``R > 0`` turns left
+(counter-clockwise), ``R < 0`` turns right, ``R = inf`` is straight.  With
+``|R|`` this is the paper's sign rule: for a left turn the right wheel takes
+the + sign of eq. (3) and the left wheel the - sign of eq. (4).
+
+Frames follow REP-103: x forward, y left, yaw counter-clockwise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Pose2D:
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class DriveGeometry:
+    """Wheel radius r and track H (distance between the driven wheels), in metres."""
+
+    wheel_radius_m: float = 0.1
+    track_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ('wheel_radius_m', 'track_m'):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f'{name} must be > 0, found {val}')
+
+
+def wheel_speeds(v_m_s: float, radius_m: float, geom: DriveGeometry) -> tuple[float, float]:
+    """``(omega_L, omega_R)`` in rad/s for linear speed V on a path of turn radius R.
+
+    Eqs. (3)-(5): ``omega_R = V/r + V H/(2 R r)``, ``omega_L = V/r - V H/(2 R r)``
+    with signed R (eq. 5 when R is infinite).
+    """
+    r, H = geom.wheel_radius_m, geom.track_m
+    if radius_m == 0:
+        raise ValueError('radius_m must be non-zero (use inf for a straight line)')
+    curvature = 0.0 if math.isinf(radius_m) else 1.0 / radius_m
+    base = v_m_s / r
+    delta = v_m_s * H * curvature / (2.0 * r)
+    return base - delta, base + delta
+
+
+def body_velocity(omega_l: float, omega_r: float, geom: DriveGeometry) -> tuple[float, float]:
+    """Forward kinematics: ``(V, Omega)`` from wheel speeds (the inverse of eqs. 3-4)."""
+    r, H = geom.wheel_radius_m, geom.track_m
+    return r * (omega_r + omega_l) / 2.0, r * (omega_r - omega_l) / H
+
+
+def integrate_pose(pose: Pose2D, v_m_s: float, omega_rad_s: float, dt_s: float) -> Pose2D:
+    """Move ``pose`` for ``dt_s`` at constant (V, Omega): the exact arc, not an Euler step."""
+    dtheta = omega_rad_s * dt_s
+    if abs(dtheta) < 1e-9:
+        # Straight (second-order series of the arc, exact to rounding).
+        c = math.cos(pose.yaw + dtheta / 2.0)
+        s = math.sin(pose.yaw + dtheta / 2.0)
+        ds = v_m_s * dt_s
+        return Pose2D(pose.x + ds * c, pose.y + ds * s, pose.yaw + dtheta)
+    radius = v_m_s / omega_rad_s
+    yaw1 = pose.yaw + dtheta
+    return Pose2D(pose.x + radius * (math.sin(yaw1) - math.sin(pose.yaw)),
+                  pose.y - radius * (math.cos(yaw1) - math.cos(pose.yaw)),
+                  yaw1)
+
+
+def advance_wheels(pose: Pose2D, omega_l: tuple[float, float], omega_r: tuple[float, float],
+                   dt_s: float, geom: DriveGeometry) -> Pose2D:
+    """Advance over one sample with wheel speeds going from ``(start, end)`` of the interval.
+
+    The speeds are taken as their interval means (trapezoid), then the arc is exact.
+    """
+    v, w = body_velocity(0.5 * (omega_l[0] + omega_l[1]), 0.5 * (omega_r[0] + omega_r[1]), geom)
+    return integrate_pose(pose, v, w, dt_s)
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in (-pi, pi]."""
+    return math.atan2(math.sin(a), math.cos(a))

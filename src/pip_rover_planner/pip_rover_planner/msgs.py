@@ -1,0 +1,66 @@
+"""Message conversion for poses, odometry and paths: the one place it happens.
+
+Used by the odometry and planner nodes and by rover_sim's ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable, Sequence
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, Quaternion
+from nav_msgs.msg import Odometry, Path
+
+from .kinematics import Pose2D
+
+
+def yaw_to_quaternion(yaw: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def quaternion_to_yaw(q: Quaternion) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def pose_stamped(pose: Pose2D, stamp: Time, frame_id: str) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.pose.position.x = float(pose.x)
+    msg.pose.position.y = float(pose.y)
+    msg.pose.orientation = yaw_to_quaternion(pose.yaw)
+    return msg
+
+
+def odometry(pose: Pose2D, v_m_s: float, omega_rad_s: float, stamp: Time, frame_id: str,
+             child_frame_id: str, pose_covariance: Sequence[float] | None = None,
+             twist_covariance: Sequence[float] | None = None) -> Odometry:
+    """nav_msgs/Odometry: pose in ``frame_id``, twist in ``child_frame_id`` (REP-105)."""
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    msg.pose.pose.position.x = float(pose.x)
+    msg.pose.pose.position.y = float(pose.y)
+    msg.pose.pose.orientation = yaw_to_quaternion(pose.yaw)
+    msg.twist.twist.linear.x = float(v_m_s)
+    msg.twist.twist.angular.z = float(omega_rad_s)
+    if pose_covariance is not None:
+        msg.pose.covariance = [float(c) for c in pose_covariance]
+    if twist_covariance is not None:
+        msg.twist.covariance = [float(c) for c in twist_covariance]
+    return msg
+
+
+def path(poses: Iterable[Pose2D], stamp: Time, frame_id: str) -> Path:
+    msg = Path()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.poses = [pose_stamped(p, stamp, frame_id) for p in poses]
+    return msg
+
+
+def pose_from_odometry(msg: Odometry) -> Pose2D:
+    return Pose2D(msg.pose.pose.position.x, msg.pose.pose.position.y,
+                  quaternion_to_yaw(msg.pose.pose.orientation))

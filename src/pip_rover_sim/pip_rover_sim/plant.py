@@ -1,0 +1,149 @@
+"""The simulated rover: two wheel motors and the true pose (numpy only, no rclpy).
+
+Each motor is a discrete transfer function in the paper's units (rpm out,
+percent of drive voltage in; default: the paper's eq. (14) models), run one
+sample at a time.  Around it: actuator saturation and dead zone, model
+mismatch, tachometer noise and quantisation.  The pose follows the wheels'
+true speeds exactly along arcs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pip_rover_control.tdc import TransferFunction
+from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
+from pip_rover_planner.kinematics import DriveGeometry, Pose2D, advance_wheels
+
+SIDES = ('left', 'right')
+
+#: The paper's motor models, eq. (14) in the eq. (7) sign convention.
+PAPER_MODELS = {
+    'left': TransferFunction(a=[-0.25], b=[1.2639], delay=1, sample_time_s=0.05),
+    'right': TransferFunction(a=[-0.2507], b=[0.9572], delay=1, sample_time_s=0.05),
+}
+
+
+@dataclass(frozen=True)
+class MotorConfig:
+    """One motor's true model and its departures from it.
+
+    ``gain_mismatch`` scales B (the true gain against the nominal model) and
+    ``pole_mismatch`` scales a1..an.  ``dead_zone_percent``: a command whose
+    magnitude is below it does not move the motor.
+    """
+
+    model: TransferFunction
+    gain_mismatch: float = 1.0
+    pole_mismatch: float = 1.0
+    dead_zone_percent: float = 0.0
+    u_min: float = 0.0
+    u_max: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ('gain_mismatch', 'pole_mismatch'):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f'{name} must be > 0, found {val}')
+        if not (math.isfinite(self.dead_zone_percent) and self.dead_zone_percent >= 0):
+            raise ValueError(f'dead_zone_percent must be >= 0, found {self.dead_zone_percent}')
+        if not self.u_min < self.u_max:
+            raise ValueError(f'u_min must be < u_max, found {self.u_min} and {self.u_max}')
+
+    def true_model(self) -> TransferFunction:
+        m = self.model
+        true = TransferFunction(a=m.a * self.pole_mismatch, b=m.b * self.gain_mismatch,
+                                delay=m.delay, sample_time_s=m.sample_time_s,
+                                y_unit=m.y_unit, u_unit=m.u_unit)
+        if not true.is_stable:
+            raise ValueError(f'pole_mismatch {self.pole_mismatch} makes the motor unstable')
+        return true
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The whole simulated rover."""
+
+    left: MotorConfig = field(default_factory=lambda: MotorConfig(PAPER_MODELS['left']))
+    right: MotorConfig = field(default_factory=lambda: MotorConfig(PAPER_MODELS['right']))
+    geometry: DriveGeometry = field(default_factory=DriveGeometry)
+    tach_noise_std_rad_s: float = 0.0
+    tach_quantum_rad_s: float = 0.0
+    initial_pose: Pose2D = field(default_factory=Pose2D)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ('tach_noise_std_rad_s', 'tach_quantum_rad_s'):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val >= 0):
+                raise ValueError(f'{name} must be >= 0, found {val}')
+        if not math.isclose(self.left.model.sample_time_s, self.right.model.sample_time_s):
+            raise ValueError('both motor models must have the same sample_time_s, found '
+                             f'{self.left.model.sample_time_s} and {self.right.model.sample_time_s}')
+
+    @property
+    def sample_time_s(self) -> float:
+        return self.left.model.sample_time_s
+
+
+class RoverPlant:
+    """Step the rover one sample at a time.
+
+    ``measured`` holds the tachometer readings of the current sample (rad/s,
+    with noise and quantisation); :meth:`step` applies the commands of this
+    sample and moves on to the next.
+    """
+
+    def __init__(self, config: SimConfig) -> None:
+        self.config = config
+        self._rng = np.random.default_rng(config.seed)
+        self._motors = {s: ModelSimulator(getattr(config, s).true_model()) for s in SIDES}
+        self.pose = config.initial_pose
+        self.k = 0
+        self.applied = {s: 0.0 for s in SIDES}
+        self.measured = self._measure()
+
+    def reconfigure(self, config: SimConfig) -> None:
+        """Change noise, mismatch, limits or geometry in flight; the motor states carry over."""
+        for s in SIDES:
+            self._motors[s].set_model(getattr(config, s).true_model())
+        self.config = config
+
+    def true_speed_rad_s(self, side: str) -> float:
+        motor = self._motors[side]
+        return motor.y * Y_UNITS_TO_RAD_S[motor.model.y_unit]
+
+    def _measure(self) -> dict[str, float]:
+        out = {}
+        for s in SIDES:
+            w = self.true_speed_rad_s(s)
+            if self.config.tach_noise_std_rad_s > 0:
+                w += float(self._rng.normal(0.0, self.config.tach_noise_std_rad_s))
+            q = self.config.tach_quantum_rad_s
+            if q > 0:
+                w = q * round(w / q)
+            out[s] = w
+        return out
+
+    def actuate(self, side: str, command_percent: float) -> float:
+        """What the motor actually gets for a command: saturation, then dead zone."""
+        mc = getattr(self.config, side)
+        u = min(max(command_percent, mc.u_min), mc.u_max)
+        return 0.0 if abs(u) < mc.dead_zone_percent else u
+
+    def step(self, commands: dict[str, float]) -> dict[str, float]:
+        """Apply this sample's commands (percent), advance one sample, return the new reading."""
+        before = {s: self.true_speed_rad_s(s) for s in SIDES}
+        for s in SIDES:
+            self.applied[s] = self.actuate(s, commands[s])
+            self._motors[s].advance(self.applied[s])
+        after = {s: self.true_speed_rad_s(s) for s in SIDES}
+        self.pose = advance_wheels(self.pose, (before['left'], after['left']),
+                                   (before['right'], after['right']),
+                                   self.config.sample_time_s, self.config.geometry)
+        self.k += 1
+        self.measured = self._measure()
+        return self.measured

@@ -1,0 +1,41 @@
+"""Helpers for the ROS tests: create nodes, spin until, read params files, run executables."""
+
+import os
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def make_node(executor, cls, name, params=None, **kwargs):
+    """Create ``cls`` on the executor's context with parameter overrides and add it."""
+    from rclpy.parameter import Parameter
+    overrides = [Parameter(k, value=v) for k, v in (params or {}).items()]
+    node = cls(name, context=executor.context, parameter_overrides=overrides,
+               use_global_arguments=False, **kwargs)
+    executor.add_node(node)
+    return node
+
+
+def spin_until(executor, predicate, timeout_s=10.0, step_s=0.01):
+    """Spin until ``predicate()`` is true; fail the test on timeout."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return
+        executor.spin_once(timeout_sec=step_s)
+    assert predicate(), f'timed out after {timeout_s} s waiting for {predicate}'
+
+
+def load_params(path, node_name):
+    """The ``ros__parameters`` of ``node_name`` in a YAML params file, flattened."""
+    import yaml
+    return dict(yaml.safe_load(Path(path).read_text())[node_name]['ros__parameters'])
+
+
+def executable(pkg: str, name: str) -> str:
+    """What ``ros2 run`` does: resolve the package prefix with ament_index, then lib/<pkg>/<exe>."""
+    from ament_index_python.packages import get_package_prefix
+    path = Path(get_package_prefix(pkg)) / 'lib' / pkg / name
+    assert os.access(path, os.X_OK), f'{path} is not executable'
+    return str(path)

@@ -1,0 +1,132 @@
+"""The LabJack U12 backend against a fake ``u12.U12`` at the library's API boundary."""
+
+import subprocess
+import time
+
+import pytest
+from std_msgs.msg import Float64
+
+from helpers import executable, make_node, spin_until
+from pip_rover_hw.labjack import Calibration, LabJackIOError, U12Backend
+from pip_rover_hw.wheel_io_node import WheelIONodeU12
+
+
+class FakeU12:
+    """Records calls; the AI voltages and failures are set by the test."""
+
+    def __init__(self):
+        self.volts = {c: 0.0 for c in range(8)}
+        self.ai_calls = []
+        self.ao_calls = []
+        self.fail_reads = 0
+        self.closed = False
+
+    def rawAISample(self, channel0PGAMUX=8, channel1PGAMUX=9, channel2PGAMUX=10,  # noqa: N802
+                    channel3PGAMUX=11, **_):
+        self.ai_calls.append((channel0PGAMUX, channel1PGAMUX))
+        if self.fail_reads:
+            self.fail_reads -= 1
+            raise RuntimeError('LabJack U12 USB read timed out')
+        return {'Channel0': self.volts[channel0PGAMUX - 8],
+                'Channel1': self.volts[channel1PGAMUX - 8],
+                'Channel2': 0.0, 'Channel3': 0.0, 'PGAOvervoltage': False}
+
+    def eAnalogOut(self, analogOut0, analogOut1):  # noqa: N802
+        self.ao_calls.append((analogOut0, analogOut1))
+        return {'idnum': 1}
+
+    def close(self):
+        self.closed = True
+
+
+def test_voltage_scaling_and_channel_mapping():
+    dev = FakeU12()
+    cal = Calibration(left_ai=3, right_ai=5, left_ao=1, right_ao=0,
+                      left_tach_gain_rad_s_per_v=2.0, right_tach_gain_rad_s_per_v=1.5,
+                      left_tach_offset_rad_s=-0.1, right_tach_offset_rad_s=0.2,
+                      drive_v_per_percent=0.04)
+    b = U12Backend(cal, lambda: dev)
+    dev.volts[3], dev.volts[5] = 1.25, 2.0
+    left, right = b.read_speeds()
+    assert dev.ai_calls == [(11, 13)]                  # single-ended MUX = channel + 8
+    assert left == pytest.approx(2.0 * 1.25 - 0.1)
+    assert right == pytest.approx(1.5 * 2.0 + 0.2)
+    b.write_commands(50.0, 25.0)
+    assert dev.ao_calls[-1] == pytest.approx((25.0 * 0.04, 50.0 * 0.04))   # left on AO1
+    b.write_commands(-10.0, 1000.0)                    # clipped to the U12's 0-5 V
+    assert dev.ao_calls[-1] == pytest.approx((5.0, 0.0))
+
+
+def test_device_errors_become_labjack_io_errors_and_close():
+    dev = FakeU12()
+    dev.fail_reads = 1
+    b = U12Backend(Calibration(), lambda: dev)
+    with pytest.raises(LabJackIOError, match='tachometer read failed'):
+        b.read_speeds()
+    assert dev.closed and not b.is_open
+    b.read_speeds()                                    # reopens through the factory
+    assert b.is_open
+
+
+@pytest.mark.parametrize('kwargs, words', [
+    (dict(left_ai=8), 'channel 0-7'),
+    (dict(left_ai=1, right_ai=1), 'must differ'),
+    (dict(left_ao=0, right_ao=0), 'AO0 and AO1'),
+    (dict(drive_v_per_percent=0.1), 'into (0, 5.0] V'),
+    (dict(left_tach_gain_rad_s_per_v=float('nan')), 'must be finite'),
+])
+def test_calibration_validation(kwargs, words):
+    with pytest.raises(ValueError, match=words.replace('(', r'\(').replace(')', r'\)')
+                       .replace('[', r'\[').replace(']', r'\]')):
+        Calibration(**kwargs)
+
+
+@pytest.mark.ros
+def test_wheel_io_node_loop_with_fake_device(executor):
+    dev = FakeU12()
+    dev.volts[0], dev.volts[1] = 2.5, 1.0
+    node = make_node(executor, WheelIONodeU12, 'wheel_io',
+                     {'tach.left_gain_rad_s_per_v': 2.0, 'tach.right_gain_rad_s_per_v': 2.0,
+                      'retry_initial_s': 0.05, 'retry_max_s': 0.2},
+                     device_factory=lambda: dev)
+    from rclpy.node import Node
+    probe = Node('probe', context=executor.context)
+    executor.add_node(probe)
+    speeds = []
+    probe.create_subscription(Float64, 'wheel/left/speed', lambda m: speeds.append(m.data), 10)
+    pubs = {s: probe.create_publisher(Float64, f'wheel/{s}/command', 10) for s in ('left', 'right')}
+
+    def command(left, right):
+        pubs['left'].publish(Float64(data=left))
+        pubs['right'].publish(Float64(data=right))
+        return True
+
+    spin_until(executor, lambda: len(speeds) >= 5, timeout_s=5)
+    assert speeds[-1] == pytest.approx(5.0)
+    # Commands reach the AOs scaled 0.05 V per percent.
+    spin_until(executor, lambda: command(40.0, 80.0) and dev.ao_calls
+               and dev.ao_calls[-1] == pytest.approx((2.0, 4.0)), timeout_s=5)
+    # Commands stop: the watchdog writes 0 within two periods.
+    t_stop = time.monotonic()
+    spin_until(executor, lambda: dev.ao_calls[-1] == (0.0, 0.0), timeout_s=2)
+    assert time.monotonic() - t_stop < 0.2
+    # A read error: 0 written, retried with backoff, then it runs again.
+    dev.fail_reads = 2
+    n = len(dev.ai_calls)
+    spin_until(executor, lambda: node.io_errors >= 2, timeout_s=5)
+    assert dev.ao_calls[-1] == (0.0, 0.0)
+    spin_until(executor, lambda: command(20.0, 20.0) and dev.ao_calls[-1] == pytest.approx((1.0, 1.0)),
+               timeout_s=5)
+    assert len(dev.ai_calls) > n + 2
+    node.safe_stop()
+    assert dev.ao_calls[-1] == (0.0, 0.0) and dev.closed
+
+
+def test_wheel_io_without_device_exits_with_one_line():
+    out = subprocess.run([executable('pip_rover_hw', 'wheel_io')], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 1
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('wheel_io: error:'), out.stderr
+    assert 'Traceback' not in out.stderr + out.stdout
+    assert 'Exodriver' in lines[0] or 'LabJack' in lines[0]

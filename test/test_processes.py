@@ -1,0 +1,118 @@
+"""The executables as separate processes, driven the way the ros2 CLI would.
+
+``ros2 run``: resolve the prefix with ament_index and exec lib/<pkg>/<exe>.
+``ros2 topic echo``: a subscriber in this (other) process.
+``ros2 param set``: a call to the node's SetParameters service.
+"""
+
+import math
+import signal
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64
+
+from helpers import ROOT, executable, spin_until
+from pip_rover_control.tdc import TransferFunction, lq_design
+
+CONFIG = str(ROOT / 'config' / 'rover.yaml')
+pytestmark = [pytest.mark.ros, pytest.mark.processes]
+
+
+def ros2_run(pkg, exe, *ros_args):
+    return subprocess.Popen([executable(pkg, exe), '--ros-args', *ros_args,
+                             '--params-file', CONFIG],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+class Client(Node):
+    def __init__(self, context):
+        super().__init__('test_client', context=context)
+        self.speeds = {'left': [], 'right': []}
+        self.commands = {'left': [], 'right': []}
+        self.ref = {s: self.create_publisher(Float64, f'wheel/{s}/reference', 10)
+                    for s in ('left', 'right')}
+        for s in ('left', 'right'):
+            self.create_subscription(
+                Float64, f'wheel/{s}/speed',
+                lambda m, s=s: self.speeds[s].append((time.monotonic(), m.data)), 100)
+            self.create_subscription(
+                Float64, f'wheel/{s}/command',
+                lambda m, s=s: self.commands[s].append((time.monotonic(), m.data)), 100)
+
+    def send(self, value):
+        for p in self.ref.values():
+            p.publish(Float64(data=value))
+        return True
+
+
+def call(executor, client, srv_type, name, request, timeout_s=10):
+    cli = client.create_client(srv_type, name)
+    spin_until(executor, lambda: cli.service_is_ready(), timeout_s=timeout_s)
+    fut = cli.call_async(request)
+    spin_until(executor, fut.done, timeout_s=timeout_s)
+    return fut.result()
+
+
+def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
+    procs = {'sim': ros2_run('pip_rover_sim', 'rover_sim'),
+             'left': ros2_run('pip_rover_control', 'pip_controller', '-r', '__node:=left_pip'),
+             'right': ros2_run('pip_rover_control', 'pip_controller', '-r', '__node:=right_pip')}
+    try:
+        client = Client(executor.context)
+        executor.add_node(client)
+        # Drive both wheels to 3 rad/s; the speeds echo in this process.
+        spin_until(executor, lambda: client.send(3.0) and len(client.speeds['right']) > 0
+                   and abs(client.speeds['left'][-1][1] - 3.0) < 0.05, timeout_s=30)
+
+        # ros2 param set /right_pip design.q "[50.0, 1.0]", then design.r 1.0
+        req = SetParameters.Request()
+        req.parameters = [Parameter('design.q', value=[50.0, 1.0]).to_parameter_msg(),
+                          Parameter('design.r', value=1.0).to_parameter_msg()]
+        res = call(executor, client, SetParameters, '/right_pip/set_parameters', req)
+        assert all(r.successful for r in res.results)
+        got = call(executor, client, GetParameters, '/right_pip/get_parameters',
+                   GetParameters.Request(names=['gains']))
+        oracle = lq_design(TransferFunction(a=[-0.2507], b=[0.9572]), [50.0, 1.0], 1.0).k
+        np.testing.assert_allclose(got.values[0].double_array_value, oracle, rtol=1e-9)
+        # A rejected change says why.
+        req.parameters = [Parameter('design.r', value=0.0).to_parameter_msg()]
+        res = call(executor, client, SetParameters, '/right_pip/set_parameters', req)
+        assert not res.results[0].successful
+
+        # kill -9 the left controller: its wheel must be stopped within 150 ms.
+        spin_until(executor, lambda: client.send(3.0) and len(client.speeds['left']) > 40,
+                   timeout_s=10)
+        left_cmds = len(client.commands['left'])
+        procs['left'].send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        procs['left'].wait(timeout=10)
+        spin_until(executor, lambda: client.send(3.0)
+                   and time.monotonic() > t_kill + 0.6, timeout_s=5)
+        after = [(t, w) for t, w in client.speeds['left'] if t > t_kill]
+        # With the drive at 0 the speed falls to 0.25x per sample (a1 = -0.25): the first
+        # sample below 0.5x of the running speed is the first one with the drive at 0.
+        running = client.speeds['left'][-len(after) - 1][1]
+        t_stop = next(t for t, w in after if w < 0.5 * running)
+        assert t_stop - t_kill <= 0.150 + 0.020, f'stopped {1e3 * (t_stop - t_kill):.0f} ms after kill'
+        assert len(client.commands['left']) >= left_cmds
+
+        # SIGTERM the right controller: it publishes 0 before it exits, exit code 0.
+        procs['right'].send_signal(signal.SIGTERM)
+        assert procs['right'].wait(timeout=10) == 0
+        spin_until(executor, lambda: client.commands['right'][-1][1] == 0.0, timeout_s=5)
+        procs['sim'].send_signal(signal.SIGTERM)
+        assert procs['sim'].wait(timeout=10) == 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+        for name, p in procs.items():
+            out = p.stdout.read() if p.stdout else ''
+            assert 'Traceback' not in out, f'{name}:\n{out}'
