@@ -1,9 +1,10 @@
 # pip-rover: the paper's configuration.
 # Run each node with:  ros2 run <pkg> <exe> --ros-args -r __node:=<name> --params-file config/rover.yaml
+# The /**/ keys match a node of that name in any namespace (-r __ns:=/rover1 works).
 # Models in the eq. (7) convention A = 1 + a1 z^-1 (so a1 = -0.2507 is y_k = 0.2507 y_k-1 + ...),
 # y in rpm, u in percent of the drive voltage; topics carry rad/s.
 
-rover_sim:
+/**/rover_sim:
   ros__parameters:
     sample_rate_hz: 20.0
     fast: false
@@ -17,7 +18,7 @@ rover_sim:
     track_m: 0.5
     command_timeout_samples: 2
 
-left_pip:
+/**/left_pip:
   ros__parameters:
     wheel: left
     model.a: [-0.25]
@@ -29,7 +30,7 @@ left_pip:
     limits.u_min: 0.0
     limits.u_max: 100.0
 
-right_pip:
+/**/right_pip:
   ros__parameters:
     wheel: right
     model.a: [-0.2507]
@@ -41,7 +42,7 @@ right_pip:
     limits.u_min: 0.0
     limits.u_max: 100.0
 
-wheel_io:
+/**/wheel_io:
   ros__parameters:
     sample_rate_hz: 20.0
     command_timeout_samples: 2

@@ -30,12 +30,13 @@ def spin_until(executor, predicate, timeout_s=10.0, step_s=0.01):
 def load_params(path, node_name):
     """The ``ros__parameters`` of ``node_name`` in a YAML params file, flattened."""
     import yaml
-    return dict(yaml.safe_load(Path(path).read_text())[node_name]['ros__parameters'])
+    data = yaml.safe_load(Path(path).read_text())
+    key = node_name if node_name in data else f'/**/{node_name}'
+    return dict(data[key]['ros__parameters'])
+
 
 
 def executable(pkg: str, name: str) -> str:
     """What ``ros2 run`` does: resolve the package prefix with ament_index, then lib/<pkg>/<exe>."""
-    from ament_index_python.packages import get_package_prefix
-    path = Path(get_package_prefix(pkg)) / 'lib' / pkg / name
-    assert os.access(path, os.X_OK), f'{path} is not executable'
-    return str(path)
+    from pip_rover_control.procs import executable_path
+    return str(executable_path(pkg, name))

@@ -21,18 +21,19 @@ from helpers import ROOT, executable, spin_until
 from pip_rover_control.tdc import TransferFunction, lq_design
 
 CONFIG = str(ROOT / 'config' / 'rover.yaml')
+NS = '/rover1'      # a namespaced rover: the /**/ keys of the params file still match
 pytestmark = [pytest.mark.ros, pytest.mark.processes]
 
 
 def ros2_run(pkg, exe, *ros_args):
     return subprocess.Popen([executable(pkg, exe), '--ros-args', *ros_args,
-                             '--params-file', CONFIG],
+                             '-r', f'__ns:={NS}', '--params-file', CONFIG],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 class Client(Node):
     def __init__(self, context):
-        super().__init__('test_client', context=context)
+        super().__init__('test_client', context=context, namespace=NS)
         self.speeds = {'left': [], 'right': []}
         self.commands = {'left': [], 'right': []}
         self.ref = {s: self.create_publisher(Float64, f'wheel/{s}/reference', 10)
@@ -74,33 +75,34 @@ def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
         req = SetParameters.Request()
         req.parameters = [Parameter('design.q', value=[50.0, 1.0]).to_parameter_msg(),
                           Parameter('design.r', value=1.0).to_parameter_msg()]
-        res = call(executor, client, SetParameters, '/right_pip/set_parameters', req)
+        res = call(executor, client, SetParameters, f'{NS}/right_pip/set_parameters', req)
         assert all(r.successful for r in res.results)
-        got = call(executor, client, GetParameters, '/right_pip/get_parameters',
+        got = call(executor, client, GetParameters, f'{NS}/right_pip/get_parameters',
                    GetParameters.Request(names=['gains']))
         oracle = lq_design(TransferFunction(a=[-0.2507], b=[0.9572]), [50.0, 1.0], 1.0).k
         np.testing.assert_allclose(got.values[0].double_array_value, oracle, rtol=1e-9)
         # A rejected change says why.
         req.parameters = [Parameter('design.r', value=0.0).to_parameter_msg()]
-        res = call(executor, client, SetParameters, '/right_pip/set_parameters', req)
+        res = call(executor, client, SetParameters, f'{NS}/right_pip/set_parameters', req)
         assert not res.results[0].successful
 
         # kill -9 the left controller: its wheel must be stopped within 150 ms.
         spin_until(executor, lambda: client.send(3.0) and len(client.speeds['left']) > 40,
                    timeout_s=10)
-        left_cmds = len(client.commands['left'])
         procs['left'].send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
         procs['left'].wait(timeout=10)
-        spin_until(executor, lambda: client.send(3.0)
-                   and time.monotonic() > t_kill + 0.6, timeout_s=5)
-        after = [(t, w) for t, w in client.speeds['left'] if t > t_kill]
-        # With the drive at 0 the speed falls to 0.25x per sample (a1 = -0.25): the first
-        # sample below 0.5x of the running speed is the first one with the drive at 0.
-        running = client.speeds['left'][-len(after) - 1][1]
-        t_stop = next(t for t, w in after if w < 0.5 * running)
-        assert t_stop - t_kill <= 0.150 + 0.020, f'stopped {1e3 * (t_stop - t_kill):.0f} ms after kill'
-        assert len(client.commands['left']) >= left_cmds
+        running = client.speeds['left'][-1][1]
+
+        def dropped():
+            # With the drive at 0 the speed falls to 0.25x per sample (a1 = -0.25): the first
+            # sample below 0.5x of the running speed is the first one with the drive at 0.
+            return [t for t, w in client.speeds['left'] if t > t_kill and w < 0.5 * running]
+
+        spin_until(executor, lambda: client.send(3.0) and dropped(), timeout_s=5)
+        after = [(round(t - t_kill, 3), round(w, 3)) for t, w in client.speeds['left'] if t > t_kill]
+        t_stop = dropped()[0]
+        assert t_stop - t_kill <= 0.150 + 0.020, f'stopped {1e3 * (t_stop - t_kill):.0f} ms after kill: {after}'
 
         # SIGTERM the right controller: it publishes 0 before it exits, exit code 0.
         procs['right'].send_signal(signal.SIGTERM)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -154,21 +155,33 @@ class CommandGate:
         self._missing = self.timeout_samples
 
 
-@dataclass
 class LoopStats:
-    """Sampling-instant statistics for diagnostics and benchmarks."""
+    """Sampling-instant statistics for diagnostics and benchmarks.
 
-    samples: int = 0
-    missed: int = 0
-    max_lateness_s: float = 0.0
-    overruns: int = 0
+    Keeps the lateness of the last ``window`` samples (10 min at 20 Hz by
+    default) for percentiles.
+    """
+
+    def __init__(self, window: int = 12000) -> None:
+        self.samples = 0
+        self.missed = 0
+        self.overruns = 0
+        self.max_lateness_s = 0.0
+        self._lateness: deque[float] = deque(maxlen=window)
 
     def record(self, tick: Tick) -> None:
         self.samples += 1
         self.missed += tick.missed
         self.overruns += int(tick.missed > 0)
         self.max_lateness_s = max(self.max_lateness_s, tick.lateness)
+        self._lateness.append(tick.lateness)
 
+    def lateness_percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
+        """``{'p50': .., 'p99': ..}`` of the sampling-instant error over the window, in ms."""
+        if not self._lateness:
+            return {f'p{q:g}': float('nan') for q in qs}
+        vals = np.percentile(np.fromiter(self._lateness, float), qs) * 1e3
+        return {f'p{q:g}': float(x) for q, x in zip(qs, vals)}
 
 class Backoff:
     """Retry schedule after a device error: ``initial_s``, doubling up to ``max_s``."""

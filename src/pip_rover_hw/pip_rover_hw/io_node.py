@@ -16,6 +16,7 @@ callbacks run on the executor and hand over under a lock.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from typing import Any, Callable
@@ -120,8 +121,10 @@ class WheelIONode(Node):
 
     def publish_diagnostics(self, stamp: Time, level: int, message: str,
                             values: dict[str, Any], hardware_id: str) -> None:
+        pct = self.stats.lateness_percentiles_ms()
         base = {'samples': self.stats.samples, 'missed_samples': self.stats.missed,
-                'max_sampling_lateness_ms': 1e3 * self.stats.max_lateness_s}
+                'sampling_lateness_p50_ms': pct['p50'], 'sampling_lateness_p99_ms': pct['p99'],
+                'sampling_lateness_max_ms': 1e3 * self.stats.max_lateness_s}
         for s, g in self.gates.items():
             base[f'{s}_rejected_commands'] = g.rejected
             base[f'{s}_watchdog_stops'] = g.stale_events
@@ -140,6 +143,9 @@ class WheelIONode(Node):
         """Run ``on_tick`` at every absolute deadline in a dedicated thread."""
         loop = DeadlineLoop(self.period_s, spin_s=self.spin_s)
         self._running.set()
+        # The loop thread needs the GIL back promptly when its deadline comes while the
+        # executor thread runs Python: 0.5 ms instead of CPython's default 5 ms.
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
 
         def body() -> None:
             loop.start()
@@ -148,6 +154,9 @@ class WheelIONode(Node):
                 if not self._running.is_set():
                     break
                 self.stats.record(tick)
+                if tick.missed:
+                    self.get_logger().warn(f'sample {tick.k}: loop overran, {tick.missed} '
+                                           'sample(s) missed')
                 try:
                     on_tick(tick)
                 except Exception as exc:  # noqa: BLE001 - never let the loop die silently

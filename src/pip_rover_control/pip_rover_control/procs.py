@@ -1,0 +1,45 @@
+"""Start pip-rover executables the way ``ros2 run`` does (no rclpy, no ros2cli).
+
+``ros2 run <pkg> <exe>`` resolves the package prefix through the ament index
+and execs ``<prefix>/lib/<pkg>/<exe>``; :func:`spawn` does exactly that, so the
+mission runner, the benchmarks and the tests start the same installed files a
+user starts with ``ros2 run``.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+from typing import Mapping, Sequence
+
+
+def executable_path(package: str, executable: str) -> Path:
+    """``<prefix>/lib/<package>/<executable>``; ValueError saying what to build if missing."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        prefix = Path(get_package_prefix(package))
+    except PackageNotFoundError as exc:
+        raise ValueError(f'package {package!r} is not on AMENT_PREFIX_PATH; run scripts/setup '
+                         'and source scripts/env.sh (or install/setup.bash)') from exc
+    path = prefix / 'lib' / package / executable
+    if not os.access(path, os.X_OK):
+        raise ValueError(f'{path} is not an executable; rebuild with scripts/setup')
+    return path
+
+
+def spawn(package: str, executable: str, ros_args: Sequence[str] = (), *,
+          env: Mapping[str, str] | None = None, log_path: str | os.PathLike | None = None,
+          ) -> subprocess.Popen:
+    """Start ``executable`` of ``package`` with ``--ros-args ros_args`` as its own process."""
+    cmd = [str(executable_path(package, executable))]
+    if ros_args:
+        cmd += ['--ros-args', *ros_args]
+    out = open(log_path, 'w') if log_path is not None else subprocess.DEVNULL  # noqa: SIM115
+    try:
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
+                                env=dict(env) if env is not None else None,
+                                start_new_session=True)
+    finally:
+        if log_path is not None:
+            out.close()
