@@ -15,6 +15,16 @@ CORE_MODULES = [
     'pip_rover_control.tdc.law',
     'pip_rover_control.tdc.modelfile',
     'pip_rover_control.cli.pip_design',
+    'pip_rover_control.cli.identify',
+    'pip_rover_control.ident',
+    'pip_rover_control.ident.sriv',
+    'pip_rover_control.ident.prbs',
+    'pip_rover_control.ident.data',
+    'pip_rover_control.wheel',
+    'pip_rover_hw.io_core',
+    'pip_rover_hw.labjack',
+    'pip_rover_sim.plant',
+    'pip_rover_planner.kinematics',
 ]
 
 

@@ -17,12 +17,12 @@ Layout (the ``model`` block is the controller node's ``model.*`` parameters)::
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from ..fileio import atomic_open
 from .model import TransferFunction
 
 
@@ -47,19 +47,8 @@ def load_model(path: str | os.PathLike) -> TransferFunction:
 
 def write_yaml_atomic(path: str | os.PathLike, data: Any) -> None:
     """Write ``data`` as YAML to ``path`` through a temporary file and a rename."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f'.{p.name}.', dir=p.parent)
-    try:
-        with os.fdopen(fd, 'w') as fh:
-            yaml.safe_dump(data, fh, sort_keys=False, default_flow_style=None)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_open(path) as fh:
+        yaml.safe_dump(data, fh, sort_keys=False, default_flow_style=None)
 
 
 def save_model(path: str | os.PathLike, model: TransferFunction,

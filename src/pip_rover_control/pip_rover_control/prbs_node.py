@@ -1,0 +1,118 @@
+"""``prbs_experiment``: open-loop PRBS excitation of the wheels, recorded for ``identify``.
+
+In place of the controllers it answers every ``wheel/<side>/speed`` sample
+with the next PRBS value on ``wheel/<side>/command``, against rover_sim or
+wheel_io alike, and records u and y at every sample.  When the sequence ends
+it commands 0, writes the CSV atomically and exits.
+
+CSV columns: ``k, t`` (t = k / sample_rate_hz), then per wheel
+``u_<side>_percent, y_<side>_rad_s, y_<side>_rpm``.  For example::
+
+    identify prbs.csv --input u_right_percent --output y_right_rpm --orders 1:2 1:2 1:2
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+from rclpy.node import Node
+from std_msgs.msg import Float64
+
+from . import ros_util as ru
+from .ident import PRBSSpec, prbs
+from .ident.data import write_csv_atomic
+
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+
+PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
+    ('wheels', ['left', 'right'], 'wheels to excite', None),
+    ('sample_rate_hz', 20.0, 'sampling rate of the I/O node (for the t column)', (0.1, 1000.0)),
+    ('prbs.nbits', 7, 'shift-register length: 2^nbits - 1 bits per period', (2, 20)),
+    ('prbs.clock_period', 2, 'samples per PRBS bit', (1, 1000)),
+    ('prbs.operating_points', [40.0], 'centre drive levels in percent, one segment each', None),
+    ('prbs.amplitude', 15.0, 'half the PRBS step in percent', (0.0, 100.0)),
+    ('prbs.periods', 1, 'PRBS periods per operating point', (1, 1000)),
+    ('prbs.settle_samples', 40, 'samples held at each operating point first', (0, 100000)),
+    ('output_csv', 'results/prbs.csv', 'where the record is written', None),
+]
+
+
+class PRBSExperimentNode(Node):
+    """Drive the wheels with a PRBS and record; ``finished`` turns true when written."""
+
+    def __init__(self, node_name: str = 'prbs_experiment', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        for name, default, text, rng in PARAMETERS:
+            lo, hi = rng if rng else (None, None)
+            ru.declare(self, name, default, text, lo=lo, hi=hi)
+        v = ru.parameter_values(self, [p[0] for p in PARAMETERS])
+        self.wheels = list(v['wheels'])
+        if not self.wheels or any(w not in ('left', 'right') for w in self.wheels):
+            raise ValueError(f'wheels must be a non-empty list of left/right, found {self.wheels}')
+        self.spec = PRBSSpec(nbits=v['prbs.nbits'], clock_period=v['prbs.clock_period'],
+                             operating_points=tuple(v['prbs.operating_points']),
+                             amplitude=v['prbs.amplitude'], periods=v['prbs.periods'],
+                             settle_samples=v['prbs.settle_samples'])
+        base = prbs(self.spec)
+        # The right wheel gets the same sequence a quarter of a period later: both are
+        # equally exciting, and the rover does not just drive straight.
+        shift = (2 ** self.spec.nbits - 1) * self.spec.clock_period // 4
+        self.inputs = {'left': base, 'right': np.roll(base, shift)}
+        self.rate = float(v['sample_rate_hz'])
+        self.output_csv = v['output_csv']
+        self.records: dict[str, list[tuple[float, float]]] = {w: [] for w in self.wheels}
+        self.finished = False
+        self._pubs = {w: self.create_publisher(Float64, f'wheel/{w}/command', 10) for w in self.wheels}
+        for w in self.wheels:
+            self.create_subscription(Float64, f'wheel/{w}/speed',
+                                     lambda m, w=w: self._on_speed(w, m), 10)
+        self._next_report = 0.1
+        self.get_logger().info(f'PRBS on {self.wheels}: {self.spec.length} samples '
+                               f'({self.spec.length / self.rate:.1f} s), writing {self.output_csv}')
+
+    def _on_speed(self, wheel: str, msg: Float64) -> None:
+        rec = self.records[wheel]
+        k = len(rec)
+        u_seq = self.inputs[wheel]
+        if k >= u_seq.size:
+            self._pubs[wheel].publish(Float64(data=0.0))
+            if not self.finished and all(len(r) >= u_seq.size for r in self.records.values()):
+                self._write()
+            return
+        u = float(u_seq[k])
+        self._pubs[wheel].publish(Float64(data=u))
+        rec.append((u, float(msg.data)))
+        done = min(len(r) for r in self.records.values()) / u_seq.size
+        if done >= self._next_report:
+            self.get_logger().info(f'PRBS {100 * done:.0f} %')
+            self._next_report += 0.1
+
+    def _write(self) -> None:
+        n = min(len(r) for r in self.records.values())
+        header = ['k', 't']
+        for w in self.wheels:
+            header += [f'u_{w}_percent', f'y_{w}_rad_s', f'y_{w}_rpm']
+        rows = []
+        for k in range(n):
+            row: list[float] = [k, k / self.rate]
+            for w in self.wheels:
+                u, y = self.records[w][k]
+                row += [u, y, y * RPM_PER_RAD_S]
+            rows.append(row)
+        write_csv_atomic(self.output_csv, header, rows)
+        self.get_logger().info(f'wrote {n} samples to {self.output_csv}')
+        self.finished = True
+
+    def safe_stop(self) -> None:
+        for p in self._pubs.values():
+            p.publish(Float64(data=0.0))
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return ru.run_node(PRBSExperimentNode, args, prog='prbs_experiment')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,131 @@
+"""``identify`` end to end on CSV files the tests write, and its one-line errors."""
+
+import csv
+import json
+import subprocess
+
+import numpy as np
+import pytest
+import scipy.signal
+import yaml
+
+from helpers import executable
+from pip_rover_control.ident import PRBSSpec, prbs
+from pip_rover_control.tdc import load_model
+
+
+def identify(*args, check=True):
+    out = subprocess.run([executable('pip_rover_control', 'identify'), *map(str, args)],
+                         capture_output=True, text=True, timeout=120)
+    if check:
+        assert out.returncode == 0, out.stderr
+    return out
+
+
+def write(path, header, rows):
+    with open(path, 'w', newline='') as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return path
+
+
+@pytest.fixture
+def data(tmp_path):
+    """PRBS through the paper's right motor (rpm) with white tachometer noise."""
+    u = prbs(PRBSSpec(nbits=8, clock_period=2, operating_points=(30.0, 60.0), amplitude=15.0))
+    y = scipy.signal.lfilter([0, 0.9572], [1, -0.2507], u)
+    y += np.random.default_rng(4).normal(0, 0.5, u.size)
+    return write(tmp_path / 'run.csv', ['t', 'u_right_percent', 'y_right_rpm'],
+                 [[0.05 * k, a, b] for k, (a, b) in enumerate(zip(u, y))]), u, y
+
+
+def test_search_json_model_file_plot_and_pip_design(data, tmp_path):
+    path, u, y = data
+    model_file = tmp_path / 'right.yaml'
+    png = tmp_path / 'fit.png'
+    out = identify(path, '--input', 'u_right_percent', '--output', 'y_right_rpm',
+                   '--orders', '1:2', '1:2', '0:2', '--out', model_file, '--plot', png, '--json')
+    res = json.loads(out.stdout)
+    assert set(res) == {'best', 'ranked'}
+    assert len(res['ranked']) >= 6
+    for key in ('a', 'b', 'delay', 'rt2', 'yic', 'std_errors', 'iterations'):
+        assert key in res['best']
+    best = res['best']
+    assert (len(best['a']), len(best['b']), best['delay']) == (1, 1, 1)
+    se = np.r_[best['std_errors']['a'], best['std_errors']['b']]
+    assert np.all(np.abs(np.r_[best['a'], best['b']] - [-0.2507, 0.9572]) <= 3 * se)
+    assert best['rt2'] > 0.99
+    assert [r['yic'] for r in res['ranked']] == sorted(r['yic'] for r in res['ranked'])
+    assert any(r['delay'] == 0 and not r['controller_ready'] for r in res['ranked'])
+    model = load_model(model_file)
+    assert model.y_unit == 'rpm' and model.sample_time_s == pytest.approx(0.05)
+    meta = yaml.safe_load(model_file.read_text())['identification']
+    assert meta['source']['samples'] == u.size and meta['rt2'] == pytest.approx(best['rt2'])
+    assert png.stat().st_size > 10_000
+    design = subprocess.run([executable('pip_rover_control', 'pip_design'), '--model',
+                             str(model_file), '--q', '700', '1', '--r', '10', '--json'],
+                            capture_output=True, text=True, check=True)
+    k = json.loads(design.stdout)['gains']
+    np.testing.assert_allclose(k, [0.2580, -0.0384], atol=3e-3)
+
+
+def test_text_table(data):
+    path, *_ = data
+    out = identify(path, '--input', 'u_right_percent', '--output', 'y_right_rpm',
+                   '--orders', '1', '1', '1:2')
+    assert '<- best' in out.stdout and 'R_T^2' in out.stdout
+
+
+def test_sample_time_without_time_column(tmp_path):
+    u = prbs(PRBSSpec(nbits=7))
+    y = scipy.signal.lfilter([0, 0.9572], [1, -0.2507], u)
+    f = write(tmp_path / 'nt.csv', ['u', 'y'], zip(u, y))
+    assert identify(f, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1',
+                    check=False).returncode == 2
+    out = identify(f, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1',
+                   '--sample-time', '0.05', '--json')
+    np.testing.assert_allclose(json.loads(out.stdout)['best']['a'], [-0.2507], atol=1e-8)
+
+
+def _bad_files(tmp):
+    u = prbs(PRBSSpec(nbits=7))
+    y = scipy.signal.lfilter([0, 0.9572], [1, -0.2507], u)
+    good = [[0.05 * k, a, b] for k, (a, b) in enumerate(zip(u, y))]
+    cases = {}
+    rows = [r[:] for r in good]
+    rows[50][2] = 'nan'
+    cases['nan'] = (rows, 'line 52')
+    rows = [r[:] for r in good]
+    rows[10] = rows[10][:2]
+    cases['short_row'] = (rows, 'has 2 fields, expected 3')
+    rows = [r[:] for r in good]
+    rows[30][0] = rows[29][0]
+    cases['non_monotonic'] = (rows, 'not increasing')
+    rows = [r[:] for r in good]
+    for r in rows[40:]:
+        r[0] += 0.05
+    cases['uneven'] = (rows, 'not evenly spaced')
+    rows = [[r[0], 40.0, r[2]] for r in good]
+    cases['constant'] = (rows, 'input is constant')
+    cases['few'] = (good[:15], 'too few samples')
+    return {k: (write(tmp / f'{k}.csv', ['t', 'u', 'y'], rows), words)
+            for k, (rows, words) in cases.items()}
+
+
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path):
+    out_file = tmp_path / 'never.yaml'
+    for name, (path, words) in _bad_files(tmp_path).items():
+        res = identify(path, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1',
+                       '--out', out_file, check=False)
+        assert res.returncode == 2, (name, res.stderr)
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and words in lines[0], (name, res.stderr)
+        assert 'Traceback' not in res.stderr
+        assert not out_file.exists()
+    res = identify(tmp_path / 'nan.csv', '--input', 'u', '--output', 'missing',
+                   '--orders', '1', '1', '1', check=False)
+    assert res.returncode == 2 and "no column 'missing'" in res.stderr
+    res = identify(tmp_path / 'nan.csv', '--input', 'u', '--output', 'y', '--orders', '1', 'x', '1',
+                   check=False)
+    assert res.returncode == 2 and 'NB must be an integer' in res.stderr
