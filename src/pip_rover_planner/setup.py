@@ -18,6 +18,9 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
+            'path_planner = pip_rover_planner.planner_node:main',
+            'odometry = pip_rover_planner.odometry_node:main',
+            'mission = pip_rover_planner.mission:main',
         ],
     },
 )

@@ -145,7 +145,8 @@ class PIPControllerNode(Node):
         values = {'samples': st.samples, 'invalid_samples': st.invalid_samples,
                   'rejected_references': st.rejected_references,
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,
-                  'command': st.last_u, 'gains': list(self.core.design.k.round(6))}
+                  'command': st.last_u, 'gains': list(self.core.design.k.round(6)),
+                  'settling_samples': self.core.design.metrics.settling_samples}
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status.append(ru.diagnostic_status(

@@ -46,8 +46,12 @@ def steady_clock() -> Clock:
 
 def declare(node: Node, name: str, default: Any, description: str, *,
             lo: float | None = None, hi: float | None = None, read_only: bool = False,
-            dynamic_typing: bool = False) -> Any:
-    """Declare ``name`` with a description and an optional inclusive range; return its value."""
+            dynamic_typing: bool = False,
+            empty_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY) -> Any:
+    """Declare ``name`` with a description and an optional inclusive range; return its value.
+
+    An empty list default has no type of its own: ``empty_type`` gives it one.
+    """
     desc = ParameterDescriptor(description=description, read_only=read_only,
                                dynamic_typing=dynamic_typing)
     if lo is not None and hi is not None:
@@ -60,7 +64,7 @@ def declare(node: Node, name: str, default: Any, description: str, *,
                                                             to_value=float(hi), step=0.0)]
     if isinstance(default, (list, tuple)) and len(default) == 0:
         # An empty default has no type; say which one it is.
-        value: Any = Parameter.Type.DOUBLE_ARRAY
+        value: Any = empty_type
     else:
         value = default
     return node.declare_parameter(name, value, desc).value

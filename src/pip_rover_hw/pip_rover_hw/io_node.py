@@ -3,7 +3,8 @@
 Topics (relative names):
 
 * pub ``wheel/<side>/speed`` (std_msgs/Float64, rad/s), once per sample;
-* pub ``joint_states`` (sensor_msgs/JointState): both wheels' velocity and angle;
+* pub ``joint_states`` (sensor_msgs/JointState): both wheels' velocity and angle, and as
+  effort the drive (percent) applied over the sample period that ends at the stamp;
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray);
 * sub ``wheel/<side>/command`` (std_msgs/Float64, percent): validated by a
   :class:`~pip_rover_hw.io_core.CommandGate` per motor, whose watchdog drives
@@ -104,8 +105,14 @@ class WheelIONode(Node):
                 g.zero()
 
     # --- measurements --------------------------------------------------
-    def publish_sample(self, speeds: dict[str, float], stamp: Time) -> None:
-        """Publish one sample's wheel speeds and the joint states."""
+    def publish_sample(self, speeds: dict[str, float], stamp: Time,
+                       applied: dict[str, float]) -> None:
+        """Publish one sample's wheel speeds and the joint states.
+
+        ``applied`` is the drive (percent) the motors got over the sample period that
+        ends here; it goes out as the joints' ``effort``, so a recorder sees exactly
+        what was applied, stamped.
+        """
         for s in SIDES:
             self._speed_pubs[s].publish(Float64(data=float(speeds[s])))
         if self._last_speeds is not None:
@@ -117,6 +124,7 @@ class WheelIONode(Node):
         js.name = list(self.joint_names)
         js.position = [self._angles[s] for s in SIDES]
         js.velocity = [float(speeds[s]) for s in SIDES]
+        js.effort = [float(applied[s]) for s in SIDES]
         self._joint_pub.publish(js)
 
     def publish_diagnostics(self, stamp: Time, level: int, message: str,

@@ -71,6 +71,7 @@ class WheelIONodeU12(WheelIONode):
         self.io_errors = 0
         self.last_error = ''
         self.io_ms = {'read': 0.0, 'write': 0.0}
+        self._applied = {s: 0.0 for s in SIDES}
         try:
             self.backend.open()
             self.backend.write_commands(0.0, 0.0)
@@ -97,11 +98,12 @@ class WheelIONodeU12(WheelIONode):
             t0 = time.perf_counter()
             speeds = self.backend.read_speeds()
             t1 = time.perf_counter()
-            self.publish_sample(dict(zip(SIDES, speeds)), stamp)
+            self.publish_sample(dict(zip(SIDES, speeds)), stamp, self._applied)
             self.wait_fresh_commands(self.command_wait_s)
             u = self.take_commands()
             t2 = time.perf_counter()
             self.backend.write_commands(u['left'], u['right'])
+            self._applied = u
             t3 = time.perf_counter()
             self.io_ms = {'read': 1e3 * (t1 - t0), 'write': 1e3 * (t3 - t2)}
             self.backoff.succeeded()
@@ -109,6 +111,7 @@ class WheelIONodeU12(WheelIONode):
             self.io_errors += 1
             self.last_error = str(exc)
             self.zero_commands()
+            self._applied = {s: 0.0 for s in SIDES}
             try:                                     # drive 0 if the device still answers
                 self.backend.write_commands(0.0, 0.0)
             except (LabJackIOError, LabJackUnavailable):

@@ -20,7 +20,8 @@ from __future__ import annotations
 import time
 from typing import Any, Sequence
 
-from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from nav_msgs.msg import Odometry
@@ -101,6 +102,10 @@ class RoverSimNode(WheelIONode):
         for name, default, text, rng in DYNAMIC + STATIC:
             lo, hi = rng if rng else (None, None)
             ru.declare(self, name, default, text, lo=lo, hi=hi)
+        self.fast_wait_nodes = list(ru.declare(
+            self, 'fast_wait_nodes', [], 'fast mode: also wait until these nodes subscribe to '
+            'the sim\'s topics (so that they miss no sample)', empty_type=Parameter.Type.STRING_ARRAY)
+            or [])
         values = ru.parameter_values(self, DYNAMIC_NAMES + STATIC_NAMES)
         self.plant = RoverPlant(config_from_parameters(values, self.period_s))
         self.fast = bool(values['fast'])
@@ -125,7 +130,8 @@ class RoverSimNode(WheelIONode):
             self._phase_start = time.monotonic()
             self.create_timer(min(self.fast_timeout_s / 5.0, 0.05), self._fast_watchdog,
                               clock=ru.steady_clock())
-            self.get_logger().info('fast lock-step mode: waiting for both controllers')
+            self.get_logger().info('fast lock-step mode: waiting for both controllers'
+                                   + (f' and {self.fast_wait_nodes}' if self.fast_wait_nodes else ''))
         else:
             self.start_loop(self._realtime_tick)
             self.get_logger().info(f'real time at {self.sample_rate_hz:g} Hz')
@@ -140,7 +146,7 @@ class RoverSimNode(WheelIONode):
 
     def _publish_all(self) -> None:
         stamp = self._stamp()
-        self.publish_sample(self.plant.measured, stamp)
+        self.publish_sample(self.plant.measured, stamp, self.plant.applied)
         g = self.plant.config.geometry
         v, w = body_velocity(self.plant.true_speed_rad_s('left'),
                              self.plant.true_speed_rad_s('right'), g)
@@ -158,9 +164,19 @@ class RoverSimNode(WheelIONode):
 
     # --- fast lock-step ----------------------------------------------------
     def _graph_ready(self) -> bool:
-        """Each wheel has a node that both subscribes to its speed and publishes its command."""
-        def nodes(infos) -> set[tuple[str, str]]:
-            return {(i.node_namespace, i.node_name) for i in infos}
+        """Each wheel has a node that both subscribes to its speed and publishes its command,
+        and every node of ``fast_wait_nodes`` subscribes to one of the sim's topics.
+
+        (The sim's own graph cache is what its writers match against: a subscription
+        seen here is one that will receive the first sample.)
+        """
+        def nodes(infos) -> set[str]:
+            return {i.node_name for i in infos}
+        subs = set()
+        for topic in ('joint_states', 'sim/ground_truth', '/clock', 'wheel/left/speed'):
+            subs |= nodes(self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic)))
+        if not set(self.fast_wait_nodes) <= subs:
+            return False
         return all(nodes(self.get_publishers_info_by_topic(self.resolve_topic_name(f'wheel/{s}/command')))
                    & nodes(self.get_subscriptions_info_by_topic(self.resolve_topic_name(f'wheel/{s}/speed')))
                    for s in SIDES)

@@ -1,0 +1,332 @@
+"""``mission``: the obstacle-avoidance mission on the simulated rover, end to end.
+
+Starts rover_sim, left_pip, right_pip, path_planner and odometry, each as its
+own process exactly as ``ros2 run`` would (no launch files), all with the
+same ``--params-file``.  Fast lock-step mode by default (the other nodes then
+use sim time); ``--realtime`` runs at 20 Hz of wall-clock time.  It records
+every sample, runs until the plan has finished and the rover has stopped,
+stops every process cleanly and writes summary.json, mission.csv,
+trajectory.png, wheels.png and velocity.png to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import yaml
+
+NODES = [  # (process name, package, executable, node-name remap)
+    ('rover_sim', 'pip_rover_sim', 'rover_sim', None),
+    ('left_pip', 'pip_rover_control', 'pip_controller', 'left_pip'),
+    ('right_pip', 'pip_rover_control', 'pip_controller', 'right_pip'),
+    ('odometry', 'pip_rover_planner', 'odometry', None),
+    ('path_planner', 'pip_rover_planner', 'path_planner', None),
+]
+
+
+class MissionError(RuntimeError):
+    """The mission could not be run; one line says why and where to look."""
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    from pip_rover_control.cli._common import OneLineParser
+    p = OneLineParser(prog='mission', description=__doc__.splitlines()[0])
+    p.add_argument('--config', default='config/rover.yaml', help='ROS params file for every node')
+    p.add_argument('--out', default='results', help='output folder (default results/)')
+    p.add_argument('--realtime', action='store_true', help='run at 20 Hz of wall-clock time')
+    p.add_argument("--timeout", type=float, default=300.0, help="wall-clock limit in s (default 300)")
+    return p.parse_args(argv)
+
+
+def check_config(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ValueError(f'cannot read config {path}: {exc.strerror}') from exc
+    except yaml.YAMLError as exc:
+        raise ValueError(f'config {path} is not valid YAML: {str(exc).splitlines()[0]}') from exc
+    if not isinstance(data, dict):
+        raise ValueError(f'config {path} must map node names to ros__parameters')
+    names = {k.split('/')[-1] for k in data}
+    missing = [n for n in ('rover_sim', 'left_pip', 'right_pip', 'path_planner', 'odometry')
+               if n not in names]
+    if missing:
+        raise ValueError(f'config {path} has no section for {missing}')
+    return data
+
+
+def _param(data: dict, node: str, name: str, default):
+    """A node's parameter from a params file (its own section, then /**), else ``default``."""
+    for key in (node, f'/**/{node}', '/**'):
+        section = (data.get(key) or {}).get('ros__parameters', {})
+        if name in section:
+            return section[name]
+    return default
+
+
+class Monitor:
+    """An rclpy node in this process that records every sample (like ``ros2 topic echo``).
+
+    Everything it records is stamped (ground truth, joint states with the applied
+    drive as effort, odometry, the planner's stamped references), so it is joined
+    by stamp afterwards however far behind the recorder runs; its queues are deep
+    enough that nothing is dropped.
+    """
+
+    DEPTH = 100_000
+
+    def __init__(self, context) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry, Path as PathMsg
+        from rclpy.node import Node
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Bool, String
+
+        from .msgs import quaternion_to_yaw
+        self._yaw = quaternion_to_yaw
+        self.node = Node('mission_monitor', context=context)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.truth_rows: dict[int, tuple] = {}
+        self.joint_rows: dict[int, tuple] = {}
+        self.odom_rows: dict[int, tuple] = {}
+        self.ref_rows: dict[int, tuple] = {}
+        self.truth = (0.0, 0.0, 0.0, 0.0, 0.0)
+        self.last_stamp = 0
+        self.first_stamp: int | None = None
+        self.plan_status: dict | None = None
+        self.planned_path = np.zeros((0, 3))
+        self.plan_finished = False
+        self.controllers: dict[str, dict[str, str]] = {}
+        self.diag_stamps: dict[str, float] = {}
+        self.last_message = time.monotonic()
+        n = self.node
+        n.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
+        n.create_subscription(JointState, 'plan/wheel_reference', self._on_ref, self.DEPTH)
+        n.create_subscription(Odometry, 'odom', self._on_odom, self.DEPTH)
+        n.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, self.DEPTH)
+        n.create_subscription(String, 'plan/status', self._on_status, latched)
+        n.create_subscription(Bool, 'plan/finished', self._on_finished, latched)
+        n.create_subscription(PathMsg, 'planned_path', self._on_path, latched)
+        n.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
+
+    @staticmethod
+    def _ns(stamp) -> int:
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+    def _on_joints(self, msg) -> None:
+        self.last_message = time.monotonic()
+        if len(msg.velocity) >= 2:
+            eff = tuple(msg.effort[:2]) if len(msg.effort) >= 2 else (math.nan, math.nan)
+            self.joint_rows[self._ns(msg.header.stamp)] = (msg.velocity[0], msg.velocity[1], *eff)
+
+    def _on_ref(self, msg) -> None:
+        self.last_message = time.monotonic()
+        self.ref_rows[self._ns(msg.header.stamp)] = (msg.velocity[0], msg.velocity[1])
+
+    def _on_odom(self, msg) -> None:
+        self.last_message = time.monotonic()
+        p = msg.pose.pose
+        self.odom_rows[self._ns(msg.header.stamp)] = (p.position.x, p.position.y,
+                                                      self._yaw(p.orientation))
+
+    def _on_truth(self, msg) -> None:
+        self.last_message = time.monotonic()
+        p = msg.pose.pose
+        self.truth = (p.position.x, p.position.y, self._yaw(p.orientation),
+                      msg.twist.twist.linear.x, msg.twist.twist.angular.z)
+        ns = self._ns(msg.header.stamp)
+        self.truth_rows[ns] = self.truth
+        self.last_stamp = max(self.last_stamp, ns)
+        if self.first_stamp is None:
+            self.first_stamp = ns
+
+    def _on_status(self, msg) -> None:
+        self.plan_status = json.loads(msg.data)
+
+    def _on_finished(self, msg) -> None:
+        self.plan_finished = bool(msg.data)
+
+    def _on_path(self, msg) -> None:
+        self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
+                                       self._yaw(p.pose.orientation)] for p in msg.poses])
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            name = st.name.split(':')[0]
+            if name in ('left_pip', 'right_pip'):
+                self.controllers[name[:-4]] = {kv.key: kv.value for kv in st.values}
+                self.diag_stamps[name[:-4]] = time.monotonic()
+
+    @property
+    def sim_time_s(self) -> float:
+        return 0.0 if self.first_stamp is None else (self.last_stamp - self.first_stamp) * 1e-9
+
+    def rows(self, until_ns: int | None = None) -> np.ndarray:
+        """One row per ground-truth sample, the other signals joined by stamp.
+
+        Odometry and joint states share the sample's stamp; the command of sample k
+        is the effort reported with sample k + 1; the reference is the latest one
+        stamped at or before the sample (in fast mode: the one of the same tick).
+        """
+        stamps = sorted(t for t in self.truth_rows if until_ns is None or t <= until_ns)
+        ref_t = np.array(sorted(self.ref_rows), dtype=np.int64)
+        ref_v = np.array([self.ref_rows[t] for t in ref_t]) if ref_t.size else np.zeros((0, 2))
+        out = []
+        nan3 = (math.nan,) * 3
+        for i, ns in enumerate(stamps):
+            j = int(np.searchsorted(ref_t, ns + 1_000_000, side='right')) - 1   # 1 ms slack
+            ref = tuple(ref_v[j]) if j >= 0 else (0.0, 0.0)
+            js = self.joint_rows.get(ns, (math.nan,) * 4)
+            nxt = self.joint_rows.get(stamps[i + 1]) if i + 1 < len(stamps) else None
+            cmd = nxt[2:4] if nxt else (math.nan, math.nan)
+            out.append([(ns - stamps[0]) * 1e-9, *self.truth_rows[ns], *self.odom_rows.get(ns, nan3),
+                        *ref, js[0], js[1], *cmd])
+        return np.array(out)
+
+
+def progress(mon: Monitor, wall: float, tty: bool, travelled: float) -> str:
+    x, y, yaw = mon.truth[:3]
+    line = (f'mission: sim {mon.sim_time_s:6.1f} s, wall {wall:5.1f} s, {travelled:6.2f} m '
+            f'travelled, pose ({x:6.2f}, {y:5.2f}, {math.degrees(yaw):6.1f} deg)')
+    return ('\r' + line) if tty else line
+
+
+def run(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from pip_rover_control.procs import spawn
+
+    from .kinematics import DriveGeometry
+    from .mission_report import MissionRecord, SUMMARY_KEYS, summarize, table, write_outputs
+
+    config = Path(args.config).resolve()
+    data = check_config(config)
+    out = Path(args.out)
+    logs = out / 'logs'
+    logs.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
+    fast = not args.realtime
+    t_start = time.monotonic()
+    procs = {}
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+    ex = SingleThreadedExecutor(context=ctx)
+    mon = Monitor(ctx)
+    ex.add_node(mon.node)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    tty = sys.stdout.isatty()
+    mode = 'fast lock-step' if fast else 'real time'
+    print(f'mission: {config.name}, {mode}, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, logs in {logs}/',
+          flush=True)
+    try:
+        for name, pkg, exe, remap in NODES:
+            ros_args = ['--params-file', str(config)]
+            if remap:
+                ros_args += ['-r', f'__node:={remap}']
+            if name == 'path_planner':           # the controller and this recorder
+                ros_args += ['-p', 'wait_for_subscribers:=2']
+            if fast:
+                ros_args += (['-p', 'fast:=true', '-p', 'fast_wait_references:=true', '-p',
+                              'fast_wait_nodes:=[odometry, path_planner, mission_monitor]']
+                             if name == 'rover_sim' else ['-p', 'use_sim_time:=true'])
+            procs[name] = spawn(pkg, exe, ros_args, env=env, log_path=logs / f'{name}.log')
+        last_print = 0.0
+        stopped_since = None
+        end_stamp = None
+        travelled, last_xy = 0.0, (0.0, 0.0)
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.02)
+            wall = time.monotonic() - t_start
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    raise MissionError(f'{name} exited with code {p.returncode}; see '
+                                       f'{logs / (name + ".log")}')
+            travelled += math.hypot(mon.truth[0] - last_xy[0], mon.truth[1] - last_xy[1])
+            last_xy = mon.truth[:2]
+            if wall - last_print >= (0.5 if tty else 2.0):
+                print(progress(mon, wall, tty, travelled), end='' if tty else '\n', flush=True)
+                last_print = wall
+            if wall > args.timeout:
+                raise MissionError(f'not finished after {args.timeout:g} s of wall time')
+            moving = abs(mon.truth[3]) > 1e-4 or abs(mon.truth[4]) > 1e-4
+            if mon.plan_finished and not moving:
+                stopped_since = stopped_since or time.monotonic()
+                if time.monotonic() - stopped_since > (0.3 if fast else 1.0):
+                    end_stamp = mon.last_stamp
+                    break
+            else:
+                stopped_since = None
+        if stop.is_set():
+            raise MissionError('interrupted')
+        # Let the recorder drain what is still queued for it.
+        t_end = time.monotonic()
+        while time.monotonic() - t_end < 2.0 and time.monotonic() - mon.last_message < 0.1:
+            ex.spin_once(timeout_sec=0.02)
+        wall_time = time.monotonic() - t_start
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for name, p in procs.items():
+            try:
+                p.wait(timeout=10)
+            except Exception:  # noqa: BLE001 - a hung child is killed, never left behind
+                p.kill()
+        if tty:
+            print()
+        ex.shutdown(timeout_sec=1.0)
+        mon.node.destroy_node()
+        ctx.try_shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    rows = mon.rows(until_ns=end_stamp)
+    if mon.plan_status is None or len(rows) < 2 or set(mon.controllers) != {'left', 'right'}:
+        raise MissionError(f'the mission recorded too little (see {logs}/)')
+    geometry = DriveGeometry(_param(data, 'rover_sim', 'wheel_radius_m', 0.1),
+                             _param(data, 'rover_sim', 'track_m', 0.5))
+    rec = MissionRecord(rows=rows, plan_status=mon.plan_status,
+                        planned_path=mon.planned_path,
+                        sample_time_s=1.0 / _param(data, 'rover_sim', 'sample_rate_hz', 20.0),
+                        geometry=geometry)
+    limits = {s: (_param(data, f'{s}_pip', 'limits.u_min', 0.0), _param(data, f'{s}_pip', 'limits.u_max', 100.0))
+              for s in ('left', 'right')}
+    summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
+                        config=str(config))
+    assert tuple(summary) == SUMMARY_KEYS
+    files = write_outputs(out, rec, summary)
+    print(f'mission: plan {mon.plan_status["status"]}, {mon.plan_status["length_m"]:.2f} m, '
+          f'{len(rows)} samples')
+    print(table(summary))
+    print('mission: wrote ' + ', '.join(str(f) for f in files))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from pip_rover_control.cli._common import run as run_cli
+    try:
+        return run_cli('mission', lambda a: run(parse_args(a)), argv)
+    except MissionError as exc:
+        print(f'\nmission: error: {exc}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,96 @@
+"""Wheel odometry: the forward kinematics of eqs. (3)-(4) integrated along exact arcs.
+
+Pure numpy (no rclpy).  Between two samples the wheel speeds are taken at
+their interval mean (trapezoid) and the pose moves along the arc of that
+(V, Omega), which is exact for a constant twist, not an Euler step.  The
+pose covariance is propagated from a per-wheel speed noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
+
+#: Variance given to the directions a planar differential drive cannot move in.
+PLANAR_VARIANCE = 1e-9
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    geometry: DriveGeometry = field(default_factory=DriveGeometry)
+    wheel_speed_noise_std_rad_s: float = 0.05
+    max_dt_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.wheel_speed_noise_std_rad_s) and self.wheel_speed_noise_std_rad_s >= 0):
+            raise ValueError('wheel_speed_noise_std_rad_s must be >= 0, found '
+                             f'{self.wheel_speed_noise_std_rad_s}')
+        if not (math.isfinite(self.max_dt_s) and self.max_dt_s > 0):
+            raise ValueError(f'max_dt_s must be > 0, found {self.max_dt_s}')
+
+
+class OdometryIntegrator:
+    """Integrates wheel-speed samples into a pose with covariance."""
+
+    def __init__(self, config: OdometryConfig, pose: Pose2D | None = None) -> None:
+        self.config = config
+        self.reset(pose or Pose2D())
+
+    def reset(self, pose: Pose2D | None = None) -> None:
+        self.pose = pose or Pose2D()
+        self.P = np.zeros((3, 3))            # x, y, yaw
+        self.v = 0.0
+        self.w = 0.0
+        self.distance_m = 0.0
+        self._last: tuple[float, float, float] | None = None
+        self.skipped = 0
+
+    def twist_variance(self) -> tuple[float, float]:
+        """(var V, var Omega) from the per-wheel speed noise."""
+        r, H = self.config.geometry.wheel_radius_m, self.config.geometry.track_m
+        s2 = self.config.wheel_speed_noise_std_rad_s ** 2
+        return r * r * s2 / 2.0, 2.0 * r * r * s2 / (H * H)
+
+    def update(self, omega_l: float, omega_r: float, t_s: float) -> Pose2D:
+        """Add the sample taken at ``t_s``; the first sample (and any after a gap) only starts."""
+        if not (math.isfinite(omega_l) and math.isfinite(omega_r) and math.isfinite(t_s)):
+            self.skipped += 1
+            return self.pose
+        g = self.config.geometry
+        if self._last is not None:
+            t0, wl0, wr0 = self._last
+            dt = t_s - t0
+            if dt <= 0 or dt > self.config.max_dt_s:
+                self.skipped += 1          # out of order or a gap: restart from here
+            else:
+                v, w = body_velocity(0.5 * (wl0 + omega_l), 0.5 * (wr0 + omega_r), g)
+                yaw = self.pose.yaw
+                self.pose = integrate_pose(self.pose, v, w, dt)
+                self.distance_m += abs(v) * dt
+                ds = v * dt
+                F = np.array([[1.0, 0.0, -ds * math.sin(yaw)], [0.0, 1.0, ds * math.cos(yaw)],
+                              [0.0, 0.0, 1.0]])
+                G = np.array([[dt * math.cos(yaw), 0.0], [dt * math.sin(yaw), 0.0], [0.0, dt]])
+                self.P = F @ self.P @ F.T + G @ np.diag(self.twist_variance()) @ G.T
+        self.v, self.w = body_velocity(omega_l, omega_r, g)
+        self._last = (t_s, omega_l, omega_r)
+        return self.pose
+
+    def pose_covariance(self) -> NDArray[np.float64]:
+        """Row-major 6x6 of (x, y, z, roll, pitch, yaw), as nav_msgs/Odometry wants it."""
+        C = np.diag([0.0, 0.0, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE, 0.0])
+        idx = [0, 1, 5]
+        for i, a in enumerate(idx):
+            for j, b in enumerate(idx):
+                C[a, b] = self.P[i, j]
+        return C.ravel()
+
+    def twist_covariance(self) -> NDArray[np.float64]:
+        var_v, var_w = self.twist_variance()
+        return np.diag([var_v, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE,
+                        PLANAR_VARIANCE, var_w]).ravel()

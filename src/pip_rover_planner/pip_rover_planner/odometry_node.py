@@ -1,0 +1,100 @@
+"""``odometry``: rebuild the rover's trajectory from its wheel speeds (thin rclpy adapter).
+
+* sub ``joint_states`` (sensor_msgs/JointState): both wheel speeds of each
+  sample in one stamped message, from rover_sim or wheel_io;
+* pub ``odom`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``; twist
+  in base_link; covariance from ``wheel_speed_noise_std_rad_s``);
+* pub ``trajectory`` (nav_msgs/Path): the pose history, the paper's Figure 11;
+* srv ``reset`` (std_srvs/Trigger): back to the initial pose, history cleared.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from rclpy.time import Time
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from pip_rover_control import ros_util as ru
+
+from . import msgs
+from .kinematics import DriveGeometry, Pose2D
+from .odometry import OdometryConfig, OdometryIntegrator
+
+PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
+    ('wheel_radius_m', 0.1, 'wheel radius r in m', (1e-3, 10.0)),
+    ('track_m', 0.5, 'track H between the driven wheels in m', (1e-3, 100.0)),
+    ('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed noise for the covariance', (0.0, 100.0)),
+    ('left_joint', 'left_wheel_joint', 'JointState name of the left wheel', None),
+    ('right_joint', 'right_wheel_joint', 'JointState name of the right wheel', None),
+    ('odom_frame', 'odom', 'frame of the pose', None),
+    ('base_frame', 'base_link', 'child frame (of the twist)', None),
+    ('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6)),
+    ('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6)),
+    ('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0)),
+    ('trajectory_every', 10, 'publish trajectory every this many samples', (1, 100000)),
+]
+NAMES = [p[0] for p in PARAMETERS]
+
+
+class OdometryNode(Node):
+    def __init__(self, node_name: str = 'odometry', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        for name, default, text, rng in PARAMETERS:
+            lo, hi = rng if rng else (None, None)
+            ru.declare(self, name, default, text, lo=lo, hi=hi)
+        v = ru.parameter_values(self, NAMES)
+        self.core = OdometryIntegrator(OdometryConfig(
+            geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
+            wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s']))
+        self.initial = Pose2D(v['initial_pose.x'], v['initial_pose.y'], v['initial_pose.yaw'])
+        self.core.reset(self.initial)
+        self.joints = (v['left_joint'], v['right_joint'])
+        self.frames = (v['odom_frame'], v['base_frame'])
+        self.every = int(v['trajectory_every'])
+        self._path = Path()
+        self._path.header.frame_id = self.frames[0]
+        self._n = 0
+        self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self._path_pub = self.create_publisher(Path, 'trajectory', 10)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, 50)
+        self.create_service(Trigger, 'reset', self._on_reset)
+        self.add_on_set_parameters_callback(
+            lambda params: ru.rejected('odometry parameters are fixed at start; restart the node'))
+
+    def _on_joints(self, msg: JointState) -> None:
+        try:
+            il, ir = msg.name.index(self.joints[0]), msg.name.index(self.joints[1])
+            wl, wr = msg.velocity[il], msg.velocity[ir]
+        except (ValueError, IndexError):
+            return                           # another robot's joints, or no velocities
+        t = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
+        pose = self.core.update(wl, wr, t)
+        self._path.poses.append(msgs.pose_stamped(pose, msg.header.stamp, self.frames[0]))
+        self._odom_pub.publish(msgs.odometry(
+            pose, self.core.v, self.core.w, msg.header.stamp, *self.frames,
+            pose_covariance=self.core.pose_covariance(),
+            twist_covariance=self.core.twist_covariance()))
+        self._n += 1
+        if self._n % self.every == 0:
+            self._path.header.stamp = msg.header.stamp
+            self._path_pub.publish(self._path)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.core.reset(self.initial)
+        self._path.poses = []
+        response.success = True
+        response.message = (f'odometry reset to ({self.initial.x:g}, {self.initial.y:g}, '
+                            f'{self.initial.yaw:g})')
+        return response
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return ru.run_node(OdometryNode, args, prog='odometry')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,369 @@
+"""Obstacle-avoidance path planning: lines and circular arcs, timed, as wheel references.
+
+Pure numpy (no rclpy).  The manoeuvre is the lane change of the paper's
+Figure 1: leave the original line with an S-curve of two arcs, pass the
+obstacle on a parallel line, return with a mirrored S-curve, and go on to the
+goal on the original line and heading.
+
+Geometry is worked in the *path frame*: x along the original line from the
+start, y to its left.  The obstacle is a footprint polygon (a cube of side s is
+an axis-aligned square); what counts is its extent in that frame, so any
+footprint orientation is handled conservatively.
+
+Collision freedom by construction: the rover's centre keeps a distance
+``w = rover_half_width + clearance`` from the footprint's bounding box.  The
+outgoing S-curve ends ``w`` before the obstacle's near face and the return one
+starts ``w`` after its far face, so every point of the S-curves is at least
+``w`` away along x, and the passing line is ``w`` away along y.  The clearance
+actually achieved is then measured on the sampled path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .kinematics import DriveGeometry, Pose2D, wheel_speeds
+
+MAX_OBSTACLE_SIDE_M = 3.0       # the paper: the cube's side does not exceed 3 m
+
+
+class PlanningError(ValueError):
+    """The obstacle cannot be avoided; the plan that comes with it stops the rover before it."""
+
+    def __init__(self, message: str, stop_plan: 'Plan') -> None:
+        super().__init__(message)
+        self.stop_plan = stop_plan
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A footprint polygon in the world frame (at least 3 vertices)."""
+
+    vertices: tuple[tuple[float, float], ...]
+
+    @classmethod
+    def cube(cls, x: float, y: float, side: float) -> 'Obstacle':
+        if not (math.isfinite(side) and 0 < side):
+            raise ValueError(f'obstacle.size must be > 0, found {side}')
+        h = side / 2.0
+        return cls(((x - h, y - h), (x + h, y - h), (x + h, y + h), (x - h, y + h)))
+
+    def __post_init__(self) -> None:
+        if len(self.vertices) < 3:
+            raise ValueError(f'an obstacle footprint needs at least 3 vertices, found {len(self.vertices)}')
+        if not all(math.isfinite(c) for v in self.vertices for c in v):
+            raise ValueError('obstacle vertices must be finite')
+
+    @property
+    def array(self) -> NDArray[np.float64]:
+        return np.asarray(self.vertices, dtype=float)
+
+    def distance(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Distance from each point (N x 2) to the polygon (0 inside)."""
+        P = np.atleast_2d(points)
+        V = self.array
+        d = np.full(P.shape[0], np.inf)
+        for a, b in zip(V, np.roll(V, -1, axis=0)):
+            ab = b - a
+            t = np.clip(((P - a) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0)
+            d = np.minimum(d, np.linalg.norm(P - (a + t[:, None] * ab), axis=1))
+        inside = _inside(P, V)
+        d[inside] = 0.0
+        return d
+
+
+def _inside(P: NDArray, V: NDArray) -> NDArray:
+    x, y = P[:, 0], P[:, 1]
+    inside = np.zeros(P.shape[0], dtype=bool)
+    for (x1, y1), (x2, y2) in zip(V, np.roll(V, -1, axis=0)):
+        cond = (y1 > y) != (y2 > y)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            xint = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+        inside ^= cond & (x < xint)
+    return inside
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything the planner needs besides the start and the obstacle."""
+
+    geometry: DriveGeometry = field(default_factory=DriveGeometry)
+    cruise_speed_m_s: float = 0.4
+    max_wheel_speed_rad_s: float = 5.76          # 55 rpm, the paper's top speed
+    min_turn_radius_m: float = 1.0
+    max_arc_angle_deg: float = 45.0
+    max_accel_m_s2: float = 0.2
+    goal_distance_m: float = 20.0
+    clearance_m: float = 0.3
+    rover_half_width_m: float = 0.3
+    sample_time_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ('cruise_speed_m_s', 'max_wheel_speed_rad_s', 'min_turn_radius_m',
+                     'max_accel_m_s2', 'goal_distance_m', 'sample_time_s', 'rover_half_width_m'):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ValueError(f'{name} must be > 0, found {val}')
+        if not (math.isfinite(self.clearance_m) and self.clearance_m >= 0):
+            raise ValueError(f'clearance_m must be >= 0, found {self.clearance_m}')
+        if not 0 < self.max_arc_angle_deg <= 90:
+            raise ValueError(f'max_arc_angle_deg must be in (0, 90], found {self.max_arc_angle_deg}')
+        top = self.cruise_speed_m_s / self.geometry.wheel_radius_m
+        if top > self.max_wheel_speed_rad_s:
+            raise ValueError(f'cruise speed {self.cruise_speed_m_s} m/s needs {top:.3f} rad/s at '
+                             f'the wheels, above max_wheel_speed_rad_s {self.max_wheel_speed_rad_s}')
+
+    @property
+    def corridor_m(self) -> float:
+        """``w``: the distance the rover's centre keeps from the obstacle."""
+        return self.rover_half_width_m + self.clearance_m
+
+    def min_arc_radius_m(self) -> float:
+        """Smallest radius with both wheels in [0, omega_max] at cruise speed."""
+        r, H = self.geometry.wheel_radius_m, self.geometry.track_m
+        ratio = self.max_wheel_speed_rad_s * r / self.cruise_speed_m_s - 1.0
+        wheel_limit = math.inf if ratio <= 0 else H / (2.0 * ratio)
+        return max(self.min_turn_radius_m, H / 2.0, wheel_limit)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A straight line (``curvature`` 0) or an arc of signed curvature (> 0 turns left)."""
+
+    length_m: float
+    curvature: float = 0.0
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A timed path and its wheel-speed references.
+
+    ``poses`` and the reference arrays are per sample (``t_k = k T``); the last
+    sample is the end pose at rest.  ``status`` is ``'straight'``, ``'avoid'``
+    or ``'stop'`` (a plan that stops before an unavoidable obstacle).
+    """
+
+    start: Pose2D
+    segments: tuple[Segment, ...]
+    t: NDArray[np.float64]
+    s: NDArray[np.float64]
+    v: NDArray[np.float64]
+    poses: NDArray[np.float64]          # N x 3: x, y, yaw (world frame)
+    omega_left: NDArray[np.float64]
+    omega_right: NDArray[np.float64]
+    min_clearance_m: float
+    status: str
+    message: str = ''
+
+    @property
+    def end_pose(self) -> Pose2D:
+        x, y, yaw = self.poses[-1]
+        return Pose2D(float(x), float(y), float(yaw))
+
+    @property
+    def length_m(self) -> float:
+        return float(sum(seg.length_m for seg in self.segments))
+
+    def segment_at(self, s: float) -> tuple[int, Segment]:
+        acc = 0.0
+        for i, seg in enumerate(self.segments):
+            acc += seg.length_m
+            if s < acc - 1e-12:
+                return i, seg
+        return len(self.segments) - 1, self.segments[-1]
+
+
+# --- geometry in the path frame ---------------------------------------------------------------
+def _s_curve(dy: float, radius: float) -> tuple[Segment, Segment, float]:
+    """Two arcs moving the path sideways by ``dy`` (left if > 0); returns them and their x length."""
+    theta = math.acos(1.0 - abs(dy) / (2.0 * radius))
+    sign = 1.0 if dy > 0 else -1.0
+    arc = radius * theta
+    return (Segment(arc, sign / radius), Segment(arc, -sign / radius),
+            2.0 * radius * math.sin(theta))
+
+
+def _s_curve_radius(dy: float, cfg: PlannerConfig) -> float:
+    """The smallest allowed radius whose S-curve for ``dy`` stays within the arc-angle limit."""
+    theta_max = math.radians(cfg.max_arc_angle_deg)
+    need = abs(dy) / (2.0 * (1.0 - math.cos(theta_max)))
+    return max(cfg.min_arc_radius_m(), need)
+
+
+def _path_frame(start: Pose2D, points: NDArray) -> NDArray:
+    c, s = math.cos(start.yaw), math.sin(start.yaw)
+    d = points - np.array([start.x, start.y])
+    return np.column_stack([d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c])
+
+
+def _lane_segments(x_from: float, y_from: float, x_to: float, y_to: float,
+                   cfg: PlannerConfig, *, curve_first: bool = False) -> list[Segment] | None:
+    """An S-curve from lateral ``y_from`` to ``y_to`` and a straight, between ``x_from`` and ``x_to``.
+
+    The straight comes first (the curve ends at ``x_to``) unless ``curve_first``.
+    None when the S-curve does not fit.
+    """
+    if abs(y_to - y_from) < 1e-9:
+        return [Segment(x_to - x_from)] if x_to >= x_from else None
+    a1, a2, dx = _s_curve(y_to - y_from, _s_curve_radius(y_to - y_from, cfg))
+    straight = x_to - x_from - dx
+    if straight < -1e-9:
+        return None
+    line = [Segment(straight)] if straight > 1e-9 else []
+    return [a1, a2] + line if curve_first else line + [a1, a2]
+
+
+def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
+              start_offset_m: float = 0.0, start_speed_m_s: float = 0.0,
+              line_origin: Pose2D | None = None) -> Plan:
+    """Plan from ``start`` to the goal ``goal_distance_m`` along the original line.
+
+    Parameters
+    ----------
+    start : Pose2D
+        Where the rover is.  Its heading must be parallel to the original line.
+    obstacle : Obstacle or None
+    cfg : PlannerConfig
+    start_offset_m : float
+        Replanning: the rover's lateral offset from the original line.
+    start_speed_m_s : float
+        Replanning: its current speed (the profile starts there).
+    line_origin : Pose2D, optional
+        Replanning: the original line's start pose (its heading is the line's);
+        default ``start``.
+
+    Raises
+    ------
+    PlanningError
+        The obstacle is larger than 3 m, or too close to pass; its
+        ``stop_plan`` stops the rover ``w`` before the obstacle.
+    """
+    origin = line_origin or start
+    x0 = float(_path_frame(origin, np.array([[start.x, start.y]]))[0, 0])
+    D = cfg.goal_distance_m
+    w = cfg.corridor_m
+    segs: list[Segment]
+    status = 'straight'
+    message = ''
+    if obstacle is not None:
+        pf = _path_frame(origin, obstacle.array)
+        xmin, xmax = float(pf[:, 0].min()), float(pf[:, 0].max())
+        ymin, ymax = float(pf[:, 1].min()), float(pf[:, 1].max())
+        side = max(xmax - xmin, ymax - ymin)
+        in_way = xmax > x0 - w and xmin < D + w and ymin < w and ymax > -w
+        if in_way:
+            if side > MAX_OBSTACLE_SIDE_M + 1e-9:
+                raise PlanningError(f'obstacle of {side:.2f} m is larger than the {MAX_OBSTACLE_SIDE_M} m '
+                                    'the manoeuvre is made for; stopping before it',
+                                    _stop_plan(start, origin, x0, start_offset_m, xmin - w, start_speed_m_s, cfg,
+                                               obstacle))
+            # Pass on the side that needs the smaller offset (left on a tie).
+            y_left, y_right = ymax + w, ymin - w
+            y_pass = y_left if abs(y_left) <= abs(y_right) else y_right
+            out = _lane_segments(x0, start_offset_m, xmin - w, y_pass, cfg)
+            back = _lane_segments(xmax + w, y_pass, D, 0.0, cfg, curve_first=True)
+            if out is None or back is None:
+                where = 'too close to the rover' if out is None else 'too close to the goal'
+                raise PlanningError(f'obstacle at x = {xmin:.2f}..{xmax:.2f} m along the path is {where} '
+                                    'to pass with the turn-radius and wheel limits; stopping before it',
+                                    _stop_plan(start, origin, x0, start_offset_m, xmin - w, start_speed_m_s, cfg,
+                                               obstacle))
+            segs = out + [Segment(xmax + w - (xmin - w))] + back
+            status = 'avoid'
+    if status == 'straight':
+        back = _lane_segments(x0, start_offset_m, D, 0.0, cfg, curve_first=True)
+        if back is None:
+            raise PlanningError('the goal is too close to return to the original line',
+                                _stop_plan(start, origin, x0, start_offset_m, D, start_speed_m_s, cfg, obstacle))
+        segs = back
+        if obstacle is not None:
+            message = 'obstacle not in the way: no manoeuvre'
+    return _timed(start, tuple(s for s in segs if s.length_m > 1e-12), start_speed_m_s, cfg,
+                  obstacle, status, message)
+
+
+def _stop_plan(start: Pose2D, origin: Pose2D, x0: float, offset: float, x_stop: float, v0: float,
+               cfg: PlannerConfig, obstacle: Obstacle | None) -> Plan:
+    """Straight ahead, stopping by ``x_stop`` (at once if already past it)."""
+    length = max(0.0, x_stop - x0)
+    return _timed(start, (Segment(length),) if length > 0 else (), v0, cfg, obstacle, 'stop',
+                  'stopping before an obstacle that cannot be avoided', stop_within=True)
+
+
+# --- timing ----------------------------------------------------------------------------
+def speed_profile(length: float, v0: float, v_max: float, a_max: float,
+                  dt: float) -> tuple[NDArray, NDArray]:
+    """Arc length and speed per sample: from ``v0`` up to ``v_max`` and down to rest at ``length``.
+
+    ``v_k`` is held over ``[t_k, t_k+1)`` and ``s_(k+1) = s_k + v_k dt``; consecutive
+    speeds differ by at most ``a_max dt``, the last speed is 0 and ``s`` ends at
+    ``length``.  The braking bound is the discrete one: from speed v, stepping
+    down by ``a dt`` each sample covers ``v^2/(2a) + v dt/2``.
+    """
+    if length <= 0:
+        return np.array([0.0]), np.array([0.0])
+    dv = a_max * dt
+    s, v = [0.0], []
+    pos, prev = 0.0, max(0.0, v0)
+    while length - pos > 1e-9:
+        rem = length - pos
+        v_brake = a_max * (-dt / 2.0 + math.sqrt(dt * dt / 4.0 + 2.0 * rem / a_max))
+        vel = min(v_max, prev + dv, v_brake)
+        vel = max(vel, min(dv, rem / dt))          # never crawl forever at the end
+        step = min(vel * dt, rem)
+        v.append(step / dt)
+        pos += step
+        s.append(pos)
+        prev = vel
+        if len(s) > 10_000_000:
+            raise RuntimeError('speed profile does not terminate')
+    v.append(0.0)
+    return np.array(s), np.array(v)
+
+
+def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: PlannerConfig,
+           obstacle: Obstacle | None, status: str, message: str, stop_within: bool = False) -> Plan:
+    total = sum(seg.length_m for seg in segments)
+    dt = cfg.sample_time_s
+    s, v = speed_profile(total, v0, cfg.cruise_speed_m_s, cfg.max_accel_m_s2, dt)
+    ends = np.cumsum([seg.length_m for seg in segments]) if segments else np.zeros(0)
+    # Pose at each s, exactly along lines and arcs.
+    poses = np.empty((s.size, 3))
+    curv = np.zeros(s.size)
+    for k, sk in enumerate(s):
+        x, y, yaw = start.x, start.y, start.yaw
+        done = 0.0
+        for seg, end in zip(segments, ends):
+            ds = min(sk, end) - done
+            if ds <= 0:
+                break
+            x, y, yaw = _advance(x, y, yaw, ds, seg.curvature)
+            done += ds
+        poses[k] = (x, y, yaw)
+        if segments:
+            i = int(np.searchsorted(ends, sk + 0.5 * v[k] * dt, side='right'))
+            curv[k] = segments[min(i, len(segments) - 1)].curvature
+    # Wheel references from eqs. (3)-(5), using the curvature under the mid-sample point.
+    wl, wr = np.zeros(s.size), np.zeros(s.size)
+    for k in range(s.size):
+        radius = math.inf if curv[k] == 0 else 1.0 / curv[k]
+        wl[k], wr[k] = wheel_speeds(v[k], radius, cfg.geometry)
+    clearance = math.inf
+    if obstacle is not None:
+        clearance = float(np.min(obstacle.distance(poses[:, :2]))) - cfg.rover_half_width_m
+    return Plan(start=start, segments=segments, t=np.arange(s.size) * dt, s=s, v=v, poses=poses,
+                omega_left=wl, omega_right=wr, min_clearance_m=clearance, status=status,
+                message=message)
+
+
+def _advance(x: float, y: float, yaw: float, ds: float, kappa: float) -> tuple[float, float, float]:
+    if kappa == 0.0:
+        return x + ds * math.cos(yaw), y + ds * math.sin(yaw), yaw
+    yaw1 = yaw + kappa * ds
+    return (x + (math.sin(yaw1) - math.sin(yaw)) / kappa,
+            y - (math.cos(yaw1) - math.cos(yaw)) / kappa, yaw1)
