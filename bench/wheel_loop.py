@@ -94,6 +94,7 @@ def baseline_relay() -> None:
 def latency_probe(node, ns: str, samples: int) -> np.ndarray:
     """Publish ``ns``/wheel/left/speed at 20 Hz on absolute deadlines; time the command back."""
     from std_msgs.msg import Float64
+
     from pip_rover_hw.io_core import DeadlineLoop
     pub = node.create_publisher(Float64, f'{ns}/wheel/left/speed', 10)
     arrived = threading.Event()

@@ -40,3 +40,13 @@ def executable(pkg: str, name: str) -> str:
     """What ``ros2 run`` does: resolve the package prefix with ament_index, then lib/<pkg>/<exe>."""
     from pip_rover_control.procs import executable_path
     return str(executable_path(pkg, name))
+
+
+def own_domain_env(offset: int) -> dict:
+    """The environment with a ROS domain of its own (for a child graph that must not see
+    this test process's nodes, live or just destroyed); discovery stays on this host."""
+    env = dict(os.environ)
+    base = int(env['ROS_DOMAIN_ID'])
+    env['ROS_DOMAIN_ID'] = str((base + offset - 1) % 100 + 1)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return env

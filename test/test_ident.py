@@ -10,8 +10,15 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from pip_rover_control.ident import (IdentificationError, PRBSSpec, Structure, least_squares,
-                                     prbs, search, sriv)
+from pip_rover_control.ident import (
+    IdentificationError,
+    PRBSSpec,
+    Structure,
+    least_squares,
+    prbs,
+    search,
+    sriv,
+)
 from pip_rover_control.ident.sriv import best_controller_ready, parse_range
 
 U = prbs(PRBSSpec(nbits=9, clock_period=2, operating_points=(0.0,), amplitude=1.0,
@@ -66,7 +73,7 @@ def test_prbs_is_a_maximum_length_sequence():
 
 
 def test_noise_free_data_recovers_the_system_exactly():
-    for name, (a, b, d) in SYSTEMS.items():
+    for _name, (a, b, d) in SYSTEMS.items():
         x = scipy.signal.lfilter(np.r_[np.zeros(d), b], np.r_[1.0, a], U)
         est = sriv(U, x, Structure(len(a), len(b), d))
         np.testing.assert_allclose(est.theta, np.r_[a, b], atol=1e-8)

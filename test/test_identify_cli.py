@@ -37,7 +37,7 @@ def data(tmp_path):
     y = scipy.signal.lfilter([0, 0.9572], [1, -0.2507], u)
     y += np.random.default_rng(4).normal(0, 0.5, u.size)
     return write(tmp_path / 'run.csv', ['t', 'u_right_percent', 'y_right_rpm'],
-                 [[0.05 * k, a, b] for k, (a, b) in enumerate(zip(u, y))]), u, y
+                 [[0.05 * k, a, b] for k, (a, b) in enumerate(zip(u, y, strict=False))]), u, y
 
 
 def test_search_json_model_file_plot_and_pip_design(data, tmp_path):
@@ -80,7 +80,7 @@ def test_text_table(data):
 def test_sample_time_without_time_column(tmp_path):
     u = prbs(PRBSSpec(nbits=7))
     y = scipy.signal.lfilter([0, 0.9572], [1, -0.2507], u)
-    f = write(tmp_path / 'nt.csv', ['u', 'y'], zip(u, y))
+    f = write(tmp_path / 'nt.csv', ['u', 'y'], zip(u, y, strict=False))
     assert identify(f, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1',
                     check=False).returncode == 2
     out = identify(f, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1',
@@ -91,7 +91,7 @@ def test_sample_time_without_time_column(tmp_path):
 def _bad_files(tmp):
     u = prbs(PRBSSpec(nbits=7))
     y = scipy.signal.lfilter([0, 0.9572], [1, -0.2507], u)
-    good = [[0.05 * k, a, b] for k, (a, b) in enumerate(zip(u, y))]
+    good = [[0.05 * k, a, b] for k, (a, b) in enumerate(zip(u, y, strict=False))]
     cases = {}
     rows = [r[:] for r in good]
     rows[50][2] = 'nan'

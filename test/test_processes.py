@@ -5,7 +5,6 @@
 ``ros2 param set``: a call to the node's SetParameters service.
 """
 
-import math
 import signal
 import subprocess
 import time
@@ -102,7 +101,8 @@ def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
         spin_until(executor, lambda: client.send(3.0) and dropped(), timeout_s=5)
         after = [(round(t - t_kill, 3), round(w, 3)) for t, w in client.speeds['left'] if t > t_kill]
         t_stop = dropped()[0]
-        assert t_stop - t_kill <= 0.150 + 0.020, f'stopped {1e3 * (t_stop - t_kill):.0f} ms after kill: {after}'
+        assert t_stop - t_kill <= 0.150 + 0.020, \
+            f'stopped {1e3 * (t_stop - t_kill):.0f} ms after kill: {after}'
 
         # SIGTERM the right controller: it publishes 0 before it exits, exit code 0.
         procs['right'].send_signal(signal.SIGTERM)

@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from pip_rover_control.tdc import (DesignError, TransferFunction, gains_design, lq_design,
-                                   matched_design, nmss, pole_design)
+from pip_rover_control.tdc import (
+    DesignError,
+    TransferFunction,
+    gains_design,
+    lq_design,
+    matched_design,
+    nmss,
+    pole_design,
+)
 
 RIGHT = TransferFunction(a=[-0.2507], b=[0.9572])
 LEFT = TransferFunction(a=[-0.25], b=[1.2639])

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pip_rover_control.tdc import ActuatorLimits, TransferFunction
+from pip_rover_control.tdc import TransferFunction
 from pip_rover_control.wheel import ControllerConfig, DesignSpec, WheelController
 from pip_rover_hw.io_core import Backoff, CommandGate, DeadlineLoop
 

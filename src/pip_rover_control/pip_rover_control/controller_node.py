@@ -15,7 +15,6 @@ gains stay.  The gains in force are the read-only parameter ``gains``.
 
 from __future__ import annotations
 
-import time
 from typing import Any, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -52,6 +51,9 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
     ('reference_timeout_s', 2.0, 'a reference older than this decays to 0 (0: never)', (0.0, 3600.0)),
     ('max_reference_rad_s', 50.0, 'references beyond +-this are rejected', (0.0, 1e6)),
 ]
+#: Fixed at start (not part of the controller's configuration).
+SYNC = ('sync_reference', False, 'lock-step simulation: a sample waits for the reference '
+        'published after the previous sample, so each pairs with its own tick')
 NAMES = [p[0] for p in PARAMETERS]
 
 
@@ -68,7 +70,7 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
     if im and len(im) != len(re):
         raise ValueError(f'design.poles_imag must have as many entries as design.poles '
                          f'({len(re)}), found {len(im)}')
-    poles = tuple(complex(x, y) for x, y in zip(re, im or [0.0] * len(re)))
+    poles = tuple(complex(x, y) for x, y in zip(re, im or [0.0] * len(re), strict=False))
     method = values['design.method']
     match = None
     if method == 'matched':
@@ -96,10 +98,11 @@ class PIPControllerNode(Node):
         self._gains_descriptor = ru.ParameterDescriptor(
             description='the gains in force, k = [f0.., g1.., -k_I] (read only)', read_only=True)
         self.declare_parameter('gains', Parameter.Type.DOUBLE_ARRAY, self._gains_descriptor)
+        self.sync_reference = bool(ru.declare(self, SYNC[0], SYNC[1], SYNC[2]))
+        self._fresh_reference = self._references_seen = False
+        self._pending_sample: float | None = None
         config = config_from_parameters(ru.parameter_values(self, NAMES))
         self.core = WheelController(config)
-        self._pending: ControllerConfig | None = None
-        self._publishing_gains = False
         self._publish_gains()
 
         side = config.wheel
@@ -109,24 +112,48 @@ class PIPControllerNode(Node):
         # are ready together, the executor takes the reference first.
         self.create_subscription(Float64, f'wheel/{side}/reference', self._on_reference, 10)
         self.create_subscription(Float64, f'wheel/{side}/speed', self._on_speed, 10)
-        steady = ru.steady_clock()
-        self.create_timer(config.stale_timeout_s / 3.0, self._check_stale, clock=steady)
-        self.create_timer(1.0, self._publish_diagnostics, clock=steady)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        self.create_timer(config.stale_timeout_s / 3.0, self._check_stale)
+        self.create_timer(1.0, self._publish_diagnostics, clock=ru.steady_clock())
+        ru.validated_parameters(self, NAMES, self._check, self._apply, fixed=('wheel', SYNC[0]))
         self.get_logger().info(self._describe())
 
     # --- topics --------------------------------------------------------
+    def _now_s(self) -> float:
+        # The node's clock: wall time on the rover, sim time under a lock-step sim, so a
+        # paused simulation is not mistaken for a stale sensor.
+        return self.get_clock().now().nanoseconds * 1e-9
+
     def _on_reference(self, msg: Float64) -> None:
-        self.core.on_reference(msg.data, time.monotonic())
+        self.core.on_reference(msg.data, self._now_s())
+        self._fresh_reference = self._references_seen = True
+        if self._pending_sample is not None:
+            sample, self._pending_sample = self._pending_sample, None
+            self._control(sample)
 
     def _on_speed(self, msg: Float64) -> None:
-        u = self.core.on_measurement(msg.data, time.monotonic())
+        if self.sync_reference:
+            # In lock step the sim publishes the /clock of tick k only after this node's
+            # command for tick k-1, and the samples of tick k only after the planner's
+            # reference for tick k: the first reference after a sample belongs to the
+            # next one.  Messages from two publishers may still arrive out of order, so
+            # a sample that comes first waits for it (once references flow at all: the
+            # planner holds its start for some ticks, so the first pairings are zeros).
+            if self._pending_sample is not None:     # its reference never came: go on
+                self._control(self._pending_sample)
+                self._pending_sample = None
+            if not self._fresh_reference and self._references_seen:
+                self._pending_sample = msg.data
+                return
+        self._control(msg.data)
+
+    def _control(self, speed_rad_s: float) -> None:
+        self._fresh_reference = False
+        u = self.core.on_measurement(speed_rad_s, self._now_s())
         if u is not None:
             self._pub.publish(Float64(data=u))
 
     def _check_stale(self) -> None:
-        if self.core.check_stale(time.monotonic()):
+        if self.core.check_stale(self._now_s()):
             self.get_logger().warn(f'no wheel/{self.core.config.wheel}/speed sample for '
                                    f'{self.core.config.stale_timeout_s:g} s: stopped publishing')
             self._publish_diagnostics()
@@ -155,24 +182,13 @@ class PIPControllerNode(Node):
         self._diag.publish(arr)
 
     # --- parameters ------------------------------------------------------
-    def _validate_parameters(self, params: list[Parameter]):
-        if self._publishing_gains and all(p.name == 'gains' for p in params):
-            return ru.accepted()
-        if any(p.name == 'wheel' for p in params):
-            return ru.rejected('wheel cannot change while running; restart the node')
-        try:
-            config = config_from_parameters(ru.parameter_values(self, NAMES, params))
-            WheelController(config)         # designs and checks, changes nothing running
-        except (ValueError, TypeError) as exc:
-            self._pending = None
-            return ru.rejected(str(exc))
-        self._pending = config
-        return ru.accepted()
+    @staticmethod
+    def _check(values: dict[str, Any]) -> ControllerConfig:
+        config = config_from_parameters(values)
+        WheelController(config)             # designs and checks; changes nothing running
+        return config
 
-    def _apply_parameters(self, params: list[Parameter]) -> None:
-        if self._pending is None or all(p.name == 'gains' for p in params):
-            return
-        config, self._pending = self._pending, None
+    def _apply(self, config: ControllerConfig, params: list[Parameter]) -> None:
         old = self.core.design.k
         self.core.reconfigure(config)
         if tuple(old) != tuple(self.core.design.k):
@@ -180,14 +196,11 @@ class PIPControllerNode(Node):
             self.get_logger().info('redesigned: ' + self._describe())
 
     def _publish_gains(self) -> None:
-        self._publishing_gains = True
-        try:
-            # gains is read only for users; the node itself updates it.
-            self._set_parameters_atomically_common(
-                [Parameter('gains', Parameter.Type.DOUBLE_ARRAY, list(map(float, self.core.design.k)))],
-                descriptors={'gains': self._gains_descriptor})
-        finally:
-            self._publishing_gains = False
+        # gains is read only for users; the node itself updates it (this rclpy call
+        # applies the descriptor given instead of checking read_only).
+        self._set_parameters_atomically_common(
+            [Parameter('gains', Parameter.Type.DOUBLE_ARRAY, list(map(float, self.core.design.k)))],
+            descriptors={'gains': self._gains_descriptor})
 
     def _describe(self) -> str:
         d = self.core.design

@@ -17,8 +17,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -78,6 +77,41 @@ def parameter_values(node: Node, names: Iterable[str],
         if p.name in values:
             values[p.name] = p.value
     return values
+
+
+def validated_parameters(node: Node, names: Sequence[str], build: Callable[[dict[str, Any]], Any],
+                         apply: Callable[[Any, list[Parameter]], None], *,
+                         fixed: Sequence[str] = ()) -> None:
+    """Wire the one way every node takes parameter changes.
+
+    A change to a ``fixed`` parameter is rejected (it needs a restart).  A change
+    touching ``names`` is validated as a whole: ``build`` gets all of ``names``
+    with the change applied and must return the new configuration (its
+    ValueError/TypeError message becomes the rejection reason, and nothing
+    running changes); once the parameters are set, ``apply(config, params)``
+    puts it in force.  Changes to other parameters pass untouched.
+    """
+    pending: dict[str, Any] = {}
+
+    def on_set(params: list[Parameter]) -> SetParametersResult:
+        pending.clear()
+        stuck = [p.name for p in params if p.name in fixed]
+        if stuck:
+            return rejected(f'{", ".join(stuck)} cannot change while running; restart the node')
+        if not any(p.name in names for p in params):
+            return accepted()
+        try:
+            pending['config'] = build(parameter_values(node, names, params))
+        except (ValueError, TypeError) as exc:
+            return rejected(str(exc).splitlines()[0])
+        return accepted()
+
+    def post_set(params: list[Parameter]) -> None:
+        if 'config' in pending:
+            apply(pending.pop('config'), params)
+
+    node.add_on_set_parameters_callback(on_set)
+    node.add_post_set_parameters_callback(post_set)
 
 
 def rejected(reason: str) -> SetParametersResult:

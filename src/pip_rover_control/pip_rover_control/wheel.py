@@ -15,9 +15,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .tdc import (ActuatorLimits, PIPDesign, PIPLaw, TransferFunction, gains_design,
-                  lq_design, matched_design, pole_design)
-from .tdc import _validate as v
+from . import validate as v
+from .tdc import (
+    ActuatorLimits,
+    PIPDesign,
+    PIPLaw,
+    TransferFunction,
+    gains_design,
+    lq_design,
+    matched_design,
+    pole_design,
+)
 from .tdc.model import Y_UNITS_TO_RAD_S
 
 METHODS = ('lq', 'poles', 'gains', 'matched')

@@ -181,7 +181,7 @@ class LoopStats:
         if not self._lateness:
             return {f'p{q:g}': float('nan') for q in qs}
         vals = np.percentile(np.fromiter(self._lateness, float), qs) * 1e3
-        return {f'p{q:g}': float(x) for q, x in zip(qs, vals)}
+        return {f'p{q:g}': float(x) for q, x in zip(qs, vals, strict=False)}
 
 class Backoff:
     """Retry schedule after a device error: ``initial_s``, doubling up to ``max_s``."""

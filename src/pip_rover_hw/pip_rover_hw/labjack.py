@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import io
-import math
 from dataclasses import dataclass
 from typing import Any, Callable
+
+from pip_rover_control import validate as v
 
 #: U12 analog outputs span 0 to 5 V.
 AO_MAX_V = 5.0
@@ -66,8 +67,7 @@ class Calibration:
         for name in ('left_tach_gain_rad_s_per_v', 'right_tach_gain_rad_s_per_v',
                      'left_tach_offset_rad_s', 'right_tach_offset_rad_s',
                      'drive_v_per_percent'):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f'{name} must be finite, found {getattr(self, name)}')
+            v.real_scalar(name, getattr(self, name))
         if not 0 < self.drive_v_per_percent * 100.0 <= AO_MAX_V + 1e-9:
             raise ValueError(f'drive_v_per_percent must map 100 % into (0, {AO_MAX_V}] V, '
                              f'found {self.drive_v_per_percent * 100.0:g} V')

@@ -79,9 +79,11 @@ class WheelIONodeU12(WheelIONode):
             raise ru.NodeExit(str(exc), code=1) from exc
         except LabJackIOError as exc:
             raise ru.NodeExit(f'LabJack U12 does not answer: {exc}', code=1) from exc
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self._pending: Calibration | None = None
+        ru.validated_parameters(
+            self, CAL_NAMES, calibration_from_parameters,
+            lambda cal, _params: setattr(self.backend, 'cal', cal),
+            fixed=[p[0] for p in OTHER] + ['sample_rate_hz', 'command_timeout_samples',
+                                           'command_min', 'command_max', 'joint_names', 'spin_s'])
         self._diag_every = max(1, int(round(self.sample_rate_hz)))
         self.start_loop(self._tick)
         self.get_logger().info(f'LabJack U12 open: {self.sample_rate_hz:g} Hz, '
@@ -98,7 +100,7 @@ class WheelIONodeU12(WheelIONode):
             t0 = time.perf_counter()
             speeds = self.backend.read_speeds()
             t1 = time.perf_counter()
-            self.publish_sample(dict(zip(SIDES, speeds)), stamp, self._applied)
+            self.publish_sample(dict(zip(SIDES, speeds, strict=False)), stamp, self._applied)
             self.wait_fresh_commands(self.command_wait_s)
             u = self.take_commands()
             t2 = time.perf_counter()
@@ -131,21 +133,6 @@ class WheelIONodeU12(WheelIONode):
         self.publish_diagnostics(stamp, level, message,
                                  {'io_errors': self.io_errors, 'read_ms': self.io_ms['read'],
                                   'write_ms': self.io_ms['write']}, hardware_id='LabJack U12')
-
-    def _validate_parameters(self, params):
-        fixed = [p.name for p in params if p.name not in CAL_NAMES]
-        if fixed:
-            return ru.rejected(f'{", ".join(fixed)} cannot change while running; restart the node')
-        try:
-            self._pending = calibration_from_parameters(ru.parameter_values(self, CAL_NAMES, params))
-        except (ValueError, TypeError) as exc:
-            self._pending = None
-            return ru.rejected(str(exc))
-        return ru.accepted()
-
-    def _apply_parameters(self, params) -> None:
-        if self._pending is not None:
-            self.backend.cal, self._pending = self._pending, None
 
     def safe_stop(self) -> None:
         """Stop the loop, then write 0 to both motors and close the device."""

@@ -13,6 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pip_rover_control import validate as v
+
 
 @dataclass(frozen=True)
 class Pose2D:
@@ -30,9 +32,7 @@ class DriveGeometry:
 
     def __post_init__(self) -> None:
         for name in ('wheel_radius_m', 'track_m'):
-            val = getattr(self, name)
-            if not (math.isfinite(val) and val > 0):
-                raise ValueError(f'{name} must be > 0, found {val}')
+            v.real_scalar(name, getattr(self, name), positive=True)
 
 
 def wheel_speeds(v_m_s: float, radius_m: float, geom: DriveGeometry) -> tuple[float, float]:

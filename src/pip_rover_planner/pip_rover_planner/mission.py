@@ -87,7 +87,8 @@ class Monitor:
 
     def __init__(self, context) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from nav_msgs.msg import Odometry, Path as PathMsg
+        from nav_msgs.msg import Odometry
+        from nav_msgs.msg import Path as PathMsg
         from rclpy.node import Node
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -211,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
     from pip_rover_control.procs import spawn
 
     from .kinematics import DriveGeometry
-    from .mission_report import MissionRecord, SUMMARY_KEYS, summarize, table, write_outputs
+    from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, write_outputs
 
     config = Path(args.config).resolve()
     data = check_config(config)
@@ -241,12 +242,15 @@ def run(args: argparse.Namespace) -> int:
             ros_args = ['--params-file', str(config)]
             if remap:
                 ros_args += ['-r', f'__node:={remap}']
-            if name == 'path_planner':           # the controller and this recorder
-                ros_args += ['-p', 'wait_for_subscribers:=2']
+            if name == 'path_planner':
+                ros_args += ['-p', 'wait_for_nodes:=[left_pip, right_pip, mission_monitor]']
             if fast:
-                ros_args += (['-p', 'fast:=true', '-p', 'fast_wait_references:=true', '-p',
+                ros_args += (['-p', 'fast:=true', '-p', 'fast_wait_references:=true',
+                              '-p', 'fast_timeout_s:=2.0', '-p',
                               'fast_wait_nodes:=[odometry, path_planner, mission_monitor]']
                              if name == 'rover_sim' else ['-p', 'use_sim_time:=true'])
+                if remap:                            # the controllers
+                    ros_args += ['-p', 'sync_reference:=true']
             procs[name] = spawn(pkg, exe, ros_args, env=env, log_path=logs / f'{name}.log')
         last_print = 0.0
         stopped_since = None
@@ -285,7 +289,7 @@ def run(args: argparse.Namespace) -> int:
         for p in procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        for name, p in procs.items():
+        for p in procs.values():
             try:
                 p.wait(timeout=10)
             except Exception:  # noqa: BLE001 - a hung child is killed, never left behind
@@ -306,8 +310,8 @@ def run(args: argparse.Namespace) -> int:
                         planned_path=mon.planned_path,
                         sample_time_s=1.0 / _param(data, 'rover_sim', 'sample_rate_hz', 20.0),
                         geometry=geometry)
-    limits = {s: (_param(data, f'{s}_pip', 'limits.u_min', 0.0), _param(data, f'{s}_pip', 'limits.u_max', 100.0))
-              for s in ('left', 'right')}
+    limits = {s: (_param(data, f'{s}_pip', 'limits.u_min', 0.0),
+                  _param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
     summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
                         config=str(config))
     assert tuple(summary) == SUMMARY_KEYS

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from pip_rover_control import validate as v
+
 from .kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
 
 #: Variance given to the directions a planar differential drive cannot move in.
@@ -27,11 +29,9 @@ class OdometryConfig:
     max_dt_s: float = 1.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.wheel_speed_noise_std_rad_s) and self.wheel_speed_noise_std_rad_s >= 0):
-            raise ValueError('wheel_speed_noise_std_rad_s must be >= 0, found '
-                             f'{self.wheel_speed_noise_std_rad_s}')
-        if not (math.isfinite(self.max_dt_s) and self.max_dt_s > 0):
-            raise ValueError(f'max_dt_s must be > 0, found {self.max_dt_s}')
+        v.real_scalar('wheel_speed_noise_std_rad_s', self.wheel_speed_noise_std_rad_s,
+                      nonnegative=True)
+        v.real_scalar('max_dt_s', self.max_dt_s, positive=True)
 
 
 class OdometryIntegrator:

@@ -62,8 +62,7 @@ class OdometryNode(Node):
         self._path_pub = self.create_publisher(Path, 'trajectory', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joints, 50)
         self.create_service(Trigger, 'reset', self._on_reset)
-        self.add_on_set_parameters_callback(
-            lambda params: ru.rejected('odometry parameters are fixed at start; restart the node'))
+        ru.validated_parameters(self, (), dict, lambda *_: None, fixed=NAMES)
 
     def _on_joints(self, msg: JointState) -> None:
         try:

@@ -22,10 +22,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+
+from pip_rover_control import validate as v
 
 from .kinematics import DriveGeometry, Pose2D, wheel_speeds
 
@@ -48,8 +49,7 @@ class Obstacle:
 
     @classmethod
     def cube(cls, x: float, y: float, side: float) -> 'Obstacle':
-        if not (math.isfinite(side) and 0 < side):
-            raise ValueError(f'obstacle.size must be > 0, found {side}')
+        v.real_scalar('obstacle.size', side, positive=True)
         h = side / 2.0
         return cls(((x - h, y - h), (x + h, y - h), (x + h, y + h), (x - h, y + h)))
 
@@ -68,7 +68,7 @@ class Obstacle:
         P = np.atleast_2d(points)
         V = self.array
         d = np.full(P.shape[0], np.inf)
-        for a, b in zip(V, np.roll(V, -1, axis=0)):
+        for a, b in zip(V, np.roll(V, -1, axis=0), strict=False):
             ab = b - a
             t = np.clip(((P - a) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0)
             d = np.minimum(d, np.linalg.norm(P - (a + t[:, None] * ab), axis=1))
@@ -80,7 +80,7 @@ class Obstacle:
 def _inside(P: NDArray, V: NDArray) -> NDArray:
     x, y = P[:, 0], P[:, 1]
     inside = np.zeros(P.shape[0], dtype=bool)
-    for (x1, y1), (x2, y2) in zip(V, np.roll(V, -1, axis=0)):
+    for (x1, y1), (x2, y2) in zip(V, np.roll(V, -1, axis=0), strict=False):
         cond = (y1 > y) != (y2 > y)
         with np.errstate(divide='ignore', invalid='ignore'):
             xint = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
@@ -106,11 +106,8 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         for name in ('cruise_speed_m_s', 'max_wheel_speed_rad_s', 'min_turn_radius_m',
                      'max_accel_m_s2', 'goal_distance_m', 'sample_time_s', 'rover_half_width_m'):
-            val = getattr(self, name)
-            if not (math.isfinite(val) and val > 0):
-                raise ValueError(f'{name} must be > 0, found {val}')
-        if not (math.isfinite(self.clearance_m) and self.clearance_m >= 0):
-            raise ValueError(f'clearance_m must be >= 0, found {self.clearance_m}')
+            v.real_scalar(name, getattr(self, name), positive=True)
+        v.real_scalar('clearance_m', self.clearance_m, nonnegative=True)
         if not 0 < self.max_arc_angle_deg <= 90:
             raise ValueError(f'max_arc_angle_deg must be in (0, 90], found {self.max_arc_angle_deg}')
         top = self.cruise_speed_m_s / self.geometry.wheel_radius_m
@@ -260,7 +257,7 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
             if side > MAX_OBSTACLE_SIDE_M + 1e-9:
                 raise PlanningError(f'obstacle of {side:.2f} m is larger than the {MAX_OBSTACLE_SIDE_M} m '
                                     'the manoeuvre is made for; stopping before it',
-                                    _stop_plan(start, origin, x0, start_offset_m, xmin - w, start_speed_m_s, cfg,
+                                    _stop_plan(start, x0, xmin - w, start_speed_m_s, cfg,
                                                obstacle))
             # Pass on the side that needs the smaller offset (left on a tie).
             y_left, y_right = ymax + w, ymin - w
@@ -271,7 +268,7 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
                 where = 'too close to the rover' if out is None else 'too close to the goal'
                 raise PlanningError(f'obstacle at x = {xmin:.2f}..{xmax:.2f} m along the path is {where} '
                                     'to pass with the turn-radius and wheel limits; stopping before it',
-                                    _stop_plan(start, origin, x0, start_offset_m, xmin - w, start_speed_m_s, cfg,
+                                    _stop_plan(start, x0, xmin - w, start_speed_m_s, cfg,
                                                obstacle))
             segs = out + [Segment(xmax + w - (xmin - w))] + back
             status = 'avoid'
@@ -279,7 +276,7 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
         back = _lane_segments(x0, start_offset_m, D, 0.0, cfg, curve_first=True)
         if back is None:
             raise PlanningError('the goal is too close to return to the original line',
-                                _stop_plan(start, origin, x0, start_offset_m, D, start_speed_m_s, cfg, obstacle))
+                                _stop_plan(start, x0, D, start_speed_m_s, cfg, obstacle))
         segs = back
         if obstacle is not None:
             message = 'obstacle not in the way: no manoeuvre'
@@ -287,8 +284,8 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
                   obstacle, status, message)
 
 
-def _stop_plan(start: Pose2D, origin: Pose2D, x0: float, offset: float, x_stop: float, v0: float,
-               cfg: PlannerConfig, obstacle: Obstacle | None) -> Plan:
+def _stop_plan(start: Pose2D, x0: float, x_stop: float, v0: float, cfg: PlannerConfig,
+               obstacle: Obstacle | None) -> Plan:
     """Straight ahead, stopping by ``x_stop`` (at once if already past it)."""
     length = max(0.0, x_stop - x0)
     return _timed(start, (Segment(length),) if length > 0 else (), v0, cfg, obstacle, 'stop',
@@ -338,7 +335,7 @@ def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: Planner
     for k, sk in enumerate(s):
         x, y, yaw = start.x, start.y, start.yaw
         done = 0.0
-        for seg, end in zip(segments, ends):
+        for seg, end in zip(segments, ends, strict=False):
             ds = min(sk, end) - done
             if ds <= 0:
                 break

@@ -1,7 +1,8 @@
 """``path_planner``: plans around the obstacle and streams the wheel-speed references.
 
 * pub ``wheel/left/reference``, ``wheel/right/reference`` (std_msgs/Float64,
-  rad/s) once per sample on the ROS clock, so sim time works;
+  rad/s) once per sample: on a 20 Hz timer, or with ``use_sim_time`` once per
+  ``/clock`` tick of the lock-step sim;
 * pub ``planned_path`` (nav_msgs/Path, transient local: late subscribers get it);
 * pub ``plan/status`` (std_msgs/String, JSON, transient local): status, end
   pose, length, minimum clearance, message;
@@ -28,7 +29,10 @@ from typing import Any, Sequence
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, String
 
@@ -58,10 +62,9 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
     ('goal_distance_m', 20.0, 'goal distance along the start heading', (0.01, 1e6)),
     ('sample_rate_hz', 20.0, 'reference rate', (1.0, 1000.0)),
     ('frame_id', 'odom', 'frame of the planned path', None),
-    ('wait_for_subscribers', 1, 'start the plan once each reference topic has this many '
-     'matched subscribers (the controller, and any recorder)', (0, 100)),
 ]
 NAMES = [p[0] for p in PARAMETERS]
+HOLD_TICKS = 10
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -88,7 +91,9 @@ class PathPlannerNode(Node):
             ru.declare(self, name, default, text, lo=lo, hi=hi)
         v = ru.parameter_values(self, NAMES)
         self.frame_id = v['frame_id']
-        self.wait_for_subscribers = int(v['wait_for_subscribers'])
+        self.wait_for_nodes = set(ru.declare(
+            self, 'wait_for_nodes', [], 'start the plan only once these nodes (the controllers, '
+            'a recorder) subscribe to the references', empty_type=Parameter.Type.STRING_ARRAY) or [])
         self.cfg, self.origin, self.obstacle = config_from_parameters(v)
         self._ref_pubs = {s: self.create_publisher(Float64, f'wheel/{s}/reference', 10)
                           for s in ('left', 'right')}
@@ -103,11 +108,19 @@ class PathPlannerNode(Node):
         self._t0_ns: int | None = None
         self._k = 0
         self._replan_pending = False
+        self._ready_ticks = 0
         self.plan_done = False
         self._publish_plan()
-        self.create_timer(self.cfg.sample_time_s, self._tick)   # on the ROS clock: sim time works
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
+        if self.get_parameter('use_sim_time').value:
+            # Under a lock-step sim every /clock message is one tick: one reference each,
+            # never two or none, whatever the timer would make of the jumps.
+            self.create_subscription(Clock, '/clock', lambda m: self._tick(
+                m.clock.sec * 1_000_000_000 + m.clock.nanosec), 10)
+        else:
+            self.create_timer(self.cfg.sample_time_s,
+                              lambda: self._tick(self.get_clock().now().nanoseconds))
+        ru.validated_parameters(self, NAMES, config_from_parameters, self._apply_parameters,
+                                fixed=('sample_rate_hz', 'frame_id', 'wait_for_nodes'))
 
     # --- planning --------------------------------------------------------
     def _make_plan(self, start: Pose2D, offset: float, v0: float) -> Plan:
@@ -163,12 +176,14 @@ class PathPlannerNode(Node):
         self._replan_now()
 
     # --- callbacks -------------------------------------------------------
-    def _tick(self) -> None:
-        now = self.get_clock().now().nanoseconds
+    def _tick(self, now: int) -> None:
+        self._now_ns = now
         if self._t0_ns is None:
-            if any(p.get_subscription_count() < self.wait_for_subscribers
-                   for p in self._ref_pubs.values()):
-                for p in self._ref_pubs.values():          # hold still until all are listening
+            # Hold still until every listener is matched, then a few ticks more: the
+            # first samples on a fresh connection can lag the sim's own copy.
+            self._ready_ticks = self._ready_ticks + 1 if self._listeners_ready() else 0
+            if self._ready_ticks <= HOLD_TICKS:
+                for p in self._ref_pubs.values():
                     p.publish(Float64(data=0.0))
                 self._publish_stamped(0.0, 0.0)
                 return
@@ -194,9 +209,22 @@ class PathPlannerNode(Node):
         self._ref_pubs['right'].publish(Float64(data=wr))
         self._publish_stamped(wl, wr)
 
+    def _listeners_ready(self) -> bool:
+        """Every node of ``wait_for_nodes`` subscribes to one of the reference topics, and
+        every subscription discovered on them is matched by this node's writer."""
+        pubs = {self.resolve_topic_name(f'wheel/{s}/reference'): p for s, p in self._ref_pubs.items()}
+        pubs[self.resolve_topic_name('plan/wheel_reference')] = self._stamped_pub
+        seen: set[str] = set()
+        for topic, pub in pubs.items():
+            infos = self.get_subscriptions_info_by_topic(topic)
+            if pub.get_subscription_count() < len(infos):
+                return False
+            seen |= {i.node_name for i in infos}
+        return self.wait_for_nodes <= seen
+
     def _publish_stamped(self, wl: float, wr: float) -> None:
         js = JointState()
-        js.header.stamp = self.get_clock().now().to_msg()
+        js.header.stamp = Time(nanoseconds=self._now_ns).to_msg()
         js.name = ['left', 'right']
         js.velocity = [wl, wr]
         self._stamped_pub.publish(js)
@@ -216,23 +244,8 @@ class PathPlannerNode(Node):
             return
         self._request_replan()
 
-    def _validate_parameters(self, params):
-        fixed = [p.name for p in params if p.name in ('sample_rate_hz', 'frame_id',
-                                                       'wait_for_subscribers')]
-        if fixed:
-            return ru.rejected(f'{", ".join(fixed)} cannot change while running; restart the node')
-        try:
-            self._candidate = config_from_parameters(ru.parameter_values(self, NAMES, params))
-        except (ValueError, TypeError) as exc:
-            self._candidate = None
-            return ru.rejected(str(exc))
-        return ru.accepted()
-
-    def _apply_parameters(self, params) -> None:
-        if getattr(self, '_candidate', None) is None:
-            return
-        self.cfg, origin, self.obstacle = self._candidate
-        self._candidate = None
+    def _apply_parameters(self, candidate, params) -> None:
+        self.cfg, origin, self.obstacle = candidate
         if any(p.name.startswith('start.') for p in params):
             self.origin = origin
         self._request_replan()

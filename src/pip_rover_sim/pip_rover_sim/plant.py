@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pip_rover_control import validate as v
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
 from pip_rover_planner.kinematics import DriveGeometry, Pose2D, advance_wheels
@@ -45,11 +46,8 @@ class MotorConfig:
 
     def __post_init__(self) -> None:
         for name in ('gain_mismatch', 'pole_mismatch'):
-            val = getattr(self, name)
-            if not (math.isfinite(val) and val > 0):
-                raise ValueError(f'{name} must be > 0, found {val}')
-        if not (math.isfinite(self.dead_zone_percent) and self.dead_zone_percent >= 0):
-            raise ValueError(f'dead_zone_percent must be >= 0, found {self.dead_zone_percent}')
+            v.real_scalar(name, getattr(self, name), positive=True)
+        v.real_scalar('dead_zone_percent', self.dead_zone_percent, nonnegative=True)
         if not self.u_min < self.u_max:
             raise ValueError(f'u_min must be < u_max, found {self.u_min} and {self.u_max}')
 
@@ -77,9 +75,7 @@ class SimConfig:
 
     def __post_init__(self) -> None:
         for name in ('tach_noise_std_rad_s', 'tach_quantum_rad_s'):
-            val = getattr(self, name)
-            if not (math.isfinite(val) and val >= 0):
-                raise ValueError(f'{name} must be >= 0, found {val}')
+            v.real_scalar(name, getattr(self, name), nonnegative=True)
         if not math.isclose(self.left.model.sample_time_s, self.right.model.sample_time_s):
             raise ValueError('both motor models must have the same sample_time_s, found '
                              f'{self.left.model.sample_time_s} and {self.right.model.sample_time_s}')

@@ -20,11 +20,11 @@ from __future__ import annotations
 import time
 from typing import Any, Sequence
 
+from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
-from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64
 
 from pip_rover_control import ros_util as ru
@@ -113,9 +113,12 @@ class RoverSimNode(WheelIONode):
         self.fast_wait_references = bool(values['fast_wait_references'])
         self.frames = (values['odom_frame'], values['base_frame'])
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        self.add_post_set_parameters_callback(self._apply_parameters)
-        self._pending: SimConfig | None = None
+        ru.validated_parameters(
+            self, DYNAMIC_NAMES + STATIC_NAMES,
+            lambda values: config_from_parameters(values, self.period_s),
+            lambda config, _params: self.plant.reconfigure(config),
+            fixed=STATIC_NAMES + ['fast_wait_nodes', 'sample_rate_hz', 'joint_names', 'spin_s',
+                                  'command_timeout_samples', 'command_min', 'command_max'])
         self._diag_every = max(1, int(round(self.sample_rate_hz)))
         if self.fast:
             clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -165,16 +168,22 @@ class RoverSimNode(WheelIONode):
     # --- fast lock-step ----------------------------------------------------
     def _graph_ready(self) -> bool:
         """Each wheel has a node that both subscribes to its speed and publishes its command,
-        and every node of ``fast_wait_nodes`` subscribes to one of the sim's topics.
-
-        (The sim's own graph cache is what its writers match against: a subscription
-        seen here is one that will receive the first sample.)
+        every node of ``fast_wait_nodes`` subscribes to one of the sim's topics, and every
+        subscription discovered on them is matched by the sim's writer (a discovered but not
+        yet matched reader would miss the first sample and break the lock step).
         """
         def nodes(infos) -> set[str]:
             return {i.node_name for i in infos}
-        subs = set()
-        for topic in ('joint_states', 'sim/ground_truth', '/clock', 'wheel/left/speed'):
-            subs |= nodes(self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic)))
+        writers = {self.resolve_topic_name(f'wheel/{s}/speed'): self._speed_pubs[s] for s in SIDES}
+        writers[self.resolve_topic_name('joint_states')] = self._joint_pub
+        writers[self.resolve_topic_name('sim/ground_truth')] = self._truth_pub
+        writers['/clock'] = self._clock_pub
+        subs: set[str] = set()
+        for topic, pub in writers.items():
+            infos = self.get_subscriptions_info_by_topic(topic)
+            if pub.get_subscription_count() < len(infos):
+                return False
+            subs |= nodes(infos)
         if not set(self.fast_wait_nodes) <= subs:
             return False
         return all(nodes(self.get_publishers_info_by_topic(self.resolve_topic_name(f'wheel/{s}/command')))
@@ -206,7 +215,14 @@ class RoverSimNode(WheelIONode):
             self._measure_phase()
 
     def on_command(self, side: str) -> None:
-        if self.fast and self._phase == 'commands' and self.commands_fresh():
+        if not self.fast:
+            return
+        if self._phase == 'references':
+            # A command before this tick's samples are out is a late one of the last
+            # tick: it must not count for this one (that would shift the wheel a sample).
+            self.gates[side].take()
+            return
+        if self._phase == 'commands' and self.commands_fresh():
             self._step_fast()
 
     def _step_fast(self) -> None:
@@ -223,30 +239,15 @@ class RoverSimNode(WheelIONode):
         if time.monotonic() - self._phase_start < self.fast_timeout_s:
             return
         if self._phase == 'references':
+            self.get_logger().warn(f'sample {self.plant.k}: no reference after '
+                                   f'{self.fast_timeout_s:g} s; going on')
             self._measure_phase()
         else:
+            late = [s for s, g in self.gates.items() if not g.fresh]
+            self.get_logger().warn(f'sample {self.plant.k}: no command from {late} after '
+                                   f'{self.fast_timeout_s:g} s; stepping without')
             self.stats.missed += 1        # stepped on timeout: commands did not come
             self._step_fast()
-
-    # --- parameters ------------------------------------------------------
-    def _validate_parameters(self, params):
-        static = [p.name for p in params if p.name in STATIC_NAMES or p.name in (
-            'sample_rate_hz', 'joint_names', 'spin_s', 'command_timeout_samples',
-            'command_min', 'command_max')]
-        if static:
-            return ru.rejected(f'{", ".join(static)} cannot change while running; restart the node')
-        try:
-            values = ru.parameter_values(self, DYNAMIC_NAMES + STATIC_NAMES, params)
-            self._pending = config_from_parameters(values, self.period_s)
-        except (ValueError, TypeError) as exc:
-            self._pending = None
-            return ru.rejected(str(exc))
-        return ru.accepted()
-
-    def _apply_parameters(self, params) -> None:
-        if self._pending is not None:
-            config, self._pending = self._pending, None
-            self.plant.reconfigure(config)
 
     def safe_stop(self) -> None:
         """Stop the loop and leave both motors at 0."""

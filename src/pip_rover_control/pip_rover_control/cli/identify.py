@@ -49,7 +49,7 @@ def build_parser() -> OneLineParser:
 
 
 def _fmt(values: np.ndarray, errors: np.ndarray) -> str:
-    return '[' + ', '.join(f'{v:.4f}±{e:.4f}' for v, e in zip(values, errors)) + ']'
+    return '[' + ', '.join(f'{v:.4f}±{e:.4f}' for v, e in zip(values, errors, strict=False)) + ']'
 
 
 def table(entries: list[SearchEntry], best: Estimate | None) -> str:
@@ -57,7 +57,8 @@ def table(entries: list[SearchEntry], best: Estimate | None) -> str:
              'a (± s.e.)  |  b (± s.e.)   note']
     for i, e in enumerate(entries, start=1):
         if e.estimate is None:
-            lines.append(f'{"-":>4}  {str(e.structure):9} {"":>9} {"":>8}  {"":>4}  failed: {e.error}')
+            blank = ' ' * 25
+            lines.append(f'{"-":>4}  {str(e.structure):9} {blank}  failed: {e.error}')
             continue
         est = e.estimate
         n = est.structure.n
@@ -110,7 +111,8 @@ def _main(argv: Sequence[str] | None) -> int:
     best = best_controller_ready(entries)
     if best is not None and not best.converged:
         warnings.warn(f'the best structure {best.structure} did not converge in '
-                      f'{args.max_iter} SRIV iterations; check the estimate', ConvergenceWarning)
+                      f'{args.max_iter} SRIV iterations; check the estimate', ConvergenceWarning,
+                      stacklevel=2)
     if args.out:
         if best is None:
             raise IdentificationError('no stable model with delay >= 1 among the structures; '

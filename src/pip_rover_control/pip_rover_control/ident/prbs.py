@@ -15,6 +15,8 @@ import numpy as np
 import scipy.signal
 from numpy.typing import NDArray
 
+from .. import validate as v
+
 
 @dataclass(frozen=True)
 class PRBSSpec:
@@ -55,8 +57,7 @@ class PRBSSpec:
                              f'found {self.clock_period}, {self.periods}, {self.settle_samples}')
         if not self.operating_points:
             raise ValueError('operating_points must have at least one level')
-        if not (np.isfinite(self.amplitude) and self.amplitude > 0):
-            raise ValueError(f'amplitude must be > 0, found {self.amplitude}')
+        v.real_scalar('amplitude', self.amplitude, positive=True)
         for op in self.operating_points:
             lo, hi = op - self.amplitude, op + self.amplitude
             if lo < self.u_min or hi > self.u_max:

@@ -4,8 +4,16 @@ Transfer-function models (eqs. 6-7, 14), the NMSS form (8-9), PIP design by LQ
 (12-13), pole assignment or explicit gains, and the incremental PIP law (17).
 """
 
-from .design import (DesignError, PIPDesign, StepMetrics, gains_design, lq_design,
-                     matched_design, pole_design, step_metrics)
+from .design import (
+                     DesignError,
+                     PIPDesign,
+                     StepMetrics,
+                     gains_design,
+                     lq_design,
+                     matched_design,
+                     pole_design,
+                     step_metrics,
+)
 from .law import ActuatorLimits, ControlOutput, PIPLaw
 from .model import Y_UNITS_TO_RAD_S, TransferFunction
 from .modelfile import load_model, save_model

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from . import _validate as v
+from .. import validate as v
 
 
 @dataclass(frozen=True)

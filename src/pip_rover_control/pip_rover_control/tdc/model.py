@@ -22,7 +22,7 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from . import _validate as v
+from .. import validate as v
 
 #: Units a model's output may be expressed in, with their factor to rad/s.
 Y_UNITS_TO_RAD_S = {'rad/s': 1.0, 'rpm': 2.0 * np.pi / 60.0}
@@ -201,8 +201,8 @@ class ModelSimulator:
     def advance(self, u: float) -> float:
         """Apply ``u_k``; return ``y_(k+1) = -sum a_i y_(k+1-i) + sum b_i u_(k+1-i)``."""
         self._u = [float(u)] + self._u[:-1]
-        y_next = (sum(b * x for b, x in zip(self._num, self._u))
-                  - sum(a * x for a, x in zip(self._den, self._y)))
+        y_next = (sum(b * x for b, x in zip(self._num, self._u, strict=False))
+                  - sum(a * x for a, x in zip(self._den, self._y, strict=False)))
         self._y = [y_next] + self._y[:-1]
         self.y = y_next
         return y_next

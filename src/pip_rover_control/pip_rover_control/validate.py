@@ -1,4 +1,4 @@
-"""Input checks shared by the whole TDC core.
+"""Input checks shared by every pip-rover core (no rclpy).
 
 Every public routine checks its inputs here, once, before any maths runs, so
 that a bad value is reported with its name, what was expected and what was

@@ -1,0 +1,57 @@
+#!/usr/bin/env python3
+"""Mission wall-time benchmark: run with ``scripts/bench mission [--runs N]``.
+
+Runs the ~20 m obstacle mission in fast mode N times (both configurations),
+process start-up included, and reports wall time and real-time factor (sim
+time over wall time, the ratio that does not depend on how loaded the shared
+machine is at the time).  Writes results/bench_mission.json.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+
+import numpy as np  # noqa: E402
+
+from pip_rover_control.procs import executable_path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--runs', type=int, default=3)
+    args = ap.parse_args()
+    exe = str(executable_path('pip_rover_planner', 'mission'))
+    result = {}
+    for name in ('rover.yaml', 'rover_matched.yaml'):
+        walls, rtf = [], []
+        for i in range(args.runs):
+            with tempfile.TemporaryDirectory() as out:
+                t = time.monotonic()
+                subprocess.run([exe, '--config', str(ROOT / 'config' / name), '--out', out],
+                               check=True, stdout=subprocess.DEVNULL)
+                walls.append(time.monotonic() - t)
+                s = json.loads((Path(out) / 'summary.json').read_text())
+                rtf.append(s['real_time_factor'])
+            print(f'bench: {name} run {i + 1}: {walls[-1]:.1f} s wall, real-time factor {rtf[-1]:.1f}',
+                  flush=True)
+        result[name] = {'wall_s_median': float(np.median(walls)), 'wall_s_max': float(max(walls)),
+                        'real_time_factor_median': float(np.median(rtf)), 'runs': args.runs}
+    out = ROOT / 'results'
+    out.mkdir(exist_ok=True)
+    (out / 'bench_mission.json').write_text(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""Kinematics (eqs. 1-5), the planner and odometry, against hand-worked values and closed forms."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pip_rover_planner.kinematics import (
+    DriveGeometry,
+    Pose2D,
+    body_velocity,
+    integrate_pose,
+    wheel_speeds,
+    wrap_angle,
+)
+from pip_rover_planner.odometry import OdometryConfig, OdometryIntegrator
+from pip_rover_planner.planner import Obstacle, PlannerConfig, PlanningError, plan_path, speed_profile
+
+G = DriveGeometry(wheel_radius_m=0.1, track_m=0.5)
+
+
+def test_eqs_3_to_5_by_hand():
+    # V = 0.4 m/s, R = 2 m, r = 0.1 m, H = 0.5 m: V/r = 4, V H / (2 R r) = 0.4*0.5/(0.4) = 0.5.
+    wl, wr = wheel_speeds(0.4, 2.0, G)                 # left turn: right wheel +, left wheel -
+    assert (wl, wr) == pytest.approx((3.5, 4.5))
+    wl, wr = wheel_speeds(0.4, -2.0, G)                # right turn: the signs swap
+    assert (wl, wr) == pytest.approx((4.5, 3.5))
+    assert wheel_speeds(0.4, math.inf, G) == pytest.approx((4.0, 4.0))   # eq. (5)
+    # Eq. (2): omega_R = (Omega / r)(R + H/2) with Omega = V / R.
+    assert wheel_speeds(0.4, 2.0, G)[1] == pytest.approx((0.4 / 2.0) / 0.1 * (2.0 + 0.25))
+    with pytest.raises(ValueError, match='non-zero'):
+        wheel_speeds(0.4, 0.0, G)
+
+
+def test_forward_kinematics_inverts_eqs_3_4():
+    for v, R in [(0.4, 2.0), (0.3, -1.5), (0.5, math.inf)]:
+        V, W = body_velocity(*wheel_speeds(v, R, G), G)
+        assert V == pytest.approx(v)
+        assert W == pytest.approx(0.0 if math.isinf(R) else v / R)
+
+
+def test_exact_arc_integration_closed_form():
+    # A quarter circle of radius 2 m from the origin, heading +x, turning left.
+    v, w = 0.4, 0.2
+    p = integrate_pose(Pose2D(), v, w, (math.pi / 2) / w)
+    assert (p.x, p.y, p.yaw) == pytest.approx((2.0, 2.0, math.pi / 2), abs=1e-12)
+    # Many small steps land on the same point (exactness, not Euler).
+    q = Pose2D()
+    for _ in range(100):
+        q = integrate_pose(q, v, w, (math.pi / 2) / w / 100)
+    assert (q.x, q.y) == pytest.approx((2.0, 2.0), abs=1e-12)
+    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
+
+
+def test_odometry_exact_on_arcs_and_covariance():
+    odo = OdometryIntegrator(OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.05))
+    wl, wr = wheel_speeds(0.4, 2.0, G)
+    T = 0.05
+    n = int(round((math.pi / 2) / 0.2 / T))           # 157 samples, quarter circle
+    for k in range(n + 1):
+        odo.update(wl, wr, k * T)
+    theta = 0.2 * n * T
+    assert odo.pose.x == pytest.approx(2.0 * math.sin(theta), abs=1e-12)
+    assert odo.pose.y == pytest.approx(2.0 * (1 - math.cos(theta)), abs=1e-12)
+    assert odo.distance_m == pytest.approx(0.4 * n * T)
+    var_v, var_w = odo.twist_variance()
+    assert var_v == pytest.approx(0.1 ** 2 * 0.05 ** 2 / 2)
+    assert var_w == pytest.approx(2 * 0.1 ** 2 * 0.05 ** 2 / 0.5 ** 2)
+    C = odo.pose_covariance().reshape(6, 6)
+    assert C[5, 5] == pytest.approx(var_w * T * T * n)          # heading variance grows linearly
+    assert np.all(np.linalg.eigvalsh(C) >= -1e-15)
+    odo.update(math.nan, 1.0, 99.0)
+    assert odo.skipped == 1
+
+
+def test_speed_profile_ramps_within_the_limit_and_ends_at_rest():
+    s, v = speed_profile(20.0, 0.0, 0.4, 0.2, 0.05)
+    assert s[-1] == pytest.approx(20.0)
+    assert v[-1] == 0.0 and v.max() == pytest.approx(0.4)
+    assert np.max(np.abs(np.diff(np.r_[0.0, v]))) <= 0.2 * 0.05 + 1e-12
+    np.testing.assert_allclose(np.diff(s), v[:-1] * 0.05, atol=1e-12)
+
+
+def _check_plan(plan, cfg):
+    # Continuity of position and heading at every joint: consecutive samples are close.
+    step = np.hypot(*np.diff(plan.poses[:, :2], axis=0).T)
+    assert np.all(step <= cfg.cruise_speed_m_s * cfg.sample_time_s + 1e-9)
+    dyaw = np.abs(np.diff(plan.poses[:, 2]))
+    assert np.all(dyaw <= cfg.cruise_speed_m_s * cfg.sample_time_s / cfg.min_arc_radius_m() + 1e-9)
+    # Wheel limits: both wheels within [0, omega_max].
+    for w in (plan.omega_left, plan.omega_right):
+        assert w.min() >= -1e-12 and w.max() <= cfg.max_wheel_speed_rad_s + 1e-9
+    # Back on the original line and heading at the goal.
+    assert plan.end_pose.x == pytest.approx(cfg.goal_distance_m, abs=1e-9)
+    assert plan.end_pose.y == pytest.approx(0.0, abs=1e-9)
+    assert plan.end_pose.yaw == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize('ox', [7.5, 9.0, 10.0, 11.0, 12.0])
+@pytest.mark.parametrize('oy', [-2.0, -1.2, -0.3, 0.0, 0.4, 1.0, 1.6])
+@pytest.mark.parametrize('size', [0.5, 1.5, 3.0])
+def test_planner_is_collision_free_on_a_grid(ox, oy, size):
+    cfg = PlannerConfig(geometry=G)
+    obs = Obstacle.cube(ox, oy, size)
+    plan = plan_path(Pose2D(), obs, cfg)
+    in_way = abs(oy) < size / 2 + cfg.corridor_m
+    assert plan.status == ('avoid' if in_way else 'straight')
+    assert plan.min_clearance_m >= cfg.clearance_m - 1e-9
+    # An independent check of the same: every sampled pose against the polygon.
+    d = obs.distance(plan.poses[:, :2]) - cfg.rover_half_width_m
+    assert d.min() >= cfg.clearance_m - 1e-9
+    _check_plan(plan, cfg)
+
+
+def test_no_obstacle_and_obstacle_not_in_the_way():
+    cfg = PlannerConfig(geometry=G)
+    p = plan_path(Pose2D(), None, cfg)
+    assert p.status == 'straight' and len(p.segments) == 1
+    _check_plan(p, cfg)
+    p = plan_path(Pose2D(), Obstacle.cube(10.0, 3.0, 2.0), cfg)
+    assert p.status == 'straight' and 'not in the way' in p.message
+    assert p.min_clearance_m > cfg.clearance_m
+
+
+def test_world_frame_start_pose():
+    cfg = PlannerConfig(geometry=G)
+    start = Pose2D(5.0, -2.0, math.radians(30))
+    c, s = math.cos(start.yaw), math.sin(start.yaw)
+    obs = Obstacle.cube(start.x + 10 * c - 0.3 * s, start.y + 10 * s + 0.3 * c, 2.0)
+    p = plan_path(start, obs, cfg)
+    assert p.status == 'avoid' and p.min_clearance_m >= cfg.clearance_m - 1e-9
+    assert (p.end_pose.x, p.end_pose.y) == pytest.approx((start.x + 20 * c, start.y + 20 * s))
+    assert p.end_pose.yaw == pytest.approx(start.yaw)
+
+
+@pytest.mark.parametrize('obstacle, words', [
+    (Obstacle.cube(10.0, 0.0, 3.5), 'larger than'),
+    (Obstacle.cube(1.5, 0.0, 2.0), 'too close to the rover'),
+    (Obstacle.cube(19.0, 0.0, 2.0), 'too close to the goal'),
+])
+def test_unavoidable_obstacles_raise_and_stop_before_them(obstacle, words):
+    cfg = PlannerConfig(geometry=G)
+    with pytest.raises(PlanningError, match=words) as info:
+        plan_path(Pose2D(), obstacle, cfg)
+    stop = info.value.stop_plan
+    assert stop.status == 'stop'
+    assert stop.v[-1] == 0.0
+    near = obstacle.array[:, 0].min()
+    assert stop.end_pose.x <= max(0.0, near - cfg.corridor_m) + 1e-9
+
+
+def test_replan_from_an_offset_with_speed():
+    cfg = PlannerConfig(geometry=G, goal_distance_m=30.0)
+    p = plan_path(Pose2D(12.0, -1.3, 0.0), Obstacle.cube(19.0, -1.0, 1.0), cfg,
+                  start_offset_m=-1.3, start_speed_m_s=0.4, line_origin=Pose2D())
+    assert p.v[0] <= 0.4 + 0.2 * 0.05 and p.v[0] >= 0.4 - 0.2 * 0.05
+    assert p.min_clearance_m >= cfg.clearance_m - 1e-9
+    assert (p.end_pose.x, p.end_pose.y, p.end_pose.yaw) == pytest.approx((30.0, 0.0, 0.0), abs=1e-9)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match='above max_wheel_speed_rad_s'):
+        PlannerConfig(geometry=G, cruise_speed_m_s=0.7)
+    with pytest.raises(ValueError, match='max_arc_angle_deg'):
+        PlannerConfig(max_arc_angle_deg=120)

@@ -1,0 +1,104 @@
+"""The whole mission: the full graph in one process, and scripts/mission's runner end to end."""
+
+import csv
+import json
+import math
+import subprocess
+
+import pytest
+import yaml
+
+from helpers import ROOT, executable, load_params, make_node, own_domain_env, spin_until
+from pip_rover_control.controller_node import PIPControllerNode
+from pip_rover_planner.odometry_node import OdometryNode
+from pip_rover_planner.planner_node import PathPlannerNode
+from pip_rover_sim.sim_node import RoverSimNode
+
+pytestmark = pytest.mark.ros
+MATCHED = ROOT / 'config' / 'rover_matched.yaml'
+
+
+def params(config, node, **extra):
+    """The node's parameters from the file: the shared /** section, then its own."""
+    data = yaml.safe_load(config.read_text())
+    merged = dict(data.get('/**', {}).get('ros__parameters', {}))
+    merged.update(load_params(config, node))
+    merged.update(extra)
+    return merged
+
+
+def test_full_graph_in_process_reaches_the_goal(executor):
+    nodes = {}
+    for side in ('left', 'right'):
+        p = params(MATCHED, f'{side}_pip', sync_reference=True)
+        p.pop('sample_rate_hz', None), p.pop('wheel_radius_m', None), p.pop('track_m', None)
+        nodes[side] = make_node(executor, PIPControllerNode, f'{side}_pip', p)
+    odo = make_node(executor, OdometryNode, 'odometry',
+                    {k: v for k, v in params(MATCHED, 'odometry', use_sim_time=True).items()
+                     if k != 'sample_rate_hz'})
+    planner = make_node(executor, PathPlannerNode, 'path_planner',
+                        params(MATCHED, 'path_planner', use_sim_time=True))
+    sim = make_node(executor, RoverSimNode, 'rover_sim',
+                    params(MATCHED, 'rover_sim', fast=True, fast_wait_references=True,
+                           fast_timeout_s=0.5, fast_wait_nodes=['odometry', 'path_planner']))
+    spin_until(executor, lambda: planner.plan_done and sim.plant.k > 0
+               and abs(sim.plant.true_speed_rad_s('left')) < 1e-4
+               and abs(sim.plant.true_speed_rad_s('right')) < 1e-4, timeout_s=180)
+    end = planner.plan.end_pose
+    truth = sim.plant.pose
+    assert math.hypot(truth.x - end.x, truth.y - end.y) <= 0.05
+    assert abs(math.degrees(truth.yaw - end.yaw)) <= 0.1
+    est = odo.core.pose
+    assert math.hypot(est.x - truth.x, est.y - truth.y) <= 1e-6     # noise-free: odometry = truth
+    assert planner.plan.status == 'avoid' and planner.plan.min_clearance_m >= 0.3 - 1e-9
+    assert sim.stats.missed == 0
+
+
+def run_mission(config, out, offset):
+    res = subprocess.run([executable('pip_rover_planner', 'mission'), '--config', str(config),
+                          '--out', str(out), '--timeout', '240'], env=own_domain_env(offset),
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    return json.loads((out / 'summary.json').read_text()), res.stdout
+
+
+def test_mission_matched_configuration_meets_its_targets(tmp_path):
+    summary, stdout = run_mission(MATCHED, tmp_path, 37)
+    assert list(summary) == ['final_position_error_m', 'final_heading_error_deg',
+                             'true_final_position_error_m', 'true_final_heading_error_deg',
+                             'min_obstacle_clearance_m', 'settling_samples', 'wheel_speed_iae',
+                             'peak_command', 'saturation_count', 'wall_time_s',
+                             'real_time_factor', 'config']
+    # The targets of the mission issue, in ground truth, on the nominal simulated plant.
+    assert summary['true_final_heading_error_deg'] <= 0.1
+    assert summary['true_final_position_error_m'] <= 0.05
+    assert summary['final_position_error_m'] <= 0.05
+    assert summary['min_obstacle_clearance_m'] >= 0.3 - 0.01
+    assert summary['settling_samples'] == {'left': 28, 'right': 28}
+    assert summary['saturation_count'] == 0
+    assert 'final_position_error_m' in stdout                     # the table on the terminal
+    for name in ('trajectory.png', 'wheels.png', 'velocity.png'):
+        assert (tmp_path / name).stat().st_size > 20_000
+    with open(tmp_path / 'mission.csv') as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) > 1000
+    assert float(rows[-1]['true_x']) == pytest.approx(20.0, abs=0.05)
+
+
+def test_mission_paper_configuration_runs_and_reports(tmp_path):
+    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 53)
+    assert summary['settling_samples'] == {'left': 28, 'right': 104}
+    # The mismatched wheel dynamics turn the rover while it speeds up, so it ends far
+    # from the goal; yet each loop has unit DC gain, so each wheel turns exactly as far
+    # as its reference in all, and the final heading comes out right.
+    assert summary['true_final_position_error_m'] > 1.0
+    assert summary['true_final_heading_error_deg'] < 0.1
+
+
+def test_mission_bad_config_is_one_line(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**/rover_sim:\n  ros__parameters: {}\n')
+    res = subprocess.run([executable('pip_rover_planner', 'mission'), '--config', str(bad),
+                          '--out', str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert len(res.stderr.strip().splitlines()) == 1 and 'has no section for' in res.stderr
