@@ -19,7 +19,6 @@ setup(
     entry_points={
         'console_scripts': [
             'pip_design = pip_rover_control.cli.pip_design:main',
-            'wheel_demo = pip_rover_control.cli.wheel_demo:main',
             'pip_controller = pip_rover_control.controller_node:main',
             'identify = pip_rover_control.cli.identify:main',
             'prbs_experiment = pip_rover_control.prbs_node:main',
