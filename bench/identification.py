@@ -7,18 +7,13 @@ on the same data in the same run (the machine is shared: compare ratios).
 Writes results/bench_identification.json.
 """
 
-import json
-import os
 import sys
 import time
 import tracemalloc
-from pathlib import Path
-
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'   # no DDS here, but the rule holds
-os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
 
 import numpy as np  # noqa: E402
 import scipy.signal  # noqa: E402
+from _common import write_result  # noqa: E402  (applies the network rule)
 
 from pip_rover_control.ident import Structure, least_squares, search, sriv  # noqa: E402
 
@@ -58,10 +53,7 @@ def main() -> int:
         'search_over_ls': se[0] / ls[0],
         'sriv_peak_python_memory_mib': peak / 2 ** 20,
     }
-    out = Path(__file__).resolve().parents[1] / 'results'
-    out.mkdir(exist_ok=True)
-    (out / 'bench_identification.json').write_text(json.dumps(result, indent=2))
-    print(json.dumps(result, indent=2))
+    write_result('identification', result)
     return 0
 
 

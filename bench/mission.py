@@ -9,21 +9,16 @@ machine is at the time).  Writes results/bench_mission.json.
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
-
 import numpy as np  # noqa: E402
+from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
 
 from pip_rover_control.procs import executable_path  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> int:
@@ -46,10 +41,7 @@ def main() -> int:
                   flush=True)
         result[name] = {'wall_s_median': float(np.median(walls)), 'wall_s_max': float(max(walls)),
                         'real_time_factor_median': float(np.median(rtf)), 'runs': args.runs}
-    out = ROOT / 'results'
-    out.mkdir(exist_ok=True)
-    (out / 'bench_mission.json').write_text(json.dumps(result, indent=2))
-    print(json.dumps(result, indent=2))
+    write_result('mission', result)
     return 0
 
 

@@ -29,12 +29,9 @@ import threading
 import time
 from pathlib import Path
 
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
-
 import numpy as np  # noqa: E402
+from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
 
-ROOT = Path(__file__).resolve().parents[1]
 CONFIG = str(ROOT / 'config' / 'rover.yaml')
 HZ = 20.0
 
@@ -227,10 +224,7 @@ def main() -> int:
     ex.shutdown()
     node.destroy_node()
     rclpy.shutdown()
-    out_dir = ROOT / 'results'
-    out_dir.mkdir(exist_ok=True)
-    (out_dir / 'bench_wheel_loop.json').write_text(json.dumps(result, indent=2))
-    print(json.dumps(result, indent=2))
+    write_result('wheel_loop', result)
     return 0
 
 

@@ -1,0 +1,20 @@
+"""What every benchmark shares: the network rule, and where results go."""
+
+import json
+import os
+from pathlib import Path
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'      # DDS never leaves this host
+os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write_result(name: str, result: dict) -> Path:
+    """Write ``results/bench_<name>.json`` and print it."""
+    out = ROOT / 'results'
+    out.mkdir(exist_ok=True)
+    path = out / f'bench_{name}.json'
+    path.write_text(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
+    return path
