@@ -35,7 +35,7 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
     ('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6)),
     ('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6)),
     ('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0)),
-    ('trajectory_every', 10, 'publish trajectory every this many samples', (1, 100000)),
+    ('trajectory_every', 20, 'publish trajectory every this many samples', (1, 100000)),
 ]
 NAMES = [p[0] for p in PARAMETERS]
 
