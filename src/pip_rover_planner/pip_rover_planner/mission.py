@@ -207,9 +207,9 @@ def progress(mon: Monitor, wall: float, tty: bool, travelled: float) -> str:
 def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
 
     from pip_rover_control.procs import spawn
+    from pip_rover_control.ros_util import make_executor
 
     from .kinematics import DriveGeometry
     from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, write_outputs
@@ -228,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
     procs = {}
     ctx = Context()
     rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
-    ex = SingleThreadedExecutor(context=ctx)
+    ex = make_executor(ctx)
     mon = Monitor(ctx)
     ex.add_node(mon.node)
     stop = threading.Event()
