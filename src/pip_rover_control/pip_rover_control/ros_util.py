@@ -137,7 +137,8 @@ def make_executor(context=None):
     rclpy's EventsExecutor (Jazzy's rclpy 7.1 carries it as experimental) runs the
     callbacks from C++ without rebuilding a wait set each time: here it made the
     lock-step mission about 30 % faster.  Where it is missing, the standard
-    SingleThreadedExecutor does the same job.
+    SingleThreadedExecutor does the same job.  Spin it with ``spin_once`` and a
+    timeout, as :func:`run_node` does: its ``spin()`` kept a core busy here.
     """
     try:
         from rclpy.experimental import EventsExecutor

@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
     from pip_rover_control.ros_util import make_executor
 
     from .kinematics import DriveGeometry
-    from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, write_outputs
+    from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, trim_idle_tail, write_outputs
 
     config = Path(args.config).resolve()
     data = check_config(config)
@@ -301,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
         ctx.try_shutdown()
         for s, h in old.items():
             signal.signal(s, h)
-    rows = mon.rows(until_ns=end_stamp)
+    rows = trim_idle_tail(mon.rows(until_ns=end_stamp))
     if mon.plan_status is None or len(rows) < 2 or set(mon.controllers) != {'left', 'right'}:
         raise MissionError(f'the mission recorded too little (see {logs}/)')
     geometry = DriveGeometry(_param(data, 'rover_sim', 'wheel_radius_m', 0.1),

@@ -40,6 +40,16 @@ class MissionRecord:
         return self.rows[:, COLUMNS.index(name)]
 
 
+def trim_idle_tail(rows: np.ndarray, *, keep: int = 20, eps: float = 1e-4) -> np.ndarray:
+    """Drop the samples after the rover came to rest for good (the sim keeps stepping
+    while the recorder catches up), keeping ``keep`` samples of rest."""
+    moving = (np.abs(rows[:, COLUMNS.index('true_v')]) > eps) \
+        | (np.abs(rows[:, COLUMNS.index('true_w')]) > eps) \
+        | (np.abs(rows[:, COLUMNS.index('ref_left')]) > 0) | (np.abs(rows[:, COLUMNS.index('ref_right')]) > 0)
+    last = int(np.flatnonzero(moving)[-1]) if moving.any() else 0
+    return rows[: min(rows.shape[0], last + 1 + keep)]
+
+
 def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
               limits: dict[str, tuple[float, float]], wall_time_s: float,
               config: str) -> dict[str, Any]:
