@@ -50,3 +50,13 @@ def own_domain_env(offset: int) -> dict:
     env['ROS_DOMAIN_ID'] = str((base + offset - 1) % 100 + 1)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     return env
+
+
+def run_exe(pkg: str, name: str, *args, check: bool = True, timeout: float = 120):
+    """Run an installed executable as ``ros2 run`` would; assert success unless ``check=False``."""
+    import subprocess
+    out = subprocess.run([executable(pkg, name), *map(str, args)], capture_output=True,
+                         text=True, timeout=timeout)
+    if check:
+        assert out.returncode == 0, out.stderr
+    return out

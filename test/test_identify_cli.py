@@ -9,17 +9,13 @@ import pytest
 import scipy.signal
 import yaml
 
-from helpers import executable
+from helpers import executable, run_exe
 from pip_rover_control.ident import PRBSSpec, prbs
 from pip_rover_control.tdc import load_model
 
 
 def identify(*args, check=True):
-    out = subprocess.run([executable('pip_rover_control', 'identify'), *map(str, args)],
-                         capture_output=True, text=True, timeout=120)
-    if check:
-        assert out.returncode == 0, out.stderr
-    return out
+    return run_exe('pip_rover_control', 'identify', *args, check=check)
 
 
 def write(path, header, rows):

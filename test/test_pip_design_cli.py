@@ -1,21 +1,16 @@
 """``pip_design`` as the user runs it: the installed console script."""
 
 import json
-import subprocess
 
 import numpy as np
 import pytest
 
-from helpers import executable
+from helpers import run_exe
 from pip_rover_control.tdc import TransferFunction, save_model
 
 
 def pip_design(*args, check=True):
-    out = subprocess.run([executable('pip_rover_control', 'pip_design'), *map(str, args)],
-                         capture_output=True, text=True, timeout=60)
-    if check:
-        assert out.returncode == 0, out.stderr
-    return out
+    return run_exe('pip_rover_control', 'pip_design', *args, check=check)
 
 
 def test_reproduces_eq16_right():

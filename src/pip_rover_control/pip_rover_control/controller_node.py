@@ -92,9 +92,7 @@ class PIPControllerNode(Node):
 
     def __init__(self, node_name: str = 'pip_controller', **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        for name, default, text, rng in PARAMETERS:
-            lo, hi = rng if rng else (None, None)
-            ru.declare(self, name, default, text, lo=lo, hi=hi)
+        ru.declare_all(self, PARAMETERS)
         self._gains_descriptor = ru.ParameterDescriptor(
             description='the gains in force, k = [f0.., g1.., -k_I] (read only)', read_only=True)
         self.declare_parameter('gains', Parameter.Type.DOUBLE_ARRAY, self._gains_descriptor)

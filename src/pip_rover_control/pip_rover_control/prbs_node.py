@@ -44,10 +44,7 @@ class PRBSExperimentNode(Node):
 
     def __init__(self, node_name: str = 'prbs_experiment', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        for name, default, text, rng in PARAMETERS:
-            lo, hi = rng if rng else (None, None)
-            ru.declare(self, name, default, text, lo=lo, hi=hi)
-        v = ru.parameter_values(self, [p[0] for p in PARAMETERS])
+        v = ru.declare_all(self, PARAMETERS)
         self.wheels = list(v['wheels'])
         if not self.wheels or any(w not in ('left', 'right') for w in self.wheels):
             raise ValueError(f'wheels must be a non-empty list of left/right, found {self.wheels}')

@@ -69,6 +69,14 @@ def declare(node: Node, name: str, default: Any, description: str, *,
     return node.declare_parameter(name, value, desc).value
 
 
+def declare_all(node: Node, table: Sequence[tuple[str, Any, str, tuple | None]]) -> dict[str, Any]:
+    """Declare every ``(name, default, description, (lo, hi) or None)`` row; return the values."""
+    for name, default, text, rng in table:
+        lo, hi = rng if rng else (None, None)
+        declare(node, name, default, text, lo=lo, hi=hi)
+    return parameter_values(node, [row[0] for row in table])
+
+
 def parameter_values(node: Node, names: Iterable[str],
                      overrides: Sequence[Parameter] = ()) -> dict[str, Any]:
     """Current values of ``names``, with ``overrides`` (a pending change) applied on top."""

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 from typing import Any, Callable
 
 from builtin_interfaces.msg import Time
@@ -181,7 +180,3 @@ class WheelIONode(Node):
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
         self._thread = None
-
-    @staticmethod
-    def wall_now() -> float:
-        return time.monotonic()

@@ -61,10 +61,7 @@ class WheelIONodeU12(WheelIONode):
     def __init__(self, node_name: str = 'wheel_io', *,
                  device_factory: Callable[[], Any] | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        for name, default, text, rng in CALIBRATION + OTHER:
-            lo, hi = rng if rng else (None, None)
-            ru.declare(self, name, default, text, lo=lo, hi=hi)
-        values = ru.parameter_values(self, CAL_NAMES + [p[0] for p in OTHER])
+        values = ru.declare_all(self, CALIBRATION + OTHER)
         self.backend = U12Backend(calibration_from_parameters(values), device_factory)
         self.command_wait_s = float(values['command_wait_s'])
         self.backoff = Backoff(initial_s=values['retry_initial_s'], max_s=values['retry_max_s'])

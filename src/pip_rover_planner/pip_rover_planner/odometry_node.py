@@ -43,10 +43,7 @@ NAMES = [p[0] for p in PARAMETERS]
 class OdometryNode(Node):
     def __init__(self, node_name: str = 'odometry', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        for name, default, text, rng in PARAMETERS:
-            lo, hi = rng if rng else (None, None)
-            ru.declare(self, name, default, text, lo=lo, hi=hi)
-        v = ru.parameter_values(self, NAMES)
+        v = ru.declare_all(self, PARAMETERS)
         self.core = OdometryIntegrator(OdometryConfig(
             geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
             wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s']))

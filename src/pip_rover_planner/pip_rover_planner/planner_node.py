@@ -86,10 +86,7 @@ def config_from_parameters(v: dict[str, Any]) -> tuple[PlannerConfig, Pose2D, Ob
 class PathPlannerNode(Node):
     def __init__(self, node_name: str = 'path_planner', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        for name, default, text, rng in PARAMETERS:
-            lo, hi = rng if rng else (None, None)
-            ru.declare(self, name, default, text, lo=lo, hi=hi)
-        v = ru.parameter_values(self, NAMES)
+        v = ru.declare_all(self, PARAMETERS)
         self.frame_id = v['frame_id']
         self.wait_for_nodes = set(ru.declare(
             self, 'wait_for_nodes', [], 'start the plan only once these nodes (the controllers, '

@@ -99,9 +99,7 @@ class RoverSimNode(WheelIONode):
 
     def __init__(self, node_name: str = 'rover_sim', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        for name, default, text, rng in DYNAMIC + STATIC:
-            lo, hi = rng if rng else (None, None)
-            ru.declare(self, name, default, text, lo=lo, hi=hi)
+        ru.declare_all(self, DYNAMIC + STATIC)
         self.fast_wait_nodes = list(ru.declare(
             self, 'fast_wait_nodes', [], 'fast mode: also wait until these nodes subscribe to '
             'the sim\'s topics (so that they miss no sample)', empty_type=Parameter.Type.STRING_ARRAY)
