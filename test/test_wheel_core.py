@@ -85,6 +85,8 @@ def test_command_gate_watchdog():
     assert g.take() == 0.0
     g.offer(10.0)
     assert g.take() == 10.0
+    assert g.take(periods=2) == 0.0 and g.stale        # an overrun counts in full
+    assert g.stale_events == 2
 
 
 def test_deadline_loop_absolute_deadlines_and_overrun():

@@ -6,7 +6,8 @@ Topics (relative, so ``__ns`` moves a whole rover):
   one command at once (event driven: constant delay from sampling to actuation);
 * sub ``wheel/<wheel>/reference`` (std_msgs/Float64, rad/s);
 * pub ``wheel/<wheel>/command`` (std_msgs/Float64, percent of drive voltage);
-* pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz).
+* pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): right after a
+  command, so that it never delays one; without samples, from a timer.
 
 Changing the model or design parameters redesigns the gains in flight,
 bumplessly; an invalid change is rejected with the reason and the running
@@ -55,6 +56,7 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
 SYNC = ('sync_reference', False, 'lock-step simulation: a sample waits for the reference '
         'published after the previous sample, so each pairs with its own tick')
 NAMES = [p[0] for p in PARAMETERS]
+DIAG_PERIOD_S = 1.0
 
 
 def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
@@ -111,7 +113,10 @@ class PIPControllerNode(Node):
         self.create_subscription(Float64, f'wheel/{side}/reference', self._on_reference, 10)
         self.create_subscription(Float64, f'wheel/{side}/speed', self._on_speed, 10)
         self.create_timer(config.stale_timeout_s / 3.0, self._check_stale)
-        self.create_timer(1.0, self._publish_diagnostics, clock=ru.steady_clock())
+        self._diag_clock = ru.steady_clock()
+        self._diag_last_ns = self._diag_clock.now().nanoseconds
+        self.create_timer(DIAG_PERIOD_S / 2, self._diagnostics_without_samples,
+                          clock=self._diag_clock)
         ru.validated_parameters(self, NAMES, self._check, self._apply, fixed=('wheel', SYNC[0]))
         self.get_logger().info(self._describe())
 
@@ -149,6 +154,12 @@ class PIPControllerNode(Node):
         u = self.core.on_measurement(speed_rad_s, self._now_s())
         if u is not None:
             self._pub.publish(Float64(data=u))
+        if self._diag_clock.now().nanoseconds - self._diag_last_ns >= DIAG_PERIOD_S * 1e9:
+            self._publish_diagnostics()
+
+    def _diagnostics_without_samples(self) -> None:
+        if self._diag_clock.now().nanoseconds - self._diag_last_ns >= 1.5 * DIAG_PERIOD_S * 1e9:
+            self._publish_diagnostics()
 
     def _check_stale(self) -> None:
         if self.core.check_stale(self._now_s()):
@@ -157,6 +168,7 @@ class PIPControllerNode(Node):
             self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
+        self._diag_last_ns = self._diag_clock.now().nanoseconds
         st = self.core.status
         level = ru.OK
         message = 'running'

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import gc
 import signal
 import sys
 import threading
@@ -185,6 +186,11 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
             print(f'{prog}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
             return 2
         executor.add_node(node)
+        # Everything built so far (modules, numpy, the node) lives as long as the process:
+        # frozen, the collector never walks it again, so a full collection in the middle
+        # of a sample costs only what was allocated since.
+        gc.collect()
+        gc.freeze()
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.05)
             if getattr(node, 'finished', False):

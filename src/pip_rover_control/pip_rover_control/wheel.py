@@ -11,9 +11,8 @@ its input is percent of the drive voltage.  Conversion happens here, once.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-
-import numpy as np
 
 from . import validate as v
 from .tdc import (
@@ -144,7 +143,7 @@ class WheelController:
     # --- inputs ----------------------------------------------------------
     def on_reference(self, r_rad_s: float, now_s: float) -> bool:
         """Store a reference in rad/s; False (and counted) if it is not usable."""
-        if not np.isfinite(r_rad_s) or abs(r_rad_s) > self.config.max_reference_rad_s:
+        if not math.isfinite(r_rad_s) or abs(r_rad_s) > self.config.max_reference_rad_s:
             self.status.rejected_references += 1
             return False
         self._r_model = float(r_rad_s) / self.config.rad_s_per_y
@@ -165,7 +164,7 @@ class WheelController:
 
     def on_measurement(self, speed_rad_s: float, now_s: float) -> float | None:
         """One sample: the command in percent to publish, or None for an invalid sample."""
-        if not np.isfinite(speed_rad_s):
+        if not math.isfinite(speed_rad_s):
             self.status.invalid_samples += 1
             return None
         if self.status.stale:

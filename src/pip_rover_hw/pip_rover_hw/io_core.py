@@ -5,6 +5,8 @@
   spun on ``perf_counter`` for sub-millisecond sampling instants.
 * :class:`CommandGate`: the latest valid command of one motor, with the
   watchdog that drives it to 0 when commands stop.
+* :class:`LoopStats`: sampling-instant errors and measurement -> command
+  latencies, as percentiles for diagnostics.
 """
 
 from __future__ import annotations
@@ -119,7 +121,7 @@ class CommandGate:
 
     def offer(self, value: float) -> bool:
         """A command arrived; True if it is valid (and becomes the latest)."""
-        if not (np.isfinite(value) and self.u_min <= value <= self.u_max):
+        if not (math.isfinite(value) and self.u_min <= value <= self.u_max):
             self.rejected += 1
             return False
         self._u = float(value)
@@ -136,13 +138,17 @@ class CommandGate:
     def stale(self) -> bool:
         return self._missing >= self.timeout_samples
 
-    def take(self) -> float:
-        """The command to apply at this sample (called once per sample)."""
+    def take(self, periods: int = 1) -> float:
+        """The command to apply at this sample (called once per sample).
+
+        ``periods`` is the number of sample periods since the last take: more than 1
+        after the loop overran, so that a stall counts in full against the watchdog.
+        """
         if self._fresh:
             self._missing = 0
         else:
             was_stale = self.stale
-            self._missing += 1
+            self._missing += periods
             if self.stale and not was_stale:
                 self.stale_events += 1
         self._fresh = False
@@ -156,10 +162,18 @@ class CommandGate:
 
 
 class LoopStats:
-    """Sampling-instant statistics for diagnostics and benchmarks.
+    """Timing statistics of the wheel loop, for diagnostics and benchmarks.
 
-    Keeps the lateness of the last ``window`` samples (10 min at 20 Hz by
-    default) for percentiles.
+    * the sampling-instant error of each tick (:meth:`record`);
+    * the measurement -> command latency of each motor as the I/O node sees it:
+      :meth:`sent` when a motor's sample goes out, :meth:`answered` when its
+      command comes back.  Only the first command after a sample counts.  Once
+      a motor's commands flow (its first answer), a sample whose command has not
+      come when the next one goes out is counted in ``unanswered``; a command
+      that late then stands as the answer to the next sample, so the latency
+      percentiles hold while ``unanswered`` stays 0.
+
+    Percentiles are over the last ``window`` values (10 min at 20 Hz by default).
     """
 
     def __init__(self, window: int = 12000) -> None:
@@ -167,7 +181,11 @@ class LoopStats:
         self.missed = 0
         self.overruns = 0
         self.max_lateness_s = 0.0
+        self.max_latency_s = 0.0
+        self.unanswered: dict[str, int] = {}
         self._lateness: deque[float] = deque(maxlen=window)
+        self._latency: deque[float] = deque(maxlen=window)
+        self._pending: dict[str, float] = {}
 
     def record(self, tick: Tick) -> None:
         self.samples += 1
@@ -176,12 +194,35 @@ class LoopStats:
         self.max_lateness_s = max(self.max_lateness_s, tick.lateness)
         self._lateness.append(tick.lateness)
 
+    def sent(self, motor: str, t: float) -> None:
+        """``motor``'s sample went out at ``t`` (s, ``perf_counter``)."""
+        if motor in self._pending and motor in self.unanswered:
+            self.unanswered[motor] += 1
+        self._pending[motor] = t
+
+    def answered(self, motor: str, t: float) -> None:
+        """A command for ``motor`` arrived at ``t``."""
+        self.unanswered.setdefault(motor, 0)
+        t0 = self._pending.pop(motor, None)
+        if t0 is not None:
+            self._latency.append(t - t0)
+            self.max_latency_s = max(self.max_latency_s, t - t0)
+
     def lateness_percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
         """``{'p50': .., 'p99': ..}`` of the sampling-instant error over the window, in ms."""
-        if not self._lateness:
-            return {f'p{q:g}': float('nan') for q in qs}
-        vals = np.percentile(np.fromiter(self._lateness, float), qs) * 1e3
-        return {f'p{q:g}': float(x) for q, x in zip(qs, vals, strict=False)}
+        return _percentiles_ms(self._lateness, qs)
+
+    def latency_percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
+        """The same for the measurement -> command latency, both motors pooled."""
+        return _percentiles_ms(self._latency, qs)
+
+
+def _percentiles_ms(values: deque[float], qs: tuple[float, ...]) -> dict[str, float]:
+    if not values:
+        return {f'p{q:g}': float('nan') for q in qs}
+    out = np.percentile(np.fromiter(values, float), qs) * 1e3
+    return {f'p{q:g}': float(x) for q, x in zip(qs, out, strict=False)}
+
 
 class Backoff:
     """Retry schedule after a device error: ``initial_s``, doubling up to ``max_s``."""

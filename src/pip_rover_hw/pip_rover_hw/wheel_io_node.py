@@ -37,8 +37,6 @@ CALIBRATION: list[tuple[str, Any, str, tuple | None]] = [
      (1e-6, 0.05)),
 ]
 OTHER: list[tuple[str, Any, str, tuple | None]] = [
-    ('command_wait_s', 0.015, 'after publishing a sample, wait this long at most for commands',
-     (0.0, 1.0)),
     ('retry_initial_s', 0.1, 'first retry delay after a device error', (0.001, 60.0)),
     ('retry_max_s', 2.0, 'longest retry delay after device errors', (0.001, 600.0)),
 ]
@@ -63,12 +61,12 @@ class WheelIONodeU12(WheelIONode):
         super().__init__(node_name, **kwargs)
         values = ru.declare_all(self, CALIBRATION + OTHER)
         self.backend = U12Backend(calibration_from_parameters(values), device_factory)
-        self.command_wait_s = float(values['command_wait_s'])
         self.backoff = Backoff(initial_s=values['retry_initial_s'], max_s=values['retry_max_s'])
         self.io_errors = 0
         self.last_error = ''
         self.io_ms = {'read': 0.0, 'write': 0.0}
         self._applied = {s: 0.0 for s in SIDES}
+        self._stamp = None
         try:
             self.backend.open()
             self.backend.write_commands(0.0, 0.0)
@@ -80,30 +78,33 @@ class WheelIONodeU12(WheelIONode):
             self, CAL_NAMES, calibration_from_parameters,
             lambda cal, _params: setattr(self.backend, 'cal', cal),
             fixed=[p[0] for p in OTHER] + ['sample_rate_hz', 'command_timeout_samples',
-                                           'command_min', 'command_max', 'joint_names', 'spin_s'])
+                                           'command_min', 'command_max', 'joint_names', 'spin_s',
+                                           'command_wait_s'])
         self._diag_every = max(1, int(round(self.sample_rate_hz)))
-        self.start_loop(self._tick)
+        self.start_loop(self._tick, self._diagnose)
         self.get_logger().info(f'LabJack U12 open: {self.sample_rate_hz:g} Hz, '
                                f'tachometers on AI{self.backend.cal.left_ai}/AI{self.backend.cal.right_ai}')
 
     def _tick(self, tick: Tick) -> None:
         now = time.monotonic()
         stamp = self.get_clock().now().to_msg()
+        self._stamp = stamp
         if not self.backend.is_open and not self.backoff.ready(now):
             self.zero_commands()
-            self._diagnose(tick, stamp)
             return
         try:
             t0 = time.perf_counter()
             speeds = self.backend.read_speeds()
             t1 = time.perf_counter()
-            self.publish_sample(dict(zip(SIDES, speeds, strict=False)), stamp, self._applied)
+            measured = dict(zip(SIDES, speeds, strict=False))
+            self.publish_speeds(measured)
             self.wait_fresh_commands(self.command_wait_s)
-            u = self.take_commands()
+            u = self.take_commands(1 + tick.missed)
             t2 = time.perf_counter()
             self.backend.write_commands(u['left'], u['right'])
-            self._applied = u
             t3 = time.perf_counter()
+            self.publish_joint_states(measured, stamp, self._applied)
+            self._applied = u
             self.io_ms = {'read': 1e3 * (t1 - t0), 'write': 1e3 * (t3 - t2)}
             self.backoff.succeeded()
         except (LabJackIOError, LabJackUnavailable) as exc:
@@ -117,11 +118,12 @@ class WheelIONodeU12(WheelIONode):
                 self.backend.close()
             delay = self.backoff.failed(now)
             self.get_logger().error(f'{exc}; motors at 0, retrying in {delay:.2f} s')
-        self._diagnose(tick, stamp)
 
-    def _diagnose(self, tick: Tick, stamp) -> None:
+    def _diagnose(self, tick: Tick) -> None:
+        """Once a second, from the loop's idle half period."""
         if tick.k % self._diag_every:
             return
+        stamp = self._stamp
         level, message = ru.OK, 'running'
         if not self.backend.is_open or self.backoff.failures and not self.backoff.ready(time.monotonic()):
             level, message = ru.ERROR, f'device error: {self.last_error}'

@@ -5,8 +5,10 @@ Besides the wheel-I/O topics (see :mod:`pip_rover_hw.io_node`) it publishes
 and, in fast mode, ``/clock``.
 
 * Real time (default): a 20 Hz absolute-deadline loop.  At each sample the
-  latest commands are applied (watchdog included), the plant steps and the new
-  measurements are published.
+  latest commands are applied (watchdog included), the plant steps (once more for
+  each sample the loop missed) and the new speeds are published; joint states and
+  ground truth follow once both commands are in (``command_wait_s`` at most), and
+  diagnostics half a period later, so neither delays the controllers' answers.
 * Fast mode (``fast:=true``): lock-step.  For sample k the sim publishes
   ``/clock`` = (k + 1) T; with ``fast_wait_references`` and a planner up it
   waits for both wheels' reference of this tick; then it publishes the
@@ -110,13 +112,15 @@ class RoverSimNode(WheelIONode):
         self.fast_timeout_s = float(values['fast_timeout_s'])
         self.fast_wait_references = bool(values['fast_wait_references'])
         self.frames = (values['odom_frame'], values['base_frame'])
+        self._last_stamp = None
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
         ru.validated_parameters(
             self, DYNAMIC_NAMES + STATIC_NAMES,
             lambda values: config_from_parameters(values, self.period_s),
             lambda config, _params: self.plant.reconfigure(config),
             fixed=STATIC_NAMES + ['fast_wait_nodes', 'sample_rate_hz', 'joint_names', 'spin_s',
-                                  'command_timeout_samples', 'command_min', 'command_max'])
+                                  'command_timeout_samples', 'command_min', 'command_max',
+                                  'command_wait_s'])
         self._diag_every = max(1, int(round(self.sample_rate_hz)))
         if self.fast:
             clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -134,7 +138,7 @@ class RoverSimNode(WheelIONode):
             self.get_logger().info('fast lock-step mode: waiting for both controllers'
                                    + (f' and {self.fast_wait_nodes}' if self.fast_wait_nodes else ''))
         else:
-            self.start_loop(self._realtime_tick)
+            self.start_loop(self._realtime_tick, lambda _tick: self._diagnose(self._last_stamp))
             self.get_logger().info(f'real time at {self.sample_rate_hz:g} Hz')
 
     # --- stamps ----------------------------------------------------------
@@ -145,13 +149,25 @@ class RoverSimNode(WheelIONode):
             return Time(nanoseconds=int(round((self.plant.k + 1) * self.period_s * 1e9))).to_msg()
         return self.get_clock().now().to_msg()
 
-    def _publish_all(self) -> None:
+    def _publish_all(self, wait_s: float = 0.0) -> None:
+        """Publish the sample: speeds first; the rest once the commands are in or after
+        ``wait_s`` (real time: the rest must not delay the controllers' answers)."""
         stamp = self._stamp()
-        self.publish_sample(self.plant.measured, stamp, self.plant.applied)
+        self.publish_speeds(self.plant.measured)
+        if wait_s > 0:
+            self.wait_fresh_commands(wait_s)
+        self.publish_joint_states(self.plant.measured, stamp, self.plant.applied)
         g = self.plant.config.geometry
         v, w = body_velocity(self.plant.true_speed_rad_s('left'),
                              self.plant.true_speed_rad_s('right'), g)
         self._truth_pub.publish(msgs.odometry(self.plant.pose, v, w, stamp, *self.frames))
+        if self.fast:
+            self._diagnose(stamp)
+        else:
+            self._last_stamp = stamp
+
+    def _diagnose(self, stamp) -> None:
+        """Once a second of samples (real time: from the loop's idle half period)."""
         if self.plant.k % self._diag_every == 0:
             self.publish_diagnostics(stamp, ru.OK, 'simulating',
                                      {'sim_k': self.plant.k, 'fast': self.fast},
@@ -159,9 +175,11 @@ class RoverSimNode(WheelIONode):
 
     # --- real time -------------------------------------------------------
     def _realtime_tick(self, tick: Tick) -> None:
-        if tick.k > 0:
+        # The simulated world does not wait for a late loop: each missed sample is
+        # stepped too, under the watchdog, so plant time stays wall time.
+        for _ in range(tick.missed + 1 if tick.k > 0 else 0):
             self.plant.step(self.take_commands())
-        self._publish_all()
+        self._publish_all(self.command_wait_s)
 
     # --- fast lock-step ----------------------------------------------------
     def _graph_ready(self) -> bool:

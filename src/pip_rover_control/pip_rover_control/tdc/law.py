@@ -15,6 +15,7 @@ construction.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -132,7 +133,9 @@ class PIPLaw:
 
     def step(self, y: float, r: float) -> ControlOutput:
         """Advance one sample with measurement ``y_k`` and reference ``r_k``."""
-        if not (np.isfinite(y) and np.isfinite(r)):
+        # math, not numpy: this runs once a sample, and a ufunc call on a scalar is a
+        # long code path that a process woken from idle pays for in cache misses.
+        if not (math.isfinite(y) and math.isfinite(r)):
             return ControlOutput(u=self._u[0], saturated=False, valid=False)
         y = float(y)
         if not self._y:                           # first sample: at rest at y
