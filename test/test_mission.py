@@ -102,3 +102,27 @@ def test_mission_bad_config_is_one_line(tmp_path):
                           '--out', str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1 and 'has no section for' in res.stderr
+
+
+def test_odometry_trajectory_keeps_the_newest_poses(executor):
+    from nav_msgs.msg import Path
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    odo = make_node(executor, OdometryNode, 'odometry',
+                    {'trajectory_every': 5, 'trajectory_max_poses': 8})
+    got = []
+    probe = Node('probe', context=executor.context)
+    probe.create_subscription(Path, 'trajectory', got.append, 10)
+    executor.add_node(probe)
+    pub = probe.create_publisher(JointState, 'joint_states', 100)
+    spin_until(executor, lambda: pub.get_subscription_count() > 0
+               and odo.count_publishers('joint_states') > 0)
+    for k in range(20):                          # 20 samples straight ahead at 1 rad/s
+        msg = JointState(name=['left_wheel_joint', 'right_wheel_joint'], velocity=[1.0, 1.0])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(50_000_000 * k, 1_000_000_000)
+        pub.publish(msg)
+    spin_until(executor, lambda: len(got) == 4)       # every 5th of 20 samples
+    assert [len(p.poses) for p in got] == [5, 8, 8, 8]
+    xs = [p.pose.position.x for p in got[-1].poses]
+    # r = 0.1 m at 1 rad/s: 5 mm a sample; the newest 8 of 19 steps end at 95 mm.
+    assert xs == pytest.approx([0.005 * k for k in range(12, 20)], abs=1e-12)

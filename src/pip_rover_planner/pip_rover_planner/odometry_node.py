@@ -4,7 +4,8 @@
   sample in one stamped message, from rover_sim or wheel_io;
 * pub ``odom`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``; twist
   in base_link; covariance from ``wheel_speed_noise_std_rad_s``);
-* pub ``trajectory`` (nav_msgs/Path): the pose history, the paper's Figure 11;
+* pub ``trajectory`` (nav_msgs/Path): the pose history (the newest
+  ``trajectory_max_poses``), the paper's Figure 11;
 * srv ``reset`` (std_srvs/Trigger): back to the initial pose, history cleared.
 """
 
@@ -36,7 +37,13 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
     ('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6)),
     ('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0)),
     ('trajectory_every', 20, 'publish trajectory every this many samples', (1, 100000)),
+    ('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
+     '10 min at 20 Hz), so that a long run neither grows without bound nor slows down',
+     (1, 10_000_000)),
 ]
+#: joint_states queue: a lock-step sim can run ahead of this node for a moment (another
+#: process takes the core), and every sample dropped from the queue is distance lost.
+JOINT_STATES_DEPTH = 1000
 NAMES = [p[0] for p in PARAMETERS]
 
 
@@ -52,12 +59,13 @@ class OdometryNode(Node):
         self.joints = (v['left_joint'], v['right_joint'])
         self.frames = (v['odom_frame'], v['base_frame'])
         self.every = int(v['trajectory_every'])
+        self.max_poses = int(v['trajectory_max_poses'])
         self._path = Path()
         self._path.header.frame_id = self.frames[0]
         self._n = 0
         self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
         self._path_pub = self.create_publisher(Path, 'trajectory', 10)
-        self.create_subscription(JointState, 'joint_states', self._on_joints, 50)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, JOINT_STATES_DEPTH)
         self.create_service(Trigger, 'reset', self._on_reset)
         ru.validated_parameters(self, (), dict, lambda *_: None, fixed=NAMES)
 
@@ -69,7 +77,10 @@ class OdometryNode(Node):
             return                           # another robot's joints, or no velocities
         t = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
         pose = self.core.update(wl, wr, t)
-        self._path.poses.append(msgs.pose_stamped(pose, msg.header.stamp, self.frames[0]))
+        poses = self._path.poses
+        poses.append(msgs.pose_stamped(pose, msg.header.stamp, self.frames[0]))
+        if len(poses) > self.max_poses:
+            del poses[:len(poses) - self.max_poses]
         self._odom_pub.publish(msgs.odometry(
             pose, self.core.v, self.core.w, msg.header.stamp, *self.frames,
             pose_covariance=self.core.pose_covariance(),
