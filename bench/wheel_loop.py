@@ -7,9 +7,12 @@ and noisy, so compare ratios within a run):
 1. sampling-instant error of rover_sim's absolute-deadline loop (p50, p99,
    max) against an rclpy timer at 20 Hz in a baseline process;
 2. missed samples over the run;
-3. measurement -> command latency across processes: this process publishes
-   speed samples like an I/O node, a pip_controller process answers; the
-   baseline is a bare rclpy relay process;
+3. measurement -> command latency across processes, as rover_sim measures it
+   in the running loop (from publishing a wheel's speed to that wheel's command
+   arriving; both wheels, the whole real-time phase) with the two pip_controller
+   processes answering; the baseline is a second rover_sim, in ``/relay``,
+   answered by two bare rclpy relay processes (one per wheel, like the
+   controllers) on the same executor;
 4. CPU per node at 20 Hz (rover_sim and both controllers) against the
    baseline timer process;
 5. fast-mode samples per second of the three-process loop, process start-up
@@ -50,16 +53,15 @@ def baseline_timer(duration: float) -> None:
     node = rclpy.create_node('baseline_timer')
     pub = node.create_publisher(Float64, 'baseline/tick', 10)
     late = []
-    t0 = [None]
 
     def cb():
+        # An rclpy timer is due at its creation time + k T.
         now = time.perf_counter()
-        if t0[0] is None:
-            t0[0] = now
-        k = round((now - t0[0]) * HZ)
-        late.append(now - (t0[0] + k / HZ))
+        k = max(1, round((now - t0) * HZ))
+        late.append(now - (t0 + k / HZ))
         pub.publish(Float64(data=now))
 
+    t0 = time.perf_counter()
     node.create_timer(1.0 / HZ, cb)
     end = time.monotonic() + duration
     while time.monotonic() < end:
@@ -71,68 +73,50 @@ def baseline_timer(duration: float) -> None:
     rclpy.shutdown()
 
 
-def baseline_relay() -> None:
-    """A bare rclpy relay: wheel/left/speed in, wheel/left/command out."""
+def baseline_relay(side: str) -> None:
+    """A bare rclpy relay on the nodes' executor: one wheel's speed in, a 0 command out."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Float64
+
+    from pip_rover_control.ros_util import make_executor
     rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node('relay', namespace='/relay')
-    pub = node.create_publisher(Float64, 'wheel/left/command', 10)
-    node.create_subscription(Float64, 'wheel/left/speed', lambda m: pub.publish(Float64(data=0.0)), 10)
+    node = rclpy.create_node(f'{side}_relay', namespace='/relay')
+    pub = node.create_publisher(Float64, f'wheel/{side}/command', 10)
+    node.create_subscription(Float64, f'wheel/{side}/speed',
+                             lambda _m: pub.publish(Float64(data=0.0)), 10)
+    ex = make_executor()
+    ex.add_node(node)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     while not stop.is_set():
-        rclpy.spin_once(node, timeout_sec=0.1)
+        ex.spin_once(timeout_sec=0.1)
     rclpy.shutdown()
 
 
 # --- the benchmark -----------------------------------------------------------------
-def latency_probe(node, ns: str, samples: int) -> np.ndarray:
-    """Publish ``ns``/wheel/left/speed at 20 Hz on absolute deadlines; time the command back."""
-    from std_msgs.msg import Float64
-
-    from pip_rover_hw.io_core import DeadlineLoop
-    pub = node.create_publisher(Float64, f'{ns}/wheel/left/speed', 10)
-    arrived = threading.Event()
-    stamp = {}
-    node.create_subscription(Float64, f'{ns}/wheel/left/command',
-                             lambda m: (stamp.__setitem__('t', time.perf_counter()), arrived.set()), 10)
-    out = []
-    loop = DeadlineLoop(1.0 / HZ)
-    loop.start()
-    for k in range(samples + 20):
-        loop.wait()
-        arrived.clear()
-        t = time.perf_counter()
-        pub.publish(Float64(data=1.0))
-        if arrived.wait(timeout=0.04) and k >= 20:        # the first second warms up
-            out.append(stamp['t'] - t)
-    return np.array(out) * 1e3
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=60.0, help='real-time phase in s (default 60)')
     ap.add_argument('--fast-samples', type=int, default=2000, help='fast-mode run length')
     ap.add_argument('--baseline-timer', type=float, help=argparse.SUPPRESS)
-    ap.add_argument('--baseline-relay', action='store_true', help=argparse.SUPPRESS)
+    ap.add_argument('--baseline-relay', choices=('left', 'right'), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.baseline_timer:
         baseline_timer(args.baseline_timer)
         return 0
     if args.baseline_relay:
-        baseline_relay()
+        baseline_relay(args.baseline_relay)
         return 0
 
     import subprocess
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
 
     from pip_rover_control.procs import spawn
+    from pip_rover_control.ros_util import make_executor
 
     result: dict = {'duration_s': args.duration, 'host_cores': os.cpu_count()}
     params = ['--params-file', CONFIG]
@@ -142,57 +126,70 @@ def main() -> int:
         'rover_sim': spawn('pip_rover_sim', 'rover_sim', params),
         'left_pip': spawn('pip_rover_control', 'pip_controller', ['-r', '__node:=left_pip', *params]),
         'right_pip': spawn('pip_rover_control', 'pip_controller', ['-r', '__node:=right_pip', *params]),
-        'lat_pip': spawn('pip_rover_control', 'pip_controller',
-                         ['-r', '__node:=left_pip', '-r', '__ns:=/lat', *params]),
+        'relay_sim': spawn('pip_rover_sim', 'rover_sim', ['-r', '__ns:=/relay', *params]),
     }
-    relay = subprocess.Popen([sys.executable, __file__, '--baseline-relay'])
+    relays = [subprocess.Popen([sys.executable, __file__, '--baseline-relay', side])
+              for side in ('left', 'right')]
     timer = subprocess.Popen([sys.executable, __file__, '--baseline-timer', str(args.duration)],
                              stdout=subprocess.PIPE, text=True)
     rclpy.init()
     node = rclpy.create_node('bench')
-    ex = SingleThreadedExecutor()
+    ex = make_executor()
     ex.add_node(node)
-    spin = threading.Thread(target=ex.spin, daemon=True)
-    spin.start()
-    diag = {}
+    spinning = threading.Event()
+    spinning.set()
 
-    def on_diag(msg):
+    def spin() -> None:
+        while spinning.is_set():
+            ex.spin_once(timeout_sec=0.05)
+
+    spin_thread = threading.Thread(target=spin, daemon=True)
+    spin_thread.start()
+    diag: dict[str, dict[str, str]] = {'sim': {}, 'relay': {}}
+
+    def on_diag(which: str, msg) -> None:
         for st in msg.status:
             if st.name.startswith('rover_sim'):
-                diag.update({kv.key: kv.value for kv in st.values})
+                diag[which].update({kv.key: kv.value for kv in st.values})
 
-    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: on_diag('sim', m), 10)
+    node.create_subscription(DiagnosticArray, '/relay/diagnostics', lambda m: on_diag('relay', m), 10)
+    progress_every = max(10.0, args.duration / 10)
     try:
         time.sleep(3.0)                                   # discovery and start-up
         cpu0 = {n: cpu_seconds(p.pid) for n, p in {**procs, 'baseline_timer': timer}.items()}
         t0 = time.monotonic()
-        n_lat = int(min(args.duration / 2, 30) * HZ)
-        lat_ctrl = latency_probe(node, '/lat', n_lat)
-        lat_relay = latency_probe(node, '/relay', n_lat)
-        time.sleep(max(0.0, args.duration - (time.monotonic() - t0) - 1.5))
+        while (left := args.duration - (time.monotonic() - t0) - 1.5) > 0:
+            time.sleep(min(left, progress_every))
+            d = diag['sim']
+            if d:
+                print(f'bench: {time.monotonic() - t0:5.0f} s, {d["samples"]} samples, latency p99 '
+                      f'{float(d["command_latency_p99_ms"]):.2f} ms', flush=True)
         wall = time.monotonic() - t0
         cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / wall
                for n, p in {**procs, 'baseline_timer': timer}.items()}
         out, _ = timer.communicate(timeout=60)
         base = json.loads(out.strip().splitlines()[-1])
         time.sleep(1.2)                                   # one more diagnostics message
+        sim, rel = diag['sim'], diag['relay']
+        stat = lambda d, key: {q: float(d[f'{key}_{q}_ms']) for q in ('p50', 'p99', 'max')}  # noqa: E731
         result['sampling_instant_error_ms'] = {
-            'rover_sim_deadline_loop': {'p50': float(diag['sampling_lateness_p50_ms']),
-                                        'p99': float(diag['sampling_lateness_p99_ms']),
-                                        'max': float(diag['sampling_lateness_max_ms'])},
+            'rover_sim_deadline_loop': stat(sim, 'sampling_lateness'),
             'rclpy_timer_baseline': {'p50': base['p50_ms'], 'p99': base['p99_ms'], 'max': base['max_ms']},
         }
-        result['missed_samples'] = {'rover_sim': int(diag['missed_samples']),
-                                    'samples': int(diag['samples'])}
-        pct = lambda a: {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),  # noqa: E731
-                         'max': float(a.max()), 'n': int(a.size)}
-        result['measurement_to_command_latency_ms'] = {'pip_controller': pct(lat_ctrl),
-                                                       'rclpy_relay_baseline': pct(lat_relay)}
-        result['cpu_percent_of_one_core'] = {n: round(c, 2) for n, c in cpu.items() if n != 'lat_pip'}
+        result['missed_samples'] = {'rover_sim': int(sim['missed_samples']),
+                                    'samples': int(sim['samples'])}
+        unanswered = lambda d: sum(int(d[f'{s}_unanswered_samples']) for s in ('left', 'right'))  # noqa: E731
+        result['measurement_to_command_latency_ms'] = {
+            'pip_controllers': {**stat(sim, 'command_latency'), 'unanswered': unanswered(sim)},
+            'rclpy_relay_baseline': {**stat(rel, 'command_latency'), 'unanswered': unanswered(rel)},
+            'samples_per_wheel': int(sim['samples']),
+        }
+        result['cpu_percent_of_one_core'] = {n: round(c, 2) for n, c in cpu.items() if n != 'relay_sim'}
     finally:
-        for p in [*procs.values(), relay]:
+        for p in [*procs.values(), *relays]:
             p.send_signal(signal.SIGTERM)
-        for p in [*procs.values(), relay]:
+        for p in [*procs.values(), *relays]:
             p.wait(timeout=10)
 
     print(f'bench: fast-mode phase, {args.fast_samples} samples', flush=True)
@@ -221,6 +218,8 @@ def main() -> int:
             p.send_signal(signal.SIGTERM)
         for p in fast:
             p.wait(timeout=10)
+    spinning.clear()
+    spin_thread.join()
     ex.shutdown()
     node.destroy_node()
     rclpy.shutdown()
