@@ -18,7 +18,7 @@ and noisy, so compare ratios within a run):
 5. fast-mode samples per second of the three-process loop, process start-up
    included, against real time.
 
-Writes ``results/bench_wheel_loop.json``.
+Writes ``results/bench_wheel_loop.json`` (the nodes' logs in ``results/wheel_loop_logs/``).
 """
 
 from __future__ import annotations
@@ -122,12 +122,14 @@ def main() -> int:
     params = ['--params-file', CONFIG]
     print(f'bench: real-time phase, {args.duration:g} s (ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]})',
           flush=True)
-    procs = {
-        'rover_sim': spawn('pip_rover_sim', 'rover_sim', params),
-        'left_pip': spawn('pip_rover_control', 'pip_controller', ['-r', '__node:=left_pip', *params]),
-        'right_pip': spawn('pip_rover_control', 'pip_controller', ['-r', '__node:=right_pip', *params]),
-        'relay_sim': spawn('pip_rover_sim', 'rover_sim', ['-r', '__ns:=/relay', *params]),
-    }
+    logs = ROOT / 'results' / 'wheel_loop_logs'        # the nodes' own warnings (overruns)
+    logs.mkdir(parents=True, exist_ok=True)
+    procs = {name: spawn(pkg, exe, [*remap, *params], log_path=logs / f'{name}.log')
+             for name, pkg, exe, remap in [
+                 ('rover_sim', 'pip_rover_sim', 'rover_sim', []),
+                 ('left_pip', 'pip_rover_control', 'pip_controller', ['-r', '__node:=left_pip']),
+                 ('right_pip', 'pip_rover_control', 'pip_controller', ['-r', '__node:=right_pip']),
+                 ('relay_sim', 'pip_rover_sim', 'rover_sim', ['-r', '__ns:=/relay'])]}
     relays = [subprocess.Popen([sys.executable, __file__, '--baseline-relay', side])
               for side in ('left', 'right')]
     timer = subprocess.Popen([sys.executable, __file__, '--baseline-timer', str(args.duration)],
