@@ -30,7 +30,7 @@ def params(config, node, **extra):
 def test_full_graph_in_process_reaches_the_goal(executor):
     nodes = {}
     for side in ('left', 'right'):
-        p = params(MATCHED, f'{side}_pip', sync_reference=True)
+        p = params(MATCHED, f'{side}_pip', sync_reference=True, use_sim_time=True)
         p.pop('sample_rate_hz', None), p.pop('wheel_radius_m', None), p.pop('track_m', None)
         nodes[side] = make_node(executor, PIPControllerNode, f'{side}_pip', p)
     odo = make_node(executor, OdometryNode, 'odometry',
@@ -59,6 +59,7 @@ def run_mission(config, out, offset):
                           '--out', str(out), '--timeout', '240'], env=own_domain_env(offset),
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert 'lock-step timeout' not in res.stderr, res.stderr[-2000:]
     return json.loads((out / 'summary.json').read_text()), res.stdout
 
 
@@ -126,3 +127,15 @@ def test_odometry_trajectory_keeps_the_newest_poses(executor):
     xs = [p.pose.position.x for p in got[-1].poses]
     # r = 0.1 m at 1 rad/s: 5 mm a sample; the newest 8 of 19 steps end at 95 mm.
     assert xs == pytest.approx([0.005 * k for k in range(12, 20)], abs=1e-12)
+
+
+def test_mission_counts_the_sims_lock_step_timeouts(tmp_path):
+    from pip_rover_planner.mission import LOCK_STEP_TIMEOUT_MARKS, lock_step_timeouts
+    source = (ROOT / 'src' / 'pip_rover_sim' / 'pip_rover_sim' / 'sim_node.py').read_text()
+    assert all(m in source for m in LOCK_STEP_TIMEOUT_MARKS)       # the sim's own wording
+    log = tmp_path / 'rover_sim.log'
+    log.write_text("[WARN] [1.0] [rover_sim]: sample 7: no command from ['left'] after 2 s; "
+                   "stepping without\n[INFO] [1.1] [rover_sim]: controllers found: stepping\n"
+                   "[WARN] [1.2] [rover_sim]: sample 9: no reference after 2 s; going on\n")
+    assert lock_step_timeouts(log) == 2
+    assert lock_step_timeouts(tmp_path / 'missing.log') == 0

@@ -5,6 +5,7 @@ for the planner and for ``ros2 topic echo``.
 """
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -185,3 +186,77 @@ def test_matched_config_equalises_closed_loop_poles(executor):
                                np.sort_complex(ctrls['right'].core.design.closed_loop_poles),
                                atol=1e-9)
     assert ctrls['right'].core.design.metrics.settling_samples == 28
+
+
+def test_lock_step_pairs_each_sample_with_its_own_tick_in_any_order(executor):
+    """sync_reference: whatever the order in which a tick's /clock, reference and sample
+    arrive (the sample always after its /clock: both come from rover_sim), the command
+    pairs the tick's sample with the tick's reference.  The first references arrive
+    after their samples, the case a full-suite mission once showed: counting arrivals
+    then left the right wheel a tick behind its references for the whole run.  A
+    reference may also overtake its own /clock, which labelling by arrival time got
+    wrong about once in twelve ticks of a paper mission."""
+    from rosgraph_msgs.msg import Clock
+
+    from pip_rover_control.wheel import WheelController
+    ctrl = make_node(executor, PIPControllerNode, 'left_pip',
+                     {**load_params(CONFIG, 'left_pip'), 'sync_reference': True,
+                      'use_sim_time': True})
+    probe = make_node(executor, Probe, 'probe')
+    clock = probe.create_publisher(Clock, '/clock', 10)
+    speed = probe.create_publisher(Float64, 'wheel/left/speed', 10)
+    spin_until(executor, lambda: speed.get_subscription_count() > 0
+               and probe.ref['left'].get_subscription_count() > 0
+               and clock.get_subscription_count() > 0
+               and ctrl._pub.get_subscription_count() > 0)
+    oracle = WheelController(ctrl.core.config)
+    rng = np.random.default_rng(5)
+    T = 50_000_000
+    orders = []
+    for k in range(1, 80):
+        t_ns = k * T
+        y, r = 0.5 * math.sin(0.3 * k), 0.1 * k
+        samples = ctrl.core.status.samples
+
+        def send_clock(t_ns=t_ns):
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+            clock.publish(msg)
+
+        # Each send is spun until the controller has it (a held sample shows only once
+        # its reference is in), so the order below is the order of arrival.
+        steps = {'C': (send_clock, lambda t_ns=t_ns: ctrl.get_clock().now().nanoseconds == t_ns),
+                 'S': (lambda y=y: speed.publish(Float64(data=y)),
+                       lambda n=samples: ctrl.core.status.samples > n),
+                 'R': (lambda r=r: probe.ref['left'].publish(Float64(data=r)),
+                       lambda r=r, t_ns=t_ns: ctrl.core.reference_rad_s(t_ns * 1e-9) == r)}
+        if k < 10:
+            order = 'CS'                        # no references yet
+        elif k < 13:
+            order = 'CSR'                       # the first references come after their samples
+        else:
+            order = ('CRS', 'CSR', 'RCS')[rng.integers(3)]
+        orders.append(order)
+        if k > 10:
+            # The very first reference comes after its sample: nothing said one was
+            # coming, so that sample goes out with the reference it had (0).
+            oracle.on_reference(r, t_ns * 1e-9)
+        n = len(probe.commands['left'])
+        for step in order:
+            send, received = steps[step]
+            send()
+            end = time.monotonic() + 0.1
+            while not received() and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.005)
+        spin_until(executor, lambda: len(probe.commands['left']) == n + 1)
+        expected = oracle.on_measurement(y, t_ns * 1e-9)
+        if k == 10:
+            oracle.on_reference(r, t_ns * 1e-9)
+        assert probe.commands['left'][-1] == pytest.approx(expected, abs=1e-12), f'tick {k}'
+    assert {'CRS', 'CSR', 'RCS'} <= set(orders)
+
+
+def test_sync_reference_without_sim_time_is_refused(executor):
+    with pytest.raises(ValueError, match='use_sim_time:=true'):
+        make_node(executor, PIPControllerNode, 'left_pip',
+                  {**load_params(CONFIG, 'left_pip'), 'sync_reference': True})

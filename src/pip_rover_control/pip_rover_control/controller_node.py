@@ -53,8 +53,8 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
     ('max_reference_rad_s', 50.0, 'references beyond +-this are rejected', (0.0, 1e6)),
 ]
 #: Fixed at start (not part of the controller's configuration).
-SYNC = ('sync_reference', False, 'lock-step simulation: a sample waits for the reference '
-        'published after the previous sample, so each pairs with its own tick')
+SYNC = ('sync_reference', False, 'lock-step simulation (needs use_sim_time): a sample waits '
+        'for the reference of its own /clock tick')
 NAMES = [p[0] for p in PARAMETERS]
 DIAG_PERIOD_S = 1.0
 
@@ -99,7 +99,12 @@ class PIPControllerNode(Node):
             description='the gains in force, k = [f0.., g1.., -k_I] (read only)', read_only=True)
         self.declare_parameter('gains', Parameter.Type.DOUBLE_ARRAY, self._gains_descriptor)
         self.sync_reference = bool(ru.declare(self, SYNC[0], SYNC[1], SYNC[2]))
-        self._fresh_reference = self._references_seen = False
+        if self.sync_reference and not self.get_parameter('use_sim_time').value:
+            raise ValueError('sync_reference:=true pairs samples and references by /clock '
+                             'tick: start the controller with use_sim_time:=true as well')
+        # Lock-step pairing (see _on_speed).
+        self._references_flowing = self._reference_since_command = False
+        self._command_tick_ns: int | None = None
         self._pending_sample: float | None = None
         config = config_from_parameters(ru.parameter_values(self, NAMES))
         self.core = WheelController(config)
@@ -128,29 +133,40 @@ class PIPControllerNode(Node):
 
     def _on_reference(self, msg: Float64) -> None:
         self.core.on_reference(msg.data, self._now_s())
-        self._fresh_reference = self._references_seen = True
+        if not self.sync_reference:
+            return
+        if not self._references_flowing:
+            self._references_flowing = True
+            if self.get_clock().now().nanoseconds == self._command_tick_ns:
+                return        # the first reference, late for the sample already answered
+        self._reference_since_command = True
         if self._pending_sample is not None:
             sample, self._pending_sample = self._pending_sample, None
             self._control(sample)
 
     def _on_speed(self, msg: Float64) -> None:
         if self.sync_reference:
-            # In lock step the sim publishes the /clock of tick k only after this node's
-            # command for tick k-1, and the samples of tick k only after the planner's
-            # reference for tick k: the first reference after a sample belongs to the
-            # next one.  Messages from two publishers may still arrive out of order, so
-            # a sample that comes first waits for it (once references flow at all: the
-            # planner holds its start for some ticks, so the first pairings are zeros).
+            # Lock step: rover_sim publishes /clock k, the planner answers it with the
+            # reference of tick k, and only then does rover_sim publish the samples of tick
+            # k; /clock k + 1 follows only once every command of tick k is in.  So exactly
+            # one reference arrives between this node's command of tick k - 1 and its
+            # command of tick k, whichever of the reference and the sample of tick k comes
+            # first (they come from two publishers): a sample waits for it.  Only the
+            # first reference is ambiguous, as nothing said one was coming: the node's sim
+            # time when it arrives names its tick, and if that tick's sample has already
+            # been answered, the reference was late for it and does not count for the next.
             if self._pending_sample is not None:     # its reference never came: go on
                 self._control(self._pending_sample)
                 self._pending_sample = None
-            if not self._fresh_reference and self._references_seen:
+            if self._references_flowing and not self._reference_since_command:
                 self._pending_sample = msg.data
                 return
         self._control(msg.data)
 
     def _control(self, speed_rad_s: float) -> None:
-        self._fresh_reference = False
+        self._reference_since_command = False
+        if self.sync_reference:
+            self._command_tick_ns = self.get_clock().now().nanoseconds
         u = self.core.on_measurement(speed_rad_s, self._now_s())
         if u is not None:
             self._pub.publish(Float64(data=u))

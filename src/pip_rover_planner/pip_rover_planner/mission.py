@@ -32,6 +32,8 @@ NODES = [  # (process name, package, executable, node-name remap)
     ('odometry', 'pip_rover_planner', 'odometry', None),
     ('path_planner', 'pip_rover_planner', 'path_planner', None),
 ]
+#: How rover_sim's warnings end when it steps on its fast-mode timeout (sim_node.py).
+LOCK_STEP_TIMEOUT_MARKS = ('s; stepping without', 's; going on')
 
 
 class MissionError(RuntimeError):
@@ -320,7 +322,22 @@ def run(args: argparse.Namespace) -> int:
           f'{len(rows)} samples')
     print(table(summary))
     print('mission: wrote ' + ', '.join(str(f) for f in files))
+    if fast:
+        slips = lock_step_timeouts(logs / 'rover_sim.log')
+        if slips:
+            print(f'mission: warning: rover_sim went on without a command or reference '
+                  f'{slips} time(s) (lock-step timeout), so this run is not reproducible; '
+                  f'see {logs / "rover_sim.log"}', file=sys.stderr)
     return 0
+
+
+def lock_step_timeouts(log: Path) -> int:
+    """How often rover_sim stepped on its fast-mode timeout, from its log."""
+    try:
+        return sum(any(m in line for m in LOCK_STEP_TIMEOUT_MARKS)
+                   for line in log.read_text().splitlines())
+    except OSError:
+        return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
