@@ -2,6 +2,8 @@
 
 import subprocess
 import time
+from functools import partial
+from pathlib import Path
 
 import pytest
 from std_msgs.msg import Float64
@@ -82,13 +84,36 @@ def test_calibration_validation(kwargs, words):
 
 
 @pytest.mark.ros
-def test_wheel_io_node_loop_with_fake_device(executor):
-    dev = FakeU12()
-    dev.volts[0], dev.volts[1] = 2.5, 1.0
+class FileFakeU12(FakeU12):
+    """A FakeU12 for the device process: the test talks to it through files in ``folder``
+    (AO writes appended to ao.txt, read failures to inject in fail_reads, closed)."""
+
+    def __init__(self, folder, volts):
+        super().__init__()
+        self.folder = Path(folder)
+        self.volts.update(volts)
+
+    def rawAISample(self, **kw):  # noqa: N802
+        fail = self.folder / 'fail_reads'        # survives reopening (a new instance)
+        if fail.exists() and (n := int(fail.read_text())) > 0:
+            fail.write_text(str(n - 1))
+            raise RuntimeError('LabJack U12 USB read timed out')
+        return super().rawAISample(**kw)
+
+    def eAnalogOut(self, analogOut0, analogOut1):  # noqa: N802
+        with open(self.folder / 'ao.txt', 'a') as fh:
+            fh.write(f'{analogOut0} {analogOut1}\n')
+        return super().eAnalogOut(analogOut0, analogOut1)
+
+    def close(self):
+        (self.folder / 'closed').touch()
+
+
+def test_wheel_io_node_loop_with_fake_device(executor, tmp_path):
     node = make_node(executor, WheelIONodeU12, 'wheel_io',
                      {'tach.left_gain_rad_s_per_v': 2.0, 'tach.right_gain_rad_s_per_v': 2.0,
                       'retry_initial_s': 0.05, 'retry_max_s': 0.2},
-                     device_factory=lambda: dev)
+                     device_factory=partial(FileFakeU12, str(tmp_path), {0: 2.5, 1: 1.0}))
     from rclpy.node import Node
     probe = Node('probe', context=executor.context)
     executor.add_node(probe)
@@ -101,25 +126,29 @@ def test_wheel_io_node_loop_with_fake_device(executor):
         pubs['right'].publish(Float64(data=right))
         return True
 
-    spin_until(executor, lambda: len(speeds) >= 5, timeout_s=5)
+    def last_ao():
+        path = tmp_path / 'ao.txt'
+        lines = path.read_text().splitlines() if path.exists() else []
+        return tuple(map(float, lines[-1].split())) if lines else None
+
+    spin_until(executor, lambda: len(speeds) >= 5, timeout_s=10)
     assert speeds[-1] == pytest.approx(5.0)
     # Commands reach the AOs scaled 0.05 V per percent.
-    spin_until(executor, lambda: command(40.0, 80.0) and dev.ao_calls
-               and dev.ao_calls[-1] == pytest.approx((2.0, 4.0)), timeout_s=5)
-    # Commands stop: the watchdog writes 0 within two periods.
+    spin_until(executor, lambda: command(40.0, 80.0) and last_ao() == pytest.approx((2.0, 4.0)),
+               timeout_s=5)
+    # Commands stop: the watchdog writes 0 within two periods (and the U12's time).
     t_stop = time.monotonic()
-    spin_until(executor, lambda: dev.ao_calls[-1] == (0.0, 0.0), timeout_s=2)
+    spin_until(executor, lambda: last_ao() == (0.0, 0.0), timeout_s=2)
     assert time.monotonic() - t_stop < 0.2
     # A read error: 0 written, retried with backoff, then it runs again.
-    dev.fail_reads = 2
-    n = len(dev.ai_calls)
-    spin_until(executor, lambda: node.io_errors >= 2, timeout_s=5)
-    assert dev.ao_calls[-1] == (0.0, 0.0)
-    spin_until(executor, lambda: command(20.0, 20.0) and dev.ao_calls[-1] == pytest.approx((1.0, 1.0)),
+    (tmp_path / 'fail_reads').write_text('2')
+    spin_until(executor, lambda: node.device_status.get('io_errors', 0) >= 2, timeout_s=5)
+    assert last_ao() == (0.0, 0.0)
+    spin_until(executor, lambda: command(20.0, 20.0) and last_ao() == pytest.approx((1.0, 1.0)),
                timeout_s=5)
-    assert len(dev.ai_calls) > n + 2
     node.safe_stop()
-    assert dev.ao_calls[-1] == (0.0, 0.0) and dev.closed
+    assert last_ao() == (0.0, 0.0) and (tmp_path / 'closed').exists()
+    assert node.device.proc.exitcode == 0
 
 
 def test_wheel_io_without_device_exits_with_one_line():

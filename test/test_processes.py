@@ -11,7 +11,6 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -38,13 +37,11 @@ class Client(Node):
         super().__init__('test_client', context=context, namespace=NS)
         self.speeds = {'left': [], 'right': []}
         self.commands = {'left': [], 'right': []}
-        self.joints = []            # (stamp in s, left wheel speed): when the sim sampled it
-        self.sim_diag = {}
+        self.joints = []            # (stamp in s, left speed, left drive over the period to it)
         self.create_subscription(
             JointState, 'joint_states',
             lambda m: self.joints.append((Time.from_msg(m.header.stamp).nanoseconds * 1e-9,
-                                          m.velocity[0])), 100)
-        self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 10)
+                                          m.velocity[0], m.effort[0])), 100)
         self.ref = {s: self.create_publisher(Float64, f'wheel/{s}/reference', 10)
                     for s in ('left', 'right')}
         for s in ('left', 'right'):
@@ -54,11 +51,6 @@ class Client(Node):
             self.create_subscription(
                 Float64, f'wheel/{s}/command',
                 lambda m, s=s: self.commands[s].append((time.monotonic(), m.data)), 100)
-
-    def _on_diag(self, msg):
-        for st in msg.status:
-            if 'rover_sim' in st.name:
-                self.sim_diag = {kv.key: kv.value for kv in st.values}
 
     def send(self, value):
         for p in self.ref.values():
@@ -101,29 +93,25 @@ def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
         assert not res.results[0].successful
 
         # kill -9 the left controller: its wheel must be stopped within 150 ms.  The stop
-        # is timed on the sim's own sample stamps (host clock), not on arrival here.
+        # is timed on the sim's own sample stamps (host clock), not on arrival here: a
+        # joint state's effort is the drive over the period that ends at its stamp, and
+        # the device loop writes the drive at most command_wait_s after a sample.
         spin_until(executor, lambda: client.send(3.0) and len(client.joints) > 40, timeout_s=10)
-        running = client.joints[-1][1]
-        missed0 = int(client.sim_diag.get('missed_samples', 0))
+        assert client.joints[-1][2] > 0.0
         procs['left'].send_signal(signal.SIGKILL)
         t_kill = time.time()
         procs['left'].wait(timeout=10)
 
-        def dropped():
-            # With the drive at 0 the speed falls to 0.25x per sample (a1 = -0.25): the first
-            # sample below 0.5x of the running speed is the first one with the drive at 0.
-            return [t for t, w in client.joints if t > t_kill and w < 0.5 * running]
+        def zero_drive():
+            return [t for t, _w, u in client.joints if t > t_kill and u == 0.0]
 
-        spin_until(executor, lambda: client.send(3.0) and dropped(), timeout_s=5)
-        after = [(round(t - t_kill, 3), round(w, 3)) for t, w in client.joints if t > t_kill]
-        stop_s = dropped()[0] - t_kill
-        spin_until(executor, lambda: client.send(3.0) and len(client.joints) > 0
-                   and client.joints[-1][0] > t_kill + 1.2, timeout_s=10)   # next diagnostics
-        stalled = int(client.sim_diag['missed_samples']) - missed0
-        if stop_s > 0.150 + 0.020:
-            assert stalled, f'stopped {1e3 * stop_s:.0f} ms after kill, no loop overrun: {after}'
-            stall = (f'Fast DDS blocked rover_sim in rcl_publish after the kill -9 ({stalled} '
-                     f'samples missed); the wheel stopped {1e3 * stop_s:.0f} ms after the kill')
+        spin_until(executor, lambda: client.send(3.0) and zero_drive(), timeout_s=5)
+        after = [(round(t - t_kill, 3), round(w, 3), round(u, 2)) for t, w, u in client.joints
+                 if t > t_kill]
+        stop_s = zero_drive()[0] - 0.05 + 0.015 - t_kill
+        assert stop_s <= 0.150, f'stopped {1e3 * stop_s:.0f} ms after kill: {after}'
+        spin_until(executor, lambda: client.send(3.0) and client.joints[-1][1] < 0.01 * 3.0,
+                   timeout_s=5)                                   # and the wheel comes to rest
 
         # SIGTERM the right controller: it publishes 0 before it exits, exit code 0.
         procs['right'].send_signal(signal.SIGTERM)
@@ -131,8 +119,6 @@ def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
         spin_until(executor, lambda: client.commands['right'][-1][1] == 0.0, timeout_s=5)
         procs['sim'].send_signal(signal.SIGTERM)
         assert procs['sim'].wait(timeout=10) == 0
-        if stop_s > 0.150 + 0.020:
-            pytest.xfail(stall)          # the known middleware limit (README): seen, not hidden
     finally:
         for p in procs.values():
             if p.poll() is None:

@@ -122,3 +122,18 @@ def test_backoff_doubles_to_a_cap():
     assert not b.ready(0.3) and b.ready(0.5)
     b.succeeded()
     assert b.failed(1.0) == 0.1
+
+
+def test_command_gate_counts_from_the_sample_a_command_answers():
+    from pip_rover_hw.io_core import CommandGate
+    g = CommandGate(timeout_samples=2)
+    assert g.offer(40.0, answers=10)
+    assert g.take(1, sample=10) == 40.0
+    # A late command for sample 10 that reaches the loop only at sample 12 (its relay
+    # stalled) does not restart the count: 2 samples since the one it answers.
+    assert g.offer(41.0, answers=10)
+    assert g.take(1, sample=12) == 0.0 and g.stale and g.stale_events == 1
+    assert g.offer(42.0, answers=13)
+    assert g.take(1, sample=13) == 42.0 and not g.stale
+    assert g.take(1, sample=14) == 42.0                  # one sample unanswered: held
+    assert g.take(1, sample=15) == 0.0 and g.stale_events == 2

@@ -194,6 +194,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.05)
             if getattr(node, 'finished', False):
+                code = getattr(node, 'exit_code', 0)
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -115,17 +115,24 @@ class CommandGate:
         self._u = 0.0
         self._fresh = False
         self._missing = timeout_samples      # stale until the first command
+        self._answers: int | None = None     # the sample the latest command answers
         self.rejected = 0
         self.accepted = 0
         self.stale_events = 0
 
-    def offer(self, value: float) -> bool:
-        """A command arrived; True if it is valid (and becomes the latest)."""
+    def offer(self, value: float, answers: int | None = None) -> bool:
+        """A command arrived; True if it is valid (and becomes the latest).
+
+        ``answers`` is the index of the sample it answers, if known; :meth:`take` then
+        counts the watchdog from that sample, so a command that reached the loop late
+        (its relay stalled) does not restart the count.
+        """
         if not (math.isfinite(value) and self.u_min <= value <= self.u_max):
             self.rejected += 1
             return False
         self._u = float(value)
         self._fresh = True
+        self._answers = answers
         self.accepted += 1
         return True
 
@@ -138,19 +145,23 @@ class CommandGate:
     def stale(self) -> bool:
         return self._missing >= self.timeout_samples
 
-    def take(self, periods: int = 1) -> float:
+    def take(self, periods: int = 1, sample: int | None = None) -> float:
         """The command to apply at this sample (called once per sample).
 
         ``periods`` is the number of sample periods since the last take: more than 1
         after the loop overran, so that a stall counts in full against the watchdog.
+        ``sample`` is this sample's index: with commands that say which sample they
+        answer, the count is the samples since the newest one answered.
         """
-        if self._fresh:
+        was_stale = self.stale
+        if sample is not None and self._answers is not None:
+            self._missing = max(0, sample - self._answers)
+        elif self._fresh:
             self._missing = 0
         else:
-            was_stale = self.stale
             self._missing += periods
-            if self.stale and not was_stale:
-                self.stale_events += 1
+        if self.stale and not was_stale:
+            self.stale_events += 1
         self._fresh = False
         return 0.0 if self.stale else self._u
 
@@ -158,6 +169,7 @@ class CommandGate:
         """Forget the last command (shutdown, device error): the next take gives 0."""
         self._u = 0.0
         self._fresh = False
+        self._answers = None
         self._missing = self.timeout_samples
 
 

@@ -7,19 +7,20 @@ Topics (relative names):
   effort the drive (percent) applied over the sample period that ends at the stamp;
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray): watchdog, rejected
   commands, sampling-instant errors and the measurement -> command latency (from
-  publishing a wheel's speed to that wheel's next valid command arriving here);
+  the sampling instant to that wheel's next valid command reaching the device loop);
 * sub ``wheel/<side>/command`` (std_msgs/Float64, percent): validated by a
   :class:`~pip_rover_hw.io_core.CommandGate` per motor, whose watchdog drives
   the motor to 0 when commands stop.
 
-The I/O node owns the sample clock.  In real time a dedicated thread runs
-:class:`~pip_rover_hw.io_core.DeadlineLoop` and calls ``on_tick``; command
-callbacks run on the executor and hand over under a lock.
+The I/O node owns the sample clock.  In real time the sample loop, the device and
+the watchdog run in a child process (:mod:`~pip_rover_hw.device_proc`) that never
+calls DDS, so a middleware stall in this process cannot hold the motors; this node
+relays samples out and commands in.  rover_sim's fast lock-step mode has no clock
+to keep and runs in this process.
 """
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from typing import Any, Callable
@@ -32,7 +33,8 @@ from std_msgs.msg import Float64
 
 from pip_rover_control import ros_util as ru
 
-from .io_core import CommandGate, DeadlineLoop, LoopStats, Tick
+from .device_proc import Device, DeviceProcess, DeviceUnavailable, LoopConfig, Sample
+from .io_core import CommandGate, LoopStats
 
 SIDES = ('left', 'right')
 
@@ -65,6 +67,9 @@ class WheelIONode(Node):
             raise ValueError(f'joint_names must have 2 entries, found {len(self.joint_names)}')
         self.period_s = 1.0 / self.sample_rate_hz
         self._cond = threading.Condition()
+        self.loop_config = LoopConfig(period_s=self.period_s, spin_s=self.spin_s,
+                                      command_wait_s=self.command_wait_s,
+                                      timeout_samples=timeout, u_min=u_min, u_max=u_max)
         self.gates = {s: CommandGate(u_min=u_min, u_max=u_max, timeout_samples=timeout)
                       for s in SIDES}
         self.stats = LoopStats()
@@ -77,12 +82,27 @@ class WheelIONode(Node):
         for s in SIDES:
             self.create_subscription(Float64, f'wheel/{s}/command',
                                      lambda msg, side=s: self._on_command(side, msg), 10)
-        self._thread: threading.Thread | None = None
-        self._running = threading.Event()
+        #: Real time: the device process, its latest status and the relay thread.
+        self.device: DeviceProcess | None = None
+        self.device_status: dict[str, Any] = {}
+        self._answered = {s: False for s in SIDES}
+        self._published_k: int | None = None
+        self._relay_thread: threading.Thread | None = None
+        self._stopping = False
+        self.finished = False
+        self.exit_code = 0
 
     # --- commands -------------------------------------------------------
     def _on_command(self, side: str, msg: Float64) -> None:
         t = time.perf_counter()
+        if self.device is not None:
+            # The gate is in the device loop; the tag lets its watchdog count from the
+            # sample answered, not from when a stall here let the command through.
+            self.device.send(('cmd', side, msg.data, self._published_k))
+            with self._cond:
+                self._answered[side] = True
+                self._cond.notify_all()
+            return
         with self._cond:
             if self.gates[side].offer(msg.data):
                 self.stats.answered(side, t)
@@ -96,11 +116,11 @@ class WheelIONode(Node):
         with self._cond:
             return all(g.fresh for g in self.gates.values())
 
-    def wait_fresh_commands(self, timeout_s: float) -> bool:
-        """Block (I/O thread) until both motors have a new command, or ``timeout_s``."""
+    def wait_answers(self, timeout_s: float) -> bool:
+        """Block (relay thread) until both controllers have answered the sample just
+        published, or ``timeout_s``."""
         with self._cond:
-            return self._cond.wait_for(lambda: all(g.fresh for g in self.gates.values()),
-                                       timeout=timeout_s)
+            return self._cond.wait_for(lambda: all(self._answered.values()), timeout=timeout_s)
 
     def take_commands(self, periods: int = 1) -> dict[str, float]:
         """This sample's commands, watchdog applied (``periods`` since the last take)."""
@@ -117,12 +137,15 @@ class WheelIONode(Node):
         """Publish one sample's wheel speeds: the time-critical part of a sample.
 
         Whatever else a sample publishes comes after the commands for it are in
-        (:meth:`wait_fresh_commands`), so that it holds neither a core nor the GIL
+        (:meth:`wait_answers`), so that it holds neither a core nor the GIL
         while the controllers answer.
         """
+        with self._cond:
+            self._answered = {s: False for s in SIDES}
         for s in SIDES:
-            with self._cond:
-                self.stats.sent(s, time.perf_counter())
+            if self.device is None:
+                with self._cond:
+                    self.stats.sent(s, time.perf_counter())
             self._speed_pubs[s].publish(Float64(data=float(speeds[s])))
 
     def publish_joint_states(self, speeds: dict[str, float], stamp: Time,
@@ -147,6 +170,22 @@ class WheelIONode(Node):
 
     def publish_diagnostics(self, stamp: Time, level: int, message: str,
                             values: dict[str, Any], hardware_id: str) -> None:
+        if self.device is not None:
+            base = {k: v for k, v in self.device_status.items()
+                    if k not in ('device_ok', 'last_error')}
+            base['dropped_commands'] = self.device.dropped
+        else:
+            base = self._in_process_values()
+        base.update(values)
+        if level == ru.OK and any(base.get(f'{s}_command_stale') for s in SIDES):
+            level, message = ru.WARN, 'no commands: motor(s) held at 0 by the watchdog'
+        arr = DiagnosticArray()
+        arr.header.stamp = stamp
+        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: wheel I/O', hardware_id,
+                                               level, message, base))
+        self._diag_pub.publish(arr)
+
+    def _in_process_values(self) -> dict[str, Any]:
         late = self.stats.lateness_percentiles_ms()
         with self._cond:
             lat = self.stats.latency_percentiles_ms()
@@ -161,62 +200,59 @@ class WheelIONode(Node):
             base[f'{s}_rejected_commands'] = g.rejected
             base[f'{s}_watchdog_stops'] = g.stale_events
             base[f'{s}_command_stale'] = g.stale
-        base.update(values)
-        if level == ru.OK and any(g.stale for g in self.gates.values()):
-            level, message = ru.WARN, 'no commands: motor(s) held at 0 by the watchdog'
-        arr = DiagnosticArray()
-        arr.header.stamp = stamp
-        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: wheel I/O', hardware_id,
-                                               level, message, base))
-        self._diag_pub.publish(arr)
+        return base
 
-    # --- the real-time sample loop ----------------------------------------
-    def start_loop(self, on_tick: Callable[[Tick], None],
-                   on_idle: Callable[[Tick], None] | None = None) -> None:
-        """Run ``on_tick`` at every absolute deadline in a dedicated thread.
+    # --- real time: the device process ------------------------------------
+    def start_device(self, factory: Callable[[], Device],
+                     on_sample: Callable[[Sample], None],
+                     on_status: Callable[[dict[str, Any]], None]) -> str:
+        """Start the device loop in its own process and relay it; returns the device's
+        description.  ``on_sample`` and ``on_status`` run on the relay thread.
 
-        ``on_idle`` (reports, diagnostics) runs half a period after the deadline, once
-        the commands for the sample are in: work done just after a sample goes out
-        holds the GIL while the command callbacks wait for it (two percentiles over
-        10 minutes take 0.7 ms here), which would show up in the command latency.
+        Raises :class:`~pip_rover_control.ros_util.NodeExit` (code 1) if the device
+        cannot be opened.
         """
-        loop = DeadlineLoop(self.period_s, spin_s=self.spin_s)
-        self._running.set()
-        # The loop thread needs the GIL back promptly when its deadline comes while the
-        # executor thread runs Python: 0.5 ms instead of CPython's default 5 ms.
-        sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+        self.device = DeviceProcess(self.loop_config, factory, name=f'{self.get_name()}-device')
+        try:
+            info = self.device.wait_ready()
+        except DeviceUnavailable as exc:
+            self.device = None
+            raise ru.NodeExit(str(exc), code=1) from exc
 
-        def guarded(fn: Callable[[Tick], None], tick: Tick) -> None:
-            try:
-                fn(tick)
-            except Exception as exc:  # noqa: BLE001 - never let the loop die silently
-                self.zero_commands()
-                self.get_logger().error(f'sample {tick.k}: {exc}')
+        def relay() -> None:
+            assert self.device is not None
+            while True:
+                try:
+                    record = self.device.recv()
+                except (EOFError, OSError):
+                    record = ('ended',)
+                kind = record[0]
+                if kind == 'sample':
+                    self._published_k = record[1].k
+                    on_sample(record[1])
+                elif kind == 'status':
+                    self.device_status = record[1]
+                    on_status(record[1])
+                elif kind == 'error':
+                    self.get_logger().error(record[1])
+                elif kind in ('stopped', 'ended'):
+                    if not self._stopping:
+                        self.get_logger().error(
+                            f'the device process ended (exit code {self.device.proc.exitcode}); '
+                            'stopping')
+                        self.exit_code, self.finished = 1, True
+                    return
 
-        def body() -> None:
-            loop.start()
-            while self._running.is_set():
-                tick = loop.wait()
-                if not self._running.is_set():
-                    break
-                self.stats.record(tick)
-                if tick.missed:
-                    self.get_logger().warn(f'sample {tick.k}: loop overran, {tick.missed} '
-                                           'sample(s) missed')
-                guarded(on_tick, tick)
-                if on_idle is not None:
-                    idle_at = tick.deadline + 0.5 * self.period_s
-                    if (wait := idle_at - time.perf_counter()) > 0:
-                        time.sleep(wait)
-                    guarded(on_idle, tick)
+        self._relay_thread = threading.Thread(target=relay, name=f'{self.get_name()}-relay',
+                                              daemon=True)
+        self._relay_thread.start()
+        return info
 
-        self._thread = threading.Thread(target=body, name=f'{self.get_name()}-loop', daemon=True)
-        self._thread.start()
-
-    def stop_loop(self) -> None:
-        self._running.clear()
-        with self._cond:
-            self._cond.notify_all()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=2.0)
-        self._thread = None
+    def stop_device(self) -> None:
+        """Have the device loop drive 0 and exit (the motors' safe state), then join."""
+        self._stopping = True
+        if self.device is not None:
+            self.device.stop()
+        if self._relay_thread is not None and self._relay_thread is not threading.current_thread():
+            self._relay_thread.join(timeout=2.0)
+        self._relay_thread = None

@@ -22,17 +22,19 @@ from typing import Any, Callable
 
 from pip_rover_control import validate as v
 
+from .device_proc import DeviceIOError, DeviceUnavailable
+
 #: U12 analog outputs span 0 to 5 V.
 AO_MAX_V = 5.0
 #: Single-ended AI channels 0-7 are MUX codes 8-15 (U12 User's Guide, section 5.1).
 SINGLE_ENDED_MUX_OFFSET = 8
 
 
-class LabJackUnavailable(RuntimeError):
+class LabJackUnavailable(DeviceUnavailable):
     """The library, the Exodriver or the device is missing; the message says which."""
 
 
-class LabJackIOError(RuntimeError):
+class LabJackIOError(DeviceIOError):
     """A read or write failed on an open device."""
 
 
@@ -90,7 +92,7 @@ def load_u12() -> Any:
 
 
 class U12Backend:
-    """Both wheels through one U12.
+    """Both wheels through one U12; the :class:`~pip_rover_hw.device_proc.Device` of wheel_io.
 
     Parameters
     ----------
@@ -118,9 +120,21 @@ class U12Backend:
     def is_open(self) -> bool:
         return self._dev is not None
 
-    def open(self) -> None:
+    def open(self) -> str:
         if self._dev is None:
             self._dev = self._factory()
+        return (f'LabJack U12, tachometers on AI{self.cal.left_ai}/AI{self.cal.right_ai}, '
+                f'motors on AO{self.cal.left_ao}/AO{self.cal.right_ao}')
+
+    # The device loop's interface (device_proc.Device).
+    def read(self, periods: int) -> tuple[tuple[float, float], tuple[float, ...]]:  # noqa: ARG002
+        return self.read_speeds(), ()
+
+    def write(self, left: float, right: float) -> None:
+        self.write_commands(left, right)
+
+    def configure(self, calibration: Calibration) -> None:
+        self.cal = calibration
 
     def close(self) -> None:
         dev, self._dev = self._dev, None

@@ -6,23 +6,31 @@ both controllers' commands for this sample, then write both drives in one
 transaction.  That is the paper's read-compute-write loop with a constant
 delay from sampling to actuation.
 
+The loop, the U12 and the watchdog run in a device process of their own
+(:mod:`~pip_rover_hw.device_proc`) that never calls DDS; this node relays.
+
 Safety: commands that stop for ``command_timeout_samples`` drive the motor at
-0; a device error drives 0 (if the device still answers), is reported on
-``diagnostics`` and retried with exponential backoff; SIGINT/SIGTERM write 0
-before the process exits.  Without LabJackPython, the Exodriver or the device
-the node exits with a one-line message and code 1.
+0, even while this process is stalled in the middleware; a device error drives
+0 (if the device still answers), is reported on ``diagnostics`` and retried with
+exponential backoff; SIGINT/SIGTERM write 0 before the process exits, and if
+this process dies the device process writes 0 and exits.  Without
+LabJackPython, the Exodriver or the device the node exits with a one-line
+message and code 1.
 """
 
 from __future__ import annotations
 
-import time
+from dataclasses import replace
+from functools import partial
 from typing import Any, Callable, Sequence
+
+from rclpy.time import Time
 
 from pip_rover_control import ros_util as ru
 
-from .io_core import Backoff, Tick
+from .device_proc import Sample
 from .io_node import SIDES, WheelIONode
-from .labjack import Calibration, LabJackIOError, LabJackUnavailable, U12Backend
+from .labjack import Calibration, U12Backend
 
 CALIBRATION: list[tuple[str, Any, str, tuple | None]] = [
     ('labjack.left_ai', 0, 'U12 single-ended AI channel of the left tachometer', (0, 7)),
@@ -54,94 +62,54 @@ def calibration_from_parameters(v: dict[str, Any]) -> Calibration:
 
 
 class WheelIONodeU12(WheelIONode):
-    """The LabJack U12 wheel I/O; ``device_factory`` replaces ``u12.U12`` in tests."""
+    """The LabJack U12 wheel I/O; ``device_factory`` replaces ``u12.U12`` in tests (it
+    is called in the device process, so it must pickle: a class or a partial of one)."""
 
     def __init__(self, node_name: str = 'wheel_io', *,
                  device_factory: Callable[[], Any] | None = None, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         values = ru.declare_all(self, CALIBRATION + OTHER)
-        self.backend = U12Backend(calibration_from_parameters(values), device_factory)
-        self.backoff = Backoff(initial_s=values['retry_initial_s'], max_s=values['retry_max_s'])
-        self.io_errors = 0
-        self.last_error = ''
-        self.io_ms = {'read': 0.0, 'write': 0.0}
-        self._applied = {s: 0.0 for s in SIDES}
+        self.loop_config = replace(self.loop_config, retry_initial_s=values['retry_initial_s'],
+                                   retry_max_s=values['retry_max_s'])
+        cal = calibration_from_parameters(values)
         self._stamp = None
-        try:
-            self.backend.open()
-            self.backend.write_commands(0.0, 0.0)
-        except LabJackUnavailable as exc:
-            raise ru.NodeExit(str(exc), code=1) from exc
-        except LabJackIOError as exc:
-            raise ru.NodeExit(f'LabJack U12 does not answer: {exc}', code=1) from exc
         ru.validated_parameters(
             self, CAL_NAMES, calibration_from_parameters,
-            lambda cal, _params: setattr(self.backend, 'cal', cal),
+            self._recalibrate,
             fixed=[p[0] for p in OTHER] + ['sample_rate_hz', 'command_timeout_samples',
                                            'command_min', 'command_max', 'joint_names', 'spin_s',
                                            'command_wait_s'])
-        self._diag_every = max(1, int(round(self.sample_rate_hz)))
-        self.start_loop(self._tick, self._diagnose)
-        self.get_logger().info(f'LabJack U12 open: {self.sample_rate_hz:g} Hz, '
-                               f'tachometers on AI{self.backend.cal.left_ai}/AI{self.backend.cal.right_ai}')
+        info = self.start_device(partial(U12Backend, cal, device_factory), self._on_sample,
+                                 self._diagnose)
+        self.get_logger().info(f'{info}: {self.sample_rate_hz:g} Hz')
 
-    def _tick(self, tick: Tick) -> None:
-        now = time.monotonic()
-        stamp = self.get_clock().now().to_msg()
+    def _recalibrate(self, cal: Calibration, _params) -> None:
+        if self.device is not None:
+            self.device.send(('config', cal))
+
+    def _on_sample(self, sample: Sample) -> None:
+        """Relay thread: publish the sample's speeds, then its joint states."""
+        speeds = dict(zip(SIDES, sample.speeds, strict=True))
+        stamp = Time(nanoseconds=sample.stamp_ns).to_msg()
         self._stamp = stamp
-        if not self.backend.is_open and not self.backoff.ready(now):
-            self.zero_commands()
-            return
-        try:
-            t0 = time.perf_counter()
-            speeds = self.backend.read_speeds()
-            t1 = time.perf_counter()
-            measured = dict(zip(SIDES, speeds, strict=False))
-            self.publish_speeds(measured)
-            self.wait_fresh_commands(self.command_wait_s)
-            u = self.take_commands(1 + tick.missed)
-            t2 = time.perf_counter()
-            self.backend.write_commands(u['left'], u['right'])
-            t3 = time.perf_counter()
-            self.publish_joint_states(measured, stamp, self._applied)
-            self._applied = u
-            self.io_ms = {'read': 1e3 * (t1 - t0), 'write': 1e3 * (t3 - t2)}
-            self.backoff.succeeded()
-        except (LabJackIOError, LabJackUnavailable) as exc:
-            self.io_errors += 1
-            self.last_error = str(exc)
-            self.zero_commands()
-            self._applied = {s: 0.0 for s in SIDES}
-            try:                                     # drive 0 if the device still answers
-                self.backend.write_commands(0.0, 0.0)
-            except (LabJackIOError, LabJackUnavailable):
-                self.backend.close()
-            delay = self.backoff.failed(now)
-            self.get_logger().error(f'{exc}; motors at 0, retrying in {delay:.2f} s')
+        self.publish_speeds(speeds)
+        self.wait_answers(self.command_wait_s)
+        self.publish_joint_states(speeds, stamp, dict(zip(SIDES, sample.applied, strict=True)))
 
-    def _diagnose(self, tick: Tick) -> None:
-        """Once a second, from the loop's idle half period."""
-        if tick.k % self._diag_every:
+    def _diagnose(self, status: dict[str, Any]) -> None:
+        """Once a second, when the device loop reports."""
+        if self._stamp is None:
             return
-        stamp = self._stamp
         level, message = ru.OK, 'running'
-        if not self.backend.is_open or self.backoff.failures and not self.backoff.ready(time.monotonic()):
-            level, message = ru.ERROR, f'device error: {self.last_error}'
-        elif tick.missed:
-            level, message = ru.WARN, f'loop overrun: {tick.missed} sample(s) missed'
-        self.publish_diagnostics(stamp, level, message,
-                                 {'io_errors': self.io_errors, 'read_ms': self.io_ms['read'],
-                                  'write_ms': self.io_ms['write']}, hardware_id='LabJack U12')
+        if not status['device_ok']:
+            level, message = ru.ERROR, f'device error: {status["last_error"]}'
+        elif status['missed_samples']:
+            level, message = ru.WARN, f'loop overran: {status["missed_samples"]} sample(s) missed'
+        self.publish_diagnostics(self._stamp, level, message, {}, hardware_id='LabJack U12')
 
     def safe_stop(self) -> None:
-        """Stop the loop, then write 0 to both motors and close the device."""
-        self.stop_loop()
-        self.zero_commands()
-        try:
-            self.backend.write_commands(0.0, 0.0)
-        except (LabJackIOError, LabJackUnavailable) as exc:
-            self.get_logger().error(f'could not write 0 at shutdown: {exc}')
-        self.backend.close()
+        """The device loop writes 0 to both motors, closes the U12 and exits."""
+        self.stop_device()
 
 
 def main(args: Sequence[str] | None = None) -> int:

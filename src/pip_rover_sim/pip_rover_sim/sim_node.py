@@ -4,11 +4,12 @@ Besides the wheel-I/O topics (see :mod:`pip_rover_hw.io_node`) it publishes
 ``sim/ground_truth`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``)
 and, in fast mode, ``/clock``.
 
-* Real time (default): a 20 Hz absolute-deadline loop.  At each sample the
-  latest commands are applied (watchdog included), the plant steps (once more for
-  each sample the loop missed) and the new speeds are published; joint states and
-  ground truth follow once both commands are in (``command_wait_s`` at most), and
-  diagnostics half a period later, so neither delays the controllers' answers.
+* Real time (default): the plant runs in the device process of
+  :mod:`pip_rover_hw.device_proc`, as the U12 does for wheel_io, on a 20 Hz
+  absolute-deadline loop with the command watchdog (see
+  :class:`~pip_rover_sim.device.SimDevice`).  This node publishes each sample's
+  speeds at once; joint states and ground truth follow once both commands are in
+  (``command_wait_s`` at most), so neither delays the controllers' answers.
 * Fast mode (``fast:=true``): lock-step.  For sample k the sim publishes
   ``/clock`` = (k + 1) T; with ``fast_wait_references`` and a planner up it
   waits for both wheels' reference of this tick; then it publishes the
@@ -20,6 +21,7 @@ and, in fast mode, ``/clock``.
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Any, Sequence
 
 from nav_msgs.msg import Odometry
@@ -31,11 +33,12 @@ from std_msgs.msg import Float64
 
 from pip_rover_control import ros_util as ru
 from pip_rover_control.tdc import TransferFunction
-from pip_rover_hw.io_core import Tick
+from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
 from pip_rover_planner import msgs
 from pip_rover_planner.kinematics import DriveGeometry, Pose2D, body_velocity
 
+from .device import EXTRA, SimDevice
 from .plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig
 
 #: Plant parameters that may change while running (validated together).
@@ -107,17 +110,20 @@ class RoverSimNode(WheelIONode):
             'the sim\'s topics (so that they miss no sample)', empty_type=Parameter.Type.STRING_ARRAY)
             or [])
         values = ru.parameter_values(self, DYNAMIC_NAMES + STATIC_NAMES)
-        self.plant = RoverPlant(config_from_parameters(values, self.period_s))
+        config = config_from_parameters(values, self.period_s)
+        #: The plant, in this process in fast mode (in real time it is in the device process).
+        self.plant = RoverPlant(config)
         self.fast = bool(values['fast'])
         self.fast_timeout_s = float(values['fast_timeout_s'])
         self.fast_wait_references = bool(values['fast_wait_references'])
         self.frames = (values['odom_frame'], values['base_frame'])
         self._last_stamp = None
+        self._sim_k = 0
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
         ru.validated_parameters(
             self, DYNAMIC_NAMES + STATIC_NAMES,
             lambda values: config_from_parameters(values, self.period_s),
-            lambda config, _params: self.plant.reconfigure(config),
+            self._reconfigure,
             fixed=STATIC_NAMES + ['fast_wait_nodes', 'sample_rate_hz', 'joint_names', 'spin_s',
                                   'command_timeout_samples', 'command_min', 'command_max',
                                   'command_wait_s'])
@@ -138,8 +144,14 @@ class RoverSimNode(WheelIONode):
             self.get_logger().info('fast lock-step mode: waiting for both controllers'
                                    + (f' and {self.fast_wait_nodes}' if self.fast_wait_nodes else ''))
         else:
-            self.start_loop(self._realtime_tick, lambda _tick: self._diagnose(self._last_stamp))
+            self.start_device(partial(SimDevice, config), self._on_device_sample,
+                              lambda _status: self._diagnose(self._last_stamp))
             self.get_logger().info(f'real time at {self.sample_rate_hz:g} Hz')
+
+    def _reconfigure(self, config: SimConfig, _params) -> None:
+        if self.device is not None:
+            self.device.send(('config', config))
+        self.plant.reconfigure(config)
 
     # --- stamps ----------------------------------------------------------
     def _stamp(self):
@@ -149,37 +161,45 @@ class RoverSimNode(WheelIONode):
             return Time(nanoseconds=int(round((self.plant.k + 1) * self.period_s * 1e9))).to_msg()
         return self.get_clock().now().to_msg()
 
-    def _publish_all(self, wait_s: float = 0.0) -> None:
-        """Publish the sample: speeds first; the rest once the commands are in or after
-        ``wait_s`` (real time: the rest must not delay the controllers' answers)."""
+    def _publish_all(self) -> None:
+        """Fast mode: publish the sample, speeds first."""
         stamp = self._stamp()
         self.publish_speeds(self.plant.measured)
-        if wait_s > 0:
-            self.wait_fresh_commands(wait_s)
         self.publish_joint_states(self.plant.measured, stamp, self.plant.applied)
         g = self.plant.config.geometry
         v, w = body_velocity(self.plant.true_speed_rad_s('left'),
                              self.plant.true_speed_rad_s('right'), g)
         self._truth_pub.publish(msgs.odometry(self.plant.pose, v, w, stamp, *self.frames))
-        if self.fast:
-            self._diagnose(stamp)
-        else:
-            self._last_stamp = stamp
+        self._diagnose(stamp)
 
     def _diagnose(self, stamp) -> None:
-        """Once a second of samples (real time: from the loop's idle half period)."""
-        if self.plant.k % self._diag_every == 0:
+        """Once a second of samples (real time: when the device loop reports)."""
+        if self.device is not None:
+            if stamp is not None:
+                self.publish_diagnostics(stamp, ru.OK, 'simulating',
+                                         {'sim_k': self._sim_k, 'fast': False},
+                                         hardware_id='rover_sim')
+        elif self.plant.k % self._diag_every == 0:
             self.publish_diagnostics(stamp, ru.OK, 'simulating',
-                                     {'sim_k': self.plant.k, 'fast': self.fast},
+                                     {'sim_k': self.plant.k, 'fast': True},
                                      hardware_id='rover_sim')
 
     # --- real time -------------------------------------------------------
-    def _realtime_tick(self, tick: Tick) -> None:
-        # The simulated world does not wait for a late loop: each missed sample is
-        # stepped too, under the watchdog, so plant time stays wall time.
-        for _ in range(tick.missed + 1 if tick.k > 0 else 0):
-            self.plant.step(self.take_commands())
-        self._publish_all(self.command_wait_s)
+    def _on_device_sample(self, sample: Sample) -> None:
+        """Relay thread: one sample of the plant in the device process."""
+        extra = dict(zip(EXTRA, sample.extra, strict=True))
+        stamp = Time(nanoseconds=sample.stamp_ns).to_msg()
+        speeds = dict(zip(SIDES, sample.speeds, strict=True))
+        self.publish_speeds(speeds)
+        self.wait_answers(self.command_wait_s)
+        self.publish_joint_states(speeds, stamp, {'left': extra['applied_left'],
+                                                  'right': extra['applied_right']})
+        g = self.plant.config.geometry
+        v, w = body_velocity(extra['true_left_rad_s'], extra['true_right_rad_s'], g)
+        pose = Pose2D(extra['x'], extra['y'], extra['yaw'])
+        self._truth_pub.publish(msgs.odometry(pose, v, w, stamp, *self.frames))
+        self._sim_k = int(extra['k'])
+        self._last_stamp = stamp
 
     # --- fast lock-step ----------------------------------------------------
     def _graph_ready(self) -> bool:
@@ -266,8 +286,8 @@ class RoverSimNode(WheelIONode):
             self._step_fast()
 
     def safe_stop(self) -> None:
-        """Stop the loop and leave both motors at 0."""
-        self.stop_loop()
+        """Leave both motors at 0 (real time: the device loop writes 0 and exits)."""
+        self.stop_device()
         self.zero_commands()
 
 

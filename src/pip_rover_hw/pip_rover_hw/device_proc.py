@@ -1,0 +1,312 @@
+"""The real-time device loop, in a process of its own that never calls DDS (no rclpy).
+
+Why a process: rclpy calls into the middleware with the GIL held (``rcl_publish``,
+``rcl_take``).  When Fast DDS blocks in such a call (about 1 s after a subscriber
+is killed with -9; tens of milliseconds while a new participant is being matched),
+every Python thread of the process stops with it, so a sample loop and its
+watchdog in a thread of the ROS node stop too.  Here the sample clock, the device,
+the command watchdog and the motors' safe state live in a child process; the node
+only relays messages.  If the node stalls, the watchdog still stops the motors
+after ``timeout_samples``; if the node dies, the child drives 0 and exits.
+
+Protocol (``multiprocessing`` pipes, pickled tuples; the child never blocks on
+the node: a record that does not fit in the pipe is dropped and counted):
+
+* node -> child: ``('cmd', side, value, k)`` (k: the newest sample the node had
+  published when the command came: the one it answers, or a later one),
+  ``('config', obj)``, ``('stop',)``;
+* child -> node: ``('ready', info)`` or ``('fatal', message)`` once at start, then
+  ``('sample', Sample)`` at every sampling instant, ``('status', dict)`` once a
+  second, ``('error', message)`` on a device error, ``('stopped',)`` at the end.
+
+A device implements :class:`Device`; :class:`DeviceUnavailable` at open is fatal
+(the node exits with code 1), :class:`DeviceIOError` is retried with backoff.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import time
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any, Callable, Protocol
+
+from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats
+
+SIDES = ('left', 'right')
+
+
+class DeviceUnavailable(RuntimeError):
+    """The device cannot be opened at all (library, driver or hardware missing)."""
+
+
+class DeviceIOError(RuntimeError):
+    """A read or write failed on an open device; the loop retries with backoff."""
+
+
+class Device(Protocol):
+    """What the loop needs from a device (the U12 backend, the simulated plant)."""
+
+    def open(self) -> str: ...                         # a one-line description
+    def read(self, periods: int) -> tuple[tuple[float, float], tuple[float, ...]]: ...
+    def write(self, left: float, right: float) -> None: ...
+    def configure(self, config: Any) -> None: ...
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """The loop's fixed settings (from the I/O node's parameters)."""
+
+    period_s: float
+    spin_s: float = 0.001
+    command_wait_s: float = 0.015
+    timeout_samples: int = 2
+    u_min: float = 0.0
+    u_max: float = 100.0
+    retry_initial_s: float = 0.1
+    retry_max_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One sampling instant as the device saw it.
+
+    ``speeds`` are the measured wheel speeds (rad/s), ``applied`` the drive (percent)
+    over the period that ends here, ``extra`` whatever else the device reports
+    (the simulated plant: its true pose and speeds).
+    """
+
+    k: int
+    missed: int
+    stamp_ns: int
+    speeds: tuple[float, float]
+    applied: tuple[float, float]
+    extra: tuple[float, ...] = field(default=())
+
+
+class _Child:
+    """The loop itself; runs in the child process (see :func:`run_device`)."""
+
+    def __init__(self, cfg: LoopConfig, device: Device, tx: Connection, rx: Connection) -> None:
+        self.cfg, self.device, self.tx, self.rx = cfg, device, tx, rx
+        self.gates = {s: CommandGate(u_min=cfg.u_min, u_max=cfg.u_max,
+                                     timeout_samples=cfg.timeout_samples) for s in SIDES}
+        self.stats = LoopStats()
+        self.backoff = Backoff(initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s)
+        self.running = True
+        self.is_open = True
+        self.dropped = 0
+        self.io_errors = 0
+        self.last_error = ''
+        self.io_ms = {'read': 0.0, 'write': 0.0}
+        self.applied = (0.0, 0.0)
+
+    def post(self, record: tuple) -> None:
+        try:
+            self.tx.send(record)
+        except OSError:             # full (the node is not reading: never wait) or gone
+            self.dropped += 1
+
+    def handle(self, record: tuple) -> None:
+        kind = record[0]
+        if kind == 'cmd':
+            _, side, value, answers = record
+            if self.gates[side].offer(value, answers):
+                self.stats.answered(side, time.perf_counter())
+        elif kind == 'config':
+            self.device.configure(record[1])
+        elif kind == 'stop':
+            self.running = False
+
+    def drain(self, until: float | None = None) -> None:
+        """Handle what the node sent; with ``until``, wait for both commands until then.
+
+        EOF (the node is gone) stops the loop.
+        """
+        while self.running:
+            timeout = 0.0
+            if until is not None:
+                if all(g.fresh for g in self.gates.values()):
+                    return
+                timeout = until - time.perf_counter()
+                if timeout <= 0.0:
+                    return
+            try:
+                if not self.rx.poll(timeout):
+                    return
+                self.handle(self.rx.recv())
+            except (EOFError, OSError):
+                self.running = False
+
+    def take(self, periods: int, sample: int) -> tuple[float, float]:
+        return tuple(self.gates[s].take(periods, sample) for s in SIDES)  # type: ignore[return-value]
+
+    def status(self) -> dict[str, Any]:
+        late = self.stats.lateness_percentiles_ms()
+        lat = self.stats.latency_percentiles_ms()
+        out: dict[str, Any] = {
+            'samples': self.stats.samples, 'missed_samples': self.stats.missed,
+            'sampling_lateness_p50_ms': late['p50'], 'sampling_lateness_p99_ms': late['p99'],
+            'sampling_lateness_max_ms': 1e3 * self.stats.max_lateness_s,
+            'command_latency_p50_ms': lat['p50'], 'command_latency_p99_ms': lat['p99'],
+            'command_latency_max_ms': 1e3 * self.stats.max_latency_s,
+            'dropped_records': self.dropped, 'io_errors': self.io_errors,
+            'read_ms': self.io_ms['read'], 'write_ms': self.io_ms['write'],
+            'device_ok': self.is_open and not (self.backoff.failures
+                                               and not self.backoff.ready(time.monotonic())),
+            'last_error': self.last_error}
+        for s, g in self.gates.items():
+            out[f'{s}_unanswered_samples'] = self.stats.unanswered.get(s, 0)
+            out[f'{s}_rejected_commands'] = g.rejected
+            out[f'{s}_watchdog_stops'] = g.stale_events
+            out[f'{s}_command_stale'] = g.stale
+        return out
+
+    def failed(self, exc: Exception) -> None:
+        self.io_errors += 1
+        self.last_error = str(exc)
+        for g in self.gates.values():
+            g.zero()
+        self.applied = (0.0, 0.0)
+        try:                                       # drive 0 if the device still answers
+            self.device.write(0.0, 0.0)
+        except DeviceIOError:
+            self.device.close()
+            self.is_open = False
+        delay = self.backoff.failed(time.monotonic())
+        self.post(('error', f'{exc}; motors at 0, retrying in {delay:.2f} s'))
+
+    def run(self, parent_pid: int) -> None:
+        loop = DeadlineLoop(self.cfg.period_s, spin_s=self.cfg.spin_s)
+        every = max(1, round(1.0 / self.cfg.period_s))
+        loop.start()
+        while self.running:
+            tick = loop.wait()
+            self.stats.record(tick)
+            self.drain()
+            if not self.running or os.getppid() != parent_pid:
+                break                          # asked to stop, or orphaned
+            periods = 1 + tick.missed
+            if not self.backoff.ready(time.monotonic()):
+                self.take(periods, tick.k)     # the watchdog keeps counting
+            else:
+                self.sample(tick, periods)
+            if tick.k % every == 0:
+                self.post(('status', self.status()))
+
+    def sample(self, tick, periods: int) -> None:
+        try:
+            if not self.is_open:
+                self.device.open()
+                self.is_open = True
+            t0 = time.perf_counter()
+            speeds, extra = self.device.read(periods)
+            t1 = time.perf_counter()
+            for s in SIDES:
+                self.stats.sent(s, t1)
+            self.post(('sample', Sample(k=tick.k, missed=tick.missed, stamp_ns=time.time_ns(),
+                                        speeds=speeds, applied=self.applied, extra=extra)))
+            self.drain(until=t1 + self.cfg.command_wait_s)
+            u = self.take(periods, tick.k)
+            t2 = time.perf_counter()
+            self.device.write(*u)
+            self.io_ms = {'read': 1e3 * (t1 - t0), 'write': 1e3 * (time.perf_counter() - t2)}
+            self.applied = u
+            self.backoff.succeeded()
+        except DeviceIOError as exc:
+            self.failed(exc)
+
+    def shutdown(self) -> None:
+        for g in self.gates.values():
+            g.zero()
+        try:
+            self.device.write(0.0, 0.0)
+        except DeviceIOError as exc:
+            self.post(('error', f'could not write 0 at shutdown: {exc}'))
+        self.device.close()
+        self.post(('stopped',))
+
+
+def run_device(cfg: LoopConfig, factory: Callable[[], Device], tx: Connection,
+               rx: Connection, parent_pid: int) -> None:
+    """The child process's main: open the device, run the loop, leave the motors at 0."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the node's to handle
+    child: _Child | None = None
+
+    def on_term(signum, frame):                       # noqa: ARG001 - handler signature
+        if child is not None:
+            child.running = False
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        device = factory()
+        info = device.open()
+        device.write(0.0, 0.0)
+    except DeviceUnavailable as exc:
+        tx.send(('fatal', str(exc)))
+        return
+    except DeviceIOError as exc:
+        tx.send(('fatal', f'the device does not answer: {exc}'))
+        return
+    os.set_blocking(tx.fileno(), False)
+    child = _Child(cfg, device, tx, rx)
+    tx.send(('ready', info))
+    try:
+        child.run(parent_pid)
+    finally:
+        child.shutdown()
+
+
+class DeviceProcess:
+    """The node's handle on the child: start it, relay commands, receive samples."""
+
+    def __init__(self, cfg: LoopConfig, factory: Callable[[], Device], name: str) -> None:
+        ctx = mp.get_context('spawn')          # a fresh interpreter: no DDS state is forked
+        self._rx, child_tx = ctx.Pipe(duplex=False)
+        child_rx, self._tx = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=run_device, name=name, daemon=True,
+                                args=(cfg, factory, child_tx, child_rx, os.getpid()))
+        self.proc.start()
+        child_tx.close()
+        child_rx.close()
+        os.set_blocking(self._tx.fileno(), False)
+        self.dropped = 0
+
+    def wait_ready(self, timeout_s: float = 30.0) -> str:
+        """The device's description once it is open; DeviceUnavailable if it cannot be."""
+        if not self._rx.poll(timeout_s):
+            self.stop()
+            raise DeviceUnavailable(f'the device process did not start within {timeout_s:g} s')
+        try:
+            record = self._rx.recv()
+        except EOFError:
+            raise DeviceUnavailable(f'the device process exited with code '
+                                    f'{self.proc.exitcode}') from None
+        if record[0] != 'ready':
+            self.proc.join(5.0)
+            raise DeviceUnavailable(record[1])
+        return record[1]
+
+    def recv(self) -> tuple:
+        """The next record from the child (blocks without the GIL); EOFError when it ends."""
+        return self._rx.recv()
+
+    def send(self, record: tuple) -> bool:
+        """Send without ever blocking; False (and counted) if the pipe is full or gone."""
+        try:
+            self._tx.send(record)
+            return True
+        except (BlockingIOError, BrokenPipeError, OSError):
+            self.dropped += 1
+            return False
+
+    def stop(self, timeout_s: float = 3.0) -> None:
+        """Ask the child to drive 0 and exit; terminate it if it does not."""
+        self.send(('stop',))
+        self.proc.join(timeout_s)
+        if self.proc.is_alive():
+            self.proc.terminate()              # SIGTERM: the child still writes 0 first
+            self.proc.join(timeout_s)
+        self._tx.close()
