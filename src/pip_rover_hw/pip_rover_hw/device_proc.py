@@ -103,6 +103,10 @@ class _Child:
         self.last_error = ''
         self.io_ms = {'read': 0.0, 'write': 0.0}
         self.applied = (0.0, 0.0)
+        # Answered since this sample went out.  Not the gates' "fresh": a command that
+        # came late for the last sample must not end the wait for this one's, or the
+        # loop would stay a sample behind from then on.
+        self.answered = {s: False for s in SIDES}
 
     def post(self, record: tuple) -> None:
         try:
@@ -116,6 +120,7 @@ class _Child:
             _, side, value, answers = record
             if self.gates[side].offer(value, answers):
                 self.stats.answered(side, time.perf_counter())
+                self.answered[side] = True
         elif kind == 'config':
             self.device.configure(record[1])
         elif kind == 'stop':
@@ -129,7 +134,7 @@ class _Child:
         while self.running:
             timeout = 0.0
             if until is not None:
-                if all(g.fresh for g in self.gates.values()):
+                if all(self.answered.values()):
                     return
                 timeout = until - time.perf_counter()
                 if timeout <= 0.0:
@@ -207,6 +212,7 @@ class _Child:
             t1 = time.perf_counter()
             for s in SIDES:
                 self.stats.sent(s, t1)
+            self.answered = {s: False for s in SIDES}
             self.post(('sample', Sample(k=tick.k, missed=tick.missed, stamp_ns=time.time_ns(),
                                         speeds=speeds, applied=self.applied, extra=extra)))
             self.drain(until=t1 + self.cfg.command_wait_s)
