@@ -137,3 +137,37 @@ def test_command_gate_counts_from_the_sample_a_command_answers():
     assert g.take(1, sample=13) == 42.0 and not g.stale
     assert g.take(1, sample=14) == 42.0                  # one sample unanswered: held
     assert g.take(1, sample=15) == 0.0 and g.stale_events == 2
+
+
+def test_device_loop_waits_for_this_samples_answer_after_a_late_one():
+    """A command late for sample 0 must not end sample 1's wait: the loop would then
+    apply every command a sample late from there on."""
+    import threading
+    from multiprocessing import Pipe
+
+    from pip_rover_hw.device_proc import LoopConfig, _Child
+    from pip_rover_hw.io_core import Tick
+
+    class Device:
+        written = []
+
+        def read(self, periods):
+            return (0.0, 0.0), ()
+
+        def write(self, left, right):
+            self.written.append((left, right))
+
+    from_child, child_tx = Pipe(duplex=False)
+    child_rx, to_child = Pipe(duplex=False)
+    child = _Child(LoopConfig(period_s=0.05, command_wait_s=0.2), Device(), child_tx, child_rx)
+    child.sample(Tick(k=0, deadline=0.0, lateness=0.0, missed=0), 1)      # nobody answers
+    for side in ('left', 'right'):
+        to_child.send(('cmd', side, 10.0, 0))                           # late for sample 0
+    child.drain()                                                        # the next tick begins
+    timer = threading.Timer(0.05, lambda: [to_child.send(('cmd', s, 20.0, 1))
+                                           for s in ('left', 'right')])
+    timer.start()
+    child.sample(Tick(k=1, deadline=0.05, lateness=0.0, missed=0), 1)
+    timer.join()
+    assert Device.written[-1] == (20.0, 20.0)
+    assert from_child.recv()[0] == 'sample'
