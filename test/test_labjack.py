@@ -159,3 +159,54 @@ def test_wheel_io_without_device_exits_with_one_line():
     assert len(lines) == 1 and lines[0].startswith('wheel_io: error:'), out.stderr
     assert 'Traceback' not in out.stderr + out.stdout
     assert 'Exodriver' in lines[0] or 'LabJack' in lines[0]
+
+
+def test_killed_node_leaves_the_motors_at_zero(tmp_path):
+    """kill -9 of the process that owns a device loop: the loop writes 0 and exits."""
+    import os
+    import sys
+    script = f'''
+import sys
+sys.path[:0] = {sys.path!r}
+from functools import partial
+from pip_rover_hw.device_proc import DeviceProcess, LoopConfig
+from pip_rover_hw.labjack import Calibration, U12Backend
+from test_labjack import FileFakeU12
+if __name__ == '__main__':
+    fake = partial(FileFakeU12, {str(tmp_path)!r}, {{}})
+    dev = DeviceProcess(LoopConfig(period_s=0.05), partial(U12Backend, Calibration(), fake), 'dev')
+    dev.wait_ready()
+    print(dev.proc.pid, flush=True)
+    while True:
+        record = dev.recv()
+        if record[0] == 'sample':
+            for side in ('left', 'right'):
+                dev.send(('cmd', side, 50.0, record[1].k))
+'''
+    node = subprocess.Popen([sys.executable, '-c', script], stdout=subprocess.PIPE, text=True)
+    child = int(node.stdout.readline())
+
+    def last_ao():
+        path = tmp_path / 'ao.txt'
+        lines = path.read_text().splitlines() if path.exists() else []
+        return tuple(map(float, lines[-1].split())) if lines else None
+
+    def wait(predicate, timeout_s):
+        end = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < end:
+            time.sleep(0.01)
+        return predicate()
+
+    assert wait(lambda: last_ao() == (2.5, 2.5), 10)                # 50 % drive on both
+    node.kill()
+    node.wait(timeout=10)
+    assert wait(lambda: (tmp_path / 'closed').exists(), 2)
+    assert last_ao() == (0.0, 0.0)
+
+    def gone():
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            return True
+        return False
+    assert wait(gone, 2)
