@@ -260,3 +260,29 @@ def test_sync_reference_without_sim_time_is_refused(executor):
     with pytest.raises(ValueError, match='use_sim_time:=true'):
         make_node(executor, PIPControllerNode, 'left_pip',
                   {**load_params(CONFIG, 'left_pip'), 'sync_reference': True})
+
+
+def test_real_time_sim_runs_its_plant_in_the_device_process_and_takes_live_changes(executor):
+    """Real time: the plant is in rover_sim's device process; a parameter change on the
+    node reaches it while it runs, and a rejected one changes nothing."""
+    rover = make_node(executor, RoverSimNode, 'rover_sim', load_params(CONFIG, 'rover_sim'))
+    assert rover.device is not None and rover.device.proc.is_alive()
+    probe = make_node(executor, Probe, 'probe')
+    speeds = []
+
+    def answer(msg):                               # 30 % on both wheels, every sample
+        speeds.append(msg.data)
+        for s in ('left', 'right'):
+            probe.cmd_pub[s].publish(Float64(data=30.0))
+    probe.create_subscription(Float64, 'wheel/left/speed', answer, 10)
+    # The paper's left motor: DC gain 1.2639 / (1 - 0.25) rpm per percent.
+    steady = 30.0 * 1.2639 / 0.75 * RPM
+    spin_until(executor, lambda: len(speeds) > 30 and speeds[-1] == pytest.approx(steady, rel=1e-6),
+               timeout_s=10)
+    bad = rover.set_parameters([Parameter('left.gain_mismatch', value=1000.0)])
+    assert not bad[0].successful
+    ok = rover.set_parameters([Parameter('left.gain_mismatch', value=2.0)])
+    assert ok[0].successful
+    spin_until(executor, lambda: speeds[-1] == pytest.approx(2 * steady, rel=1e-6), timeout_s=10)
+    rover.safe_stop()
+    assert rover.device.proc.exitcode == 0
