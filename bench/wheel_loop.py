@@ -198,6 +198,13 @@ def main() -> int:
             'rclpy_relay_baseline': {**stat(rel, 'command_latency'), 'unanswered': unanswered(rel)},
             'samples_per_wheel': int(sim['samples']),
         }
+        # Where it goes: the device process -> node hop, and the node's own publish ->
+        # command round trip through the controllers (the rest is node -> device).
+        segments = lambda d: {  # noqa: E731
+            seg: {q: float(d[f'{seg}_{q}_ms']) for q in ('p50', 'p99')}
+            for seg in ('relay_delay', 'node_round_trip')}
+        result['latency_breakdown_ms'] = {'pip_controllers': segments(sim),
+                                          'rclpy_relay_baseline': segments(rel)}
         result['cpu_percent_of_one_core'] = {n: round(c, 2) for n, c in cpu.items() if n != 'relay_sim'}
     finally:
         for p in [*procs.values(), *relays]:

@@ -76,12 +76,15 @@ class Sample:
 
     ``speeds`` are the measured wheel speeds (rad/s), ``applied`` the drive (percent)
     over the period that ends here, ``extra`` whatever else the device reports
-    (the simulated plant: its true pose and speeds).
+    (the simulated plant: its true pose and speeds).  ``t_read`` is when the read
+    ended on ``time.perf_counter`` (CLOCK_MONOTONIC, the same in every process), so
+    the node can time its side of the loop.
     """
 
     k: int
     missed: int
     stamp_ns: int
+    t_read: float
     speeds: tuple[float, float]
     applied: tuple[float, float]
     extra: tuple[float, ...] = field(default=())
@@ -214,7 +217,8 @@ class _Child:
                 self.stats.sent(s, t1)
             self.answered = {s: False for s in SIDES}
             self.post(('sample', Sample(k=tick.k, missed=tick.missed, stamp_ns=time.time_ns(),
-                                        speeds=speeds, applied=self.applied, extra=extra)))
+                                        t_read=t1, speeds=speeds, applied=self.applied,
+                                        extra=extra)))
             self.drain(until=t1 + self.cfg.command_wait_s)
             u = self.take(periods, tick.k)
             t2 = time.perf_counter()

@@ -222,14 +222,16 @@ class LoopStats:
 
     def lateness_percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
         """``{'p50': .., 'p99': ..}`` of the sampling-instant error over the window, in ms."""
-        return _percentiles_ms(self._lateness, qs)
+        return percentiles_ms(self._lateness, qs)
 
     def latency_percentiles_ms(self, qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
         """The same for the measurement -> command latency, both motors pooled."""
-        return _percentiles_ms(self._latency, qs)
+        return percentiles_ms(self._latency, qs)
 
 
-def _percentiles_ms(values: deque[float], qs: tuple[float, ...]) -> dict[str, float]:
+def percentiles_ms(values: deque[float],
+                   qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
+    """``{'p50': .., 'p99': ..}`` of durations in s, in ms (NaN when there are none)."""
     if not values:
         return {f'p{q:g}': float('nan') for q in qs}
     out = np.percentile(np.fromiter(values, float), qs) * 1e3

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from typing import Any, Callable
 
 from builtin_interfaces.msg import Time
@@ -34,7 +35,7 @@ from std_msgs.msg import Float64
 from pip_rover_control import ros_util as ru
 
 from .device_proc import Device, DeviceProcess, DeviceUnavailable, LoopConfig, Sample
-from .io_core import CommandGate, LoopStats
+from .io_core import CommandGate, LoopStats, percentiles_ms
 
 SIDES = ('left', 'right')
 
@@ -87,6 +88,7 @@ class WheelIONode(Node):
         self.device_status: dict[str, Any] = {}
         self._answered = {s: False for s in SIDES}
         self._published_k: int | None = None
+        self._relay_delays: deque[float] = deque(maxlen=12000)
         self._relay_thread: threading.Thread | None = None
         self._stopping = False
         self.finished = False
@@ -100,6 +102,7 @@ class WheelIONode(Node):
             # sample answered, not from when a stall here let the command through.
             self.device.send(('cmd', side, msg.data, self._published_k))
             with self._cond:
+                self.stats.answered(side, t)
                 self._answered[side] = True
                 self._cond.notify_all()
             return
@@ -143,9 +146,8 @@ class WheelIONode(Node):
         with self._cond:
             self._answered = {s: False for s in SIDES}
         for s in SIDES:
-            if self.device is None:
-                with self._cond:
-                    self.stats.sent(s, time.perf_counter())
+            with self._cond:
+                self.stats.sent(s, time.perf_counter())
             self._speed_pubs[s].publish(Float64(data=float(speeds[s])))
 
     def publish_joint_states(self, speeds: dict[str, float], stamp: Time,
@@ -174,6 +176,14 @@ class WheelIONode(Node):
             base = {k: v for k, v in self.device_status.items()
                     if k not in ('device_ok', 'last_error')}
             base['dropped_commands'] = self.device.dropped
+            # Where the device loop's latency goes: the hop to this node, and this
+            # node's publish to the command's arrival here.
+            relay = percentiles_ms(self._relay_delays)
+            with self._cond:
+                trip = self.stats.latency_percentiles_ms()
+            for q in ('p50', 'p99'):
+                base[f'relay_delay_{q}_ms'] = relay[q]
+                base[f'node_round_trip_{q}_ms'] = trip[q]
         else:
             base = self._in_process_values()
         base.update(values)
@@ -228,6 +238,7 @@ class WheelIONode(Node):
                     record = ('ended',)
                 kind = record[0]
                 if kind == 'sample':
+                    self._relay_delays.append(time.perf_counter() - record[1].t_read)
                     self._published_k = record[1].k
                     on_sample(record[1])
                 elif kind == 'status':
