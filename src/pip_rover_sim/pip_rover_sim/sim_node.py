@@ -110,10 +110,10 @@ class RoverSimNode(WheelIONode):
             'the sim\'s topics (so that they miss no sample)', empty_type=Parameter.Type.STRING_ARRAY)
             or [])
         values = ru.parameter_values(self, DYNAMIC_NAMES + STATIC_NAMES)
-        config = config_from_parameters(values, self.period_s)
-        #: The plant, in this process in fast mode (in real time it is in the device process).
-        self.plant = RoverPlant(config)
+        self.sim_config = config_from_parameters(values, self.period_s)
         self.fast = bool(values['fast'])
+        #: The plant: here in fast mode; in real time it is in the device process.
+        self.plant: RoverPlant | None = RoverPlant(self.sim_config) if self.fast else None
         self.fast_timeout_s = float(values['fast_timeout_s'])
         self.fast_wait_references = bool(values['fast_wait_references'])
         self.frames = (values['odom_frame'], values['base_frame'])
@@ -144,14 +144,16 @@ class RoverSimNode(WheelIONode):
             self.get_logger().info('fast lock-step mode: waiting for both controllers'
                                    + (f' and {self.fast_wait_nodes}' if self.fast_wait_nodes else ''))
         else:
-            self.start_device(partial(SimDevice, config), self._on_device_sample,
+            self.start_device(partial(SimDevice, self.sim_config), self._on_device_sample,
                               lambda _status: self._diagnose(self._last_stamp))
             self.get_logger().info(f'real time at {self.sample_rate_hz:g} Hz')
 
     def _reconfigure(self, config: SimConfig, _params) -> None:
-        if self.device is not None:
+        self.sim_config = config
+        if self.plant is not None:
+            self.plant.reconfigure(config)
+        elif self.device is not None:
             self.device.send(('config', config))
-        self.plant.reconfigure(config)
 
     # --- stamps ----------------------------------------------------------
     def _stamp(self):
@@ -194,7 +196,7 @@ class RoverSimNode(WheelIONode):
         self.wait_answers(self.command_wait_s)
         self.publish_joint_states(speeds, stamp, {'left': extra['applied_left'],
                                                   'right': extra['applied_right']})
-        g = self.plant.config.geometry
+        g = self.sim_config.geometry
         v, w = body_velocity(extra['true_left_rad_s'], extra['true_right_rad_s'], g)
         pose = Pose2D(extra['x'], extra['y'], extra['yaw'])
         self._truth_pub.publish(msgs.odometry(pose, v, w, stamp, *self.frames))
