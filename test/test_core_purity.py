@@ -22,8 +22,10 @@ CORE_MODULES = [
     'pip_rover_control.ident.data',
     'pip_rover_control.wheel',
     'pip_rover_hw.io_core',
+    'pip_rover_hw.device_proc',
     'pip_rover_hw.labjack',
     'pip_rover_sim.plant',
+    'pip_rover_sim.device',
     'pip_rover_planner.kinematics',
 ]
 
