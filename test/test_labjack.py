@@ -178,10 +178,10 @@ if __name__ == '__main__':
     dev.wait_ready()
     print(dev.proc.pid, flush=True)
     while True:
-        record = dev.recv()
-        if record[0] == 'sample':
-            for side in ('left', 'right'):
-                dev.send(('cmd', side, 50.0, record[1].k))
+        for record in dev.recv_all():
+            if record[0] == 'sample':
+                for side in ('left', 'right'):
+                    dev.send(('cmd', side, 50.0, record[1].k))
 '''
     node = subprocess.Popen([sys.executable, '-c', script], stdout=subprocess.PIPE, text=True)
     child = int(node.stdout.readline())

@@ -286,3 +286,32 @@ def test_real_time_sim_runs_its_plant_in_the_device_process_and_takes_live_chang
     spin_until(executor, lambda: speeds[-1] == pytest.approx(2 * steady, rel=1e-6), timeout_s=10)
     rover.safe_stop()
     assert rover.device.proc.exitcode == 0
+
+
+def test_after_a_stall_the_node_publishes_only_the_newest_sample(executor):
+    """A relay stall (here: the node's lock held for 0.4 s) queues samples in the pipe;
+    the node then skips to the newest, so no controller works through stale ones."""
+    import threading
+
+    from sensor_msgs.msg import JointState
+    rover = make_node(executor, RoverSimNode, 'rover_sim', load_params(CONFIG, 'rover_sim'))
+    probe = make_node(executor, Probe, 'probe')
+    stamps = []
+    probe.create_subscription(JointState, 'joint_states',
+                              lambda m: stamps.append(m.header.stamp.sec
+                                                      + 1e-9 * m.header.stamp.nanosec), 50)
+    spin_until(executor, lambda: len(stamps) > 5, timeout_s=10)
+
+    def stall():
+        with rover._cond:
+            time.sleep(0.4)
+    hold = threading.Thread(target=stall)
+    hold.start()
+    n = len(stamps)
+    spin_until(executor, lambda: not hold.is_alive() and len(stamps) > n + 5, timeout_s=10)
+    hold.join()
+    gaps = np.diff(stamps[n - 1:])
+    assert rover.skipped_samples >= 4
+    assert gaps.max() >= 0.3                         # the stale samples never went out
+    assert np.all(gaps > 0.04)                      # and nothing came in a burst
+    rover.safe_stop()

@@ -299,9 +299,17 @@ class DeviceProcess:
             raise DeviceUnavailable(record[1])
         return record[1]
 
-    def recv(self) -> tuple:
-        """The next record from the child (blocks without the GIL); EOFError when it ends."""
-        return self._rx.recv()
+    def recv_all(self) -> list[tuple]:
+        """The next record (blocking without the GIL) and every one already waiting
+        behind it; an ``('ended',)`` record closes the list when the child has gone."""
+        records: list[tuple] = []
+        try:
+            records.append(self._rx.recv())
+            while self._rx.poll(0):
+                records.append(self._rx.recv())
+        except (EOFError, OSError):
+            records.append(('ended',))
+        return records
 
     def send(self, record: tuple) -> bool:
         """Send without ever blocking; False (and counted) if the pipe is full or gone."""

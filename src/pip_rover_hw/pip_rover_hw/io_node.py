@@ -89,6 +89,8 @@ class WheelIONode(Node):
         self._answered = {s: False for s in SIDES}
         self._published_k: int | None = None
         self._relay_delays: deque[float] = deque(maxlen=12000)
+        #: Samples the relay did not publish because a newer one was already waiting.
+        self.skipped_samples = 0
         self._relay_thread: threading.Thread | None = None
         self._stopping = False
         self.finished = False
@@ -176,6 +178,7 @@ class WheelIONode(Node):
             base = {k: v for k, v in self.device_status.items()
                     if k not in ('device_ok', 'last_error')}
             base['dropped_commands'] = self.device.dropped
+            base['skipped_stale_samples'] = self.skipped_samples
             # Where the device loop's latency goes: the hop to this node, and this
             # node's publish to the command's arrival here.
             relay = percentiles_ms(self._relay_delays)
@@ -232,27 +235,31 @@ class WheelIONode(Node):
         def relay() -> None:
             assert self.device is not None
             while True:
-                try:
-                    record = self.device.recv()
-                except (EOFError, OSError):
-                    record = ('ended',)
-                kind = record[0]
-                if kind == 'sample':
-                    self._relay_delays.append(time.perf_counter() - record[1].t_read)
-                    self._published_k = record[1].k
-                    on_sample(record[1])
-                elif kind == 'status':
-                    self.device_status = record[1]
-                    on_status(record[1])
-                elif kind == 'error':
-                    self.get_logger().error(record[1])
-                elif kind in ('stopped', 'ended'):
-                    if not self._stopping:
-                        self.get_logger().error(
-                            f'the device process ended (exit code {self.device.proc.exitcode}); '
-                            'stopping')
-                        self.exit_code, self.finished = 1, True
-                    return
+                records = self.device.recv_all()
+                # After a stall here the samples queue up: only the newest goes out, so
+                # that the controllers never work through stale ones.
+                newest = next((r for r in reversed(records) if r[0] == 'sample'), None)
+                for record in records:
+                    kind = record[0]
+                    if kind == 'sample':
+                        if record is not newest:
+                            self.skipped_samples += 1
+                            continue
+                        self._relay_delays.append(time.perf_counter() - record[1].t_read)
+                        self._published_k = record[1].k
+                        on_sample(record[1])
+                    elif kind == 'status':
+                        self.device_status = record[1]
+                        on_status(record[1])
+                    elif kind == 'error':
+                        self.get_logger().error(record[1])
+                    elif kind in ('stopped', 'ended'):
+                        if not self._stopping:
+                            self.get_logger().error(
+                                f'the device process ended (exit code '
+                                f'{self.device.proc.exitcode}); stopping')
+                            self.exit_code, self.finished = 1, True
+                        return
 
         self._relay_thread = threading.Thread(target=relay, name=f'{self.get_name()}-relay',
                                               daemon=True)
