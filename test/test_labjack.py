@@ -6,6 +6,7 @@ from functools import partial
 from pathlib import Path
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from std_msgs.msg import Float64
 
 from helpers import executable, make_node, spin_until
@@ -117,8 +118,10 @@ def test_wheel_io_node_loop_with_fake_device(executor, tmp_path):
     from rclpy.node import Node
     probe = Node('probe', context=executor.context)
     executor.add_node(probe)
-    speeds = []
+    speeds, diags = [], []
     probe.create_subscription(Float64, 'wheel/left/speed', lambda m: speeds.append(m.data), 10)
+    probe.create_subscription(DiagnosticArray, 'diagnostics',
+                              lambda m: diags.extend(m.status), 10)
     pubs = {s: probe.create_publisher(Float64, f'wheel/{s}/command', 10) for s in ('left', 'right')}
 
     def command(left, right):
@@ -140,10 +143,13 @@ def test_wheel_io_node_loop_with_fake_device(executor, tmp_path):
     t_stop = time.monotonic()
     spin_until(executor, lambda: last_ao() == (0.0, 0.0), timeout_s=2)
     assert time.monotonic() - t_stop < 0.2
-    # A read error: 0 written, retried with backoff, then it runs again.
-    (tmp_path / 'fail_reads').write_text('2')
-    spin_until(executor, lambda: node.device_status.get('io_errors', 0) >= 2, timeout_s=5)
+    # Read errors: 0 written, reported, retried with backoff, then it runs again.
+    (tmp_path / 'fail_reads').write_text('10')
+    spin_until(executor, lambda: any(d.level == DiagnosticStatus.ERROR
+                                     and 'tachometer read failed' in d.message for d in diags),
+               timeout_s=10)
     assert last_ao() == (0.0, 0.0)
+    spin_until(executor, lambda: node.device_status.get('io_errors', 0) >= 10, timeout_s=10)
     spin_until(executor, lambda: command(20.0, 20.0) and last_ao() == pytest.approx((1.0, 1.0)),
                timeout_s=5)
     node.safe_stop()
@@ -210,3 +216,20 @@ if __name__ == '__main__':
             return True
         return False
     assert wait(gone, 2)
+
+
+@pytest.mark.ros
+def test_a_u12_that_never_reads_is_reported_on_diagnostics(executor, tmp_path):
+    (tmp_path / 'fail_reads').write_text('100000')
+    node = make_node(executor, WheelIONodeU12, 'wheel_io', {'retry_max_s': 0.2},
+                     device_factory=partial(FileFakeU12, str(tmp_path), {}))
+    from rclpy.node import Node
+    probe = Node('probe', context=executor.context)
+    executor.add_node(probe)
+    diags = []
+    probe.create_subscription(DiagnosticArray, 'diagnostics', lambda m: diags.extend(m.status), 10)
+    spin_until(executor, lambda: any(d.level == DiagnosticStatus.ERROR for d in diags),
+               timeout_s=10)
+    assert 'tachometer read failed' in diags[-1].message
+    node.safe_stop()
+    assert (tmp_path / 'closed').exists()

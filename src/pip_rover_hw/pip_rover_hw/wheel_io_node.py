@@ -73,6 +73,7 @@ class WheelIONodeU12(WheelIONode):
                                    retry_max_s=values['retry_max_s'])
         cal = calibration_from_parameters(values)
         self._stamp = None
+        self._missed_reported = 0
         ru.validated_parameters(
             self, CAL_NAMES, calibration_from_parameters,
             self._recalibrate,
@@ -97,15 +98,17 @@ class WheelIONodeU12(WheelIONode):
         self.publish_joint_states(speeds, stamp, dict(zip(SIDES, sample.applied, strict=True)))
 
     def _diagnose(self, status: dict[str, Any]) -> None:
-        """Once a second, when the device loop reports."""
-        if self._stamp is None:
-            return
+        """Once a second, when the device loop reports (also while the U12 fails, when
+        there is no sample to stamp it with)."""
+        missed = int(status['missed_samples']) - self._missed_reported
+        self._missed_reported = int(status['missed_samples'])
         level, message = ru.OK, 'running'
         if not status['device_ok']:
             level, message = ru.ERROR, f'device error: {status["last_error"]}'
-        elif status['missed_samples']:
-            level, message = ru.WARN, f'loop overran: {status["missed_samples"]} sample(s) missed'
-        self.publish_diagnostics(self._stamp, level, message, {}, hardware_id='LabJack U12')
+        elif missed:
+            level, message = ru.WARN, f'loop overran: {missed} sample(s) missed in the last second'
+        self.publish_diagnostics(self._stamp or self.get_clock().now().to_msg(), level, message,
+                                 {}, hardware_id='LabJack U12')
 
     def safe_stop(self) -> None:
         """The device loop writes 0 to both motors, closes the U12 and exits."""
