@@ -315,3 +315,35 @@ def test_after_a_stall_the_node_publishes_only_the_newest_sample(executor):
     assert gaps.max() >= 0.3                         # the stale samples never went out
     assert np.all(gaps > 0.04)                      # and nothing came in a burst
     rover.safe_stop()
+
+
+def test_a_command_held_up_by_a_stall_never_drives_a_motor(executor):
+    """A command that sat in this node during a stall may be a dead controller's last
+    one.  Whenever it gets through, it must not move a wheel: tagged with the sample
+    published before the stall it is long stale; let through after the newest sample
+    went out, it would look like that sample's answer, so it is dropped."""
+    import threading
+
+    from sensor_msgs.msg import JointState
+    rover = make_node(executor, RoverSimNode, 'rover_sim', load_params(CONFIG, 'rover_sim'))
+    probe = make_node(executor, Probe, 'probe')
+    efforts = []
+    probe.create_subscription(JointState, 'joint_states',
+                              lambda m: efforts.append(m.effort[0]), 50)
+    spin_until(executor, lambda: len(efforts) > 5 and probe.cmd_pub['left']
+               .get_subscription_count() > 0, timeout_s=10)
+    hold = threading.Thread(target=lambda: (rover._cond.acquire(), time.sleep(0.4),
+                                            rover._cond.release()))
+    hold.start()
+    time.sleep(0.05)
+    probe.cmd_pub['left'].publish(Float64(data=50.0))   # waits in DDS: nobody spins
+    hold.join()
+    end = time.monotonic() + 2.0                         # the relay catches up first
+    while rover.skipped_samples == 0 and time.monotonic() < end:
+        time.sleep(0.001)
+    assert rover.skipped_samples > 0
+    n = len(efforts)
+    spin_until(executor, lambda: len(efforts) > n + 6, timeout_s=10)
+    assert max(efforts[n:]) == 0.0
+    assert rover.stall_dropped_commands == 1
+    rover.safe_stop()

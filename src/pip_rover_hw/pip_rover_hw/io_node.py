@@ -89,8 +89,11 @@ class WheelIONode(Node):
         self._answered = {s: False for s in SIDES}
         self._published_k: int | None = None
         self._relay_delays: deque[float] = deque(maxlen=12000)
-        #: Samples the relay did not publish because a newer one was already waiting.
+        #: Samples the relay did not publish because a newer one was already waiting,
+        #: and commands dropped in the sample period after such a stall.
         self.skipped_samples = 0
+        self.stall_dropped_commands = 0
+        self._stall_until = 0.0
         self._relay_thread: threading.Thread | None = None
         self._stopping = False
         self.finished = False
@@ -100,6 +103,13 @@ class WheelIONode(Node):
     def _on_command(self, side: str, msg: Float64) -> None:
         t = time.perf_counter()
         if self.device is not None:
+            if t < self._stall_until:
+                # Just after a stall here the command may be one its controller sent
+                # before the stall (even before it died): it could answer a sample long
+                # gone, yet it would be tagged with the newest.  Drop it; the watchdog
+                # then counts this sample as unanswered.
+                self.stall_dropped_commands += 1
+                return
             # The gate is in the device loop; the tag lets its watchdog count from the
             # sample answered, not from when a stall here let the command through.
             self.device.send(('cmd', side, msg.data, self._published_k))
@@ -179,6 +189,7 @@ class WheelIONode(Node):
                     if k not in ('device_ok', 'last_error')}
             base['dropped_commands'] = self.device.dropped
             base['skipped_stale_samples'] = self.skipped_samples
+            base['stall_dropped_commands'] = self.stall_dropped_commands
             # Where the device loop's latency goes: the hop to this node, and this
             # node's publish to the command's arrival here.
             relay = percentiles_ms(self._relay_delays)
@@ -244,6 +255,7 @@ class WheelIONode(Node):
                     if kind == 'sample':
                         if record is not newest:
                             self.skipped_samples += 1
+                            self._stall_until = time.perf_counter() + self.period_s
                             continue
                         self._relay_delays.append(time.perf_counter() - record[1].t_read)
                         self._published_k = record[1].k
