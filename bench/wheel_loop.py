@@ -4,17 +4,18 @@
 Measured in one run, each against an rclpy baseline (the machine is shared
 and noisy, so compare ratios within a run):
 
-1. sampling-instant error of rover_sim's absolute-deadline loop (p50, p99,
-   max) against an rclpy timer at 20 Hz in a baseline process;
+1. sampling-instant error of rover_sim's absolute-deadline loop (in its device
+   process; p50, p99, max) against an rclpy timer at 20 Hz in a baseline process;
 2. missed samples over the run;
-3. measurement -> command latency across processes, as rover_sim measures it
-   in the running loop (from publishing a wheel's speed to that wheel's command
-   arriving; both wheels, the whole real-time phase) with the two pip_controller
-   processes answering; the baseline is a second rover_sim, in ``/relay``,
-   answered by two bare rclpy relay processes (one per wheel, like the
-   controllers) on the same executor;
-4. CPU per node at 20 Hz (rover_sim and both controllers) against the
-   baseline timer process;
+3. measurement -> command latency across processes, as rover_sim's device loop
+   measures it (from the sampling instant to that wheel's command reaching the
+   loop; both wheels, the whole real-time phase) with the two pip_controller
+   processes answering, and where it goes (device -> node, node -> controller ->
+   node); the baseline is a second rover_sim, in ``/relay``, answered by two
+   bare rclpy relay processes (one per wheel, like the controllers) on the same
+   executor;
+4. CPU per node at 20 Hz (rover_sim with its device process, both controllers)
+   against the baseline timer process;
 5. fast-mode samples per second of the three-process loop, process start-up
    included, against real time.
 
