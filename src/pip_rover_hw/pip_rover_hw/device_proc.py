@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any, Callable, Protocol
 
-from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats
+from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats, loop_figures
 
 SIDES = ('left', 'right')
 
@@ -153,24 +153,13 @@ class _Child:
         return tuple(self.gates[s].take(periods, sample) for s in SIDES)  # type: ignore[return-value]
 
     def status(self) -> dict[str, Any]:
-        late = self.stats.lateness_percentiles_ms()
-        lat = self.stats.latency_percentiles_ms()
-        out: dict[str, Any] = {
-            'samples': self.stats.samples, 'missed_samples': self.stats.missed,
-            'sampling_lateness_p50_ms': late['p50'], 'sampling_lateness_p99_ms': late['p99'],
-            'sampling_lateness_max_ms': 1e3 * self.stats.max_lateness_s,
-            'command_latency_p50_ms': lat['p50'], 'command_latency_p99_ms': lat['p99'],
-            'command_latency_max_ms': 1e3 * self.stats.max_latency_s,
+        out: dict[str, Any] = loop_figures(self.stats, self.gates)
+        out.update({
             'dropped_records': self.dropped, 'io_errors': self.io_errors,
             'read_ms': self.io_ms['read'], 'write_ms': self.io_ms['write'],
             'device_ok': self.is_open and not (self.backoff.failures
                                                and not self.backoff.ready(time.monotonic())),
-            'last_error': self.last_error}
-        for s, g in self.gates.items():
-            out[f'{s}_unanswered_samples'] = self.stats.unanswered.get(s, 0)
-            out[f'{s}_rejected_commands'] = g.rejected
-            out[f'{s}_watchdog_stops'] = g.stale_events
-            out[f'{s}_command_stale'] = g.stale
+            'last_error': self.last_error})
         return out
 
     def failed(self, exc: Exception) -> None:

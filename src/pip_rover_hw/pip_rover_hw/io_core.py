@@ -229,6 +229,24 @@ class LoopStats:
         return percentiles_ms(self._latency, qs)
 
 
+def loop_figures(stats: LoopStats, gates: dict[str, CommandGate]) -> dict[str, float | int | bool]:
+    """The loop's figures as the I/O nodes report them on ``diagnostics``."""
+    late = stats.lateness_percentiles_ms()
+    lat = stats.latency_percentiles_ms()
+    out: dict[str, float | int | bool] = {
+        'samples': stats.samples, 'missed_samples': stats.missed,
+        'sampling_lateness_p50_ms': late['p50'], 'sampling_lateness_p99_ms': late['p99'],
+        'sampling_lateness_max_ms': 1e3 * stats.max_lateness_s,
+        'command_latency_p50_ms': lat['p50'], 'command_latency_p99_ms': lat['p99'],
+        'command_latency_max_ms': 1e3 * stats.max_latency_s}
+    for s, g in gates.items():
+        out[f'{s}_unanswered_samples'] = stats.unanswered.get(s, 0)
+        out[f'{s}_rejected_commands'] = g.rejected
+        out[f'{s}_watchdog_stops'] = g.stale_events
+        out[f'{s}_command_stale'] = g.stale
+    return out
+
+
 def percentiles_ms(values: deque[float],
                    qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
     """``{'p50': .., 'p99': ..}`` of durations in s, in ms (NaN when there are none)."""

@@ -35,7 +35,7 @@ from std_msgs.msg import Float64
 from pip_rover_control import ros_util as ru
 
 from .device_proc import Device, DeviceProcess, DeviceUnavailable, LoopConfig, Sample
-from .io_core import CommandGate, LoopStats, percentiles_ms
+from .io_core import CommandGate, LoopStats, loop_figures, percentiles_ms
 
 SIDES = ('left', 'right')
 
@@ -199,7 +199,8 @@ class WheelIONode(Node):
                 base[f'relay_delay_{q}_ms'] = relay[q]
                 base[f'node_round_trip_{q}_ms'] = trip[q]
         else:
-            base = self._in_process_values()
+            with self._cond:
+                base = loop_figures(self.stats, self.gates)
         base.update(values)
         if level == ru.OK and any(base.get(f'{s}_command_stale') for s in SIDES):
             level, message = ru.WARN, 'no commands: motor(s) held at 0 by the watchdog'
@@ -208,23 +209,6 @@ class WheelIONode(Node):
         arr.status.append(ru.diagnostic_status(f'{self.get_name()}: wheel I/O', hardware_id,
                                                level, message, base))
         self._diag_pub.publish(arr)
-
-    def _in_process_values(self) -> dict[str, Any]:
-        late = self.stats.lateness_percentiles_ms()
-        with self._cond:
-            lat = self.stats.latency_percentiles_ms()
-            unanswered = dict(self.stats.unanswered)
-        base = {'samples': self.stats.samples, 'missed_samples': self.stats.missed,
-                'sampling_lateness_p50_ms': late['p50'], 'sampling_lateness_p99_ms': late['p99'],
-                'sampling_lateness_max_ms': 1e3 * self.stats.max_lateness_s,
-                'command_latency_p50_ms': lat['p50'], 'command_latency_p99_ms': lat['p99'],
-                'command_latency_max_ms': 1e3 * self.stats.max_latency_s}
-        for s, g in self.gates.items():
-            base[f'{s}_unanswered_samples'] = unanswered.get(s, 0)
-            base[f'{s}_rejected_commands'] = g.rejected
-            base[f'{s}_watchdog_stops'] = g.stale_events
-            base[f'{s}_command_stale'] = g.stale
-        return base
 
     # --- real time: the device process ------------------------------------
     def start_device(self, factory: Callable[[], Device],
