@@ -310,10 +310,10 @@ def test_after_a_stall_the_node_publishes_only_the_newest_sample(executor):
     n = len(stamps)
     spin_until(executor, lambda: not hold.is_alive() and len(stamps) > n + 5, timeout_s=10)
     hold.join()
-    gaps = np.diff(stamps[n - 1:])
+    gaps = np.diff(stamps[n - 1:])                  # sampling instants, not arrivals
     assert rover.skipped_samples >= 4
-    assert gaps.max() >= 0.3                         # the stale samples never went out
-    assert np.all(gaps > 0.04)                      # and nothing came in a burst
+    assert np.sum(gaps >= 0.3) == 1                 # the stale samples never went out
+    assert np.all(gaps[gaps < 0.3] < 0.1)           # then sample by sample again
     rover.safe_stop()
 
 
