@@ -283,6 +283,9 @@ def test_real_time_sim_runs_its_plant_in_the_device_process_and_takes_live_chang
     assert not bad[0].successful
     ok = rover.set_parameters([Parameter('left.gain_mismatch', value=2.0)])
     assert ok[0].successful
+    fixed = rover.set_parameters([Parameter('thread_priority', value=10)])
+    assert not fixed[0].successful and 'restart' in fixed[0].reason
+    assert rover.get_parameter('thread_priority').value == 50
     spin_until(executor, lambda: speeds[-1] == pytest.approx(2 * steady, rel=1e-6), timeout_s=10)
     rover.safe_stop()
     assert rover.device.proc.exitcode == 0

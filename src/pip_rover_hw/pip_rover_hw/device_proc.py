@@ -17,7 +17,8 @@ the node: a record that does not fit in the pipe is dropped and counted):
   ``('config', obj)``, ``('stop',)``;
 * child -> node: ``('ready', info)`` or ``('fatal', message)`` once at start, then
   ``('sample', Sample)`` at every sampling instant, ``('status', dict)`` once a
-  second, ``('error', message)`` on a device error, ``('stopped',)`` at the end.
+  second, ``('error', message)`` on a device error, ``('warn', message)`` (the
+  real-time priority could not be set), ``('stopped',)`` at the end.
 
 A device implements :class:`Device`; :class:`DeviceUnavailable` at open is fatal
 (the node exits with code 1), :class:`DeviceIOError` is retried with backoff.
@@ -68,6 +69,28 @@ class LoopConfig:
     u_max: float = 100.0
     retry_initial_s: float = 0.1
     retry_max_s: float = 2.0
+    #: SCHED_FIFO priority of the loop (1..99; 0 keeps the default scheduler).
+    thread_priority: int = 0
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """Run this process under SCHED_FIFO at ``priority``; why not, if it cannot.
+
+    ros2_control's ``thread_priority`` convention: the real-time loop asks for it
+    and carries on under the default scheduler, with a warning, where it is not
+    allowed.  Only the device process does this: it is one thread, with no
+    middleware threads that a FIFO priority could starve.
+    """
+    if priority <= 0:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        reason = getattr(exc, 'strerror', None) or str(exc)
+        return (f'could not run the device loop at real-time priority {priority} '
+                f'({reason}): grant an rtprio limit (see README) or set thread_priority:=0; '
+                f'continuing under the default scheduler')
+    return None
 
 
 @dataclass(frozen=True)
@@ -252,6 +275,8 @@ def run_device(cfg: LoopConfig, factory: Callable[[], Device], tx: Connection,
     os.set_blocking(tx.fileno(), False)
     child = _Child(cfg, device, tx, rx)
     tx.send(('ready', info))
+    if (why := set_realtime_priority(cfg.thread_priority)) is not None:
+        child.post(('warn', why))
     try:
         child.run(parent_pid)
     finally:

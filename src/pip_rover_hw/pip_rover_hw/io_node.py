@@ -43,6 +43,11 @@ SIDES = ('left', 'right')
 class WheelIONode(Node):
     """Base of the two I/O nodes."""
 
+    #: The parameters declared here, all fixed at start (a change needs a restart).
+    FIXED_PARAMETERS = ['sample_rate_hz', 'command_timeout_samples', 'command_min',
+                        'command_max', 'joint_names', 'spin_s', 'command_wait_s',
+                        'thread_priority']
+
     def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self.sample_rate_hz = ru.declare(self, 'sample_rate_hz', 20.0,
@@ -64,13 +69,18 @@ class WheelIONode(Node):
             self, 'command_wait_s', 0.015, 'after publishing a sample, wait this long at most '
             'for both commands before the rest of the sample (joint states; wheel_io: the '
             'drive write)', lo=0.0, hi=1.0)
+        priority = ru.declare(
+            self, 'thread_priority', 50, 'SCHED_FIFO priority of the real-time device loop '
+            '(as ros2_control\'s thread_priority; 0: the default scheduler; fixed at start)',
+            lo=0, hi=99)
         if len(self.joint_names) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(self.joint_names)}')
         self.period_s = 1.0 / self.sample_rate_hz
         self._cond = threading.Condition()
         self.loop_config = LoopConfig(period_s=self.period_s, spin_s=self.spin_s,
                                       command_wait_s=self.command_wait_s,
-                                      timeout_samples=timeout, u_min=u_min, u_max=u_max)
+                                      timeout_samples=timeout, u_min=u_min, u_max=u_max,
+                                      thread_priority=priority)
         self.gates = {s: CommandGate(u_min=u_min, u_max=u_max, timeout_samples=timeout)
                       for s in SIDES}
         self.stats = LoopStats()
@@ -249,6 +259,8 @@ class WheelIONode(Node):
                         on_status(record[1])
                     elif kind == 'error':
                         self.get_logger().error(record[1])
+                    elif kind == 'warn':
+                        self.get_logger().warning(record[1])
                     elif kind in ('stopped', 'ended'):
                         if not self._stopping:
                             self.get_logger().error(

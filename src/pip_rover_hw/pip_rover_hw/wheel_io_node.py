@@ -77,9 +77,7 @@ class WheelIONodeU12(WheelIONode):
         ru.validated_parameters(
             self, CAL_NAMES, calibration_from_parameters,
             self._recalibrate,
-            fixed=[p[0] for p in OTHER] + ['sample_rate_hz', 'command_timeout_samples',
-                                           'command_min', 'command_max', 'joint_names', 'spin_s',
-                                           'command_wait_s'])
+            fixed=[p[0] for p in OTHER] + self.FIXED_PARAMETERS)
         info = self.start_device(partial(U12Backend, cal, device_factory), self._on_sample,
                                  self._diagnose)
         self.get_logger().info(f'{info}: {self.sample_rate_hz:g} Hz')

@@ -124,9 +124,7 @@ class RoverSimNode(WheelIONode):
             self, DYNAMIC_NAMES + STATIC_NAMES,
             lambda values: config_from_parameters(values, self.period_s),
             self._reconfigure,
-            fixed=STATIC_NAMES + ['fast_wait_nodes', 'sample_rate_hz', 'joint_names', 'spin_s',
-                                  'command_timeout_samples', 'command_min', 'command_max',
-                                  'command_wait_s'])
+            fixed=STATIC_NAMES + ['fast_wait_nodes', *self.FIXED_PARAMETERS])
         self._diag_every = max(1, int(round(self.sample_rate_hz)))
         if self.fast:
             clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -1,0 +1,77 @@
+"""The device process's real-time priority (ros2_control's ``thread_priority`` convention)."""
+
+import os
+import subprocess
+import sys
+from functools import partial
+
+import pytest
+
+from pip_rover_hw import device_proc
+from pip_rover_hw.device_proc import DeviceProcess, LoopConfig, set_realtime_priority
+from pip_rover_sim.device import SimDevice
+from pip_rover_sim.plant import SimConfig
+
+
+def fifo_allowed() -> bool:
+    """Whether a process started from here may run SCHED_FIFO (root, CAP_SYS_NICE, rtprio)."""
+    probe = 'import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))'
+    return subprocess.run([sys.executable, '-c', probe], capture_output=True).returncode == 0
+
+
+def records_until(dev: DeviceProcess, kind: str, samples: int) -> list[tuple]:
+    """Everything the child sent until a ``kind`` record, or ``samples`` samples."""
+    seen: list[tuple] = []
+    while sum(r[0] == 'sample' for r in seen) < samples:
+        seen += dev.recv_all()
+        if any(r[0] == kind for r in seen):
+            break
+    return seen
+
+
+def test_priority_zero_keeps_the_default_scheduler(monkeypatch):
+    calls = []
+    monkeypatch.setattr(device_proc.os, 'sched_setscheduler', lambda *a: calls.append(a))
+    assert set_realtime_priority(0) is None
+    assert calls == []
+
+
+def test_a_refused_priority_is_one_line_that_says_what_to_do(monkeypatch):
+    def refuse(*_args):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(device_proc.os, 'sched_setscheduler', refuse)
+    why = set_realtime_priority(50)
+    assert why is not None and '\n' not in why
+    assert 'Operation not permitted' in why and 'thread_priority:=0' in why
+
+
+@pytest.mark.skipif(not fifo_allowed(), reason='this host does not allow SCHED_FIFO')
+def test_the_device_loop_runs_under_sched_fifo_at_its_priority():
+    dev = DeviceProcess(LoopConfig(period_s=0.05, thread_priority=37),
+                        partial(SimDevice, SimConfig()), 'dev')
+    try:
+        dev.wait_ready()
+        seen = records_until(dev, 'warn', samples=3)
+        assert not [r for r in seen if r[0] == 'warn']
+        assert os.sched_getscheduler(dev.proc.pid) == os.SCHED_FIFO
+        assert os.sched_getparam(dev.proc.pid).sched_priority == 37
+    finally:
+        dev.stop()
+    # The node's own process keeps the default scheduler: only the loop is real-time.
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_a_priority_the_kernel_refuses_warns_and_the_loop_keeps_sampling():
+    # 100 is out of SCHED_FIFO's range for everyone (EINVAL), root included.
+    dev = DeviceProcess(LoopConfig(period_s=0.05, thread_priority=100),
+                        partial(SimDevice, SimConfig()), 'dev')
+    try:
+        dev.wait_ready()
+        seen = records_until(dev, 'warn', samples=10)
+        warnings = [r[1] for r in seen if r[0] == 'warn']
+        assert len(warnings) == 1 and 'priority 100' in warnings[0]
+        more = records_until(dev, 'never', samples=3)
+        assert sum(r[0] == 'sample' for r in more) >= 3
+        assert os.sched_getscheduler(dev.proc.pid) == os.SCHED_OTHER
+    finally:
+        dev.stop()
