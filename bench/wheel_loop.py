@@ -17,7 +17,15 @@ and noisy, so compare ratios within a run):
 4. CPU per node at 20 Hz (rover_sim with its device process, both controllers)
    against the baseline timer process;
 5. fast-mode samples per second of the three-process loop, process start-up
-   included, against real time.
+   included, against real time;
+6. the floor under (3) on this host: the round trip of one Float64 between two
+   bare rclpy processes (the nodes' executor), sent at 20 Hz from a plain thread as
+   the I/O node does, and back to back (each ping as the last pong arrives: hot
+   CPUs, the way a DDS round trip is usually quoted).
+
+``--cpu-dma-latency-0`` holds ``/dev/cpu_dma_latency`` at 0 for the whole run (as
+cyclictest does; root only), the usual real-time host tuning: idle CPUs then poll
+instead of sleeping, so a wake-up costs less.  The nodes never do this themselves.
 
 Writes ``results/bench_wheel_loop.json`` (the nodes' logs in ``results/wheel_loop_logs/``).
 """
@@ -106,14 +114,93 @@ def baseline_relay(side: str) -> None:
     rclpy.shutdown()
 
 
+def baseline_pingpong(role: str, samples: int) -> None:
+    """The DDS round-trip floor: ``pong`` answers each ping; ``ping`` prints the figures."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import Float64
+
+    from pip_rover_control.ros_util import make_executor
+    rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(f'floor_{role}', namespace='/floor')
+    ex = make_executor()
+    ex.add_node(node)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if role == 'pong':
+        pub = node.create_publisher(Float64, 'pong', 10)
+        node.create_subscription(Float64, 'ping', pub.publish, 10)
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.1)
+        rclpy.shutdown()
+        return
+    pub = node.create_publisher(Float64, 'ping', 10)
+    trips: list[float] = []
+    back_to_back = threading.Event()
+
+    def on_pong(msg: Float64) -> None:
+        trips.append(time.perf_counter() - msg.data)
+        if back_to_back.is_set() and len(trips) < 2 * samples:
+            pub.publish(Float64(data=time.perf_counter()))
+    node.create_subscription(Float64, 'pong', on_pong, 10)
+    while pub.get_subscription_count() == 0 or node.count_publishers('pong') == 0:
+        ex.spin_once(timeout_sec=0.1)
+    time.sleep(1.0)                                    # matched both ways
+
+    def at_20_hz() -> None:
+        t0 = time.perf_counter() + 0.1
+        for k in range(samples):
+            time.sleep(max(0.0, t0 + k / HZ - time.perf_counter()))
+            pub.publish(Float64(data=time.perf_counter()))
+    sender = threading.Thread(target=at_20_hz, daemon=True)
+    sender.start()
+    while sender.is_alive():
+        ex.spin_once(timeout_sec=0.1)
+    end = time.monotonic() + 0.5                       # the last pongs
+    while len(trips) < samples and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+    slow = np.array(trips[10:samples]) * 1e3
+    del trips[:]
+    back_to_back.set()
+    pub.publish(Float64(data=time.perf_counter()))
+    end = time.monotonic() + 60
+    while len(trips) < 2 * samples and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.1)
+    hot = np.array(trips[10:]) * 1e3
+    fig = lambda a: {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),  # noqa: E731
+                     'max': float(a.max()), 'n': int(a.size)}
+    print(json.dumps({'at_20_hz': fig(slow), 'back_to_back': fig(hot)}))
+    rclpy.shutdown()
+
+
+def hold_cpu_dma_latency_0() -> int:
+    """Hold /dev/cpu_dma_latency at 0 while the returned descriptor stays open."""
+    import struct
+    try:
+        fd = os.open('/dev/cpu_dma_latency', os.O_WRONLY)
+        os.write(fd, struct.pack('i', 0))
+    except OSError as exc:
+        raise SystemExit(f'bench: error: cannot hold /dev/cpu_dma_latency at 0 ({exc.strerror}); '
+                         f'run as root or drop --cpu-dma-latency-0') from None
+    return fd
+
+
 # --- the benchmark -----------------------------------------------------------------
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=60.0, help='real-time phase in s (default 60)')
     ap.add_argument('--fast-samples', type=int, default=2000, help='fast-mode run length')
     ap.add_argument('--baseline-timer', type=float, help=argparse.SUPPRESS)
+    ap.add_argument('--floor-samples', type=int, default=600,
+                    help='DDS round trips measured at 20 Hz and back to back (default 600)')
+    ap.add_argument('--cpu-dma-latency-0', action='store_true',
+                    help='hold /dev/cpu_dma_latency at 0 for the run (real-time host tuning)')
     ap.add_argument('--baseline-relay', choices=('left', 'right'), help=argparse.SUPPRESS)
+    ap.add_argument('--baseline-pingpong', choices=('ping', 'pong'), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.baseline_pingpong:
+        baseline_pingpong(args.baseline_pingpong, args.floor_samples)
+        return 0
     if args.baseline_timer:
         baseline_timer(args.baseline_timer)
         return 0
@@ -130,7 +217,10 @@ def main() -> int:
     from pip_rover_control.procs import spawn
     from pip_rover_control.ros_util import make_executor
 
-    result: dict = {'duration_s': args.duration, 'host_cores': os.cpu_count()}
+    result: dict = {'duration_s': args.duration, 'host_cores': os.cpu_count(),
+                    'cpu_dma_latency_0': args.cpu_dma_latency_0}
+    if args.cpu_dma_latency_0:
+        dma_fd = hold_cpu_dma_latency_0()           # noqa: F841 - held open until exit
     params = ['--params-file', CONFIG]
     print(f'bench: real-time phase, {args.duration:g} s (ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]})',
           flush=True)
@@ -212,6 +302,18 @@ def main() -> int:
             p.send_signal(signal.SIGTERM)
         for p in [*procs.values(), *relays]:
             p.wait(timeout=10)
+
+    print(f'bench: DDS round-trip floor, {args.floor_samples} at 20 Hz and back to back',
+          flush=True)
+    pong = subprocess.Popen([sys.executable, __file__, '--baseline-pingpong', 'pong'])
+    try:
+        ping = subprocess.run([sys.executable, __file__, '--baseline-pingpong', 'ping',
+                               '--floor-samples', str(args.floor_samples)],
+                              capture_output=True, text=True, timeout=args.floor_samples / HZ + 120)
+        result['dds_round_trip_floor_ms'] = json.loads(ping.stdout.strip().splitlines()[-1])
+    finally:
+        pong.send_signal(signal.SIGTERM)
+        pong.wait(timeout=10)
 
     print(f'bench: fast-mode phase, {args.fast_samples} samples', flush=True)
     ticks = []
