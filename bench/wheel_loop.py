@@ -193,6 +193,8 @@ def main() -> int:
     ap.add_argument('--baseline-timer', type=float, help=argparse.SUPPRESS)
     ap.add_argument('--floor-samples', type=int, default=600,
                     help='DDS round trips measured at 20 Hz and back to back (default 600)')
+    ap.add_argument('--thread-priority', type=int,
+                    help="rover_sim's device-loop SCHED_FIFO priority (default: the node's, 50)")
     ap.add_argument('--cpu-dma-latency-0', action='store_true',
                     help='hold /dev/cpu_dma_latency at 0 for the run (real-time host tuning)')
     ap.add_argument('--baseline-relay', choices=('left', 'right'), help=argparse.SUPPRESS)
@@ -218,20 +220,22 @@ def main() -> int:
     from pip_rover_control.ros_util import make_executor
 
     result: dict = {'duration_s': args.duration, 'host_cores': os.cpu_count(),
-                    'cpu_dma_latency_0': args.cpu_dma_latency_0}
+                    'cpu_dma_latency_0': args.cpu_dma_latency_0,
+                    'thread_priority': args.thread_priority}
     if args.cpu_dma_latency_0:
         dma_fd = hold_cpu_dma_latency_0()           # noqa: F841 - held open until exit
     params = ['--params-file', CONFIG]
+    sim_params = [] if args.thread_priority is None else ['-p', f'thread_priority:={args.thread_priority}']
     print(f'bench: real-time phase, {args.duration:g} s (ROS_DOMAIN_ID={os.environ["ROS_DOMAIN_ID"]})',
           flush=True)
     logs = ROOT / 'results' / 'wheel_loop_logs'        # the nodes' own warnings (overruns)
     logs.mkdir(parents=True, exist_ok=True)
     procs = {name: spawn(pkg, exe, [*remap, *params], log_path=logs / f'{name}.log')
              for name, pkg, exe, remap in [
-                 ('rover_sim', 'pip_rover_sim', 'rover_sim', []),
+                 ('rover_sim', 'pip_rover_sim', 'rover_sim', sim_params),
                  ('left_pip', 'pip_rover_control', 'pip_controller', ['-r', '__node:=left_pip']),
                  ('right_pip', 'pip_rover_control', 'pip_controller', ['-r', '__node:=right_pip']),
-                 ('relay_sim', 'pip_rover_sim', 'rover_sim', ['-r', '__ns:=/relay'])]}
+                 ('relay_sim', 'pip_rover_sim', 'rover_sim', ['-r', '__ns:=/relay', *sim_params])]}
     relays = [subprocess.Popen([sys.executable, __file__, '--baseline-relay', side])
               for side in ('left', 'right')]
     timer = subprocess.Popen([sys.executable, __file__, '--baseline-timer', str(args.duration)],
@@ -268,7 +272,8 @@ def main() -> int:
             d = diag['sim']
             if d:
                 print(f'bench: {time.monotonic() - t0:5.0f} s, {d["samples"]} samples, latency p99 '
-                      f'{float(d["command_latency_p99_ms"]):.2f} ms', flush=True)
+                      f'{float(d["command_latency_p99_ms"]):.2f} ms, max '
+                      f'{float(d["command_latency_max_ms"]):.1f} ms', flush=True)
         wall = time.monotonic() - t0
         cpu = {n: 100.0 * (cpu_seconds(p.pid) - cpu0[n]) / wall
                for n, p in {**procs, 'baseline_timer': timer}.items()}
