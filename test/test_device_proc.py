@@ -19,6 +19,14 @@ def fifo_allowed() -> bool:
     return subprocess.run([sys.executable, '-c', probe], capture_output=True).returncode == 0
 
 
+def sim_device(priority: int) -> DeviceProcess:
+    """The simulated plant's device process at ``priority``, open and sampling."""
+    dev = DeviceProcess(LoopConfig(period_s=0.05, thread_priority=priority),
+                        partial(SimDevice, SimConfig()), 'dev')
+    dev.wait_ready()
+    return dev
+
+
 def records_until(dev: DeviceProcess, kind: str, samples: int) -> list[tuple]:
     """Everything the child sent until a ``kind`` record, or ``samples`` samples."""
     seen: list[tuple] = []
@@ -47,10 +55,8 @@ def test_a_refused_priority_is_one_line_that_says_what_to_do(monkeypatch):
 
 @pytest.mark.skipif(not fifo_allowed(), reason='this host does not allow SCHED_FIFO')
 def test_the_device_loop_runs_under_sched_fifo_at_its_priority():
-    dev = DeviceProcess(LoopConfig(period_s=0.05, thread_priority=37),
-                        partial(SimDevice, SimConfig()), 'dev')
+    dev = sim_device(37)
     try:
-        dev.wait_ready()
         seen = records_until(dev, 'warn', samples=3)
         assert not [r for r in seen if r[0] == 'warn']
         assert os.sched_getscheduler(dev.proc.pid) == os.SCHED_FIFO
@@ -63,10 +69,8 @@ def test_the_device_loop_runs_under_sched_fifo_at_its_priority():
 
 def test_a_priority_the_kernel_refuses_warns_and_the_loop_keeps_sampling():
     # 100 is out of SCHED_FIFO's range for everyone (EINVAL), root included.
-    dev = DeviceProcess(LoopConfig(period_s=0.05, thread_priority=100),
-                        partial(SimDevice, SimConfig()), 'dev')
+    dev = sim_device(100)
     try:
-        dev.wait_ready()
         seen = records_until(dev, 'warn', samples=10)
         warnings = [r[1] for r in seen if r[0] == 'warn']
         assert len(warnings) == 1 and 'priority 100' in warnings[0]
