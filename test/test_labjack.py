@@ -50,13 +50,14 @@ def test_voltage_scaling_and_channel_mapping():
                       drive_v_per_percent=0.04)
     b = U12Backend(cal, lambda: dev)
     dev.volts[3], dev.volts[5] = 1.25, 2.0
-    left, right = b.read_speeds()
+    (left, right), extra = b.read()
     assert dev.ai_calls == [(11, 13)]                  # single-ended MUX = channel + 8
     assert left == pytest.approx(2.0 * 1.25 - 0.1)
     assert right == pytest.approx(1.5 * 2.0 + 0.2)
-    b.write_commands(50.0, 25.0)
+    assert extra == ()
+    b.write(50.0, 25.0)
     assert dev.ao_calls[-1] == pytest.approx((25.0 * 0.04, 50.0 * 0.04))   # left on AO1
-    b.write_commands(-10.0, 1000.0)                    # clipped to the U12's 0-5 V
+    b.write(-10.0, 1000.0)                             # clipped to the U12's 0-5 V
     assert dev.ao_calls[-1] == pytest.approx((5.0, 0.0))
 
 
@@ -65,9 +66,9 @@ def test_device_errors_become_labjack_io_errors_and_close():
     dev.fail_reads = 1
     b = U12Backend(Calibration(), lambda: dev)
     with pytest.raises(LabJackIOError, match='tachometer read failed'):
-        b.read_speeds()
+        b.read()
     assert dev.closed and not b.is_open
-    b.read_speeds()                                    # reopens through the factory
+    b.read()                                           # reopens through the factory
     assert b.is_open
 
 

@@ -126,13 +126,6 @@ class U12Backend:
         return (f'LabJack U12, tachometers on AI{self.cal.left_ai}/AI{self.cal.right_ai}, '
                 f'motors on AO{self.cal.left_ao}/AO{self.cal.right_ao}')
 
-    # The device loop's interface (device_proc.Device).
-    def read(self, periods: int) -> tuple[tuple[float, float], tuple[float, ...]]:  # noqa: ARG002
-        return self.read_speeds(), ()
-
-    def write(self, left: float, right: float) -> None:
-        self.write_commands(left, right)
-
     def configure(self, calibration: Calibration) -> None:
         self.cal = calibration
 
@@ -142,8 +135,12 @@ class U12Backend:
             with contextlib.suppress(Exception):
                 dev.close()
 
-    def read_speeds(self) -> tuple[float, float]:
-        """Both tachometers in rad/s, (left, right)."""
+    def read(self, periods: int = 1) -> tuple[tuple[float, float], tuple[float, ...]]:  # noqa: ARG002
+        """Both tachometers in rad/s, ((left, right), ()): one ``rawAISample``.
+
+        ``periods`` (the sample periods since the last read) means nothing to a
+        real device; the U12 reports no extras.
+        """
         self.open()
         try:
             res = self._dev.rawAISample(channel0PGAMUX=self.cal.left_ai + SINGLE_ENDED_MUX_OFFSET,
@@ -152,8 +149,9 @@ class U12Backend:
         except Exception as exc:  # noqa: BLE001 - any device failure is an I/O error here
             self.close()
             raise LabJackIOError(f'tachometer read failed: {exc}') from exc
-        return (self.cal.left_tach_gain_rad_s_per_v * v_left + self.cal.left_tach_offset_rad_s,
-                self.cal.right_tach_gain_rad_s_per_v * v_right + self.cal.right_tach_offset_rad_s)
+        return ((self.cal.left_tach_gain_rad_s_per_v * v_left + self.cal.left_tach_offset_rad_s,
+                 self.cal.right_tach_gain_rad_s_per_v * v_right + self.cal.right_tach_offset_rad_s),
+                ())
 
     def drive_volts(self, left_percent: float, right_percent: float) -> tuple[float, float]:
         """(AO0, AO1) volts for the two commands, clipped to the U12's 0-5 V."""
@@ -164,8 +162,8 @@ class U12Backend:
         out[self.cal.right_ao] = volts(right_percent)
         return out[0], out[1]
 
-    def write_commands(self, left_percent: float, right_percent: float) -> None:
-        """Drive both motors (percent of full voltage)."""
+    def write(self, left_percent: float, right_percent: float) -> None:
+        """Drive both motors (percent of full voltage): one ``eAnalogOut``."""
         self.open()
         ao0, ao1 = self.drive_volts(left_percent, right_percent)
         try:
