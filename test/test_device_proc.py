@@ -55,6 +55,7 @@ def test_a_refused_priority_is_one_line_that_says_what_to_do(monkeypatch):
 
 @pytest.mark.skipif(not fifo_allowed(), reason='this host does not allow SCHED_FIFO')
 def test_the_device_loop_runs_under_sched_fifo_at_its_priority():
+    before = os.sched_getscheduler(0)
     dev = sim_device(37)
     try:
         seen = records_until(dev, 'warn', samples=3)
@@ -63,8 +64,8 @@ def test_the_device_loop_runs_under_sched_fifo_at_its_priority():
         assert os.sched_getparam(dev.proc.pid).sched_priority == 37
     finally:
         dev.stop()
-    # The node's own process keeps the default scheduler: only the loop is real-time.
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    # The node's own process keeps its scheduler: only the loop is real-time.
+    assert os.sched_getscheduler(0) == before
 
 
 def test_a_priority_the_kernel_refuses_warns_and_the_loop_keeps_sampling():
