@@ -77,6 +77,6 @@ def test_a_priority_the_kernel_refuses_warns_and_the_loop_keeps_sampling():
         assert len(warnings) == 1 and 'priority 100' in warnings[0]
         more = records_until(dev, 'never', samples=3)
         assert sum(r[0] == 'sample' for r in more) >= 3
-        assert os.sched_getscheduler(dev.proc.pid) == os.SCHED_OTHER
+        assert os.sched_getscheduler(dev.proc.pid) == os.sched_getscheduler(0)   # unchanged
     finally:
         dev.stop()
