@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any, Callable, Protocol
 
+from pip_rover_control import validate as v
+
 from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats, loop_figures
 
 SIDES = ('left', 'right')
@@ -69,8 +71,26 @@ class LoopConfig:
     u_max: float = 100.0
     retry_initial_s: float = 0.1
     retry_max_s: float = 2.0
-    #: SCHED_FIFO priority of the loop (1..99; 0 keeps the default scheduler).
+    #: SCHED_FIFO priority of the loop (0 keeps the default scheduler).  Only >= 0 is
+    #: checked here: the kernel's range is the authority (1..99 on Linux), and a
+    #: priority it refuses is a warning, not an error (:func:`set_realtime_priority`).
     thread_priority: int = 0
+
+    def __post_init__(self) -> None:
+        # Checked here, in the node, so that a bad value is a one-line error before
+        # the device process starts, not a dead child.
+        period = v.real_scalar('period_s', self.period_s, positive=True)
+        if not v.real_scalar('spin_s', self.spin_s, nonnegative=True) < period:
+            raise ValueError(f'spin_s must be < period_s ({period:g} s), found {self.spin_s}')
+        v.real_scalar('command_wait_s', self.command_wait_s, nonnegative=True)
+        v.integer('timeout_samples', self.timeout_samples, minimum=1)
+        if not v.real_scalar('u_min', self.u_min) < v.real_scalar('u_max', self.u_max):
+            raise ValueError(f'u_min must be < u_max, found {self.u_min} and {self.u_max}')
+        if not (v.real_scalar('retry_initial_s', self.retry_initial_s, positive=True)
+                <= v.real_scalar('retry_max_s', self.retry_max_s, positive=True)):
+            raise ValueError(f'retry_initial_s must be <= retry_max_s, found '
+                             f'{self.retry_initial_s} and {self.retry_max_s}')
+        v.integer('thread_priority', self.thread_priority, minimum=0)
 
 
 def set_realtime_priority(priority: int) -> str | None:
