@@ -84,11 +84,11 @@ def test_a_priority_the_kernel_refuses_warns_and_the_loop_keeps_sampling():
 
 @pytest.mark.parametrize('kwargs, words', [
     (dict(period_s=0.0), 'period_s must be > 0'),
-    (dict(spin_s=0.05), 'spin_s must be < period_s'),
+    (dict(spin_s=0.05), r'spin_s must be in \[0, period_s\)'),
     (dict(command_wait_s=-1.0), 'command_wait_s must be >= 0'),
     (dict(timeout_samples=0), 'timeout_samples'),
     (dict(u_min=10.0, u_max=5.0), 'u_min must be < u_max'),
-    (dict(retry_initial_s=5.0, retry_max_s=1.0), 'retry_initial_s must be <= retry_max_s'),
+    (dict(retry_initial_s=5.0, retry_max_s=1.0), 'need 0 < initial_s <= max_s'),
     (dict(thread_priority=-1), 'thread_priority'),
 ])
 def test_loop_config_refuses_bad_values_by_name(kwargs, words):

@@ -78,18 +78,12 @@ class LoopConfig:
 
     def __post_init__(self) -> None:
         # Checked here, in the node, so that a bad value is a one-line error before
-        # the device process starts, not a dead child.
-        period = v.real_scalar('period_s', self.period_s, positive=True)
-        if not v.real_scalar('spin_s', self.spin_s, nonnegative=True) < period:
-            raise ValueError(f'spin_s must be < period_s ({period:g} s), found {self.spin_s}')
+        # the device process starts, not a dead child.  The loop's own parts check
+        # their settings: building them once is the check.
+        DeadlineLoop(self.period_s, spin_s=self.spin_s)
+        CommandGate(u_min=self.u_min, u_max=self.u_max, timeout_samples=self.timeout_samples)
+        Backoff(initial_s=self.retry_initial_s, max_s=self.retry_max_s)
         v.real_scalar('command_wait_s', self.command_wait_s, nonnegative=True)
-        v.integer('timeout_samples', self.timeout_samples, minimum=1)
-        if not v.real_scalar('u_min', self.u_min) < v.real_scalar('u_max', self.u_max):
-            raise ValueError(f'u_min must be < u_max, found {self.u_min} and {self.u_max}')
-        if not (v.real_scalar('retry_initial_s', self.retry_initial_s, positive=True)
-                <= v.real_scalar('retry_max_s', self.retry_max_s, positive=True)):
-            raise ValueError(f'retry_initial_s must be <= retry_max_s, found '
-                             f'{self.retry_initial_s} and {self.retry_max_s}')
         v.integer('thread_priority', self.thread_priority, minimum=0)
 
 
