@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np  # noqa: E402
 from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
 
-from pip_rover_control.procs import executable_path  # noqa: E402
+from pip_rover_common.procs import executable_path  # noqa: E402
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--runs', type=int, default=3)
     args = ap.parse_args()
-    exe = str(executable_path('pip_rover_planner', 'mission'))
+    exe = str(executable_path('pip_rover_sim', 'mission'))
     result = {}
     for name in ('rover.yaml', 'rover_matched.yaml'):
         walls, rtf = [], []

@@ -99,7 +99,7 @@ def baseline_relay(side: str) -> None:
     from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Float64
 
-    from pip_rover_control.ros_util import make_executor
+    from pip_rover_common.ros_util import make_executor
     rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'{side}_relay', namespace='/relay')
     pub = node.create_publisher(Float64, f'wheel/{side}/command', 10)
@@ -120,7 +120,7 @@ def baseline_pingpong(role: str, samples: int) -> None:
     from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Float64
 
-    from pip_rover_control.ros_util import make_executor
+    from pip_rover_common.ros_util import make_executor
     rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'floor_{role}', namespace='/floor')
     ex = make_executor()
@@ -216,8 +216,8 @@ def main() -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
 
-    from pip_rover_control.procs import spawn
-    from pip_rover_control.ros_util import make_executor
+    from pip_rover_common.procs import spawn
+    from pip_rover_common.ros_util import make_executor
 
     result: dict = {'duration_s': args.duration, 'host_cores': os.cpu_count(),
                     'cpu_dma_latency_0': args.cpu_dma_latency_0,

@@ -38,7 +38,7 @@ def load_params(path, node_name):
 
 def executable(pkg: str, name: str) -> str:
     """What ``ros2 run`` does: resolve the package prefix with ament_index, then lib/<pkg>/<exe>."""
-    from pip_rover_control.procs import executable_path
+    from pip_rover_common.procs import executable_path
     return str(executable_path(pkg, name))
 
 

@@ -8,6 +8,10 @@ import sys
 import pytest
 
 CORE_MODULES = [
+    'pip_rover_common.validate',
+    'pip_rover_common.kinematics',
+    'pip_rover_common.fileio',
+    'pip_rover_common.cli',
     'pip_rover_control.tdc',
     'pip_rover_control.tdc.model',
     'pip_rover_control.tdc.nmss',
@@ -26,7 +30,7 @@ CORE_MODULES = [
     'pip_rover_hw.labjack',
     'pip_rover_sim.plant',
     'pip_rover_sim.device',
-    'pip_rover_planner.kinematics',
+    'pip_rover_common.kinematics',
 ]
 
 

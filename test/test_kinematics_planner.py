@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pip_rover_planner.kinematics import (
+from pip_rover_common.kinematics import (
     DriveGeometry,
     Pose2D,
     body_velocity,

@@ -55,7 +55,7 @@ def test_full_graph_in_process_reaches_the_goal(executor):
 
 
 def run_mission(config, out, offset):
-    res = subprocess.run([executable('pip_rover_planner', 'mission'), '--config', str(config),
+    res = subprocess.run([executable('pip_rover_sim', 'mission'), '--config', str(config),
                           '--out', str(out), '--timeout', '240'], env=own_domain_env(offset),
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
@@ -99,7 +99,7 @@ def test_mission_paper_configuration_runs_and_reports(tmp_path):
 def test_mission_bad_config_is_one_line(tmp_path):
     bad = tmp_path / 'bad.yaml'
     bad.write_text('/**/rover_sim:\n  ros__parameters: {}\n')
-    res = subprocess.run([executable('pip_rover_planner', 'mission'), '--config', str(bad),
+    res = subprocess.run([executable('pip_rover_sim', 'mission'), '--config', str(bad),
                           '--out', str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert len(res.stderr.strip().splitlines()) == 1 and 'has no section for' in res.stderr
@@ -130,7 +130,7 @@ def test_odometry_trajectory_keeps_the_newest_poses(executor):
 
 
 def test_mission_counts_the_sims_lock_step_timeouts(tmp_path):
-    from pip_rover_planner.mission import LOCK_STEP_TIMEOUT_MARKS, lock_step_timeouts
+    from pip_rover_sim.mission import LOCK_STEP_TIMEOUT_MARKS, lock_step_timeouts
     source = (ROOT / 'src' / 'pip_rover_sim' / 'pip_rover_sim' / 'sim_node.py').read_text()
     assert all(m in source for m in LOCK_STEP_TIMEOUT_MARKS)       # the sim's own wording
     log = tmp_path / 'rover_sim.log'

@@ -1,5 +1,11 @@
-"""The workspace: four ament_python packages that ``ros2 run`` can find."""
+"""The workspace: five ament_python packages that ``ros2 run`` can find, in one dependency order.
 
+The README's order, ``pip_rover_common -> pip_rover_control -> pip_rover_hw ->
+pip_rover_planner -> pip_rover_sim``: each package imports only packages to its
+left, and its package.xml names exactly the ones it imports.
+"""
+
+import ast
 import shutil
 import subprocess
 from pathlib import Path
@@ -7,10 +13,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ['pip_rover_control', 'pip_rover_hw', 'pip_rover_planner', 'pip_rover_sim']
+#: The dependency order (README, *Layout*): each package may import only those before it.
+ORDER = ['pip_rover_common', 'pip_rover_control', 'pip_rover_hw', 'pip_rover_planner', 'pip_rover_sim']
+PACKAGES = sorted(ORDER)
 
 
-def test_colcon_lists_four_ament_python_packages():
+def test_colcon_lists_the_five_ament_python_packages():
     colcon = shutil.which('colcon')
     assert colcon, 'colcon is not on PATH'
     out = subprocess.run([colcon, 'list'], cwd=ROOT, capture_output=True, text=True, check=True)
@@ -35,3 +43,33 @@ def test_ament_index_resolves_installed_package(pkg):
     from ament_index_python.packages import get_package_prefix
     prefix = Path(get_package_prefix(pkg))
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).exists()
+
+
+def imported_packages(pkg: str) -> set[str]:
+    """The pip_rover packages that any module of ``pkg`` imports (absolute imports)."""
+    found: set[str] = set()
+    for path in (ROOT / 'src' / pkg / pkg).rglob('*.py'):
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            found |= {n.split('.')[0] for n in names if n.startswith('pip_rover_')}
+    return found - {pkg}
+
+
+@pytest.mark.parametrize('pkg', ORDER)
+def test_dependencies_point_one_way_and_package_xml_says_so(pkg):
+    from catkin_pkg.package import parse_package
+    used = imported_packages(pkg)
+    allowed = set(ORDER[:ORDER.index(pkg)])
+    assert used <= allowed, f'{pkg} imports {sorted(used - allowed)}, which come after it'
+    declared = {d.name for d in parse_package(ROOT / 'src' / pkg / 'package.xml').exec_depends
+                if d.name.startswith('pip_rover_')}
+    assert declared == used
+
+
+def test_the_readme_states_the_order():
+    assert ' -> '.join(ORDER) in (ROOT / 'README.md').read_text()

@@ -7,6 +7,7 @@
   <maintainer email="pip-rover@example.com">pip-rover developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>pip_rover_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

@@ -20,7 +20,6 @@ setup(
         'console_scripts': [
             'path_planner = pip_rover_planner.planner_node:main',
             'odometry = pip_rover_planner.odometry_node:main',
-            'mission = pip_rover_planner.mission:main',
         ],
     },
 )

@@ -19,6 +19,7 @@ setup(
     entry_points={
         'console_scripts': [
             'rover_sim = pip_rover_sim.sim_node:main',
+            'mission = pip_rover_sim.mission:main',
         ],
     },
 )

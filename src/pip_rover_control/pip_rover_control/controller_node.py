@@ -23,7 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
 
-from . import ros_util as ru
+from pip_rover_common import ros_util as ru
 from .tdc import ActuatorLimits, TransferFunction, load_model
 from .wheel import ControllerConfig, DesignSpec, WheelController
 

@@ -20,7 +20,7 @@ import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import Float64
 
-from . import ros_util as ru
+from pip_rover_common import ros_util as ru
 from .ident import PRBSSpec, prbs
 from .ident.data import write_csv_atomic
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from . import validate as v
+from pip_rover_common import validate as v
 from .tdc import (
     ActuatorLimits,
     PIPDesign,

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any, Callable, Protocol
 
-from pip_rover_control import validate as v
+from pip_rover_common import validate as v
 
 from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats, loop_figures
 

@@ -32,7 +32,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from pip_rover_control import ros_util as ru
+from pip_rover_common import ros_util as ru
 
 from .device_proc import Device, DeviceProcess, DeviceUnavailable, LoopConfig, Sample
 from .io_core import CommandGate, LoopStats, loop_figures, percentiles_ms
@@ -227,7 +227,7 @@ class WheelIONode(Node):
         """Start the device loop in its own process and relay it; returns the device's
         description.  ``on_sample`` and ``on_status`` run on the relay thread.
 
-        Raises :class:`~pip_rover_control.ros_util.NodeExit` (code 1) if the device
+        Raises :class:`~pip_rover_common.ros_util.NodeExit` (code 1) if the device
         cannot be opened.
         """
         self.device = DeviceProcess(self.loop_config, factory, name=f'{self.get_name()}-device')

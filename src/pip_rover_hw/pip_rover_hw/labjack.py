@@ -20,7 +20,7 @@ import io
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from pip_rover_control import validate as v
+from pip_rover_common import validate as v
 
 from .device_proc import DeviceIOError, DeviceUnavailable
 

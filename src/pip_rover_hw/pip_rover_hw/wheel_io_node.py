@@ -26,7 +26,7 @@ from typing import Any, Callable, Sequence
 
 from rclpy.time import Time
 
-from pip_rover_control import ros_util as ru
+from pip_rover_common import ros_util as ru
 
 from .device_proc import Sample
 from .io_node import SIDES, WheelIONode

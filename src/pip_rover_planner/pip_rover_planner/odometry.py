@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from pip_rover_control import validate as v
+from pip_rover_common import validate as v
 
-from .kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
 
 #: Variance given to the directions a planar differential drive cannot move in.
 PLANAR_VARIANCE = 1e-9

@@ -19,10 +19,10 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from pip_rover_control import ros_util as ru
+from pip_rover_common import ros_util as ru
 
-from . import msgs
-from .kinematics import DriveGeometry, Pose2D
+from pip_rover_common import msgs
+from pip_rover_common.kinematics import DriveGeometry, Pose2D
 from .odometry import OdometryConfig, OdometryIntegrator
 
 PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [

@@ -36,10 +36,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64, String
 
-from pip_rover_control import ros_util as ru
+from pip_rover_common import ros_util as ru
 
-from . import msgs
-from .kinematics import DriveGeometry, Pose2D
+from pip_rover_common import msgs
+from pip_rover_common.kinematics import DriveGeometry, Pose2D
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
 
 PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [

@@ -31,12 +31,12 @@ from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
-from pip_rover_control import ros_util as ru
+from pip_rover_common import ros_util as ru
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
-from pip_rover_planner import msgs
-from pip_rover_planner.kinematics import DriveGeometry, Pose2D, body_velocity
+from pip_rover_common import msgs
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity
 
 from .device import EXTRA, SimDevice
 from .plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig

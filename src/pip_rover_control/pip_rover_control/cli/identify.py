@@ -24,7 +24,7 @@ from ..ident import ConvergenceWarning, Estimate, IdentificationError, SearchEnt
 from ..ident.data import Experiment, load_csv
 from ..ident.sriv import best_controller_ready, parse_range
 from ..tdc import save_model
-from ._common import OneLineParser, run
+from pip_rover_common.cli import OneLineParser, run
 
 
 def build_parser() -> OneLineParser:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..tdc import PIPDesign, TransferFunction, gains_design, load_model, lq_design, pole_design
 from ..tdc.nmss import nmss
-from ._common import OneLineParser, run
+from pip_rover_common.cli import OneLineParser, run
 
 
 def _complex(text: str) -> complex:

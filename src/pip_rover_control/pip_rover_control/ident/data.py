@@ -12,7 +12,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from ..fileio import atomic_open
+from pip_rover_common.fileio import atomic_open
 from .sriv import IdentificationError
 
 #: Names a time column is recognised by when none is named.

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.signal
 from numpy.typing import NDArray
 
-from .. import validate as v
+from pip_rover_common import validate as v
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from .. import validate as v
+from pip_rover_common import validate as v
 from .model import TransferFunction
 from .nmss import NMSS, check_controllable, controllability_matrix
 

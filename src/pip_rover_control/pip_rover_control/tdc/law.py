@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import validate as v
+from pip_rover_common import validate as v
 
 
 @dataclass(frozen=True)

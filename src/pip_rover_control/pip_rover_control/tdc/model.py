@@ -22,7 +22,7 @@ import numpy as np
 import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
-from .. import validate as v
+from pip_rover_common import validate as v
 
 #: Units a model's output may be expressed in, with their factor to rad/s.
 Y_UNITS_TO_RAD_S = {'rad/s': 1.0, 'rpm': 2.0 * np.pi / 60.0}

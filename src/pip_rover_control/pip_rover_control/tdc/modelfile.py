@@ -22,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from ..fileio import atomic_open
+from pip_rover_common.fileio import atomic_open
 from .model import TransferFunction
 
 

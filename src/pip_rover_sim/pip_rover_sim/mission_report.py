@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from pip_rover_control.fileio import atomic_open
+from pip_rover_common.fileio import atomic_open
 
-from .kinematics import DriveGeometry, body_velocity, wrap_angle
-from .planner import Obstacle
+from pip_rover_common.kinematics import DriveGeometry, body_velocity, wrap_angle
+from pip_rover_planner.planner import Obstacle
 
 COLUMNS = ('t', 'true_x', 'true_y', 'true_yaw', 'true_v', 'true_w', 'odom_x', 'odom_y',
            'odom_yaw', 'ref_left', 'ref_right', 'speed_left', 'speed_right', 'cmd_left',

@@ -41,7 +41,7 @@ class MissionError(RuntimeError):
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    from pip_rover_control.cli._common import OneLineParser
+    from pip_rover_common.cli import OneLineParser
     p = OneLineParser(prog='mission', description=__doc__.splitlines()[0])
     p.add_argument('--config', default='config/rover.yaml', help='ROS params file for every node')
     p.add_argument('--out', default='results', help='output folder (default results/)')
@@ -96,7 +96,7 @@ class Monitor:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool, String
 
-        from .msgs import quaternion_to_yaw
+        from pip_rover_common.msgs import quaternion_to_yaw
         self._yaw = quaternion_to_yaw
         self.node = Node('mission_monitor', context=context)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -210,10 +210,10 @@ def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.context import Context
 
-    from pip_rover_control.procs import spawn
-    from pip_rover_control.ros_util import make_executor
+    from pip_rover_common.procs import spawn
+    from pip_rover_common.ros_util import make_executor
 
-    from .kinematics import DriveGeometry
+    from pip_rover_common.kinematics import DriveGeometry
     from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, trim_idle_tail, write_outputs
 
     config = Path(args.config).resolve()
@@ -341,7 +341,7 @@ def lock_step_timeouts(log: Path) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from pip_rover_control.cli._common import run as run_cli
+    from pip_rover_common.cli import run as run_cli
     try:
         return run_cli('mission', lambda a: run(parse_args(a)), argv)
     except MissionError as exc:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pip_rover_control import validate as v
+from pip_rover_common import validate as v
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,19 @@
+from setuptools import find_packages, setup
+
+package_name = 'pip_rover_common'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='pip-rover developers',
+    maintainer_email='pip-rover@example.com',
+    description='Shared utilities of the pip-rover packages: validation, kinematics, messages, node helpers.',
+    license='Apache-2.0',
+)
