@@ -94,17 +94,20 @@ def baseline_timer(duration: float) -> None:
 
 
 def baseline_relay(side: str) -> None:
-    """A bare rclpy relay on the nodes' executor: one wheel's speed in, a 0 command out."""
+    """A bare rclpy relay on the nodes' executor: one wheel's stamped speed in, a 0 command
+    out with the sample's stamp (the same messages as the controllers')."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    from std_msgs.msg import Float64
+    from sensor_msgs.msg import JointState
 
     from pip_rover_common.ros_util import make_executor
     rclpy.init(args=sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'{side}_relay', namespace='/relay')
-    pub = node.create_publisher(Float64, f'wheel/{side}/command', 10)
-    node.create_subscription(Float64, f'wheel/{side}/speed',
-                             lambda _m: pub.publish(Float64(data=0.0)), 10)
+    pub = node.create_publisher(JointState, f'wheel/{side}/command', 10)
+
+    def answer(msg: JointState) -> None:
+        pub.publish(JointState(header=msg.header, name=msg.name, effort=[0.0]))
+    node.create_subscription(JointState, f'wheel/{side}/speed', answer, 10)
     ex = make_executor()
     ex.add_node(node)
     stop = threading.Event()

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from std_msgs.msg import Float64
+from sensor_msgs.msg import JointState
 
 from helpers import executable, make_node, spin_until
 from pip_rover_hw.labjack import Calibration, LabJackIOError, U12Backend
@@ -119,15 +119,22 @@ def test_wheel_io_node_loop_with_fake_device(executor, tmp_path):
     from rclpy.node import Node
     probe = Node('probe', context=executor.context)
     executor.add_node(probe)
+    from pip_rover_common.msgs import stamp_to_ns, wheel_message
     speeds, diags = [], []
-    probe.create_subscription(Float64, 'wheel/left/speed', lambda m: speeds.append(m.data), 10)
+    want: dict[str, float] = {}                  # what the probe answers each sample with
+    pubs = {s: probe.create_publisher(JointState, f'wheel/{s}/command', 10) for s in ('left', 'right')}
+
+    def answer(msg):                             # as a controller: stamped with the sample
+        speeds.append(msg.velocity[0])
+        for side, u in want.items():
+            pubs[side].publish(wheel_message(f'{side}_wheel_joint', stamp_to_ns(msg.header.stamp),
+                                             effort=u))
+    probe.create_subscription(JointState, 'wheel/left/speed', answer, 10)
     probe.create_subscription(DiagnosticArray, 'diagnostics',
                               lambda m: diags.extend(m.status), 10)
-    pubs = {s: probe.create_publisher(Float64, f'wheel/{s}/command', 10) for s in ('left', 'right')}
 
     def command(left, right):
-        pubs['left'].publish(Float64(data=left))
-        pubs['right'].publish(Float64(data=right))
+        want.update(left=left, right=right)
         return True
 
     def last_ao():
@@ -141,6 +148,7 @@ def test_wheel_io_node_loop_with_fake_device(executor, tmp_path):
     spin_until(executor, lambda: command(40.0, 80.0) and last_ao() == pytest.approx((2.0, 4.0)),
                timeout_s=5)
     # Commands stop: the watchdog writes 0 within two periods (and the U12's time).
+    want.clear()
     t_stop = time.monotonic()
     spin_until(executor, lambda: last_ao() == (0.0, 0.0), timeout_s=2)
     assert time.monotonic() - t_stop < 0.2
@@ -188,7 +196,7 @@ if __name__ == '__main__':
         for record in dev.recv_all():
             if record[0] == 'sample':
                 for side in ('left', 'right'):
-                    dev.send(('cmd', side, 50.0, record[1].k))
+                    dev.send(('cmd', side, 50.0, record[1].stamp_ns))
 '''
     node = subprocess.Popen([sys.executable, '-c', script], stdout=subprocess.PIPE, text=True)
     child = int(node.stdout.readline())

@@ -30,7 +30,7 @@ def params(config, node, **extra):
 def test_full_graph_in_process_reaches_the_goal(executor):
     nodes = {}
     for side in ('left', 'right'):
-        p = params(MATCHED, f'{side}_pip', sync_reference=True, use_sim_time=True)
+        p = params(MATCHED, f'{side}_pip', lock_step=True, use_sim_time=True)
         p.pop('sample_rate_hz', None), p.pop('wheel_radius_m', None), p.pop('track_m', None)
         nodes[side] = make_node(executor, PIPControllerNode, f'{side}_pip', p)
     odo = make_node(executor, OdometryNode, 'odometry',
@@ -39,8 +39,8 @@ def test_full_graph_in_process_reaches_the_goal(executor):
     planner = make_node(executor, PathPlannerNode, 'path_planner',
                         params(MATCHED, 'path_planner', use_sim_time=True))
     sim = make_node(executor, RoverSimNode, 'rover_sim',
-                    params(MATCHED, 'rover_sim', fast=True, fast_wait_references=True,
-                           fast_timeout_s=0.5, fast_wait_nodes=['odometry', 'path_planner']))
+                    params(MATCHED, 'rover_sim', fast=True, fast_timeout_s=0.5,
+                           fast_wait_nodes=['odometry', 'path_planner']))
     spin_until(executor, lambda: planner.plan_done and sim.plant.k > 0
                and abs(sim.plant.true_speed_rad_s('left')) < 1e-4
                and abs(sim.plant.true_speed_rad_s('right')) < 1e-4, timeout_s=180)
@@ -51,16 +51,18 @@ def test_full_graph_in_process_reaches_the_goal(executor):
     est = odo.core.pose
     assert math.hypot(est.x - truth.x, est.y - truth.y) <= 1e-6     # noise-free: odometry = truth
     assert planner.plan.status == 'avoid' and planner.plan.min_clearance_m >= 0.3 - 1e-9
-    assert sim.stats.missed == 0
+    assert sim.lock_step.timeouts == 0
 
 
-def run_mission(config, out, offset):
+def run_mission(config, out, offset, *extra):
     res = subprocess.run([executable('pip_rover_sim', 'mission'), '--config', str(config),
-                          '--out', str(out), '--timeout', '240'], env=own_domain_env(offset),
+                          '--out', str(out), '--timeout', '240', *extra], env=own_domain_env(offset),
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['lock_step_timeouts'] == 0, res.stderr[-2000:]
     assert 'lock-step timeout' not in res.stderr, res.stderr[-2000:]
-    return json.loads((out / 'summary.json').read_text()), res.stdout
+    return summary, res.stdout
 
 
 def test_mission_matched_configuration_meets_its_targets(tmp_path):
@@ -69,7 +71,8 @@ def test_mission_matched_configuration_meets_its_targets(tmp_path):
                              'true_final_position_error_m', 'true_final_heading_error_deg',
                              'min_obstacle_clearance_m', 'settling_samples', 'wheel_speed_iae',
                              'peak_command', 'saturation_count', 'wall_time_s',
-                             'real_time_factor', 'config']
+                             'real_time_factor', 'ended', 'lock_step_timeouts', 'config']
+    assert summary['ended'] == 'at rest'
     # The targets of the mission issue, in ground truth, on the nominal simulated plant.
     assert summary['true_final_heading_error_deg'] <= 0.1
     assert summary['true_final_position_error_m'] <= 0.05
@@ -129,13 +132,22 @@ def test_odometry_trajectory_keeps_the_newest_poses(executor):
     assert xs == pytest.approx([0.005 * k for k in range(12, 20)], abs=1e-12)
 
 
-def test_mission_counts_the_sims_lock_step_timeouts(tmp_path):
-    from pip_rover_sim.mission import LOCK_STEP_TIMEOUT_MARKS, lock_step_timeouts
-    source = (ROOT / 'src' / 'pip_rover_sim' / 'pip_rover_sim' / 'sim_node.py').read_text()
-    assert all(m in source for m in LOCK_STEP_TIMEOUT_MARKS)       # the sim's own wording
-    log = tmp_path / 'rover_sim.log'
-    log.write_text("[WARN] [1.0] [rover_sim]: sample 7: no command from ['left'] after 2 s; "
-                   "stepping without\n[INFO] [1.1] [rover_sim]: controllers found: stepping\n"
-                   "[WARN] [1.2] [rover_sim]: sample 9: no reference after 2 s; going on\n")
-    assert lock_step_timeouts(log) == 2
-    assert lock_step_timeouts(tmp_path / 'missing.log') == 0
+def test_seeded_noisy_missions_are_byte_identical(tmp_path):
+    """Eight fast-mode missions with a seeded tachometer noise of 0.05 rad/s give the
+    same mission.csv to the byte: the lock step pairs by stamp, tick 0 starts once the
+    graph is matched, and the noise is drawn by sample index.  A noisy mission does
+    not come to rest (the integral action creeps on noise), so each is cut at 20 s."""
+    data = yaml.safe_load(MATCHED.read_text())
+    data['/**/rover_sim']['ros__parameters'].update(tach_noise_std_rad_s=0.05, seed=11)
+    config = tmp_path / 'noisy.yaml'
+    config.write_text(yaml.safe_dump(data))
+    csvs = []
+    for i in range(8):
+        out = tmp_path / f'run{i}'
+        summary, stdout = run_mission(config, out, 60 + i, '--max-sim-time', '20')
+        assert summary['ended'] == 'max sim time' and 'cut short at 20 s' in stdout
+        csvs.append((out / 'mission.csv').read_bytes())
+    assert len(csvs[0].splitlines()) > 300
+    noise = [float(r['speed_left']) for r in csv.DictReader(csvs[0].decode().splitlines())][:20]
+    assert any(abs(y) > 1e-3 for y in noise)          # the noise is there, at rest too
+    assert all(c == csvs[0] for c in csvs[1:])

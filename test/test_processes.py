@@ -16,9 +16,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 
 from helpers import ROOT, executable, spin_until
+from pip_rover_common.msgs import wheel_message
 from pip_rover_control.tdc import TransferFunction, lq_design
 
 CONFIG = str(ROOT / 'config' / 'rover.yaml')
@@ -42,19 +42,20 @@ class Client(Node):
             JointState, 'joint_states',
             lambda m: self.joints.append((Time.from_msg(m.header.stamp).nanoseconds * 1e-9,
                                           m.velocity[0], m.effort[0])), 100)
-        self.ref = {s: self.create_publisher(Float64, f'wheel/{s}/reference', 10)
+        self.ref = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
                     for s in ('left', 'right')}
         for s in ('left', 'right'):
             self.create_subscription(
-                Float64, f'wheel/{s}/speed',
-                lambda m, s=s: self.speeds[s].append((time.monotonic(), m.data)), 100)
+                JointState, f'wheel/{s}/speed',
+                lambda m, s=s: self.speeds[s].append((time.monotonic(), m.velocity[0])), 100)
             self.create_subscription(
-                Float64, f'wheel/{s}/command',
-                lambda m, s=s: self.commands[s].append((time.monotonic(), m.data)), 100)
+                JointState, f'wheel/{s}/command',
+                lambda m, s=s: self.commands[s].append((time.monotonic(), m.effort[0])), 100)
 
     def send(self, value):
-        for p in self.ref.values():
-            p.publish(Float64(data=value))
+        """References by hand, stamped 0 (``ros2 topic pub`` sends no stamp)."""
+        for s, p in self.ref.items():
+            p.publish(wheel_message(f'{s}_wheel_joint', 0, velocity=value))
         return True
 
 

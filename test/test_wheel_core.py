@@ -19,37 +19,50 @@ def make(**kw):
     return WheelController(ControllerConfig(**cfg))
 
 
+T_NS = 50_000_000                      # 20 Hz, in ns: stamps are integer nanoseconds
+
+
 def test_units_rad_s_topics_against_rpm_model():
     c = make()
-    c.on_reference(30 * RPM, 0.0)
-    u = c.on_measurement(10 * RPM, 0.0)
+    c.on_reference(30 * RPM, 0, 0)                        # stamped 0: from now on
+    (cmd,) = c.on_sample(10 * RPM, T_NS, T_NS)
     # First sample from rest at y: u = k_I (r - y) in the model's rpm.
-    assert u == pytest.approx(0.1036 * (30 - 10), rel=1e-3)
+    assert cmd.u == pytest.approx(0.1036 * (30 - 10), rel=1e-3)
+    assert cmd.stamp_ns == T_NS                            # it answers that sample
 
 
 def test_reference_guards_and_timeout():
     c = make(reference_timeout_s=1.0, max_reference_rad_s=10.0)
-    assert not c.on_reference(math.nan, 0.0)
-    assert not c.on_reference(11.0, 0.0)
+    c.on_reference(math.nan, T_NS, T_NS)
+    c.on_reference(11.0, T_NS, T_NS)
     assert c.status.rejected_references == 2
-    assert c.on_reference(3.0, 0.0)
-    assert c.reference_rad_s(0.5) == pytest.approx(3.0)
-    assert c.reference_rad_s(1.5) == 0.0 and c.status.reference_stale
+    assert c.reference_rad_s(T_NS) == 0.0                  # neither was filed
+    c.on_reference(3.0, T_NS, T_NS)
+    assert c.reference_rad_s(T_NS + 500_000_000) == pytest.approx(3.0)
+    assert c.reference_rad_s(T_NS + 1_500_000_000) == 0.0 and c.status.reference_stale
 
 
 def test_stale_measurements_stop_and_restart_from_rest():
     c = make(stale_timeout_s=0.15, reference_timeout_s=0.0)
-    c.on_reference(3.0, 0.0)
-    for k in range(40):
-        c.on_measurement(2.0, 0.05 * k)
+    c.on_reference(3.0, 0, 0)
+    for k in range(1, 41):
+        c.on_sample(2.0, k * T_NS, k * T_NS)
     assert c.law.last_u > 0
-    assert not c.check_stale(1.95 + 0.1)
-    assert c.check_stale(1.95 + 0.2)
+    assert not c.check_stale(40 * T_NS + 100_000_000)
+    assert c.check_stale(40 * T_NS + 200_000_000)
     assert c.status.stale and c.status.stale_events == 1
-    assert not c.check_stale(3.0)                      # reported once
-    u = c.on_measurement(0.5, 3.0)                    # samples return: from rest, u0 = 0
-    assert u == pytest.approx(0.1036 * (3.0 - 0.5) / RPM, rel=1e-3)
+    assert not c.check_stale(3_000_000_000)               # reported once
+    (cmd,) = c.on_sample(0.5, 60 * T_NS, 60 * T_NS)        # samples return: from rest, u0 = 0
+    assert cmd.u == pytest.approx(0.1036 * (3.0 - 0.5) / RPM, rel=1e-3)
     assert not c.status.stale
+
+
+def test_old_and_duplicate_samples_are_counted_and_not_answered():
+    c = make()
+    assert len(c.on_sample(1.0, 2 * T_NS, 2 * T_NS)) == 1
+    assert c.on_sample(1.0, 2 * T_NS, 2 * T_NS) == []      # the same sample again
+    assert c.on_sample(1.0, T_NS, 2 * T_NS) == []          # an older one
+    assert c.status.old_samples == 2 and c.status.samples == 1
 
 
 def test_reconfigure_rejects_and_keeps_running_state():
@@ -73,20 +86,42 @@ def test_config_validation():
 
 def test_command_gate_watchdog():
     g = CommandGate(u_min=0, u_max=100, timeout_samples=2)
-    assert g.take() == 0.0 and g.stale                 # nothing yet
-    assert g.offer(40.0)
-    assert g.take() == 40.0 and not g.stale
-    assert g.take() == 40.0                            # one period without: still held
-    assert g.take() == 0.0 and g.stale                 # two periods without: stopped
+    assert g.take(0) == 0.0 and g.stale                  # nothing yet
+    g.expect(1, 111)
+    assert g.offer(40.0, 111)
+    assert g.take(1) == 40.0 and not g.stale
+    g.expect(2, 222)
+    assert g.take(2) == 40.0                             # one sample without: still held
+    g.expect(3, 333)
+    assert g.take(3) == 0.0 and g.stale                  # two samples without: stopped
     assert g.stale_events == 1
     for bad in (math.nan, math.inf, -1.0, 100.5):
-        assert not g.offer(bad)
+        assert not g.offer(bad, 333)
     assert g.rejected == 4
-    assert g.take() == 0.0
-    g.offer(10.0)
-    assert g.take() == 10.0
-    assert g.take(periods=2) == 0.0 and g.stale        # an overrun counts in full
+    assert g.take(3) == 0.0
+    assert g.offer(10.0, 333)
+    assert g.take(3) == 10.0
+    g.expect(6, 666)                                     # the loop overran two periods
+    assert g.take(6) == 0.0 and g.stale                  # it counts in full
     assert g.stale_events == 2
+
+
+def test_command_gate_takes_only_commands_for_the_newest_sample():
+    g = CommandGate(timeout_samples=2)
+    g.expect(10, 1000)
+    assert g.offer(40.0, 1000) and g.answered
+    assert g.take(10) == 40.0
+    g.expect(11, 1050)
+    # A command for sample 10 that reaches the gate only now (its relay stalled, or it is
+    # a dead controller's last) is counted and dropped, and answers nothing.
+    assert not g.offer(50.0, 1000)
+    assert g.old_commands == 1 and not g.answered
+    assert not g.offer(50.0, 0)                          # unstamped: answers no sample
+    assert g.old_commands == 2
+    g.expect(12, 1100)
+    assert g.take(12) == 0.0 and g.stale and g.stale_events == 1
+    assert g.offer(42.0, 1100)
+    assert g.take(12) == 42.0 and not g.stale
 
 
 def test_deadline_loop_absolute_deadlines_and_overrun():
@@ -124,50 +159,77 @@ def test_backoff_doubles_to_a_cap():
     assert b.failed(1.0) == 0.1
 
 
-def test_command_gate_counts_from_the_sample_a_command_answers():
-    from pip_rover_hw.io_core import CommandGate
-    g = CommandGate(timeout_samples=2)
-    assert g.offer(40.0, answers=10)
-    assert g.take(1, sample=10) == 40.0
-    # A late command for sample 10 that reaches the loop only at sample 12 (its relay
-    # stalled) does not restart the count: 2 samples since the one it answers.
-    assert g.offer(41.0, answers=10)
-    assert g.take(1, sample=12) == 0.0 and g.stale and g.stale_events == 1
-    assert g.offer(42.0, answers=13)
-    assert g.take(1, sample=13) == 42.0 and not g.stale
-    assert g.take(1, sample=14) == 42.0                  # one sample unanswered: held
-    assert g.take(1, sample=15) == 0.0 and g.stale_events == 2
+class RecordingDevice:
+    """A device that reads zeros and records every write."""
+
+    def __init__(self):
+        self.written = []
+
+    def open(self):
+        return 'recording device'
+
+    def read(self, periods):
+        return (0.0, 0.0), ()
+
+    def write(self, left, right):
+        self.written.append((left, right))
+
+    def configure(self, config):
+        pass
+
+    def close(self):
+        pass
 
 
-def test_device_loop_waits_for_this_samples_answer_after_a_late_one():
-    """A command late for sample 0 must not end sample 1's wait: the loop would then
-    apply every command a sample late from there on."""
-    import threading
-    from multiprocessing import Pipe
-
-    from pip_rover_hw.device_proc import LoopConfig, _Child
+def tick(k):
     from pip_rover_hw.io_core import Tick
+    return Tick(k=k, deadline=0.0, lateness=0.0, missed=0)
 
-    class Device:
-        written = []
 
-        def read(self, periods):
-            return (0.0, 0.0), ()
-
-        def write(self, left, right):
-            self.written.append((left, right))
-
-    from_child, child_tx = Pipe(duplex=False)
-    child_rx, to_child = Pipe(duplex=False)
-    child = _Child(LoopConfig(period_s=0.05, command_wait_s=0.2), Device(), child_tx, child_rx)
-    child.sample(Tick(k=0, deadline=0.0, lateness=0.0, missed=0), 1)      # nobody answers
+def test_device_loop_stamps_samples_and_pairs_commands_by_stamp():
+    """One loop for both clocks: samples stamped t0 + k T; a command late for sample 0
+    neither answers sample 1 nor ends its wait; the watchdog counts from the newest
+    sample answered."""
+    from pip_rover_hw.device_proc import DeviceLoop, LoopConfig
+    dev = RecordingDevice()
+    loop = DeviceLoop(LoopConfig(period_s=0.05), dev, t0_ns=7_000)
+    s0 = loop.sample(tick(0))
+    s1 = loop.sample(tick(1))                                   # nobody answered sample 0
+    assert (s0.stamp_ns, s1.stamp_ns) == (7_000, 7_000 + 50_000_000)
     for side in ('left', 'right'):
-        to_child.send(('cmd', side, 10.0, 0))                           # late for sample 0
-    child.drain()                                                        # the next tick begins
-    timer = threading.Timer(0.05, lambda: [to_child.send(('cmd', s, 20.0, 1))
-                                           for s in ('left', 'right')])
-    timer.start()
-    child.sample(Tick(k=1, deadline=0.05, lateness=0.0, missed=0), 1)
-    timer.join()
-    assert Device.written[-1] == (20.0, 20.0)
-    assert from_child.recv()[0] == 'sample'
+        assert not loop.offer(side, 10.0, s0.stamp_ns)          # late for sample 0
+    assert not loop.answered
+    assert loop.status()['left_old_commands'] == 1
+    assert loop.offer('left', 20.0, s1.stamp_ns) and not loop.answered
+    assert loop.offer('right', 30.0, s1.stamp_ns) and loop.answered
+    loop.actuate(1)
+    assert dev.written[-1] == (20.0, 30.0)
+    loop.sample(tick(2))
+    loop.actuate(2)
+    assert dev.written[-1] == (20.0, 30.0)                      # one sample unanswered: held
+    loop.sample(tick(3))
+    loop.actuate(3)
+    assert dev.written[-1] == (0.0, 0.0)                        # two: the watchdog stops both
+    assert loop.status()['left_watchdog_stops'] == 1
+
+
+def test_lock_step_clock_steps_when_both_commands_are_in_or_on_timeout(monkeypatch):
+    from pip_rover_hw import device_proc
+    from pip_rover_hw.device_proc import DeviceLoop, LockStep, LoopConfig
+    now = [100.0]
+    monkeypatch.setattr(device_proc.time, 'monotonic', lambda: now[0])
+    dev = RecordingDevice()
+    samples = []
+    ls = LockStep(DeviceLoop(LoopConfig(period_s=0.05), dev, t0_ns=50_000_000),
+                  timeout_s=0.5, on_sample=samples.append)
+    ls.start()
+    assert [s.k for s in samples] == [0] and samples[0].stamp_ns == 50_000_000
+    ls.offer('left', 10.0, samples[-1].stamp_ns)
+    assert len(samples) == 1                                    # one command: still waiting
+    ls.offer('right', 10.0, samples[-1].stamp_ns - 1)           # not this sample's
+    assert len(samples) == 1 and not ls.poll()
+    ls.offer('right', 12.0, samples[-1].stamp_ns)
+    assert [s.k for s in samples] == [0, 1] and dev.written == [(10.0, 12.0)]
+    now[0] += 0.6                                               # nobody answers sample 1
+    assert ls.poll() and ls.timeouts == 1
+    assert [s.k for s in samples] == [0, 1, 2] and samples[2].stamp_ns == 150_000_000

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64
+from sensor_msgs.msg import JointState
 
 from helpers import ROOT, load_params, make_node, spin_until
+from pip_rover_common.msgs import stamp_to_ns, wheel_message
 from pip_rover_control.controller_node import PIPControllerNode
 from pip_rover_control.tdc import ActuatorLimits, PIPLaw, TransferFunction, lq_design
 from pip_rover_control.tdc.model import ModelSimulator
@@ -25,25 +26,38 @@ pytestmark = pytest.mark.ros
 
 
 class Probe(Node):
-    """Publishes references, records speeds and commands."""
+    """Publishes references (stamped 0: by hand), records speeds and commands."""
 
     def __init__(self, name, **kw):
         super().__init__(name, **kw)
-        self.ref = {s: self.create_publisher(Float64, f'wheel/{s}/reference', 10)
+        self.ref = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
                     for s in ('left', 'right')}
-        self.cmd_pub = {s: self.create_publisher(Float64, f'wheel/{s}/command', 10)
+        self.cmd_pub = {s: self.create_publisher(JointState, f'wheel/{s}/command', 10)
                         for s in ('left', 'right')}
         self.speeds = {'left': [], 'right': []}
+        self.speed_stamps = {'left': [], 'right': []}
         self.commands = {'left': [], 'right': []}
+        self.command_stamps = {'left': [], 'right': []}
         for s in ('left', 'right'):
-            self.create_subscription(Float64, f'wheel/{s}/speed',
-                                     lambda m, s=s: self.speeds[s].append(m.data), 100)
-            self.create_subscription(Float64, f'wheel/{s}/command',
-                                     lambda m, s=s: self.commands[s].append(m.data), 100)
+            self.create_subscription(JointState, f'wheel/{s}/speed',
+                                     lambda m, s=s: self._on_speed(s, m), 100)
+            self.create_subscription(JointState, f'wheel/{s}/command',
+                                     lambda m, s=s: self._on_command(s, m), 100)
 
-    def send(self, left, right):
-        self.ref['left'].publish(Float64(data=float(left)))
-        self.ref['right'].publish(Float64(data=float(right)))
+    def _on_speed(self, side, msg):
+        self.speeds[side].append(msg.velocity[0])
+        self.speed_stamps[side].append(stamp_to_ns(msg.header.stamp))
+
+    def _on_command(self, side, msg):
+        self.commands[side].append(msg.effort[0])
+        self.command_stamps[side].append(stamp_to_ns(msg.header.stamp))
+
+    def send(self, left, right, stamp_ns=0):
+        self.ref['left'].publish(wheel_message('left_wheel_joint', stamp_ns, velocity=left))
+        self.ref['right'].publish(wheel_message('right_wheel_joint', stamp_ns, velocity=right))
+
+    def command(self, side, value, stamp_ns):
+        self.cmd_pub[side].publish(wheel_message(f'{side}_wheel_joint', stamp_ns, effort=value))
 
 
 def controllers(executor, config=CONFIG, **extra):
@@ -77,7 +91,7 @@ def core_closed_loop(a, b, q, r, ref_rpm, n):
 def start_with_references(executor, probe, ctrls, left, right):
     """Publish the references until both controllers hold them."""
     spin_until(executor, lambda: (probe.send(left, right) or True)
-               and all(c.core._r_time is not None for c in ctrls.values()), timeout_s=10)
+               and all(c.core.status.references > 0 for c in ctrls.values()), timeout_s=10)
 
 
 def test_fast_mode_matches_core_simulation_sample_by_sample(executor):
@@ -86,12 +100,16 @@ def test_fast_mode_matches_core_simulation_sample_by_sample(executor):
     start_with_references(executor, probe, ctrls, 3.0, 2.0)
     rover = sim(executor)
     n = 150
-    spin_until(executor, lambda: len(probe.speeds['right']) >= n, timeout_s=30)
+    spin_until(executor, lambda: len(probe.speeds['right']) >= n
+               and len(probe.commands['left']) >= n, timeout_s=30)
     left = core_closed_loop([-0.25], [1.2639], [50, 1], 1, 3.0 / RPM, n)
     right = core_closed_loop([-0.2507], [0.9572], [700, 1], 10, 2.0 / RPM, n)
     np.testing.assert_allclose(probe.speeds['left'][:n], left, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(probe.speeds['right'][:n], right, rtol=1e-9, atol=1e-12)
-    assert rover.stats.missed == 0
+    assert rover.lock_step.timeouts == 0
+    # Every command carries the stamp of the sample it answers: t0 + k T of sim time.
+    assert probe.speed_stamps['left'][:n] == [(k + 1) * 50_000_000 for k in range(n)]
+    assert probe.command_stamps['left'][:n] == probe.speed_stamps['left'][:n]
 
 
 def test_steps_reach_reference_with_zero_steady_state_error(executor):
@@ -150,10 +168,11 @@ def test_watchdog_stops_a_wheel_whose_controller_dies(executor):
     ctrls['left'].destroy_node()
     k_dead = rover.plant.k
     spin_until(executor, lambda: rover.plant.k >= k_dead + 6, timeout_s=20)
+    gates = rover.lock_step.loop.gates
     assert rover.plant.applied['left'] == 0.0
-    assert rover.gates['left'].stale and rover.gates['left'].stale_events == 1
+    assert gates['left'].stale and gates['left'].stale_events == 1
     assert rover.plant.applied['right'] > 5.0           # the other wheel runs on
-    assert not rover.gates['right'].stale
+    assert not gates['right'].stale
 
 
 def test_bad_messages_are_counted_and_never_reach_motors_or_state(executor):
@@ -164,10 +183,11 @@ def test_bad_messages_are_counted_and_never_reach_motors_or_state(executor):
     spin_until(executor, lambda: rover.plant.k >= 50, timeout_s=20)
     k_before = ctrls['left'].core.design.k.copy()
     for bad in (math.nan, math.inf, -math.inf, 1e9):
-        probe.ref['left'].publish(Float64(data=bad))
-        probe.cmd_pub['right'].publish(Float64(data=bad))
-    spin_until(executor, lambda: ctrls['left'].core.status.rejected_references >= 4
-               and rover.gates['right'].rejected >= 4, timeout_s=10)
+        probe.ref['left'].publish(wheel_message('left_wheel_joint', 0, velocity=bad))
+        probe.command('right', bad, probe.speed_stamps['right'][-1])
+    probe.ref['left'].publish(JointState())                # no velocity at all
+    spin_until(executor, lambda: ctrls['left'].core.status.rejected_references >= 5
+               and rover.lock_step.loop.gates['right'].rejected >= 4, timeout_s=10)
     spin_until(executor, lambda: rover.plant.k >= 250, timeout_s=20)
     assert all(np.isfinite(v) and 0 <= v <= 100 for v in rover.plant.applied.values())
     assert rover.plant.true_speed_rad_s('left') == pytest.approx(3.0, abs=1e-4)
@@ -175,7 +195,7 @@ def test_bad_messages_are_counted_and_never_reach_motors_or_state(executor):
     # A NaN measurement: counted, no command, the law's state unchanged.
     core = ctrls['left'].core
     u_before, n_before = core.law.last_u, len(probe.commands['left'])
-    assert core.on_measurement(math.nan, 0.0) is None
+    assert core.on_sample(math.nan, 2 ** 62, 0) == []
     assert core.status.invalid_samples == 1 and core.law.last_u == u_before
     assert len(probe.commands['left']) == n_before
 
@@ -189,77 +209,53 @@ def test_matched_config_equalises_closed_loop_poles(executor):
 
 
 def test_lock_step_pairs_each_sample_with_its_own_tick_in_any_order(executor):
-    """sync_reference: whatever the order in which a tick's /clock, reference and sample
-    arrive (the sample always after its /clock: both come from rover_sim), the command
-    pairs the tick's sample with the tick's reference.  The first references arrive
-    after their samples, the case a full-suite mission once showed: counting arrivals
-    then left the right wheel a tick behind its references for the whole run.  A
-    reference may also overtake its own /clock, which labelling by arrival time got
-    wrong about once in twelve ticks of a paper mission."""
-    from rosgraph_msgs.msg import Clock
-
+    """lock_step through ROS: whatever the order in which a tick's reference and sample
+    arrive (twice, or the reference not at all), each command answers its sample, is
+    stamped with it, and equals the core's answer for the pair of the same tick."""
     from pip_rover_control.wheel import WheelController
     ctrl = make_node(executor, PIPControllerNode, 'left_pip',
-                     {**load_params(CONFIG, 'left_pip'), 'sync_reference': True,
-                      'use_sim_time': True})
+                     {**load_params(CONFIG, 'left_pip'), 'lock_step': True, 'use_sim_time': True})
     probe = make_node(executor, Probe, 'probe')
-    clock = probe.create_publisher(Clock, '/clock', 10)
-    speed = probe.create_publisher(Float64, 'wheel/left/speed', 10)
+    speed = probe.create_publisher(JointState, 'wheel/left/speed', 10)
     spin_until(executor, lambda: speed.get_subscription_count() > 0
                and probe.ref['left'].get_subscription_count() > 0
-               and clock.get_subscription_count() > 0
                and ctrl._pub.get_subscription_count() > 0)
     oracle = WheelController(ctrl.core.config)
-    rng = np.random.default_rng(5)
     T = 50_000_000
-    orders = []
-    for k in range(1, 80):
-        t_ns = k * T
-        y, r = 0.5 * math.sin(0.3 * k), 0.1 * k
-        samples = ctrl.core.status.samples
-
-        def send_clock(t_ns=t_ns):
-            msg = Clock()
-            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
-            clock.publish(msg)
-
-        # Each send is spun until the controller has it (a held sample shows only once
-        # its reference is in), so the order below is the order of arrival.
-        steps = {'C': (send_clock, lambda t_ns=t_ns: ctrl.get_clock().now().nanoseconds == t_ns),
-                 'S': (lambda y=y: speed.publish(Float64(data=y)),
-                       lambda n=samples: ctrl.core.status.samples > n),
-                 'R': (lambda r=r: probe.ref['left'].publish(Float64(data=r)),
-                       lambda r=r, t_ns=t_ns: ctrl.core.reference_rad_s(t_ns * 1e-9) == r)}
-        if k < 10:
-            order = 'CS'                        # no references yet
-        elif k < 13:
-            order = 'CSR'                       # the first references come after their samples
-        else:
-            order = ('CRS', 'CSR', 'RCS')[rng.integers(3)]
-        orders.append(order)
-        if k > 10:
-            # The very first reference comes after its sample: nothing said one was
-            # coming, so that sample goes out with the reference it had (0).
-            oracle.on_reference(r, t_ns * 1e-9)
-        n = len(probe.commands['left'])
-        for step in order:
-            send, received = steps[step]
-            send()
-            end = time.monotonic() + 0.1
-            while not received() and time.monotonic() < end:
-                executor.spin_once(timeout_sec=0.005)
-        spin_until(executor, lambda: len(probe.commands['left']) == n + 1)
-        expected = oracle.on_measurement(y, t_ns * 1e-9)
-        if k == 10:
-            oracle.on_reference(r, t_ns * 1e-9)
-        assert probe.commands['left'][-1] == pytest.approx(expected, abs=1e-12), f'tick {k}'
-    assert {'CRS', 'CSR', 'RCS'} <= set(orders)
+    orders = ['RS', 'SR', 'RRS', 'SRR', 'RSS', 'SSR', 'S', 'RS', 'SR', 'S', 'SR', 'RS']
+    r = 0.0
+    for k, order in enumerate(orders, start=1):
+        stamp, y = k * T, 0.5 * math.sin(0.3 * k)
+        r = 0.1 * k if 'R' in order else r
+        core = ctrl.core
+        for event in order:
+            seen = (core.status.references, core.status.samples, core.status.old_samples,
+                    core.waiting)
+            if event == 'R':
+                probe.ref['left'].publish(wheel_message('left_wheel_joint', stamp, velocity=0.1 * k))
+            else:
+                speed.publish(wheel_message('left_wheel_joint', stamp, velocity=y))
+            spin_until(executor, lambda seen=seen: seen != (
+                core.status.references, core.status.samples, core.status.old_samples,
+                core.waiting))
+        if order == 'S':
+            continue                             # answered when the next tick's messages come
+        spin_until(executor, lambda: stamp in probe.command_stamps['left'])
+    spin_until(executor, lambda: len(probe.commands['left']) == len(orders))
+    assert probe.command_stamps['left'] == [k * T for k in range(1, len(orders) + 1)]
+    r, expected = 0.0, []
+    for k, order in enumerate(orders, start=1):
+        r = 0.1 * k if 'R' in order else r      # a lost reference: the newest before it
+        oracle.on_reference(r, 0, 0)
+        (c,) = oracle.on_sample(0.5 * math.sin(0.3 * k), k * T, k * T)
+        expected.append(c.u)
+    np.testing.assert_allclose(probe.commands['left'], expected, rtol=0, atol=1e-12)
 
 
-def test_sync_reference_without_sim_time_is_refused(executor):
+def test_lock_step_without_sim_time_is_refused(executor):
     with pytest.raises(ValueError, match='use_sim_time:=true'):
         make_node(executor, PIPControllerNode, 'left_pip',
-                  {**load_params(CONFIG, 'left_pip'), 'sync_reference': True})
+                  {**load_params(CONFIG, 'left_pip'), 'lock_step': True})
 
 
 def test_real_time_sim_runs_its_plant_in_the_device_process_and_takes_live_changes(executor):
@@ -271,10 +267,10 @@ def test_real_time_sim_runs_its_plant_in_the_device_process_and_takes_live_chang
     speeds = []
 
     def answer(msg):                               # 30 % on both wheels, every sample
-        speeds.append(msg.data)
+        speeds.append(msg.velocity[0])
         for s in ('left', 'right'):
-            probe.cmd_pub[s].publish(Float64(data=30.0))
-    probe.create_subscription(Float64, 'wheel/left/speed', answer, 10)
+            probe.command(s, 30.0, stamp_to_ns(msg.header.stamp))
+    probe.create_subscription(JointState, 'wheel/left/speed', answer, 10)
     # The paper's left motor: DC gain 1.2639 / (1 - 0.25) rpm per percent.
     steady = 30.0 * 1.2639 / 0.75 * RPM
     spin_until(executor, lambda: len(speeds) > 30 and speeds[-1] == pytest.approx(steady, rel=1e-6),
@@ -322,24 +318,24 @@ def test_after_a_stall_the_node_publishes_only_the_newest_sample(executor):
 
 def test_a_command_held_up_by_a_stall_never_drives_a_motor(executor):
     """A command that sat in this node during a stall may be a dead controller's last
-    one.  Whenever it gets through, it must not move a wheel: tagged with the sample
-    published before the stall it is long stale; let through after the newest sample
-    went out, it would look like that sample's answer, so it is dropped."""
+    one.  Whenever it gets through, it must not move a wheel: it carries the stamp of
+    the sample it answered, published before the stall, so the gate drops it as old
+    and counts it."""
     import threading
 
-    from sensor_msgs.msg import JointState
     rover = make_node(executor, RoverSimNode, 'rover_sim', load_params(CONFIG, 'rover_sim'))
     probe = make_node(executor, Probe, 'probe')
-    efforts = []
-    probe.create_subscription(JointState, 'joint_states',
-                              lambda m: efforts.append(m.effort[0]), 50)
+    efforts, stamps_seen = [], []
+    probe.create_subscription(JointState, 'joint_states', lambda m: (
+        efforts.append(m.effort[0]), stamps_seen.append(stamp_to_ns(m.header.stamp))), 50)
     spin_until(executor, lambda: len(efforts) > 5 and probe.cmd_pub['left']
                .get_subscription_count() > 0, timeout_s=10)
     hold = threading.Thread(target=lambda: (rover._cond.acquire(), time.sleep(0.4),
                                             rover._cond.release()))
     hold.start()
     time.sleep(0.05)
-    probe.cmd_pub['left'].publish(Float64(data=50.0))   # waits in DDS: nobody spins
+    before = stamps_seen[-1]                             # the sample before the stall
+    probe.command('left', 50.0, before)                  # waits in DDS: nobody spins
     hold.join()
     end = time.monotonic() + 2.0                         # the relay catches up first
     while rover.skipped_samples == 0 and time.monotonic() < end:
@@ -348,5 +344,7 @@ def test_a_command_held_up_by_a_stall_never_drives_a_motor(executor):
     n = len(efforts)
     spin_until(executor, lambda: len(efforts) > n + 6, timeout_s=10)
     assert max(efforts[n:]) == 0.0
-    assert rover.stall_dropped_commands == 1
+    # Its stamp says which sample it answers: an old one, so the gate dropped and counted it.
+    spin_until(executor, lambda: int(rover.device_status.get('left_old_commands', 0)) == 1,
+               timeout_s=5)
     rover.safe_stop()

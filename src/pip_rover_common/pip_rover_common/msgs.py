@@ -1,6 +1,7 @@
-"""Message conversion for poses, odometry and paths: the one place it happens.
+"""Message conversion: the one place it happens.
 
-Used by the odometry and planner nodes and by rover_sim's ground truth.
+Poses, odometry and paths (odometry, planner, rover_sim's ground truth), and the
+wheel loop's stamped one-joint JointState messages (speeds, references, commands).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from typing import Iterable, Sequence
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Odometry, Path
+from sensor_msgs.msg import JointState
 
 from .kinematics import Pose2D
 
@@ -64,3 +66,39 @@ def path(poses: Iterable[Pose2D], stamp: Time, frame_id: str) -> Path:
 def pose_from_odometry(msg: Odometry) -> Pose2D:
     return Pose2D(msg.pose.pose.position.x, msg.pose.pose.position.y,
                   quaternion_to_yaw(msg.pose.pose.orientation))
+
+
+# --- the wheel loop: one joint per sensor_msgs/JointState, the stamp is the sample's ----
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds (exact: the sample's identity)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_stamp(ns: int) -> Time:
+    sec, nanosec = divmod(int(ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def wheel_message(joint: str, stamp_ns: int, *, velocity: float | None = None,
+                  effort: float | None = None) -> JointState:
+    """One wheel's sample, reference (``velocity``, rad/s) or command (``effort``, %)."""
+    msg = JointState()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.name = [joint]
+    if velocity is not None:
+        msg.velocity = [float(velocity)]
+    if effort is not None:
+        msg.effort = [float(effort)]
+    return msg
+
+
+def wheel_value(msg: JointState, field: str) -> tuple[str, int, float] | None:
+    """``(joint, stamp_ns, value)`` of a one-wheel message's ``field`` ('velocity' or
+    'effort'); None if it carries none.  A message without a name (as a hand-typed
+    ``ros2 topic pub`` sends) counts as the topic's own wheel."""
+    values = getattr(msg, field)
+    if len(values) < 1:
+        return None
+    return (msg.name[0] if msg.name else '', stamp_to_ns(msg.header.stamp), float(values[0]))

@@ -1,11 +1,14 @@
 """``pip_controller``: one wheel's 20 Hz PIP speed controller (a thin rclpy adapter).
 
-Topics (relative, so ``__ns`` moves a whole rover):
+Topics (relative, so ``__ns`` moves a whole rover; sensor_msgs/JointState, one joint):
 
-* sub ``wheel/<wheel>/speed`` (std_msgs/Float64, rad/s): each sample triggers
-  one command at once (event driven: constant delay from sampling to actuation);
-* sub ``wheel/<wheel>/reference`` (std_msgs/Float64, rad/s);
-* pub ``wheel/<wheel>/command`` (std_msgs/Float64, percent of drive voltage);
+* sub ``wheel/<wheel>/speed`` (``velocity``, rad/s, stamped with the sampling
+  instant): each sample triggers one command at once (event driven: constant
+  delay from sampling to actuation);
+* sub ``wheel/<wheel>/reference`` (``velocity``, rad/s, stamped with the tick it is
+  for; stamped 0: from the next sample on);
+* pub ``wheel/<wheel>/command`` (``effort``, percent of drive voltage, stamped with
+  the sample it answers);
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): right after a
   command, so that it never delays one; without samples, from a timer.
 
@@ -21,8 +24,9 @@ from typing import Any, Sequence
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from std_msgs.msg import Float64
+from sensor_msgs.msg import JointState
 
+from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from .tdc import ActuatorLimits, TransferFunction, load_model
 from .wheel import ControllerConfig, DesignSpec, WheelController
@@ -53,8 +57,8 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
     ('max_reference_rad_s', 50.0, 'references beyond +-this are rejected', (0.0, 1e6)),
 ]
 #: Fixed at start (not part of the controller's configuration).
-SYNC = ('sync_reference', False, 'lock-step simulation (needs use_sim_time): a sample waits '
-        'for the reference of its own /clock tick')
+LOCK_STEP = ('lock_step', False, 'lock-step simulation (needs use_sim_time): a sample waits '
+             'for the reference stamped for its own tick')
 NAMES = [p[0] for p in PARAMETERS]
 DIAG_PERIOD_S = 1.0
 
@@ -98,79 +102,56 @@ class PIPControllerNode(Node):
         self._gains_descriptor = ru.ParameterDescriptor(
             description='the gains in force, k = [f0.., g1.., -k_I] (read only)', read_only=True)
         self.declare_parameter('gains', Parameter.Type.DOUBLE_ARRAY, self._gains_descriptor)
-        self.sync_reference = bool(ru.declare(self, SYNC[0], SYNC[1], SYNC[2]))
-        if self.sync_reference and not self.get_parameter('use_sim_time').value:
-            raise ValueError('sync_reference:=true pairs samples and references by /clock '
+        lock_step = bool(ru.declare(self, *LOCK_STEP))
+        if lock_step and not self.get_parameter('use_sim_time').value:
+            raise ValueError('lock_step:=true pairs samples with the references of their sim-time '
                              'tick: start the controller with use_sim_time:=true as well')
-        # Lock-step pairing (see _on_speed).
-        self._references_flowing = self._reference_since_command = False
-        self._command_tick_ns: int | None = None
-        self._pending_sample: float | None = None
         config = config_from_parameters(ru.parameter_values(self, NAMES))
-        self.core = WheelController(config)
+        self.core = WheelController(config, lock_step=lock_step)
         self._publish_gains()
 
         side = config.wheel
-        self._pub = self.create_publisher(Float64, f'wheel/{side}/command', 10)
+        self._joint = f'{side}_wheel_joint'       # until the first sample names it
+        self._pub = self.create_publisher(JointState, f'wheel/{side}/command', 10)
         self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        # The reference subscription is created first: when a reference and a sample
-        # are ready together, the executor takes the reference first.
-        self.create_subscription(Float64, f'wheel/{side}/reference', self._on_reference, 10)
-        self.create_subscription(Float64, f'wheel/{side}/speed', self._on_speed, 10)
+        self.create_subscription(JointState, f'wheel/{side}/reference', self._on_reference, 10)
+        self.create_subscription(JointState, f'wheel/{side}/speed', self._on_speed, 10)
         self.create_timer(config.stale_timeout_s / 3.0, self._check_stale)
         self._diag_clock = ru.steady_clock()
         self._diag_last_ns = self._diag_clock.now().nanoseconds
         self.create_timer(DIAG_PERIOD_S / 2, self._diagnostics_without_samples,
                           clock=self._diag_clock)
-        ru.validated_parameters(self, NAMES, self._check, self._apply, fixed=('wheel', SYNC[0]))
+        ru.validated_parameters(self, NAMES, self._check, self._apply, fixed=('wheel', LOCK_STEP[0]))
         self.get_logger().info(self._describe())
 
     # --- topics --------------------------------------------------------
-    def _now_s(self) -> float:
+    def _now_ns(self) -> int:
         # The node's clock: wall time on the rover, sim time under a lock-step sim, so a
         # paused simulation is not mistaken for a stale sensor.
-        return self.get_clock().now().nanoseconds * 1e-9
+        return self.get_clock().now().nanoseconds
 
-    def _on_reference(self, msg: Float64) -> None:
-        self.core.on_reference(msg.data, self._now_s())
-        if not self.sync_reference:
+    def _on_reference(self, msg: JointState) -> None:
+        got = msgs.wheel_value(msg, 'velocity')
+        if got is None:
+            self.core.status.rejected_references += 1
             return
-        if not self._references_flowing:
-            self._references_flowing = True
-            if self.get_clock().now().nanoseconds == self._command_tick_ns:
-                return        # the first reference, late for the sample already answered
-        self._reference_since_command = True
-        if self._pending_sample is not None:
-            sample, self._pending_sample = self._pending_sample, None
-            self._control(sample)
+        _joint, stamp, value = got
+        self._publish(self.core.on_reference(value, stamp, self._now_ns()))
 
-    def _on_speed(self, msg: Float64) -> None:
-        if self.sync_reference:
-            # Lock step: rover_sim publishes /clock k, the planner answers it with the
-            # reference of tick k, and only then does rover_sim publish the samples of tick
-            # k; /clock k + 1 follows only once every command of tick k is in.  So exactly
-            # one reference arrives between this node's command of tick k - 1 and its
-            # command of tick k, whichever of the reference and the sample of tick k comes
-            # first (they come from two publishers): a sample waits for it.  Only the
-            # first reference is ambiguous, as nothing said one was coming: the node's sim
-            # time when it arrives names its tick, and if that tick's sample has already
-            # been answered, the reference was late for it and does not count for the next.
-            if self._pending_sample is not None:     # its reference never came: go on
-                self._control(self._pending_sample)
-                self._pending_sample = None
-            if self._references_flowing and not self._reference_since_command:
-                self._pending_sample = msg.data
-                return
-        self._control(msg.data)
+    def _on_speed(self, msg: JointState) -> None:
+        got = msgs.wheel_value(msg, 'velocity')
+        if got is None:
+            self.core.status.invalid_samples += 1
+            return
+        joint, stamp, value = got
+        self._joint = joint or self._joint
+        self._publish(self.core.on_sample(value, stamp, self._now_ns()))
 
-    def _control(self, speed_rad_s: float) -> None:
-        self._reference_since_command = False
-        if self.sync_reference:
-            self._command_tick_ns = self.get_clock().now().nanoseconds
-        u = self.core.on_measurement(speed_rad_s, self._now_s())
-        if u is not None:
-            self._pub.publish(Float64(data=u))
-        if self._diag_clock.now().nanoseconds - self._diag_last_ns >= DIAG_PERIOD_S * 1e9:
+    def _publish(self, commands) -> None:
+        for c in commands:
+            self._pub.publish(msgs.wheel_message(self._joint, c.stamp_ns, effort=c.u))
+        if commands and (self._diag_clock.now().nanoseconds - self._diag_last_ns
+                         >= DIAG_PERIOD_S * 1e9):
             self._publish_diagnostics()
 
     def _diagnostics_without_samples(self) -> None:
@@ -178,7 +159,7 @@ class PIPControllerNode(Node):
             self._publish_diagnostics()
 
     def _check_stale(self) -> None:
-        if self.core.check_stale(self._now_s()):
+        if self.core.check_stale(self._now_ns()):
             self.get_logger().warn(f'no wheel/{self.core.config.wheel}/speed sample for '
                                    f'{self.core.config.stale_timeout_s:g} s: stopped publishing')
             self._publish_diagnostics()
@@ -196,6 +177,7 @@ class PIPControllerNode(Node):
                                                               self.core.config.limits.u_max):
             level, message = ru.WARN, 'actuator saturated'
         values = {'samples': st.samples, 'invalid_samples': st.invalid_samples,
+                  'old_samples': st.old_samples,
                   'rejected_references': st.rejected_references,
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,
                   'command': st.last_u, 'gains': list(self.core.design.k.round(6)),
@@ -237,8 +219,11 @@ class PIPControllerNode(Node):
                 + f'], settles in {d.metrics.settling_samples} samples')
 
     def safe_stop(self) -> None:
-        """On shutdown: command 0 once, so the motor stops even before the I/O watchdog."""
-        self._pub.publish(Float64(data=0.0))
+        """On shutdown: command 0 for the newest sample, so the motor stops even before the
+        I/O watchdog (a gate takes it only if no newer sample has gone out)."""
+        stamp = self.core.answered_ns
+        if stamp > 0:
+            self._pub.publish(msgs.wheel_message(self._joint, stamp, effort=0.0))
 
 
 def main(args: Sequence[str] | None = None) -> int:

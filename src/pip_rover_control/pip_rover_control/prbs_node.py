@@ -1,8 +1,8 @@
 """``prbs_experiment``: open-loop PRBS excitation of the wheels, recorded for ``identify``.
 
 In place of the controllers it answers every ``wheel/<side>/speed`` sample
-with the next PRBS value on ``wheel/<side>/command``, against rover_sim or
-wheel_io alike, and records u and y at every sample.  When the sequence ends
+with the next PRBS value on ``wheel/<side>/command`` (stamped with the sample it
+answers, as a controller does), against rover_sim or wheel_io alike, and records u and y at every sample.  When the sequence ends
 it commands 0, writes the CSV atomically and exits.
 
 CSV columns: ``k, t`` (t = k / sample_rate_hz), then per wheel
@@ -18,8 +18,9 @@ from typing import Any, Sequence
 
 import numpy as np
 from rclpy.node import Node
-from std_msgs.msg import Float64
+from sensor_msgs.msg import JointState
 
+from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from .ident import PRBSSpec, prbs
 from .ident.data import write_csv_atomic
@@ -61,26 +62,37 @@ class PRBSExperimentNode(Node):
         self.output_csv = v['output_csv']
         self.records: dict[str, list[tuple[float, float]]] = {w: [] for w in self.wheels}
         self.finished = False
-        self._pubs = {w: self.create_publisher(Float64, f'wheel/{w}/command', 10) for w in self.wheels}
+        self._pubs = {w: self.create_publisher(JointState, f'wheel/{w}/command', 10)
+                      for w in self.wheels}
+        self._last = {w: ('', 0) for w in self.wheels}     # (joint, stamp) of the newest sample
         for w in self.wheels:
-            self.create_subscription(Float64, f'wheel/{w}/speed',
+            self.create_subscription(JointState, f'wheel/{w}/speed',
                                      lambda m, w=w: self._on_speed(w, m), 10)
         self._next_report = 0.1
         self.get_logger().info(f'PRBS on {self.wheels}: {self.spec.length} samples '
                                f'({self.spec.length / self.rate:.1f} s), writing {self.output_csv}')
 
-    def _on_speed(self, wheel: str, msg: Float64) -> None:
+    def _command(self, wheel: str, u: float) -> None:
+        joint, stamp = self._last[wheel]
+        self._pubs[wheel].publish(msgs.wheel_message(joint, stamp, effort=u))
+
+    def _on_speed(self, wheel: str, msg: JointState) -> None:
+        got = msgs.wheel_value(msg, 'velocity')
+        if got is None:
+            return
+        joint, stamp, y = got
+        self._last[wheel] = (joint or f'{wheel}_wheel_joint', stamp)
         rec = self.records[wheel]
         k = len(rec)
         u_seq = self.inputs[wheel]
         if k >= u_seq.size:
-            self._pubs[wheel].publish(Float64(data=0.0))
+            self._command(wheel, 0.0)
             if not self.finished and all(len(r) >= u_seq.size for r in self.records.values()):
                 self._write()
             return
         u = float(u_seq[k])
-        self._pubs[wheel].publish(Float64(data=u))
-        rec.append((u, float(msg.data)))
+        self._command(wheel, u)
+        rec.append((u, y))
         done = min(len(r) for r in self.records.values()) / u_seq.size
         if done >= self._next_report:
             self.get_logger().info(f'PRBS {100 * done:.0f} %')
@@ -103,8 +115,8 @@ class PRBSExperimentNode(Node):
         self.finished = True
 
     def safe_stop(self) -> None:
-        for p in self._pubs.values():
-            p.publish(Float64(data=0.0))
+        for w in self.wheels:
+            self._command(w, 0.0)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -2,8 +2,15 @@
 
 Pure numpy core (no rclpy).  The ``pip_controller`` node is a thin adapter:
 it builds a :class:`ControllerConfig` from its parameters, feeds
-:meth:`WheelController.on_measurement` with each ``wheel/<side>/speed`` sample
-and publishes the command it returns.
+:meth:`WheelController.on_sample` and :meth:`WheelController.on_reference` with
+the stamped ``wheel/<side>/speed`` and ``wheel/<side>/reference`` messages and
+publishes the commands they return, each stamped with the sample it answers.
+
+Pairing is by stamp (:class:`ReferenceBook`): a sample is answered with the newest
+reference whose stamp is not in its future; a reference stamped 0 (typed by hand)
+stands from the next sample on.  In lock step a sample also waits for the
+reference of its own tick, until a reference at or after its stamp or a later
+sample arrives.
 
 Units: topics carry rad/s; the model may be in rpm (the paper's) or rad/s and
 its input is percent of the drive voltage.  Conversion happens here, once.
@@ -11,8 +18,10 @@ its input is percent of the drive voltage.  Conversion happens here, once.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from pip_rover_common import validate as v
 from .tdc import (
@@ -100,6 +109,8 @@ class WheelStatus:
 
     samples: int = 0
     invalid_samples: int = 0
+    old_samples: int = 0
+    references: int = 0
     rejected_references: int = 0
     saturated_samples: int = 0
     stale_events: int = 0
@@ -108,83 +119,168 @@ class WheelStatus:
     last_u: float = 0.0
 
 
-class WheelController:
-    """The per-wheel PIP loop: measurement in, command out, with every guard.
+class Command(NamedTuple):
+    """A command and the stamp of the sample it answers."""
 
+    stamp_ns: int
+    u: float
+
+
+class ReferenceBook:
+    """The references a controller holds, by the stamp of the tick each is for.
+
+    A reference stamped 0 ("from now on", what a hand-typed ``ros2 topic pub``
+    sends) is filed just after the newest sample answered, so it stands from the
+    next sample on.  Each reference also keeps the time it stands from (its
+    stamp, or for one typed by hand its arrival) for the reference timeout.
+    """
+
+    def __init__(self) -> None:
+        self._stamps: list[int] = []
+        self._values: list[tuple[float, int]] = []     # (value, since_ns)
+        self.by_hand = False                          # the newest to arrive was stamped 0
+
+    def add(self, value: float, stamp_ns: int, now_ns: int, answered_ns: int) -> int:
+        """File a reference; returns the stamp it is filed under."""
+        self.by_hand = stamp_ns == 0
+        key, since = (answered_ns + 1, now_ns) if self.by_hand else (stamp_ns, stamp_ns)
+        i = bisect.bisect_left(self._stamps, key)
+        if i < len(self._stamps) and self._stamps[i] == key:
+            self._values[i] = (value, since)              # a duplicate: the newer wins
+        else:
+            self._stamps.insert(i, key)
+            self._values.insert(i, (value, since))
+        return key
+
+    def covers(self, stamp_ns: int) -> bool:
+        """A reference for this tick or a later one is in (so none is still to come)."""
+        return bool(self._stamps) and self._stamps[-1] >= stamp_ns
+
+    def at(self, stamp_ns: int) -> tuple[float, int] | None:
+        """``(value, since_ns)`` of the newest reference not in the future of ``stamp_ns``;
+        older ones are forgotten."""
+        i = bisect.bisect_right(self._stamps, stamp_ns) - 1
+        if i < 0:
+            return None
+        del self._stamps[:i], self._values[:i]
+        return self._values[0]
+
+
+class WheelController:
+    """The per-wheel PIP loop: stamped samples and references in, stamped commands out.
+
+    * Each sample is answered once, with the reference paired to it by stamp
+      (:class:`ReferenceBook`); a sample not newer than the last one answered is
+      counted in ``old_samples`` and ignored.
+    * ``lock_step``: a sample waits for the reference of its own tick, until a
+      reference stamped at or after it, one typed by hand, or a later sample comes.
     * A NaN/Inf measurement is counted and produces no command (the I/O
       watchdog then stops the motor if it persists); the law's state is untouched.
     * A NaN/Inf or out-of-range reference is counted and ignored.
-    * A reference older than ``reference_timeout_s`` (if > 0) decays to 0.
+    * A reference older than ``reference_timeout_s`` (if > 0) at the sample's stamp
+      counts as 0.
     * No measurement for ``stale_timeout_s``: :meth:`check_stale` flags it;
       the next sample restarts the law from rest with u = 0, which is where
       the I/O watchdog has put the motor.
+
+    Times are integer nanoseconds: stamps on the sampling clock, ``now_ns`` on the
+    node's clock (the same clock: wall time, or sim time in lock step).
     """
 
-    def __init__(self, config: ControllerConfig) -> None:
+    def __init__(self, config: ControllerConfig, *, lock_step: bool = False) -> None:
         self.design = build_design(config.model, config.design)
         self.config = config
+        self.lock_step = lock_step
         self.law = PIPLaw(self.design.k, config.model.n, limits=config.limits)
         self.status = WheelStatus()
-        self._r_model = 0.0
-        self._r_time: float | None = None
-        self._last_sample_time: float | None = None
+        self.references = ReferenceBook()
+        self._answered_ns = -1                   # stamp of the newest sample answered
+        self._held: tuple[int, float, int] | None = None     # (stamp, y, now) waiting
+        self._last_sample_ns: int | None = None
+
+    @property
+    def waiting(self) -> bool:
+        """Lock step: a sample is held for the reference of its tick."""
+        return self._held is not None
+
+    @property
+    def answered_ns(self) -> int:
+        """The stamp of the newest sample answered (-1 before the first)."""
+        return self._answered_ns
 
     # --- configuration -------------------------------------------------
     def reconfigure(self, config: ControllerConfig) -> PIPDesign:
         """Apply a new configuration bumplessly; raises (changing nothing) if it is invalid."""
         design = build_design(config.model, config.design)
-        scale = Y_UNITS_TO_RAD_S[self.config.model.y_unit] / Y_UNITS_TO_RAD_S[config.model.y_unit]
         self.law.set_gains(design.k, config.model.n)
         self.law.set_limits(config.limits)
-        self._r_model *= scale
         self.config, self.design = config, design
         return design
 
     # --- inputs ----------------------------------------------------------
-    def on_reference(self, r_rad_s: float, now_s: float) -> bool:
-        """Store a reference in rad/s; False (and counted) if it is not usable."""
+    def on_reference(self, r_rad_s: float, stamp_ns: int, now_ns: int) -> list[Command]:
+        """File a reference (rad/s); returns the commands of a sample it releases."""
         if not math.isfinite(r_rad_s) or abs(r_rad_s) > self.config.max_reference_rad_s:
             self.status.rejected_references += 1
-            return False
-        self._r_model = float(r_rad_s) / self.config.rad_s_per_y
-        self._r_time = now_s
-        return True
+            return []
+        self.references.add(float(r_rad_s), int(stamp_ns), int(now_ns), self._answered_ns)
+        self.status.references += 1
+        held = self._held
+        if held is not None and (self.references.by_hand or self.references.covers(held[0])):
+            self._held = None
+            return self._answer(*held)
+        return []
 
-    def reference_rad_s(self, now_s: float) -> float:
-        """The reference in force at ``now_s`` (0 once it has timed out)."""
-        timeout = self.config.reference_timeout_s
-        if self._r_time is None:
-            return 0.0
-        if timeout > 0 and now_s - self._r_time > timeout:
-            if not self.status.reference_stale:
-                self.status.reference_stale = True
-            return 0.0
-        self.status.reference_stale = False
-        return self._r_model * self.config.rad_s_per_y
-
-    def on_measurement(self, speed_rad_s: float, now_s: float) -> float | None:
-        """One sample: the command in percent to publish, or None for an invalid sample."""
-        if not math.isfinite(speed_rad_s):
+    def on_sample(self, y_rad_s: float, stamp_ns: int, now_ns: int) -> list[Command]:
+        """One measured sample (rad/s); returns the commands to publish (none, one, or a
+        held sample's and this one's)."""
+        stamp_ns = int(stamp_ns)
+        if not math.isfinite(y_rad_s):
             self.status.invalid_samples += 1
-            return None
+            return []
+        newest = self._held[0] if self._held is not None else self._answered_ns
+        if stamp_ns <= newest:
+            self.status.old_samples += 1
+            return []
+        out: list[Command] = []
+        if self._held is not None:                # its reference never came: answer it now
+            held, self._held = self._held, None
+            out += self._answer(*held)
+        if (self.lock_step and not self.references.by_hand
+                and not self.references.covers(stamp_ns)):
+            self._held = (stamp_ns, float(y_rad_s), int(now_ns))
+            return out
+        return out + self._answer(stamp_ns, float(y_rad_s), int(now_ns))
+
+    def reference_rad_s(self, stamp_ns: int) -> float:
+        """The reference paired with a sample stamped ``stamp_ns`` (0 once timed out)."""
+        got = self.references.at(stamp_ns)
+        if got is None:
+            return 0.0
+        value, since = got
+        timeout = self.config.reference_timeout_s
+        self.status.reference_stale = timeout > 0 and (stamp_ns - since) * 1e-9 > timeout
+        return 0.0 if self.status.reference_stale else value
+
+    def _answer(self, stamp_ns: int, y_rad_s: float, now_ns: int) -> list[Command]:
         if self.status.stale:
             self.law.reset(u0=0.0)           # restart from rest: the motor is at 0 now
             self.status.stale = False
-        self._last_sample_time = now_s
-        r = self.reference_rad_s(now_s) / self.config.rad_s_per_y
-        out = self.law.step(float(speed_rad_s) / self.config.rad_s_per_y, r)
+        self._answered_ns = stamp_ns
+        self._last_sample_ns = now_ns
+        to_model = self.config.rad_s_per_y
+        out = self.law.step(y_rad_s / to_model, self.reference_rad_s(stamp_ns) / to_model)
         self.status.samples += 1
         self.status.saturated_samples += int(out.saturated)
         self.status.last_u = out.u
-        return out.u
+        return [Command(stamp_ns, out.u)]
 
-    def check_stale(self, now_s: float) -> bool:
+    def check_stale(self, now_ns: int) -> bool:
         """Flag a measurement gap longer than ``stale_timeout_s``; True on the transition."""
-        if self.status.stale or self._last_sample_time is None:
+        if self.status.stale or self._last_sample_ns is None:
             return False
-        if now_s - self._last_sample_time > self.config.stale_timeout_s:
+        if (now_ns - self._last_sample_ns) * 1e-9 > self.config.stale_timeout_s:
             self.status.stale = True
             self.status.stale_events += 1
             return True
         return False
-

@@ -12,9 +12,8 @@ after ``timeout_samples``; if the node dies, the child drives 0 and exits.
 Protocol (``multiprocessing`` pipes, pickled tuples; the child never blocks on
 the node: a record that does not fit in the pipe is dropped and counted):
 
-* node -> child: ``('cmd', side, value, k)`` (k: the newest sample the node had
-  published when the command came: the one it answers, or a later one),
-  ``('config', obj)``, ``('stop',)``;
+* node -> child: ``('cmd', side, value, stamp_ns)`` (the stamp of the sample the
+  command answers, as the controller sent it), ``('config', obj)``, ``('stop',)``;
 * child -> node: ``('ready', info)`` or ``('fatal', message)`` once at start, then
   ``('sample', Sample)`` at every sampling instant, ``('status', dict)`` once a
   second, ``('error', message)`` on a device error, ``('warn', message)`` (the
@@ -36,7 +35,7 @@ from typing import Any, Callable, Protocol
 
 from pip_rover_common import validate as v
 
-from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats, loop_figures
+from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats, Tick, loop_figures
 
 SIDES = ('left', 'right')
 
@@ -111,11 +110,13 @@ def set_realtime_priority(priority: int) -> str | None:
 class Sample:
     """One sampling instant as the device saw it.
 
-    ``speeds`` are the measured wheel speeds (rad/s), ``applied`` the drive (percent)
-    over the period that ends here, ``extra`` whatever else the device reports
-    (the simulated plant: its true pose and speeds).  ``t_read`` is when the read
-    ended on ``time.perf_counter`` (CLOCK_MONOTONIC, the same in every process), so
-    the node can time its side of the loop.
+    ``stamp_ns`` is the sample's identity: its sampling instant ``t0 + k T`` on the
+    node's clock (wall time in real time, sim time in lock step); every command for
+    it must carry it.  ``speeds`` are the measured wheel speeds (rad/s), ``applied``
+    the drive (percent) over the period that ends here, ``extra`` whatever else the
+    device reports (the simulated plant: its true pose and speeds).  ``t_read`` is
+    when the read ended on ``time.perf_counter`` (CLOCK_MONOTONIC, the same in every
+    process), so the node can time its side of the loop.
     """
 
     k: int
@@ -127,72 +128,92 @@ class Sample:
     extra: tuple[float, ...] = field(default=())
 
 
-class _Child:
-    """The loop itself; runs in the child process (see :func:`run_device`)."""
+class DeviceLoop:
+    """The wheel loop over one device, whatever clock drives it.
 
-    def __init__(self, cfg: LoopConfig, device: Device, tx: Connection, rx: Connection) -> None:
-        self.cfg, self.device, self.tx, self.rx = cfg, device, tx, rx
+    Per sample: :meth:`sample` reads the device and says which stamp the commands
+    must carry; :meth:`offer` takes each command (the gates pair it by stamp);
+    :meth:`actuate` writes what the watchdog lets through.  The clock is the
+    caller's: the absolute-deadline loop of the device process (real time, see
+    :func:`run_device`) or :class:`LockStep` (fast mode).  Device errors drive 0 and
+    are retried with backoff; the watchdog counts on meanwhile.
+    """
+
+    def __init__(self, cfg: LoopConfig, device: Device, *, t0_ns: int) -> None:
+        self.cfg, self.device = cfg, device
+        self.t0_ns = int(t0_ns)
+        self.period_ns = int(round(cfg.period_s * 1e9))
         self.gates = {s: CommandGate(u_min=cfg.u_min, u_max=cfg.u_max,
                                      timeout_samples=cfg.timeout_samples) for s in SIDES}
         self.stats = LoopStats()
         self.backoff = Backoff(initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s)
-        self.running = True
         self.is_open = True
-        self.dropped = 0
         self.io_errors = 0
         self.last_error = ''
+        self.errors: list[str] = []          # for the driver to report, then clear
         self.io_ms = {'read': 0.0, 'write': 0.0}
         self.applied = (0.0, 0.0)
-        # Answered since this sample went out.  Not the gates' "fresh": a command that
-        # came late for the last sample must not end the wait for this one's, or the
-        # loop would stay a sample behind from then on.
-        self.answered = {s: False for s in SIDES}
 
-    def post(self, record: tuple) -> None:
+    def stamp_ns(self, k: int) -> int:
+        """The stamp of sample ``k``: its sampling instant ``t0 + k T``."""
+        return self.t0_ns + k * self.period_ns
+
+    def sample(self, tick: Tick) -> Sample | None:
+        """Read sample ``tick.k``; None while the device is failing (backoff)."""
+        self.stats.record(tick)
+        if not self.backoff.ready(time.monotonic()):
+            self.take(tick.k)                        # the watchdog keeps counting
+            return None
         try:
-            self.tx.send(record)
-        except OSError:             # full (the node is not reading: never wait) or gone
-            self.dropped += 1
+            if not self.is_open:
+                self.device.open()
+                self.is_open = True
+            t0 = time.perf_counter()
+            speeds, extra = self.device.read(1 + tick.missed)
+            t1 = time.perf_counter()
+        except DeviceIOError as exc:
+            self.failed(exc)
+            return None
+        self.io_ms['read'] = 1e3 * (t1 - t0)
+        stamp = self.stamp_ns(tick.k)
+        for s in SIDES:
+            self.gates[s].expect(tick.k, stamp)
+            self.stats.sent(s, t1)
+        return Sample(k=tick.k, missed=tick.missed, stamp_ns=stamp, t_read=t1,
+                      speeds=speeds, applied=self.applied, extra=extra)
 
-    def handle(self, record: tuple) -> None:
-        kind = record[0]
-        if kind == 'cmd':
-            _, side, value, answers = record
-            if self.gates[side].offer(value, answers):
-                self.stats.answered(side, time.perf_counter())
-                self.answered[side] = True
-        elif kind == 'config':
-            self.device.configure(record[1])
-        elif kind == 'stop':
-            self.running = False
+    def offer(self, side: str, value: float, stamp_ns: int) -> bool:
+        """A command for ``side`` answering the sample stamped ``stamp_ns``."""
+        if self.gates[side].offer(value, stamp_ns):
+            self.stats.answered(side, time.perf_counter())
+            return True
+        return False
 
-    def drain(self, until: float | None = None) -> None:
-        """Handle what the node sent; with ``until``, wait for both commands until then.
+    @property
+    def answered(self) -> bool:
+        """Both motors have a command for the newest sample."""
+        return all(g.answered for g in self.gates.values())
 
-        EOF (the node is gone) stops the loop.
-        """
-        while self.running:
-            timeout = 0.0
-            if until is not None:
-                if all(self.answered.values()):
-                    return
-                timeout = until - time.perf_counter()
-                if timeout <= 0.0:
-                    return
-            try:
-                if not self.rx.poll(timeout):
-                    return
-                self.handle(self.rx.recv())
-            except (EOFError, OSError):
-                self.running = False
+    def take(self, k: int) -> tuple[float, float]:
+        return tuple(self.gates[s].take(k) for s in SIDES)  # type: ignore[return-value]
 
-    def take(self, periods: int, sample: int) -> tuple[float, float]:
-        return tuple(self.gates[s].take(periods, sample) for s in SIDES)  # type: ignore[return-value]
+    def actuate(self, k: int) -> None:
+        """Write the drive for sample ``k``: each motor's command, or 0 by the watchdog."""
+        u = self.take(k)
+        try:
+            t2 = time.perf_counter()
+            self.device.write(*u)
+            self.io_ms['write'] = 1e3 * (time.perf_counter() - t2)
+        except DeviceIOError as exc:
+            self.failed(exc)
+            return
+        self.applied = u
+        self.backoff.succeeded()
 
     def status(self) -> dict[str, Any]:
         out: dict[str, Any] = loop_figures(self.stats, self.gates)
         out.update({
-            'dropped_records': self.dropped, 'io_errors': self.io_errors,
+            'io_errors': self.io_errors,
             'read_ms': self.io_ms['read'], 'write_ms': self.io_ms['write'],
             'device_ok': self.is_open and not (self.backoff.failures
                                                and not self.backoff.ready(time.monotonic())),
@@ -211,58 +232,146 @@ class _Child:
             self.device.close()
             self.is_open = False
         delay = self.backoff.failed(time.monotonic())
-        self.post(('error', f'{exc}; motors at 0, retrying in {delay:.2f} s'))
+        self.errors.append(f'{exc}; motors at 0, retrying in {delay:.2f} s')
 
-    def run(self, parent_pid: int) -> None:
-        loop = DeadlineLoop(self.cfg.period_s, spin_s=self.cfg.spin_s)
-        every = max(1, round(1.0 / self.cfg.period_s))
-        loop.start()
-        while self.running:
-            tick = loop.wait()
-            self.stats.record(tick)
-            self.drain()
-            if not self.running or os.getppid() != parent_pid:
-                break                          # asked to stop, or orphaned
-            periods = 1 + tick.missed
-            if not self.backoff.ready(time.monotonic()):
-                self.take(periods, tick.k)     # the watchdog keeps counting
-            else:
-                self.sample(tick, periods)
-            if tick.k % every == 0:
-                self.post(('status', self.status()))
-
-    def sample(self, tick, periods: int) -> None:
-        try:
-            if not self.is_open:
-                self.device.open()
-                self.is_open = True
-            t0 = time.perf_counter()
-            speeds, extra = self.device.read(periods)
-            t1 = time.perf_counter()
-            for s in SIDES:
-                self.stats.sent(s, t1)
-            self.answered = {s: False for s in SIDES}
-            self.post(('sample', Sample(k=tick.k, missed=tick.missed, stamp_ns=time.time_ns(),
-                                        t_read=t1, speeds=speeds, applied=self.applied,
-                                        extra=extra)))
-            self.drain(until=t1 + self.cfg.command_wait_s)
-            u = self.take(periods, tick.k)
-            t2 = time.perf_counter()
-            self.device.write(*u)
-            self.io_ms = {'read': 1e3 * (t1 - t0), 'write': 1e3 * (time.perf_counter() - t2)}
-            self.applied = u
-            self.backoff.succeeded()
-        except DeviceIOError as exc:
-            self.failed(exc)
-
-    def shutdown(self) -> None:
+    def shutdown(self) -> str | None:
+        """Motors to 0 and the device closed; why not, if the write failed."""
         for g in self.gates.values():
             g.zero()
+        why = None
         try:
             self.device.write(0.0, 0.0)
         except DeviceIOError as exc:
-            self.post(('error', f'could not write 0 at shutdown: {exc}'))
+            why = f'could not write 0 at shutdown: {exc}'
         self.device.close()
+        return why
+
+
+class LockStep:
+    """Fast mode's clock for a :class:`DeviceLoop`: the next tick starts as soon as both
+    commands of this one are in, or after ``timeout_s`` of wall time without them.
+
+    Event driven, in the node's process: :meth:`offer` is called from the command
+    callbacks and :meth:`poll` from a timer; each new sample goes to ``on_sample``.
+    Sample k is stamped ``t0 + k T`` of sim time.  A tick that ends on the timeout is
+    counted in ``timeouts``: such a run is not reproducible.
+    """
+
+    def __init__(self, loop: DeviceLoop, *, timeout_s: float,
+                 on_sample: Callable[[Sample], None]) -> None:
+        v.real_scalar('timeout_s', timeout_s, positive=True)
+        self.loop, self.timeout_s, self.on_sample = loop, float(timeout_s), on_sample
+        self.k = -1
+        self.timeouts = 0
+        self._since = 0.0
+
+    @property
+    def running(self) -> bool:
+        return self.k >= 0
+
+    def start(self) -> None:
+        """Tick 0."""
+        self._next(0)
+
+    def offer(self, side: str, value: float, stamp_ns: int) -> None:
+        if self.loop.offer(side, value, stamp_ns) and self.loop.answered:
+            self._step()
+
+    def poll(self) -> bool:
+        """Step without the missing commands if the tick has timed out; True if it had."""
+        if not self.running or time.monotonic() - self._since < self.timeout_s:
+            return False
+        self.timeouts += 1
+        self._step()
+        return True
+
+    def _step(self) -> None:
+        self.loop.actuate(self.k)
+        self._next(self.k + 1)
+
+    def _next(self, k: int) -> None:
+        self.k = k
+        self._since = time.monotonic()
+        sample = self.loop.sample(Tick(k=k, deadline=0.0, lateness=0.0, missed=0))
+        if sample is not None:
+            self.on_sample(sample)
+
+
+class _Child:
+    """The real-time driver of a :class:`DeviceLoop`; runs in the child process."""
+
+    def __init__(self, cfg: LoopConfig, device: Device, tx: Connection, rx: Connection) -> None:
+        self.cfg, self.tx, self.rx = cfg, tx, rx
+        self.loop = DeviceLoop(cfg, device, t0_ns=0)       # t0 is set when the loop starts
+        self.running = True
+        self.dropped = 0
+
+    def post(self, record: tuple) -> None:
+        try:
+            self.tx.send(record)
+        except OSError:             # full (the node is not reading: never wait) or gone
+            self.dropped += 1
+
+    def handle(self, record: tuple) -> None:
+        kind = record[0]
+        if kind == 'cmd':
+            _, side, value, stamp_ns = record
+            self.loop.offer(side, value, stamp_ns)
+        elif kind == 'config':
+            self.loop.device.configure(record[1])
+        elif kind == 'stop':
+            self.running = False
+
+    def drain(self, until: float | None = None) -> None:
+        """Handle what the node sent; with ``until``, wait for both commands until then.
+
+        EOF (the node is gone) stops the loop.
+        """
+        while self.running:
+            timeout = 0.0
+            if until is not None:
+                if self.loop.answered:
+                    return
+                timeout = until - time.perf_counter()
+                if timeout <= 0.0:
+                    return
+            try:
+                if not self.rx.poll(timeout):
+                    return
+                self.handle(self.rx.recv())
+            except (EOFError, OSError):
+                self.running = False
+
+    def status(self) -> dict[str, Any]:
+        return {**self.loop.status(), 'dropped_records': self.dropped}
+
+    def run(self, parent_pid: int) -> None:
+        clock = DeadlineLoop(self.cfg.period_s, spin_s=self.cfg.spin_s)
+        every = max(1, round(1.0 / self.cfg.period_s))
+        # Sample k's stamp is its deadline, t0 + k T, on the node's (wall) clock.
+        t0 = time.perf_counter()
+        self.loop.t0_ns = time.time_ns() + int(round((t0 - time.perf_counter()) * 1e9))
+        clock.start(t0)
+        while self.running:
+            tick = clock.wait()
+            self.drain()
+            if not self.running or os.getppid() != parent_pid:
+                break                          # asked to stop, or orphaned
+            sample = self.loop.sample(tick)
+            if sample is not None:
+                self.post(('sample', sample))
+                self.drain(until=sample.t_read + self.cfg.command_wait_s)
+                self.loop.actuate(tick.k)
+            for message in self.loop.errors:
+                self.post(('error', message))
+            self.loop.errors.clear()
+            if tick.k % every == 0:
+                self.post(('status', self.status()))
+
+    def shutdown(self) -> None:
+        why = self.loop.shutdown()
+        if why is not None:
+            self.post(('error', why))
         self.post(('stopped',))
 
 

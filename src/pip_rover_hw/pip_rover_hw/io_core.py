@@ -3,8 +3,8 @@
 * :class:`DeadlineLoop`: the sample clock.  Deadlines are absolute,
   ``t0 + k T``, so sleep errors never accumulate; the last millisecond is
   spun on ``perf_counter`` for sub-millisecond sampling instants.
-* :class:`CommandGate`: the latest valid command of one motor, with the
-  watchdog that drives it to 0 when commands stop.
+* :class:`CommandGate`: the valid command of one motor for the newest sample,
+  paired by stamp, with the watchdog that drives it to 0 when commands stop.
 * :class:`LoopStats`: sampling-instant errors and measurement -> command
   latencies, as percentiles for diagnostics.
 """
@@ -92,7 +92,12 @@ class DeadlineLoop:
 
 
 class CommandGate:
-    """The command of one motor: validated, latest wins, zero when commands stop.
+    """The command of one motor: validated, paired by stamp, zero when commands stop.
+
+    Every sample has a stamp (its sampling instant); a controller's command carries
+    the stamp of the sample it answers.  The gate accepts a command only for the
+    newest sample (:meth:`expect`): one for an older sample, however it was held up,
+    is counted in ``old_commands`` and dropped.
 
     Parameters
     ----------
@@ -100,8 +105,8 @@ class CommandGate:
         Valid command range in percent; values outside it (or NaN/Inf) are
         rejected and counted, never applied.
     timeout_samples : int
-        When no valid command has arrived in the last ``timeout_samples``
-        sample periods, :meth:`take` returns 0 and reports the gate stale.
+        When the newest sample answered is ``timeout_samples`` or more samples
+        old, :meth:`take` returns 0 and reports the gate stale.
     """
 
     def __init__(self, *, u_min: float = 0.0, u_max: float = 100.0,
@@ -113,62 +118,56 @@ class CommandGate:
         self.u_min, self.u_max = float(u_min), float(u_max)
         self.timeout_samples = int(timeout_samples)
         self._u = 0.0
-        self._fresh = False
-        self._missing = timeout_samples      # stale until the first command
+        self._expect: tuple[int, int] | None = None   # (k, stamp) of the newest sample
         self._answers: int | None = None     # the sample the latest command answers
+        self._missing = timeout_samples      # stale until the first command
         self.rejected = 0
+        self.old_commands = 0
         self.accepted = 0
         self.stale_events = 0
 
-    def offer(self, value: float, answers: int | None = None) -> bool:
-        """A command arrived; True if it is valid (and becomes the latest).
+    def expect(self, k: int, stamp_ns: int) -> None:
+        """Sample ``k``, stamped ``stamp_ns``, went out: from now on commands answer it."""
+        self._expect = (k, stamp_ns)
 
-        ``answers`` is the index of the sample it answers, if known; :meth:`take` then
-        counts the watchdog from that sample, so a command that reached the loop late
-        (its relay stalled) does not restart the count.
-        """
+    def offer(self, value: float, stamp_ns: int) -> bool:
+        """A command arrived for the sample stamped ``stamp_ns``; True if it is taken."""
         if not (math.isfinite(value) and self.u_min <= value <= self.u_max):
             self.rejected += 1
             return False
+        if self._expect is None or stamp_ns != self._expect[1]:
+            self.old_commands += 1
+            return False
         self._u = float(value)
-        self._fresh = True
-        self._answers = answers
+        self._answers = self._expect[0]
         self.accepted += 1
         return True
 
     @property
-    def fresh(self) -> bool:
-        """A valid command arrived since the last :meth:`take`."""
-        return self._fresh
+    def answered(self) -> bool:
+        """A valid command for the newest sample has been taken."""
+        return self._expect is not None and self._answers == self._expect[0]
 
     @property
     def stale(self) -> bool:
         return self._missing >= self.timeout_samples
 
-    def take(self, periods: int = 1, sample: int | None = None) -> float:
-        """The command to apply at this sample (called once per sample).
+    def take(self, k: int) -> float:
+        """The command to apply at sample ``k`` (once per sample, the watchdog applied).
 
-        ``periods`` is the number of sample periods since the last take: more than 1
-        after the loop overran, so that a stall counts in full against the watchdog.
-        ``sample`` is this sample's index: with commands that say which sample they
-        answer, the count is the samples since the newest one answered.
+        The count is the samples since the newest one answered, so periods a late
+        loop skipped, or a stall somewhere upstream, count in full.
         """
         was_stale = self.stale
-        if sample is not None and self._answers is not None:
-            self._missing = max(0, sample - self._answers)
-        elif self._fresh:
-            self._missing = 0
-        else:
-            self._missing += periods
+        self._missing = (self.timeout_samples if self._answers is None
+                         else max(0, k - self._answers))
         if self.stale and not was_stale:
             self.stale_events += 1
-        self._fresh = False
         return 0.0 if self.stale else self._u
 
     def zero(self) -> None:
         """Forget the last command (shutdown, device error): the next take gives 0."""
         self._u = 0.0
-        self._fresh = False
         self._answers = None
         self._missing = self.timeout_samples
 
@@ -179,11 +178,10 @@ class LoopStats:
     * the sampling-instant error of each tick (:meth:`record`);
     * the measurement -> command latency of each motor as the I/O node sees it:
       :meth:`sent` when a motor's sample goes out, :meth:`answered` when its
-      command comes back.  Only the first command after a sample counts.  Once
-      a motor's commands flow (its first answer), a sample whose command has not
-      come when the next one goes out is counted in ``unanswered``; a command
-      that late then stands as the answer to the next sample, so the latency
-      percentiles hold while ``unanswered`` stays 0.
+      command for that sample comes back (the caller passes only commands that
+      answer the newest sample, by stamp).  Only the first one counts.  Once a
+      motor's commands flow (its first answer), a sample whose command has not
+      come when the next one goes out is counted in ``unanswered``.
 
     Percentiles are over the last ``window`` values (10 min at 20 Hz by default).
     """
@@ -242,6 +240,7 @@ def loop_figures(stats: LoopStats, gates: dict[str, CommandGate]) -> dict[str, f
     for s, g in gates.items():
         out[f'{s}_unanswered_samples'] = stats.unanswered.get(s, 0)
         out[f'{s}_rejected_commands'] = g.rejected
+        out[f'{s}_old_commands'] = g.old_commands
         out[f'{s}_watchdog_stops'] = g.stale_events
         out[f'{s}_command_stale'] = g.stale
     return out

@@ -1,22 +1,26 @@
-"""What ``wheel_io`` and ``rover_sim`` share as ROS nodes (thin rclpy layer over io_core).
+"""What ``wheel_io`` and ``rover_sim`` share as ROS nodes (thin rclpy layer over the loop).
 
-Topics (relative names):
+Topics (relative names; the wheel loop's messages are sensor_msgs/JointState with one
+joint, the wheel's, and the sample's stamp):
 
-* pub ``wheel/<side>/speed`` (std_msgs/Float64, rad/s), once per sample;
+* pub ``wheel/<side>/speed``: ``velocity`` in rad/s, once per sample, stamped with
+  the sampling instant ``t0 + k T`` on the node's clock;
 * pub ``joint_states`` (sensor_msgs/JointState): both wheels' velocity and angle, and as
   effort the drive (percent) applied over the sample period that ends at the stamp;
-* pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray): watchdog, rejected
+* pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray): watchdog, rejected and old
   commands, sampling-instant errors and the measurement -> command latency (from
-  the sampling instant to that wheel's next valid command reaching the device loop);
-* sub ``wheel/<side>/command`` (std_msgs/Float64, percent): validated by a
-  :class:`~pip_rover_hw.io_core.CommandGate` per motor, whose watchdog drives
-  the motor to 0 when commands stop.
+  the sampling instant to that wheel's command reaching the device loop);
+* sub ``wheel/<side>/command``: ``effort`` in percent, stamped with the sample it
+  answers.  A :class:`~pip_rover_hw.io_core.CommandGate` per motor takes only a
+  command for the newest sample, and its watchdog drives the motor to 0 when
+  commands stop.
 
-The I/O node owns the sample clock.  In real time the sample loop, the device and
-the watchdog run in a child process (:mod:`~pip_rover_hw.device_proc`) that never
-calls DDS, so a middleware stall in this process cannot hold the motors; this node
-relays samples out and commands in.  rover_sim's fast lock-step mode has no clock
-to keep and runs in this process.
+One loop (:class:`~pip_rover_hw.device_proc.DeviceLoop`: device, gates, watchdog,
+statistics) under either clock.  In real time the absolute-deadline loop runs in a
+child process (:mod:`~pip_rover_hw.device_proc`) that never calls DDS, so a
+middleware stall in this process cannot hold the motors; this node relays samples
+out and commands in.  In rover_sim's fast mode the lock-step clock
+(:class:`~pip_rover_hw.device_proc.LockStep`) drives the same loop in this process.
 """
 
 from __future__ import annotations
@@ -26,16 +30,15 @@ import time
 from collections import deque
 from typing import Any, Callable
 
-from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 
+from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 
-from .device_proc import Device, DeviceProcess, DeviceUnavailable, LoopConfig, Sample
-from .io_core import CommandGate, LoopStats, loop_figures, percentiles_ms
+from .device_proc import Device, DeviceLoop, DeviceProcess, DeviceUnavailable, LockStep, LoopConfig, Sample
+from .io_core import LoopStats, percentiles_ms
 
 SIDES = ('left', 'right')
 
@@ -81,65 +84,56 @@ class WheelIONode(Node):
                                       command_wait_s=self.command_wait_s,
                                       timeout_samples=timeout, u_min=u_min, u_max=u_max,
                                       thread_priority=priority)
-        self.gates = {s: CommandGate(u_min=u_min, u_max=u_max, timeout_samples=timeout)
-                      for s in SIDES}
+        #: The node's side of the loop: its publish of a sample to the command's arrival.
         self.stats = LoopStats()
         self._angles = {s: 0.0 for s in SIDES}
         self._last_speeds: dict[str, float] | None = None
-        self._speed_pubs = {s: self.create_publisher(Float64, f'wheel/{s}/speed', 10)
+        self.joint = dict(zip(SIDES, self.joint_names, strict=True))
+        self._speed_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/speed', 10)
                             for s in SIDES}
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         for s in SIDES:
-            self.create_subscription(Float64, f'wheel/{s}/command',
+            self.create_subscription(JointState, f'wheel/{s}/command',
                                      lambda msg, side=s: self._on_command(side, msg), 10)
         #: Real time: the device process, its latest status and the relay thread.
         self.device: DeviceProcess | None = None
         self.device_status: dict[str, Any] = {}
+        #: Fast mode: the lock-step clock over the loop, in this process.
+        self.lock_step: LockStep | None = None
         self._answered = {s: False for s in SIDES}
-        self._published_k: int | None = None
+        self._published_stamp: int | None = None
         self._relay_delays: deque[float] = deque(maxlen=12000)
-        #: Samples the relay did not publish because a newer one was already waiting,
-        #: and commands dropped in the sample period after such a stall.
+        #: Samples the relay did not publish because a newer one was already waiting;
+        #: commands without an effort value.
         self.skipped_samples = 0
-        self.stall_dropped_commands = 0
-        self._stall_until = 0.0
+        self.malformed_commands = 0
         self._relay_thread: threading.Thread | None = None
         self._stopping = False
         self.finished = False
         self.exit_code = 0
 
     # --- commands -------------------------------------------------------
-    def _on_command(self, side: str, msg: Float64) -> None:
+    def _on_command(self, side: str, msg: JointState) -> None:
         t = time.perf_counter()
-        if self.device is not None:
-            if t < self._stall_until:
-                # Just after a stall here the command may be one its controller sent
-                # before the stall (even before it died): it could answer a sample long
-                # gone, yet it would be tagged with the newest.  Drop it; the watchdog
-                # then counts this sample as unanswered.
-                self.stall_dropped_commands += 1
-                return
-            # The gate is in the device loop; the tag lets its watchdog count from the
-            # sample answered, not from when a stall here let the command through.
-            self.device.send(('cmd', side, msg.data, self._published_k))
-            with self._cond:
+        got = msgs.wheel_value(msg, 'effort')
+        if got is None:
+            self.malformed_commands += 1
+            return
+        _joint, stamp, value = got
+        if self.lock_step is not None:
+            self.lock_step.offer(side, value, stamp)
+            return
+        if self.device is None:
+            return
+        # The gate is in the device loop: it takes the command only if its stamp is the
+        # newest sample's, however long this node took to pass it on.
+        self.device.send(('cmd', side, value, stamp))
+        with self._cond:
+            if stamp == self._published_stamp and not self._answered[side]:
                 self.stats.answered(side, t)
                 self._answered[side] = True
                 self._cond.notify_all()
-            return
-        with self._cond:
-            if self.gates[side].offer(msg.data):
-                self.stats.answered(side, t)
-            self._cond.notify_all()
-        self.on_command(side)
-
-    def on_command(self, side: str) -> None:
-        """Hook: a command arrived (after the gate has seen it)."""
-
-    def commands_fresh(self) -> bool:
-        with self._cond:
-            return all(g.fresh for g in self.gates.values())
 
     def wait_answers(self, timeout_s: float) -> bool:
         """Block (relay thread) until both controllers have answered the sample just
@@ -147,19 +141,9 @@ class WheelIONode(Node):
         with self._cond:
             return self._cond.wait_for(lambda: all(self._answered.values()), timeout=timeout_s)
 
-    def take_commands(self, periods: int = 1) -> dict[str, float]:
-        """This sample's commands, watchdog applied (``periods`` since the last take)."""
-        with self._cond:
-            return {s: g.take(periods) for s, g in self.gates.items()}
-
-    def zero_commands(self) -> None:
-        with self._cond:
-            for g in self.gates.values():
-                g.zero()
-
     # --- measurements --------------------------------------------------
-    def publish_speeds(self, speeds: dict[str, float]) -> None:
-        """Publish one sample's wheel speeds: the time-critical part of a sample.
+    def publish_speeds(self, sample: Sample) -> None:
+        """Publish one sample's wheel speeds, stamped: the time-critical part of a sample.
 
         Whatever else a sample publishes comes after the commands for it are in
         (:meth:`wait_answers`), so that it holds neither a core nor the GIL
@@ -167,12 +151,14 @@ class WheelIONode(Node):
         """
         with self._cond:
             self._answered = {s: False for s in SIDES}
-        for s in SIDES:
+            self._published_stamp = sample.stamp_ns
+        for s, w in zip(SIDES, sample.speeds, strict=True):
             with self._cond:
                 self.stats.sent(s, time.perf_counter())
-            self._speed_pubs[s].publish(Float64(data=float(speeds[s])))
+            self._speed_pubs[s].publish(msgs.wheel_message(self.joint[s], sample.stamp_ns,
+                                                           velocity=w))
 
-    def publish_joint_states(self, speeds: dict[str, float], stamp: Time,
+    def publish_joint_states(self, speeds: dict[str, float], stamp_ns: int,
                              applied: dict[str, float]) -> None:
         """Publish the joint states of the sample stamped ``stamp``.
 
@@ -185,21 +171,26 @@ class WheelIONode(Node):
                 self._angles[s] += 0.5 * (self._last_speeds[s] + speeds[s]) * self.period_s
         self._last_speeds = dict(speeds)
         js = JointState()
-        js.header.stamp = stamp
+        js.header.stamp = msgs.ns_to_stamp(stamp_ns)
         js.name = list(self.joint_names)
         js.position = [self._angles[s] for s in SIDES]
         js.velocity = [float(speeds[s]) for s in SIDES]
         js.effort = [float(applied[s]) for s in SIDES]
         self._joint_pub.publish(js)
 
-    def publish_diagnostics(self, stamp: Time, level: int, message: str,
+    def publish_diagnostics(self, stamp_ns: int, level: int, message: str,
                             values: dict[str, Any], hardware_id: str) -> None:
-        if self.device is not None:
+        if self.lock_step is not None:
+            base = {k: v for k, v in self.lock_step.loop.status().items()
+                    if k not in ('device_ok', 'last_error')}
+            base['lock_step_timeouts'] = self.lock_step.timeouts
+        else:
             base = {k: v for k, v in self.device_status.items()
                     if k not in ('device_ok', 'last_error')}
+        base['malformed_commands'] = self.malformed_commands
+        if self.device is not None:
             base['dropped_commands'] = self.device.dropped
             base['skipped_stale_samples'] = self.skipped_samples
-            base['stall_dropped_commands'] = self.stall_dropped_commands
             # Where the device loop's latency goes: the hop to this node, and this
             # node's publish to the command's arrival here.
             relay = percentiles_ms(self._relay_delays)
@@ -208,14 +199,11 @@ class WheelIONode(Node):
             for q in ('p50', 'p99'):
                 base[f'relay_delay_{q}_ms'] = relay[q]
                 base[f'node_round_trip_{q}_ms'] = trip[q]
-        else:
-            with self._cond:
-                base = loop_figures(self.stats, self.gates)
         base.update(values)
         if level == ru.OK and any(base.get(f'{s}_command_stale') for s in SIDES):
             level, message = ru.WARN, 'no commands: motor(s) held at 0 by the watchdog'
         arr = DiagnosticArray()
-        arr.header.stamp = stamp
+        arr.header.stamp = msgs.ns_to_stamp(stamp_ns)
         arr.status.append(ru.diagnostic_status(f'{self.get_name()}: wheel I/O', hardware_id,
                                                level, message, base))
         self._diag_pub.publish(arr)
@@ -249,10 +237,8 @@ class WheelIONode(Node):
                     if kind == 'sample':
                         if record is not newest:
                             self.skipped_samples += 1
-                            self._stall_until = time.perf_counter() + self.period_s
                             continue
                         self._relay_delays.append(time.perf_counter() - record[1].t_read)
-                        self._published_k = record[1].k
                         on_sample(record[1])
                     elif kind == 'status':
                         self.device_status = record[1]
@@ -274,9 +260,27 @@ class WheelIONode(Node):
         self._relay_thread.start()
         return info
 
+    # --- fast mode: the lock-step clock -------------------------------------
+    def start_lock_step(self, device: Device, timeout_s: float,
+                        on_sample: Callable[[Sample], None]) -> LockStep:
+        """The same loop in this process under the lock-step clock (not started yet).
+
+        Sample k is stamped ``(k + 1) T`` of sim time: a node whose timer was made at
+        time 0, before the first ``/clock``, then fires on the very first tick.
+        """
+        try:
+            device.open()
+        except DeviceUnavailable as exc:
+            raise ru.NodeExit(str(exc), code=1) from exc
+        loop = DeviceLoop(self.loop_config, device, t0_ns=int(round(self.period_s * 1e9)))
+        self.lock_step = LockStep(loop, timeout_s=timeout_s, on_sample=on_sample)
+        return self.lock_step
+
     def stop_device(self) -> None:
         """Have the device loop drive 0 and exit (the motors' safe state), then join."""
         self._stopping = True
+        if self.lock_step is not None:
+            self.lock_step.loop.shutdown()
         if self.device is not None:
             self.device.stop()
         if self._relay_thread is not None and self._relay_thread is not threading.current_thread():

@@ -24,8 +24,6 @@ from dataclasses import replace
 from functools import partial
 from typing import Any, Callable, Sequence
 
-from rclpy.time import Time
-
 from pip_rover_common import ros_util as ru
 
 from .device_proc import Sample
@@ -88,12 +86,11 @@ class WheelIONodeU12(WheelIONode):
 
     def _on_sample(self, sample: Sample) -> None:
         """Relay thread: publish the sample's speeds, then its joint states."""
-        speeds = dict(zip(SIDES, sample.speeds, strict=True))
-        stamp = Time(nanoseconds=sample.stamp_ns).to_msg()
-        self._stamp = stamp
-        self.publish_speeds(speeds)
+        self._stamp = sample.stamp_ns
+        self.publish_speeds(sample)
         self.wait_answers(self.command_wait_s)
-        self.publish_joint_states(speeds, stamp, dict(zip(SIDES, sample.applied, strict=True)))
+        self.publish_joint_states(dict(zip(SIDES, sample.speeds, strict=True)), sample.stamp_ns,
+                                  dict(zip(SIDES, sample.applied, strict=True)))
 
     def _diagnose(self, status: dict[str, Any]) -> None:
         """Once a second, when the device loop reports (also while the U12 fails, when
@@ -105,7 +102,7 @@ class WheelIONodeU12(WheelIONode):
             level, message = ru.ERROR, f'device error: {status["last_error"]}'
         elif missed:
             level, message = ru.WARN, f'loop overran: {missed} sample(s) missed in the last second'
-        self.publish_diagnostics(self._stamp or self.get_clock().now().to_msg(), level, message,
+        self.publish_diagnostics(self._stamp or self.get_clock().now().nanoseconds, level, message,
                                  {}, hardware_id='LabJack U12')
 
     def safe_stop(self) -> None:

@@ -1,8 +1,11 @@
 """``path_planner``: plans around the obstacle and streams the wheel-speed references.
 
-* pub ``wheel/left/reference``, ``wheel/right/reference`` (std_msgs/Float64,
-  rad/s) once per sample: on a 20 Hz timer, or with ``use_sim_time`` once per
-  ``/clock`` tick of the lock-step sim;
+* pub ``wheel/left/reference``, ``wheel/right/reference`` (sensor_msgs/JointState,
+  one joint, ``velocity`` in rad/s, stamped with the tick it is for) once per
+  sample: on a 20 Hz timer, or with ``use_sim_time`` once per ``/clock`` tick of
+  the lock-step sim.  The plan starts at the first tick at which every listener
+  (``wait_for_nodes``) is matched; until then no reference goes out, so the
+  controllers hold the wheels at rest and a lock-step sim waits for tick 0's;
 * pub ``planned_path`` (nav_msgs/Path, transient local: late subscribers get it);
 * pub ``plan/status`` (std_msgs/String, JSON, transient local): status, end
   pose, length, minimum clearance, message;
@@ -31,10 +34,9 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Float64, String
+from std_msgs.msg import Bool, String
 
 from pip_rover_common import ros_util as ru
 
@@ -62,9 +64,10 @@ PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
     ('goal_distance_m', 20.0, 'goal distance along the start heading', (0.01, 1e6)),
     ('sample_rate_hz', 20.0, 'reference rate', (1.0, 1000.0)),
     ('frame_id', 'odom', 'frame of the planned path', None),
+    ('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
+     'JointState names of the left and right wheel', None),
 ]
 NAMES = [p[0] for p in PARAMETERS]
-HOLD_TICKS = 10
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -92,7 +95,10 @@ class PathPlannerNode(Node):
             self, 'wait_for_nodes', [], 'start the plan only once these nodes (the controllers, '
             'a recorder) subscribe to the references', empty_type=Parameter.Type.STRING_ARRAY) or [])
         self.cfg, self.origin, self.obstacle = config_from_parameters(v)
-        self._ref_pubs = {s: self.create_publisher(Float64, f'wheel/{s}/reference', 10)
+        if len(v['joint_names']) != 2:
+            raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
+        self.joints = dict(zip(('left', 'right'), v['joint_names'], strict=True))
+        self._ref_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
                           for s in ('left', 'right')}
         self._path_pub = self.create_publisher(Path, 'planned_path', LATCHED)
         self._status_pub = self.create_publisher(String, 'plan/status', LATCHED)
@@ -105,7 +111,6 @@ class PathPlannerNode(Node):
         self._t0_ns: int | None = None
         self._k = 0
         self._replan_pending = False
-        self._ready_ticks = 0
         self.plan_done = False
         self._publish_plan()
         if self.get_parameter('use_sim_time').value:
@@ -117,7 +122,7 @@ class PathPlannerNode(Node):
             self.create_timer(self.cfg.sample_time_s,
                               lambda: self._tick(self.get_clock().now().nanoseconds))
         ru.validated_parameters(self, NAMES, config_from_parameters, self._apply_parameters,
-                                fixed=('sample_rate_hz', 'frame_id', 'wait_for_nodes'))
+                                fixed=('sample_rate_hz', 'frame_id', 'wait_for_nodes', 'joint_names'))
 
     # --- planning --------------------------------------------------------
     def _make_plan(self, start: Pose2D, offset: float, v0: float) -> Plan:
@@ -174,15 +179,10 @@ class PathPlannerNode(Node):
 
     # --- callbacks -------------------------------------------------------
     def _tick(self, now: int) -> None:
-        self._now_ns = now
         if self._t0_ns is None:
-            # Hold still until every listener is matched, then a few ticks more: the
-            # first samples on a fresh connection can lag the sim's own copy.
-            self._ready_ticks = self._ready_ticks + 1 if self._listeners_ready() else 0
-            if self._ready_ticks <= HOLD_TICKS:
-                for p in self._ref_pubs.values():
-                    p.publish(Float64(data=0.0))
-                self._publish_stamped(0.0, 0.0)
+            # Nothing goes out until every listener is matched: a reference published
+            # before then could reach one controller and not the other.
+            if not self._listeners_ready():
                 return
             self._t0_ns = now
         self._k = int(round((now - self._t0_ns) * 1e-9 / self.cfg.sample_time_s))
@@ -202,9 +202,7 @@ class PathPlannerNode(Node):
                 self.plan_done = True
                 self._done_pub.publish(Bool(data=True))
                 self.get_logger().info('plan finished')
-        self._ref_pubs['left'].publish(Float64(data=wl))
-        self._ref_pubs['right'].publish(Float64(data=wr))
-        self._publish_stamped(wl, wr)
+        self._publish_references(now, wl, wr)
 
     def _listeners_ready(self) -> bool:
         """Every node of ``wait_for_nodes`` subscribes to one of the reference topics, and
@@ -219,10 +217,14 @@ class PathPlannerNode(Node):
             seen |= {i.node_name for i in infos}
         return self.wait_for_nodes <= seen
 
-    def _publish_stamped(self, wl: float, wr: float) -> None:
+    def _publish_references(self, stamp_ns: int, wl: float, wr: float) -> None:
+        """Both wheels' references for the tick stamped ``stamp_ns``, and the two-wheel
+        copy for recorders."""
+        for side, w in (('left', wl), ('right', wr)):
+            self._ref_pubs[side].publish(msgs.wheel_message(self.joints[side], stamp_ns, velocity=w))
         js = JointState()
-        js.header.stamp = Time(nanoseconds=self._now_ns).to_msg()
-        js.name = ['left', 'right']
+        js.header.stamp = msgs.ns_to_stamp(stamp_ns)
+        js.name = [self.joints['left'], self.joints['right']]
         js.velocity = [wl, wr]
         self._stamped_pub.publish(js)
 
@@ -248,8 +250,8 @@ class PathPlannerNode(Node):
         self._request_replan()
 
     def safe_stop(self) -> None:
-        for p in self._ref_pubs.values():
-            p.publish(Float64(data=0.0))
+        """References of 0 from now on (stamped 0)."""
+        self._publish_references(0, 0.0, 0.0)
 
 
 def main(args: Sequence[str] | None = None) -> int:

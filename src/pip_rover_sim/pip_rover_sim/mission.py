@@ -4,9 +4,10 @@ Starts rover_sim, left_pip, right_pip, path_planner and odometry, each as its
 own process exactly as ``ros2 run`` would (no launch files), all with the
 same ``--params-file``.  Fast lock-step mode by default (the other nodes then
 use sim time); ``--realtime`` runs at 20 Hz of wall-clock time.  It records
-every sample, runs until the plan has finished and the rover has stopped,
-stops every process cleanly and writes summary.json, mission.csv,
-trajectory.png, wheels.png and velocity.png to ``--out``.
+every sample, runs until the plan has finished and the rover has stopped (or
+until ``--max-sim-time``, reported as cut short), stops every process cleanly
+and writes summary.json, mission.csv, trajectory.png, wheels.png and
+velocity.png to ``--out``.
 """
 
 from __future__ import annotations
@@ -32,8 +33,6 @@ NODES = [  # (process name, package, executable, node-name remap)
     ('odometry', 'pip_rover_planner', 'odometry', None),
     ('path_planner', 'pip_rover_planner', 'path_planner', None),
 ]
-#: How rover_sim's warnings end when it steps on its fast-mode timeout (sim_node.py).
-LOCK_STEP_TIMEOUT_MARKS = ('s; stepping without', 's; going on')
 
 
 class MissionError(RuntimeError):
@@ -46,7 +45,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--config', default='config/rover.yaml', help='ROS params file for every node')
     p.add_argument('--out', default='results', help='output folder (default results/)')
     p.add_argument('--realtime', action='store_true', help='run at 20 Hz of wall-clock time')
-    p.add_argument("--timeout", type=float, default=300.0, help="wall-clock limit in s (default 300)")
+    p.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit in s (default 300)')
+    p.add_argument('--max-sim-time', type=float, default=None, metavar='S',
+                   help='end the run after S s of sim time, reported as cut short')
     return p.parse_args(argv)
 
 
@@ -112,6 +113,7 @@ class Monitor:
         self.planned_path = np.zeros((0, 3))
         self.plan_finished = False
         self.controllers: dict[str, dict[str, str]] = {}
+        self.sim_status: dict[str, str] = {}
         self.diag_stamps: dict[str, float] = {}
         self.last_message = time.monotonic()
         n = self.node
@@ -171,6 +173,8 @@ class Monitor:
             if name in ('left_pip', 'right_pip'):
                 self.controllers[name[:-4]] = {kv.key: kv.value for kv in st.values}
                 self.diag_stamps[name[:-4]] = time.monotonic()
+            elif name == 'rover_sim':
+                self.sim_status = {kv.key: kv.value for kv in st.values}
 
     @property
     def sim_time_s(self) -> float:
@@ -247,16 +251,16 @@ def run(args: argparse.Namespace) -> int:
             if name == 'path_planner':
                 ros_args += ['-p', 'wait_for_nodes:=[left_pip, right_pip, mission_monitor]']
             if fast:
-                ros_args += (['-p', 'fast:=true', '-p', 'fast_wait_references:=true',
-                              '-p', 'fast_timeout_s:=2.0', '-p',
+                ros_args += (['-p', 'fast:=true', '-p', 'fast_timeout_s:=2.0', '-p',
                               'fast_wait_nodes:=[odometry, path_planner, mission_monitor]']
                              if name == 'rover_sim' else ['-p', 'use_sim_time:=true'])
                 if remap:                            # the controllers
-                    ros_args += ['-p', 'sync_reference:=true']
+                    ros_args += ['-p', 'lock_step:=true']
             procs[name] = spawn(pkg, exe, ros_args, env=env, log_path=logs / f'{name}.log')
         last_print = 0.0
         stopped_since = None
         end_stamp = None
+        ended = 'at rest'
         travelled, last_xy = 0.0, (0.0, 0.0)
         while not stop.is_set():
             ex.spin_once(timeout_sec=0.02)
@@ -272,6 +276,10 @@ def run(args: argparse.Namespace) -> int:
                 last_print = wall
             if wall > args.timeout:
                 raise MissionError(f'not finished after {args.timeout:g} s of wall time')
+            if args.max_sim_time is not None and mon.sim_time_s >= args.max_sim_time:
+                ended = 'max sim time'
+                end_stamp = mon.first_stamp + int(round(args.max_sim_time * 1e9))
+                break
             moving = abs(mon.truth[3]) > 1e-4 or abs(mon.truth[4]) > 1e-4
             if mon.plan_finished and not moving:
                 stopped_since = stopped_since or time.monotonic()
@@ -314,30 +322,21 @@ def run(args: argparse.Namespace) -> int:
                         geometry=geometry)
     limits = {s: (_param(data, f'{s}_pip', 'limits.u_min', 0.0),
                   _param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
+    timeouts = int(mon.sim_status['lock_step_timeouts']) if fast and mon.sim_status else None
     summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
-                        config=str(config))
+                        config=str(config), ended=ended, lock_step_timeouts=timeouts)
     assert tuple(summary) == SUMMARY_KEYS
     files = write_outputs(out, rec, summary)
     print(f'mission: plan {mon.plan_status["status"]}, {mon.plan_status["length_m"]:.2f} m, '
-          f'{len(rows)} samples')
+          f'{len(rows)} samples' + ('' if ended == 'at rest' else
+                                    f'; cut short at {args.max_sim_time:g} s of sim time'))
     print(table(summary))
     print('mission: wrote ' + ', '.join(str(f) for f in files))
-    if fast:
-        slips = lock_step_timeouts(logs / 'rover_sim.log')
-        if slips:
-            print(f'mission: warning: rover_sim went on without a command or reference '
-                  f'{slips} time(s) (lock-step timeout), so this run is not reproducible; '
-                  f'see {logs / "rover_sim.log"}', file=sys.stderr)
+    if timeouts:
+        print(f'mission: warning: rover_sim went on without a command {timeouts} time(s) '
+              f'(lock-step timeout), so this run is not reproducible; see '
+              f'{logs / "rover_sim.log"}', file=sys.stderr)
     return 0
-
-
-def lock_step_timeouts(log: Path) -> int:
-    """How often rover_sim stepped on its fast-mode timeout, from its log."""
-    try:
-        return sum(any(m in line for m in LOCK_STEP_TIMEOUT_MARKS)
-                   for line in log.read_text().splitlines())
-    except OSError:
-        return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

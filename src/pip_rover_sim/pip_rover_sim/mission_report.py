@@ -25,7 +25,7 @@ COLUMNS = ('t', 'true_x', 'true_y', 'true_yaw', 'true_v', 'true_w', 'odom_x', 'o
 SUMMARY_KEYS = ('final_position_error_m', 'final_heading_error_deg', 'true_final_position_error_m',
                 'true_final_heading_error_deg', 'min_obstacle_clearance_m', 'settling_samples',
                 'wheel_speed_iae', 'peak_command', 'saturation_count', 'wall_time_s',
-                'real_time_factor', 'config')
+                'real_time_factor', 'ended', 'lock_step_timeouts', 'config')
 
 
 @dataclass
@@ -52,8 +52,14 @@ def trim_idle_tail(rows: np.ndarray, *, keep: int = 20, eps: float = 1e-4) -> np
 
 def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
               limits: dict[str, tuple[float, float]], wall_time_s: float,
-              config: str) -> dict[str, Any]:
+              config: str, ended: str = 'at rest', lock_step_timeouts: int | None = None,
+              ) -> dict[str, Any]:
     """The summary.json of the mission (exactly ``SUMMARY_KEYS``).
+
+    ``ended`` says how the run ended: ``'at rest'`` (the plan finished and the
+    rover stopped) or ``'max sim time'`` (cut short by ``--max-sim-time``).
+    ``lock_step_timeouts`` is rover_sim's count of ticks that went on without a
+    command (fast mode; None in real time): a run with any is not reproducible.
 
     ``saturation_count`` counts wheel-samples whose command sat on an actuator
     limit while the wheel was asked to move (at rest, 0 % is no saturation).
@@ -97,6 +103,8 @@ def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
         'saturation_count': saturated,
         'wall_time_s': float(wall_time_s),
         'real_time_factor': float(sim_time / wall_time_s) if wall_time_s > 0 else None,
+        'ended': ended,
+        'lock_step_timeouts': lock_step_timeouts,
         'config': config,
     }
 

@@ -95,7 +95,6 @@ class RoverPlant:
 
     def __init__(self, config: SimConfig) -> None:
         self.config = config
-        self._rng = np.random.default_rng(config.seed)
         self._motors = {s: ModelSimulator(getattr(config, s).true_model()) for s in SIDES}
         self.pose = config.initial_pose
         self.k = 0
@@ -112,12 +111,19 @@ class RoverPlant:
         motor = self._motors[side]
         return motor.y * Y_UNITS_TO_RAD_S[motor.model.y_unit]
 
+    def noise(self, k: int) -> tuple[float, float]:
+        """The tachometer noise of sample ``k`` (left, right): drawn from ``(seed, k)``, so
+        it is the same for the same sample however often, or how late, it is read."""
+        std = self.config.tach_noise_std_rad_s
+        if std <= 0:
+            return (0.0, 0.0)
+        left, right = np.random.default_rng((self.config.seed, k)).normal(0.0, std, size=2)
+        return (float(left), float(right))
+
     def _measure(self) -> dict[str, float]:
         out = {}
-        for s in SIDES:
-            w = self.true_speed_rad_s(s)
-            if self.config.tach_noise_std_rad_s > 0:
-                w += float(self._rng.normal(0.0, self.config.tach_noise_std_rad_s))
+        for s, n in zip(SIDES, self.noise(self.k), strict=True):
+            w = self.true_speed_rad_s(s) + n
             q = self.config.tach_quantum_rad_s
             if q > 0:
                 w = q * round(w / q)

@@ -2,34 +2,35 @@
 
 Besides the wheel-I/O topics (see :mod:`pip_rover_hw.io_node`) it publishes
 ``sim/ground_truth`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``)
-and, in fast mode, ``/clock``.
+and, in fast mode, ``/clock``.  The plant (:class:`~pip_rover_sim.device.SimDevice`)
+is the device of the same loop as wheel_io's U12: the same gates, watchdog and
+statistics, under one of two clocks.
 
-* Real time (default): the plant runs in the device process of
-  :mod:`pip_rover_hw.device_proc`, as the U12 does for wheel_io, on a 20 Hz
-  absolute-deadline loop with the command watchdog (see
-  :class:`~pip_rover_sim.device.SimDevice`).  This node publishes each sample's
+* Real time (default): the absolute-deadline loop in the device process of
+  :mod:`pip_rover_hw.device_proc`, at 20 Hz.  This node publishes each sample's
   speeds at once; joint states and ground truth follow once both commands are in
   (``command_wait_s`` at most), so neither delays the controllers' answers.
-* Fast mode (``fast:=true``): lock-step.  For sample k the sim publishes
-  ``/clock`` = (k + 1) T; with ``fast_wait_references`` and a planner up it
-  waits for both wheels' reference of this tick; then it publishes the
-  measurements and steps as soon as both commands for them have arrived, or
-  after ``fast_timeout_s`` of wall time.  Nodes started with
-  ``use_sim_time:=true`` follow it.  Deterministic for a given seed.
+* Fast mode (``fast:=true``): the lock-step clock, in this process.  Tick k
+  publishes ``/clock`` = its stamp, then the sample; the next tick starts as soon as
+  both commands stamped for it are in, or after ``fast_timeout_s`` of wall time
+  (counted as ``lock_step_timeouts``).  Nodes started with ``use_sim_time:=true``
+  follow it, and a run is deterministic for a given seed.  Tick 0 starts once the
+  graph is matched (:meth:`RoverSimNode._graph_ready`) and, where a node of
+  ``fast_wait_nodes`` publishes a wheel's references, one for tick 0 has come (the
+  planner answers ``/clock`` only once its own listeners are matched, so the
+  controllers have it too).
 """
 
 from __future__ import annotations
 
-import time
 from functools import partial
 from typing import Any, Sequence
 
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64
+from sensor_msgs.msg import JointState
 
 from pip_rover_common import ros_util as ru
 from pip_rover_control.tdc import TransferFunction
@@ -66,8 +67,6 @@ STATIC: list[tuple[str, Any, str, tuple | None]] = [
     ('fast', False, 'lock-step fast mode publishing /clock', None),
     ('fast_timeout_s', 0.5, 'fast mode: wall time to wait for commands before stepping anyway',
      (0.001, 60.0)),
-    ('fast_wait_references', False, 'fast mode: also wait each tick for both wheel references '
-     '(set it when a planner drives them; leave it off for references by hand)', None),
     ('seed', 0, 'random seed of the tachometer noise', (0, 2 ** 31 - 1)),
     ('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6)),
     ('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6)),
@@ -112,12 +111,8 @@ class RoverSimNode(WheelIONode):
         values = ru.parameter_values(self, DYNAMIC_NAMES + STATIC_NAMES)
         self.sim_config = config_from_parameters(values, self.period_s)
         self.fast = bool(values['fast'])
-        #: The plant: here in fast mode; in real time it is in the device process.
-        self.plant: RoverPlant | None = RoverPlant(self.sim_config) if self.fast else None
-        self.fast_timeout_s = float(values['fast_timeout_s'])
-        self.fast_wait_references = bool(values['fast_wait_references'])
         self.frames = (values['odom_frame'], values['base_frame'])
-        self._last_stamp = None
+        self._last_stamp: int | None = None
         self._sim_k = 0
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
         ru.validated_parameters(
@@ -131,14 +126,15 @@ class RoverSimNode(WheelIONode):
                                    durability=DurabilityPolicy.VOLATILE,
                                    history=HistoryPolicy.KEEP_LAST)
             self._clock_pub = self.create_publisher(Clock, '/clock', clock_qos)
-            self._ref_seen = {s: False for s in SIDES}
-            for s in SIDES:
-                self.create_subscription(Float64, f'wheel/{s}/reference',
-                                         lambda _m, side=s: self._on_reference(side), 10)
-            self._phase = 'idle'
-            self._phase_start = time.monotonic()
-            self.create_timer(min(self.fast_timeout_s / 5.0, 0.05), self._fast_watchdog,
-                              clock=ru.steady_clock())
+            self.start_lock_step(SimDevice(self.sim_config), float(values['fast_timeout_s']),
+                                 self._on_fast_sample)
+            # Tick 0 waits for the references of tick 0 where a node publishes them.
+            self._first_refs: set[str] = set()
+            self._ref_subs = [self.create_subscription(
+                JointState, f'wheel/{s}/reference', lambda m, side=s: self._on_first_reference(side, m), 10)
+                for s in SIDES]
+            self._fast_timer = self.create_timer(min(float(values['fast_timeout_s']) / 5.0, 0.05),
+                                                 self._fast_watchdog, clock=ru.steady_clock())
             self.get_logger().info('fast lock-step mode: waiting for both controllers'
                                    + (f' and {self.fast_wait_nodes}' if self.fast_wait_nodes else ''))
         else:
@@ -146,62 +142,54 @@ class RoverSimNode(WheelIONode):
                               lambda _status: self._diagnose(self._last_stamp))
             self.get_logger().info(f'real time at {self.sample_rate_hz:g} Hz')
 
+    @property
+    def plant(self) -> RoverPlant | None:
+        """Fast mode: the plant, in this process (in real time it is in the device process)."""
+        return self.lock_step.loop.device.plant if self.lock_step is not None else None
+
     def _reconfigure(self, config: SimConfig, _params) -> None:
         self.sim_config = config
-        if self.plant is not None:
-            self.plant.reconfigure(config)
+        if self.lock_step is not None:
+            self.lock_step.loop.device.configure(config)
         elif self.device is not None:
             self.device.send(('config', config))
 
-    # --- stamps ----------------------------------------------------------
-    def _stamp(self):
-        if self.fast:
-            # Sim time of sample k is (k + 1) T: a node whose timer was made at time 0,
-            # before the first /clock, then fires on the very first tick.
-            return Time(nanoseconds=int(round((self.plant.k + 1) * self.period_s * 1e9))).to_msg()
-        return self.get_clock().now().to_msg()
-
-    def _publish_all(self) -> None:
-        """Fast mode: publish the sample, speeds first."""
-        stamp = self._stamp()
-        self.publish_speeds(self.plant.measured)
-        self.publish_joint_states(self.plant.measured, stamp, self.plant.applied)
-        g = self.plant.config.geometry
-        v, w = body_velocity(self.plant.true_speed_rad_s('left'),
-                             self.plant.true_speed_rad_s('right'), g)
-        self._truth_pub.publish(msgs.odometry(self.plant.pose, v, w, stamp, *self.frames))
-        self._diagnose(stamp)
-
-    def _diagnose(self, stamp) -> None:
-        """Once a second of samples (real time: when the device loop reports)."""
-        if self.device is not None:
-            if stamp is not None:
-                self.publish_diagnostics(stamp, ru.OK, 'simulating',
-                                         {'sim_k': self._sim_k, 'fast': False},
-                                         hardware_id='rover_sim')
-        elif self.plant.k % self._diag_every == 0:
-            self.publish_diagnostics(stamp, ru.OK, 'simulating',
-                                     {'sim_k': self.plant.k, 'fast': True},
-                                     hardware_id='rover_sim')
-
-    # --- real time -------------------------------------------------------
-    def _on_device_sample(self, sample: Sample) -> None:
-        """Relay thread: one sample of the plant in the device process."""
+    # --- both clocks: one sample out ----------------------------------------
+    def _publish_sample(self, sample: Sample, *, wait: bool) -> None:
+        """Speeds first; with ``wait``, the rest once both commands are in."""
         extra = dict(zip(EXTRA, sample.extra, strict=True))
-        stamp = Time(nanoseconds=sample.stamp_ns).to_msg()
-        speeds = dict(zip(SIDES, sample.speeds, strict=True))
-        self.publish_speeds(speeds)
-        self.wait_answers(self.command_wait_s)
-        self.publish_joint_states(speeds, stamp, {'left': extra['applied_left'],
-                                                  'right': extra['applied_right']})
+        self.publish_speeds(sample)
+        if wait:
+            self.wait_answers(self.command_wait_s)
+        self.publish_joint_states(dict(zip(SIDES, sample.speeds, strict=True)), sample.stamp_ns,
+                                  {'left': extra['applied_left'], 'right': extra['applied_right']})
         g = self.sim_config.geometry
         v, w = body_velocity(extra['true_left_rad_s'], extra['true_right_rad_s'], g)
         pose = Pose2D(extra['x'], extra['y'], extra['yaw'])
-        self._truth_pub.publish(msgs.odometry(pose, v, w, stamp, *self.frames))
+        self._truth_pub.publish(msgs.odometry(pose, v, w, msgs.ns_to_stamp(sample.stamp_ns),
+                                              *self.frames))
         self._sim_k = int(extra['k'])
-        self._last_stamp = stamp
+        self._last_stamp = sample.stamp_ns
 
-    # --- fast lock-step ----------------------------------------------------
+    def _diagnose(self, stamp_ns: int | None) -> None:
+        """Once a second of samples (real time: when the device loop reports)."""
+        if stamp_ns is not None:
+            self.publish_diagnostics(stamp_ns, ru.OK, 'simulating',
+                                     {'sim_k': self._sim_k, 'fast': self.fast},
+                                     hardware_id='rover_sim')
+
+    def _on_device_sample(self, sample: Sample) -> None:
+        """Real time, relay thread: one sample of the plant in the device process."""
+        self._publish_sample(sample, wait=True)
+
+    def _on_fast_sample(self, sample: Sample) -> None:
+        """Lock step: ``/clock`` moves to the sample's instant, then the sample goes out."""
+        self._clock_pub.publish(Clock(clock=msgs.ns_to_stamp(sample.stamp_ns)))
+        self._publish_sample(sample, wait=False)
+        if sample.k % self._diag_every == 0:
+            self._diagnose(sample.stamp_ns)
+
+    # --- fast lock-step: the start and the timeout ---------------------------
     def _graph_ready(self) -> bool:
         """Each wheel has a node that both subscribes to its speed and publishes its command,
         every node of ``fast_wait_nodes`` subscribes to one of the sim's topics, and every
@@ -226,69 +214,42 @@ class RoverSimNode(WheelIONode):
                    & nodes(self.get_subscriptions_info_by_topic(self.resolve_topic_name(f'wheel/{s}/speed')))
                    for s in SIDES)
 
-    def _references_expected(self) -> bool:
-        return all(self.count_publishers(f'wheel/{s}/reference') > 0 for s in SIDES)
+    def _on_first_reference(self, side: str, msg: JointState) -> None:
+        """Before tick 0: a reference for tick 0 (or one meant from now on) has come."""
+        got = msgs.wheel_value(msg, 'velocity')
+        if got is not None and got[1] in (0, self.lock_step.loop.stamp_ns(0)):
+            self._first_refs.add(side)
 
-    def _begin_tick(self) -> None:
-        """Phase A of sample k: publish /clock, then wait for the references (if any)."""
-        self._ref_seen = {s: False for s in SIDES}
-        self._phase_start = time.monotonic()
-        self._clock_pub.publish(Clock(clock=self._stamp()))
-        if self.fast_wait_references and self._references_expected():
-            self._phase = 'references'
-        else:
-            self._measure_phase()
-
-    def _measure_phase(self) -> None:
-        """Phase B: publish the measurements and wait for both commands."""
-        self._phase = 'commands'
-        self._phase_start = time.monotonic()
-        self._publish_all()
-
-    def _on_reference(self, side: str) -> None:
-        self._ref_seen[side] = True
-        if self._phase == 'references' and all(self._ref_seen.values()):
-            self._measure_phase()
-
-    def on_command(self, side: str) -> None:
-        if not self.fast:
-            return
-        if self._phase == 'references':
-            # A command before this tick's samples are out is a late one of the last
-            # tick: it must not count for this one (that would shift the wheel a sample).
-            self.gates[side].take()
-            return
-        if self._phase == 'commands' and self.commands_fresh():
-            self._step_fast()
-
-    def _step_fast(self) -> None:
-        self.stats.samples += 1
-        self.plant.step(self.take_commands())
-        self._begin_tick()
+    def _references_in(self) -> bool:
+        """Where a node of ``fast_wait_nodes`` publishes a wheel's references (the planner),
+        one for tick 0 has come (references typed by hand are not waited for)."""
+        def waited_for(side: str) -> bool:
+            infos = self.get_publishers_info_by_topic(self.resolve_topic_name(f'wheel/{side}/reference'))
+            return bool({i.node_name for i in infos} & set(self.fast_wait_nodes))
+        return all(s in self._first_refs or not waited_for(s) for s in SIDES)
 
     def _fast_watchdog(self) -> None:
-        if self._phase == 'idle':
+        ls = self.lock_step
+        if not ls.running:
             if self._graph_ready():
-                self.get_logger().info('controllers found: stepping')
-                self._begin_tick()
+                if self._references_in():
+                    self.get_logger().info('graph matched: stepping')
+                    for sub in self._ref_subs:
+                        self.destroy_subscription(sub)
+                    self._ref_subs = []
+                    ls.start()
+                else:   # ask for tick 0's references until they come
+                    self._clock_pub.publish(Clock(clock=msgs.ns_to_stamp(ls.loop.stamp_ns(0))))
             return
-        if time.monotonic() - self._phase_start < self.fast_timeout_s:
-            return
-        if self._phase == 'references':
-            self.get_logger().warn(f'sample {self.plant.k}: no reference after '
-                                   f'{self.fast_timeout_s:g} s; going on')
-            self._measure_phase()
-        else:
-            late = [s for s, g in self.gates.items() if not g.fresh]
-            self.get_logger().warn(f'sample {self.plant.k}: no command from {late} after '
-                                   f'{self.fast_timeout_s:g} s; stepping without')
-            self.stats.missed += 1        # stepped on timeout: commands did not come
-            self._step_fast()
+        k = ls.k
+        late = [s for s, g in ls.loop.gates.items() if not g.answered]
+        if ls.poll():
+            self.get_logger().warn(f'sample {k}: no command from {late} after '
+                                   f'{ls.timeout_s:g} s; stepping without')
 
     def safe_stop(self) -> None:
         """Leave both motors at 0 (real time: the device loop writes 0 and exits)."""
         self.stop_device()
-        self.zero_commands()
 
 
 def main(args: Sequence[str] | None = None) -> int:
