@@ -15,7 +15,7 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
 
-# --- fixtures for in-process ROS tests (STYLE.md rule 9) ------------------------------
+# --- fixtures for in-process ROS tests (CONVENTIONS.md, 11) ------------------------------
 
 
 @pytest.fixture

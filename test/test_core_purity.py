@@ -1,4 +1,4 @@
-"""The numpy/scipy cores import no ROS (STYLE.md rule 1) and their docstring examples run."""
+"""The numpy/scipy cores import no ROS (CONVENTIONS.md, 1 and 9) and their docstring examples run."""
 
 import doctest
 import importlib

@@ -151,3 +151,21 @@ def test_seeded_noisy_missions_are_byte_identical(tmp_path):
     noise = [float(r['speed_left']) for r in csv.DictReader(csvs[0].decode().splitlines())][:20]
     assert any(abs(y) > 1e-3 for y in noise)          # the noise is there, at rest too
     assert all(c == csvs[0] for c in csvs[1:])
+
+
+def test_mission_refuses_nodes_at_different_rates_and_notes_model_gaps(tmp_path):
+    from pip_rover_sim.mission import check_config, cross_check
+    data = yaml.safe_load(MATCHED.read_text())
+    assert cross_check(data) == []                    # the matched config: models = plant
+    data['/**/rover_sim']['ros__parameters'].update({'right.gain_mismatch': 1.1})
+    (note,) = cross_check(data)
+    assert note.startswith("right_pip's model") and 'gain x1.1' in note
+    data['/**/left_pip']['ros__parameters']['sample_rate_hz'] = 10.0
+    with pytest.raises(ValueError, match='different rates .*left_pip 10 Hz'):
+        cross_check(data)
+    bad = tmp_path / 'rates.yaml'
+    bad.write_text(yaml.safe_dump(data))
+    res = subprocess.run([executable('pip_rover_sim', 'mission'), '--config', str(bad),
+                          '--out', str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert check_config(MATCHED)

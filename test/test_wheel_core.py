@@ -57,6 +57,18 @@ def test_stale_measurements_stop_and_restart_from_rest():
     assert not c.status.stale
 
 
+def test_samples_spaced_unlike_the_models_sample_time_are_flagged():
+    c = make()                                            # a 50 ms model
+    for k in range(1, 4):
+        c.on_sample(1.0, k * T_NS, k * T_NS)
+    c.on_sample(1.0, 6 * T_NS, 6 * T_NS)                  # missed samples are whole periods
+    assert c.status.sample_period_mismatch_s is None
+    c.on_sample(1.0, 6 * T_NS + 2 * T_NS // 5 * 5, 0)     # 100 ms later: still whole
+    assert c.status.sample_period_mismatch_s is None
+    c.on_sample(1.0, 8 * T_NS + 30_000_000, 0)            # 30 ms more: another rate
+    assert c.status.sample_period_mismatch_s == pytest.approx(0.03)
+
+
 def test_old_and_duplicate_samples_are_counted_and_not_answered():
     c = make()
     assert len(c.on_sample(1.0, 2 * T_NS, 2 * T_NS)) == 1

@@ -146,8 +146,8 @@ def test_live_redesign_and_rejections(executor):
         ([Parameter('design.method', value='gains'), Parameter('design.gains', value=[0.2, 3.0])],
          'unstable'),
         ([Parameter('design.method', value='fuzzy')], 'design.method must be one of'),
-        ([Parameter('gains', value=[1.0, 2.0])], ''),
-        ([Parameter('wheel', value='right')], 'cannot change'),
+        ([Parameter('gains', value=[1.0, 2.0])], 'set by the node itself'),
+        ([Parameter('wheel', value='right')], 'read-only'),
     ]
     for params, words in bad:
         result = left.set_parameters_atomically(params)
@@ -155,6 +155,50 @@ def test_live_redesign_and_rejections(executor):
         assert words in result.reason
         np.testing.assert_allclose(left.get_parameter('gains').value, k1)
         np.testing.assert_allclose(left.core.design.k, k1)
+
+
+def test_every_node_declares_its_fixed_parameters_read_only(executor):
+    """One spec per node: a fixed parameter is read-only in its descriptor (what
+    ``ros2 param describe`` shows), a changeable one is not, and ranges are declared."""
+    from pip_rover_common.ros_util import Param
+    from pip_rover_control import controller_node
+    from pip_rover_planner import odometry_node, planner_node
+    from pip_rover_planner.odometry_node import OdometryNode
+    from pip_rover_planner.planner_node import PathPlannerNode
+    nodes = {'left_pip': (make_node(executor, PIPControllerNode, 'left_pip',
+                                    load_params(CONFIG, 'left_pip')), controller_node.PARAMETERS),
+             'odometry': (make_node(executor, OdometryNode, 'odometry'), odometry_node.PARAMETERS),
+             'path_planner': (make_node(executor, PathPlannerNode, 'path_planner'),
+                              planner_node.PARAMETERS),
+             'rover_sim': (sim(executor), None)}
+    nodes['rover_sim'] = (nodes['rover_sim'][0], nodes['rover_sim'][0].spec)
+    for name, (node, spec) in nodes.items():
+        assert spec and all(isinstance(p, Param) for p in spec)
+        for p in spec:
+            d = node.describe_parameter(p.name)
+            assert d.read_only == p.fixed, (name, p.name)
+            if p.range is not None and isinstance(p.default, float):
+                assert d.floating_point_range[0].from_value == p.range[0], (name, p.name)
+    ctrl = nodes['left_pip'][0]
+    assert ctrl.describe_parameter('wheel').read_only
+    assert not ctrl.describe_parameter('design.q').read_only
+
+
+def test_a_redesign_is_designed_once(executor, monkeypatch):
+    from pip_rover_control import wheel
+    ctrl = make_node(executor, PIPControllerNode, 'left_pip', load_params(CONFIG, 'left_pip'))
+    calls = []
+    real = wheel.build_design
+    monkeypatch.setattr(wheel, 'build_design', lambda *a: calls.append(a) or real(*a))
+    assert ctrl.set_parameters([Parameter('design.q', value=[700.0, 1.0])])[0].successful
+    assert len(calls) == 1
+    np.testing.assert_allclose(ctrl.get_parameter('gains').value, ctrl.core.design.k)
+
+
+def test_a_model_made_for_another_sample_rate_is_one_line_at_start(executor):
+    with pytest.raises(ValueError, match=r'sample time 0.1 s does not match .* sample_rate_hz 20'):
+        make_node(executor, PIPControllerNode, 'left_pip',
+                  {**load_params(CONFIG, 'left_pip'), 'model.sample_time_s': 0.1})
 
 
 def test_watchdog_stops_a_wheel_whose_controller_dies(executor):
@@ -280,7 +324,7 @@ def test_real_time_sim_runs_its_plant_in_the_device_process_and_takes_live_chang
     ok = rover.set_parameters([Parameter('left.gain_mismatch', value=2.0)])
     assert ok[0].successful
     fixed = rover.set_parameters([Parameter('thread_priority', value=10)])
-    assert not fixed[0].successful and 'restart' in fixed[0].reason
+    assert not fixed[0].successful and 'read-only' in fixed[0].reason
     assert rover.get_parameter('thread_priority').value == 50
     spin_until(executor, lambda: speeds[-1] == pytest.approx(2 * steady, rel=1e-6), timeout_s=10)
     rover.safe_stop()

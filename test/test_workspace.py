@@ -73,3 +73,14 @@ def test_dependencies_point_one_way_and_package_xml_says_so(pkg):
 
 def test_the_readme_states_the_order():
     assert ' -> '.join(ORDER) in (ROOT / 'README.md').read_text()
+
+
+def test_the_project_stands_alone():
+    """No tracked file points outside the repository (a sibling folder, an absolute
+    path of this machine); the conventions the code cites are in the repository."""
+    files = subprocess.run(['git', 'ls-files'], cwd=ROOT, capture_output=True, text=True,
+                           check=True).stdout.split()
+    outside = [f for f in files if f != 'test/test_workspace.py'
+               and '../shared' in (ROOT / f).read_text(errors='replace')]
+    assert outside == []
+    assert (ROOT / 'CONVENTIONS.md').exists()

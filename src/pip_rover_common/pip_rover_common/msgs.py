@@ -37,15 +37,20 @@ def pose_stamped(pose: Pose2D, stamp: Time, frame_id: str) -> PoseStamped:
 
 def odometry(pose: Pose2D, v_m_s: float, omega_rad_s: float, stamp: Time, frame_id: str,
              child_frame_id: str, pose_covariance: Sequence[float] | None = None,
-             twist_covariance: Sequence[float] | None = None) -> Odometry:
-    """nav_msgs/Odometry: pose in ``frame_id``, twist in ``child_frame_id`` (REP-105)."""
-    msg = Odometry()
+             twist_covariance: Sequence[float] | None = None, *,
+             into: Odometry | None = None) -> Odometry:
+    """nav_msgs/Odometry: pose in ``frame_id``, twist in ``child_frame_id`` (REP-105).
+
+    ``into``: a message to fill in place (a publisher's own, reused every sample, as
+    :class:`WheelMessage` does) instead of a new one.
+    """
+    msg = Odometry() if into is None else into
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
-    msg.pose.pose.position.x = float(pose.x)
-    msg.pose.pose.position.y = float(pose.y)
-    msg.pose.pose.orientation = yaw_to_quaternion(pose.yaw)
+    position, q = msg.pose.pose.position, msg.pose.pose.orientation
+    position.x, position.y = float(pose.x), float(pose.y)
+    q.z, q.w = math.sin(pose.yaw / 2.0), math.cos(pose.yaw / 2.0)
     msg.twist.twist.linear.x = float(v_m_s)
     msg.twist.twist.angular.z = float(omega_rad_s)
     if pose_covariance is not None:
@@ -81,9 +86,30 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=sec, nanosec=nanosec)
 
 
+class WheelMessage:
+    """One wheel topic's message, made once and set in place for every sample.
+
+    The hot path of the wheel loop: building a JointState (header, time, arrays,
+    each setter's checks) costs several times what publishing it does, and rclpy
+    serializes a message inside ``publish``, so one object per publisher serves.
+    """
+
+    def __init__(self, joint: str, field: str) -> None:
+        self.msg = JointState(name=[joint])
+        setattr(self.msg, field, [0.0])
+        self._values = getattr(self.msg, field)       # the message's own array
+        self._stamp = self.msg.header.stamp
+
+    def __call__(self, stamp_ns: int, value: float) -> JointState:
+        self._stamp.sec, self._stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        self._values[0] = value
+        return self.msg
+
+
 def wheel_message(joint: str, stamp_ns: int, *, velocity: float | None = None,
                   effort: float | None = None) -> JointState:
-    """One wheel's sample, reference (``velocity``, rad/s) or command (``effort``, %)."""
+    """One wheel's sample, reference (``velocity``, rad/s) or command (``effort``, %),
+    as a new message (see :class:`WheelMessage` for the loop's own publishers)."""
     msg = JointState()
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.name = [joint]

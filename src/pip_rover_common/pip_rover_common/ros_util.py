@@ -4,22 +4,28 @@
   SIGINT and SIGTERM with the node's ``safe_stop()`` run *before* the context
   goes down (so a last zero command can still be published or written), and a
   one-line error with exit code 2 for a bad configuration.
-* :func:`declare`: parameters with a description and, where there is one, a range.
+* :class:`Param` and :func:`declare_spec`: a node's parameters as one declarative
+  spec (name, default and so type, description, range, fixed); fixed ones are
+  declared read-only, so ``ros2 param describe`` says so and rclpy refuses a set.
+* :func:`validated_parameters`: the one way a node takes a parameter change.
 * :func:`diagnostic_status`: the one way a node reports on ``diagnostics``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import signal
 import sys
 import threading
-from typing import Any, Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -44,73 +50,123 @@ def steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
-def declare(node: Node, name: str, default: Any, description: str, *,
-            lo: float | None = None, hi: float | None = None, read_only: bool = False,
-            dynamic_typing: bool = False,
-            empty_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY) -> Any:
-    """Declare ``name`` with a description and an optional inclusive range; return its value.
+@dataclass(frozen=True)
+class Param:
+    """One parameter of a node's spec.
 
-    An empty list default has no type of its own: ``empty_type`` gives it one.
+    ``default`` gives the type; an empty-list default takes ``empty_type``.
+    ``range`` is inclusive, checked by rclpy on every set.  ``fixed`` parameters
+    are read-only: set at start (params file, ``-p``), a change needs a restart.
     """
-    desc = ParameterDescriptor(description=description, read_only=read_only,
-                               dynamic_typing=dynamic_typing)
-    if lo is not None and hi is not None:
-        if isinstance(default, bool):
-            pass
-        elif isinstance(default, int):
-            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
-        elif isinstance(default, float):
-            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
-                                                            to_value=float(hi), step=0.0)]
-    if isinstance(default, (list, tuple)) and len(default) == 0:
-        # An empty default has no type; say which one it is.
-        value: Any = empty_type
-    else:
-        value = default
-    return node.declare_parameter(name, value, desc).value
+
+    name: str
+    default: Any
+    description: str
+    range: tuple[float, float] | None = None
+    fixed: bool = False
+    empty_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY
+
+    def descriptor(self) -> ParameterDescriptor:
+        text = self.description + (' (fixed at start)' if self.fixed else '')
+        desc = ParameterDescriptor(description=text, read_only=self.fixed)
+        if self.range is not None and not isinstance(self.default, bool):
+            lo, hi = self.range
+            if isinstance(self.default, int):
+                desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+            elif isinstance(self.default, float):
+                desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                                to_value=float(hi), step=0.0)]
+        return desc
 
 
-def declare_all(node: Node, table: Sequence[tuple[str, Any, str, tuple | None]]) -> dict[str, Any]:
-    """Declare every ``(name, default, description, (lo, hi) or None)`` row; return the values."""
-    for name, default, text, rng in table:
-        lo, hi = rng if rng else (None, None)
-        declare(node, name, default, text, lo=lo, hi=hi)
-    return parameter_values(node, [row[0] for row in table])
+def declare_spec(node: Node, spec: Sequence[Param]) -> dict[str, Any]:
+    """Declare every parameter of ``spec`` on ``node``; return their values by name."""
+    for p in spec:
+        empty = isinstance(p.default, (list, tuple)) and len(p.default) == 0
+        node.declare_parameter(p.name, p.empty_type if empty else p.default, p.descriptor())
+    return parameter_values(node, [p.name for p in spec])
+
+
+def names(spec: Sequence[Param], *, fixed: bool | None = None) -> list[str]:
+    """The names in ``spec`` (only the fixed or only the changeable ones, if asked)."""
+    return [p.name for p in spec if fixed is None or p.fixed == fixed]
 
 
 def parameter_values(node: Node, names: Iterable[str],
                      overrides: Sequence[Parameter] = ()) -> dict[str, Any]:
-    """Current values of ``names``, with ``overrides`` (a pending change) applied on top."""
-    values = {n: node.get_parameter(n).value for n in names}
+    """Current values of ``names``, with ``overrides`` (a pending change) applied on top.
+
+    A parameter declared with a type and no value (an empty-list default) is None.
+    """
+    def value(name: str) -> Any:
+        try:
+            return node.get_parameter(name).value
+        except ParameterUninitializedException:
+            return None
+    values = {n: value(n) for n in names}
     for p in overrides:
         if p.name in values:
             values[p.name] = p.value
     return values
 
 
-def validated_parameters(node: Node, names: Sequence[str], build: Callable[[dict[str, Any]], Any],
+class NodeOwned:
+    """Parameters that report the node's state (e.g. the gains in force): a set from
+    outside is refused; the node sets them with :meth:`set`."""
+
+    def __init__(self, node: Node, owned: Sequence[str]) -> None:
+        self.node, self.owned = node, frozenset(owned)
+        self._setting = False
+
+    @contextlib.contextmanager
+    def _by_node(self) -> Iterator[None]:
+        self._setting = True
+        try:
+            yield
+        finally:
+            self._setting = False
+
+    def refuses(self, params: Sequence[Parameter]) -> str | None:
+        stuck = [p.name for p in params if p.name in self.owned]
+        if stuck and not self._setting:
+            return f'{", ".join(stuck)} is set by the node itself (it reports its state)'
+        return None
+
+    def set(self, params: list[Parameter]) -> None:
+        with self._by_node():
+            for result in self.node.set_parameters(params):
+                if not result.successful:
+                    raise RuntimeError(f'could not update {params[0].name}: {result.reason}')
+
+
+def validated_parameters(node: Node, spec: Sequence[Param], build: Callable[[dict[str, Any]], Any],
                          apply: Callable[[Any, list[Parameter]], None], *,
-                         fixed: Sequence[str] = ()) -> None:
+                         owned: Sequence[str] = ()) -> NodeOwned:
     """Wire the one way every node takes parameter changes.
 
-    A change to a ``fixed`` parameter is rejected (it needs a restart).  A change
-    touching ``names`` is validated as a whole: ``build`` gets all of ``names``
-    with the change applied and must return the new configuration (its
-    ValueError/TypeError message becomes the rejection reason, and nothing
-    running changes); once the parameters are set, ``apply(config, params)``
-    puts it in force.  Changes to other parameters pass untouched.
+    Fixed parameters are read-only, so rclpy refuses a change to them (as it does
+    a value outside a range).  Any other change is validated as a whole: ``build``
+    gets every parameter of ``spec`` with the change applied and must return the
+    new configuration (its ValueError/TypeError message becomes the rejection
+    reason, and nothing running changes); once the parameters are set,
+    ``apply(config, params)`` puts it in force.  ``owned`` parameters report the
+    node's state: refused from outside, set by the node through the returned
+    :class:`NodeOwned`.
     """
+    all_names = [p.name for p in spec]
+    configured = set(all_names) - set(owned)          # what the configuration is built from
+    guard = NodeOwned(node, owned)
     pending: dict[str, Any] = {}
 
     def on_set(params: list[Parameter]) -> SetParametersResult:
         pending.clear()
-        stuck = [p.name for p in params if p.name in fixed]
-        if stuck:
-            return rejected(f'{", ".join(stuck)} cannot change while running; restart the node')
-        if not any(p.name in names for p in params):
+        why = guard.refuses(params)
+        if why is not None:
+            return rejected(why)
+        if not any(p.name in configured for p in params):
             return accepted()
         try:
-            pending['config'] = build(parameter_values(node, names, params))
+            pending['config'] = build(parameter_values(node, all_names, params))
         except (ValueError, TypeError) as exc:
             return rejected(str(exc).splitlines()[0])
         return accepted()
@@ -121,6 +177,7 @@ def validated_parameters(node: Node, names: Sequence[str], build: Callable[[dict
 
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(post_set)
+    return guard
 
 
 def rejected(reason: str) -> SetParametersResult:

@@ -19,6 +19,8 @@ gains stay.  The gains in force are the read-only parameter ``gains``.
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -28,38 +30,42 @@ from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
-from .tdc import ActuatorLimits, TransferFunction, load_model
-from .wheel import ControllerConfig, DesignSpec, WheelController
 
-#: (name, default, description, range) of every parameter but ``gains``.
-PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
-    ('wheel', 'left', 'which wheel: left or right', None),
-    ('model_file', '', 'YAML model file written by identify; when set it replaces model.*', None),
-    ('model.a', [-0.25], 'a1 .. an of A(z^-1) = 1 + a1 z^-1 + ... (eq. 7 convention)', None),
-    ('model.b', [1.2639], 'b_delta ..: B(z^-1) from its first non-zero coefficient', None),
-    ('model.delay', 1, 'pure time delay delta in samples', (1, 50)),
-    ('model.sample_time_s', 0.05, 'sampling interval of the model in s', (0.001, 10.0)),
-    ('model.y_unit', 'rpm', 'unit of the model output: rpm or rad/s', None),
-    ('model.u_unit', 'percent', 'unit of the model input: percent of drive voltage', None),
-    ('design.method', 'lq', 'lq, poles, gains or matched', None),
-    ('design.q', [50.0, 1.0], 'LQ: diagonal of Q, n + m entries [q_y.., q_u.., q_z]', None),
-    ('design.r', 1.0, 'LQ: input weight R > 0', (1e-9, 1e12)),
-    ('design.poles', [0.8, 0.8], 'poles: real parts of the n + m closed-loop poles', None),
-    ('design.poles_imag', [0.0, 0.0], 'poles: imaginary parts (conjugate pairs)', None),
-    ('design.gains', [0.1957, -0.1036], 'gains: explicit k = [f0.., g1.., -k_I]', None),
-    ('match.a', [-0.2507], 'matched: the other wheel\'s a', None),
-    ('match.b', [0.9572], 'matched: the other wheel\'s b', None),
-    ('match.delay', 1, 'matched: the other wheel\'s delay', (1, 50)),
-    ('limits.u_min', 0.0, 'lowest drive command in percent', (-100.0, 100.0)),
-    ('limits.u_max', 100.0, 'highest drive command in percent', (-100.0, 100.0)),
-    ('stale_timeout_s', 0.15, 'no speed sample for this long: stop and report', (0.001, 60.0)),
-    ('reference_timeout_s', 2.0, 'a reference older than this decays to 0 (0: never)', (0.0, 3600.0)),
-    ('max_reference_rad_s', 50.0, 'references beyond +-this are rejected', (0.0, 1e6)),
+from .tdc import ActuatorLimits, PIPDesign, TransferFunction, load_model
+from .wheel import ControllerConfig, DesignSpec, WheelController, check_design
+
+P = ru.Param
+#: The node's one parameter spec.
+PARAMETERS: list[ru.Param] = [
+    P('wheel', 'left', 'which wheel: left or right', fixed=True),
+    P('lock_step', False, 'lock-step simulation (needs use_sim_time): a sample waits for the '
+      'reference stamped for its own tick', fixed=True),
+    P('sample_rate_hz', 20.0, 'the wheel loop\'s sampling rate (the I/O node\'s, shared in the '
+      'params file): model.sample_time_s must match it', (1.0, 1000.0), fixed=True),
+    P('model_file', '', 'YAML model file written by identify; when set it replaces model.*'),
+    P('model.a', [-0.25], 'a1 .. an of A(z^-1) = 1 + a1 z^-1 + ... (eq. 7 convention)'),
+    P('model.b', [1.2639], 'b_delta ..: B(z^-1) from its first non-zero coefficient'),
+    P('model.delay', 1, 'pure time delay delta in samples', (1, 50)),
+    P('model.sample_time_s', 0.05, 'sampling interval of the model in s', (0.001, 10.0)),
+    P('model.y_unit', 'rpm', 'unit of the model output: rpm or rad/s'),
+    P('model.u_unit', 'percent', 'unit of the model input: percent of drive voltage'),
+    P('design.method', 'lq', 'lq, poles, gains or matched'),
+    P('design.q', [50.0, 1.0], 'LQ: diagonal of Q, n + m entries [q_y.., q_u.., q_z]'),
+    P('design.r', 1.0, 'LQ: input weight R > 0', (1e-9, 1e12)),
+    P('design.poles', [0.8, 0.8], 'poles: real parts of the n + m closed-loop poles'),
+    P('design.poles_imag', [0.0, 0.0], 'poles: imaginary parts (conjugate pairs)'),
+    P('design.gains', [0.1957, -0.1036], 'gains: explicit k = [f0.., g1.., -k_I]'),
+    P('match.a', [-0.2507], 'matched: the other wheel\'s a'),
+    P('match.b', [0.9572], 'matched: the other wheel\'s b'),
+    P('match.delay', 1, 'matched: the other wheel\'s delay', (1, 50)),
+    P('limits.u_min', 0.0, 'lowest drive command in percent', (-100.0, 100.0)),
+    P('limits.u_max', 100.0, 'highest drive command in percent', (-100.0, 100.0)),
+    P('stale_timeout_s', 0.15, 'no speed sample for this long: stop and report', (0.001, 60.0)),
+    P('reference_timeout_s', 2.0, 'a reference older than this decays to 0 (0: never)', (0.0, 3600.0)),
+    P('max_reference_rad_s', 50.0, 'references beyond +-this are rejected', (0.0, 1e6)),
+    P('gains', [], 'the gains in force, k = [f0.., g1.., -k_I] (set by the node: a set from '
+      'outside is refused)'),
 ]
-#: Fixed at start (not part of the controller's configuration).
-LOCK_STEP = ('lock_step', False, 'lock-step simulation (needs use_sim_time): a sample waits '
-             'for the reference stamped for its own tick')
-NAMES = [p[0] for p in PARAMETERS]
 DIAG_PERIOD_S = 1.0
 
 
@@ -72,6 +78,11 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
                                  delay=values['model.delay'],
                                  sample_time_s=values['model.sample_time_s'],
                                  y_unit=values['model.y_unit'], u_unit=values['model.u_unit'])
+    loop_s = 1.0 / values['sample_rate_hz']
+    if not math.isclose(model.sample_time_s, loop_s, rel_tol=1e-9):
+        raise ValueError(f'the model\'s sample time {model.sample_time_s:g} s does not match the '
+                         f'loop\'s sample_rate_hz {values["sample_rate_hz"]:g} ({loop_s:g} s): '
+                         f'identify the model at the loop\'s rate, or set sample_rate_hz')
     re, im = list(values['design.poles'] or []), list(values['design.poles_imag'] or [])
     if im and len(im) != len(re):
         raise ValueError(f'design.poles_imag must have as many entries as design.poles '
@@ -98,30 +109,28 @@ class PIPControllerNode(Node):
 
     def __init__(self, node_name: str = 'pip_controller', **kwargs) -> None:
         super().__init__(node_name, **kwargs)
-        ru.declare_all(self, PARAMETERS)
-        self._gains_descriptor = ru.ParameterDescriptor(
-            description='the gains in force, k = [f0.., g1.., -k_I] (read only)', read_only=True)
-        self.declare_parameter('gains', Parameter.Type.DOUBLE_ARRAY, self._gains_descriptor)
-        lock_step = bool(ru.declare(self, *LOCK_STEP))
-        if lock_step and not self.get_parameter('use_sim_time').value:
+        values = ru.declare_spec(self, PARAMETERS)
+        if values['lock_step'] and not self.get_parameter('use_sim_time').value:
             raise ValueError('lock_step:=true pairs samples with the references of their sim-time '
                              'tick: start the controller with use_sim_time:=true as well')
-        config = config_from_parameters(ru.parameter_values(self, NAMES))
-        self.core = WheelController(config, lock_step=lock_step)
+        config = config_from_parameters(values)
+        self.core = WheelController(config, lock_step=values['lock_step'])
+        self._owned = ru.validated_parameters(self, PARAMETERS, self._check, self._apply,
+                                              owned=('gains',))
         self._publish_gains()
 
         side = config.wheel
-        self._joint = f'{side}_wheel_joint'       # until the first sample names it
         self._pub = self.create_publisher(JointState, f'wheel/{side}/command', 10)
+        self._command = msgs.WheelMessage(f'{side}_wheel_joint', 'effort')   # renamed by samples
         self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.create_subscription(JointState, f'wheel/{side}/reference', self._on_reference, 10)
         self.create_subscription(JointState, f'wheel/{side}/speed', self._on_speed, 10)
         self.create_timer(config.stale_timeout_s / 3.0, self._check_stale)
-        self._diag_clock = ru.steady_clock()
-        self._diag_last_ns = self._diag_clock.now().nanoseconds
+        # Diagnostics go by wall time (CLOCK_MONOTONIC, rcl's steady clock), whatever the
+        # node's clock: time.monotonic_ns is read on every command, so it must be cheap.
+        self._diag_last_ns = time.monotonic_ns()
         self.create_timer(DIAG_PERIOD_S / 2, self._diagnostics_without_samples,
-                          clock=self._diag_clock)
-        ru.validated_parameters(self, NAMES, self._check, self._apply, fixed=('wheel', LOCK_STEP[0]))
+                          clock=ru.steady_clock())
         self.get_logger().info(self._describe())
 
     # --- topics --------------------------------------------------------
@@ -144,18 +153,25 @@ class PIPControllerNode(Node):
             self.core.status.invalid_samples += 1
             return
         joint, stamp, value = got
-        self._joint = joint or self._joint
+        if joint and joint != self._command.msg.name[0]:
+            self._command.msg.name = [joint]        # answer in the I/O node's joint name
+        mismatch = self.core.status.sample_period_mismatch_s
         self._publish(self.core.on_sample(value, stamp, self._now_ns()))
+        if mismatch is None and self.core.status.sample_period_mismatch_s is not None:
+            self.get_logger().error(
+                f'samples come {self.core.status.sample_period_mismatch_s:g} s apart, but the '
+                f'model\'s sample time is {self.core.config.model.sample_time_s:g} s: the I/O '
+                f'node samples at another rate than the model was made for')
 
     def _publish(self, commands) -> None:
         for c in commands:
-            self._pub.publish(msgs.wheel_message(self._joint, c.stamp_ns, effort=c.u))
-        if commands and (self._diag_clock.now().nanoseconds - self._diag_last_ns
+            self._pub.publish(self._command(c.stamp_ns, c.u))
+        if commands and (time.monotonic_ns() - self._diag_last_ns
                          >= DIAG_PERIOD_S * 1e9):
             self._publish_diagnostics()
 
     def _diagnostics_without_samples(self) -> None:
-        if self._diag_clock.now().nanoseconds - self._diag_last_ns >= 1.5 * DIAG_PERIOD_S * 1e9:
+        if time.monotonic_ns() - self._diag_last_ns >= 1.5 * DIAG_PERIOD_S * 1e9:
             self._publish_diagnostics()
 
     def _check_stale(self) -> None:
@@ -165,11 +181,14 @@ class PIPControllerNode(Node):
             self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:
-        self._diag_last_ns = self._diag_clock.now().nanoseconds
+        self._diag_last_ns = time.monotonic_ns()
         st = self.core.status
         level = ru.OK
         message = 'running'
-        if st.stale:
+        if st.sample_period_mismatch_s is not None:
+            level, message = ru.ERROR, (f'samples {st.sample_period_mismatch_s:g} s apart, model '
+                                        f'sample time {self.core.config.model.sample_time_s:g} s')
+        elif st.stale:
             level, message = ru.WARN, 'no speed samples (stale input)'
         elif st.reference_stale:
             level, message = ru.WARN, 'reference timed out: holding 0'
@@ -178,6 +197,7 @@ class PIPControllerNode(Node):
             level, message = ru.WARN, 'actuator saturated'
         values = {'samples': st.samples, 'invalid_samples': st.invalid_samples,
                   'old_samples': st.old_samples,
+                  'sample_period_mismatch_s': st.sample_period_mismatch_s,
                   'rejected_references': st.rejected_references,
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,
                   'command': st.last_u, 'gains': list(self.core.design.k.round(6)),
@@ -191,24 +211,22 @@ class PIPControllerNode(Node):
 
     # --- parameters ------------------------------------------------------
     @staticmethod
-    def _check(values: dict[str, Any]) -> ControllerConfig:
+    def _check(values: dict[str, Any]) -> tuple[ControllerConfig, PIPDesign]:
+        """The whole change, designed once (here, off the running state) and checked."""
         config = config_from_parameters(values)
-        WheelController(config)             # designs and checks; changes nothing running
-        return config
+        return config, check_design(config)
 
-    def _apply(self, config: ControllerConfig, params: list[Parameter]) -> None:
+    def _apply(self, checked: tuple[ControllerConfig, PIPDesign], params: list[Parameter]) -> None:
+        config, design = checked
         old = self.core.design.k
-        self.core.reconfigure(config)
+        self.core.reconfigure(config, design)
         if tuple(old) != tuple(self.core.design.k):
             self._publish_gains()
             self.get_logger().info('redesigned: ' + self._describe())
 
     def _publish_gains(self) -> None:
-        # gains is read only for users; the node itself updates it (this rclpy call
-        # applies the descriptor given instead of checking read_only).
-        self._set_parameters_atomically_common(
-            [Parameter('gains', Parameter.Type.DOUBLE_ARRAY, list(map(float, self.core.design.k)))],
-            descriptors={'gains': self._gains_descriptor})
+        self._owned.set([Parameter('gains', Parameter.Type.DOUBLE_ARRAY,
+                                   list(map(float, self.core.design.k)))])
 
     def _describe(self) -> str:
         d = self.core.design
@@ -223,7 +241,7 @@ class PIPControllerNode(Node):
         I/O watchdog (a gate takes it only if no newer sample has gone out)."""
         stamp = self.core.answered_ns
         if stamp > 0:
-            self._pub.publish(msgs.wheel_message(self._joint, stamp, effort=0.0))
+            self._pub.publish(self._command(stamp, 0.0))
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -2,8 +2,9 @@
 
 In place of the controllers it answers every ``wheel/<side>/speed`` sample
 with the next PRBS value on ``wheel/<side>/command`` (stamped with the sample it
-answers, as a controller does), against rover_sim or wheel_io alike, and records u and y at every sample.  When the sequence ends
-it commands 0, writes the CSV atomically and exits.
+answers, as a controller does), against rover_sim or wheel_io alike, and records
+u and y at every sample.  When the sequence ends it commands 0, writes the CSV
+atomically and exits.
 
 CSV columns: ``k, t`` (t = k / sample_rate_hz), then per wheel
 ``u_<side>_percent, y_<side>_rad_s, y_<side>_rpm``.  For example::
@@ -22,21 +23,24 @@ from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
+
 from .ident import PRBSSpec, prbs
 from .ident.data import write_csv_atomic
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
-PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
-    ('wheels', ['left', 'right'], 'wheels to excite', None),
-    ('sample_rate_hz', 20.0, 'sampling rate of the I/O node (for the t column)', (0.1, 1000.0)),
-    ('prbs.nbits', 7, 'shift-register length: 2^nbits - 1 bits per period', (2, 20)),
-    ('prbs.clock_period', 2, 'samples per PRBS bit', (1, 1000)),
-    ('prbs.operating_points', [40.0], 'centre drive levels in percent, one segment each', None),
-    ('prbs.amplitude', 15.0, 'half the PRBS step in percent', (0.0, 100.0)),
-    ('prbs.periods', 1, 'PRBS periods per operating point', (1, 1000)),
-    ('prbs.settle_samples', 40, 'samples held at each operating point first', (0, 100000)),
-    ('output_csv', 'results/prbs.csv', 'where the record is written', None),
+P = ru.Param
+#: The node's one parameter spec (all fixed at start: the experiment is planned once).
+PARAMETERS: list[ru.Param] = [
+    P('wheels', ['left', 'right'], 'wheels to excite', fixed=True),
+    P('sample_rate_hz', 20.0, 'sampling rate of the I/O node (for the t column)', (0.1, 1000.0), fixed=True),
+    P('prbs.nbits', 7, 'shift-register length: 2^nbits - 1 bits per period', (2, 20), fixed=True),
+    P('prbs.clock_period', 2, 'samples per PRBS bit', (1, 1000), fixed=True),
+    P('prbs.operating_points', [40.0], 'centre drive levels in percent, one segment each', fixed=True),
+    P('prbs.amplitude', 15.0, 'half the PRBS step in percent', (0.0, 100.0), fixed=True),
+    P('prbs.periods', 1, 'PRBS periods per operating point', (1, 1000), fixed=True),
+    P('prbs.settle_samples', 40, 'samples held at each operating point first', (0, 100000), fixed=True),
+    P('output_csv', 'results/prbs.csv', 'where the record is written', fixed=True),
 ]
 
 
@@ -45,7 +49,7 @@ class PRBSExperimentNode(Node):
 
     def __init__(self, node_name: str = 'prbs_experiment', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        v = ru.declare_all(self, PARAMETERS)
+        v = ru.declare_spec(self, PARAMETERS)
         self.wheels = list(v['wheels'])
         if not self.wheels or any(w not in ('left', 'right') for w in self.wheels):
             raise ValueError(f'wheels must be a non-empty list of left/right, found {self.wheels}')

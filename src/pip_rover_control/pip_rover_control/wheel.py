@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from pip_rover_common import validate as v
+
 from .tdc import (
     ActuatorLimits,
     PIPDesign,
@@ -103,6 +104,16 @@ def build_design(model: TransferFunction, spec: DesignSpec) -> PIPDesign:
     return matched_design(reference, model)
 
 
+def check_design(config: ControllerConfig) -> PIPDesign:
+    """Design ``config``'s gains and check that the law takes them; ValueError says why not.
+
+    The one design of a change: :meth:`WheelController.reconfigure` applies it as is.
+    """
+    design = build_design(config.model, config.design)
+    PIPLaw(design.k, config.model.n, limits=config.limits)      # the law's own checks
+    return design
+
+
 @dataclass
 class WheelStatus:
     """Counters and flags for diagnostics."""
@@ -117,6 +128,9 @@ class WheelStatus:
     stale: bool = True
     reference_stale: bool = False
     last_u: float = 0.0
+    #: Set when two samples in a row came a spacing apart that is no whole number of
+    #: the model's sample time: the I/O node samples at another rate than the model's.
+    sample_period_mismatch_s: float | None = None
 
 
 class Command(NamedTuple):
@@ -209,9 +223,13 @@ class WheelController:
         return self._answered_ns
 
     # --- configuration -------------------------------------------------
-    def reconfigure(self, config: ControllerConfig) -> PIPDesign:
-        """Apply a new configuration bumplessly; raises (changing nothing) if it is invalid."""
-        design = build_design(config.model, config.design)
+    def reconfigure(self, config: ControllerConfig, design: PIPDesign | None = None) -> PIPDesign:
+        """Apply a new configuration bumplessly; raises (changing nothing) if it is invalid.
+
+        ``design``: the gains :func:`check_design` already made for ``config``, so that a
+        change is designed once.
+        """
+        design = check_design(config) if design is None else design
         self.law.set_gains(design.k, config.model.n)
         self.law.set_limits(config.limits)
         self.config, self.design = config, design
@@ -266,6 +284,10 @@ class WheelController:
         if self.status.stale:
             self.law.reset(u0=0.0)           # restart from rest: the motor is at 0 now
             self.status.stale = False
+        elif self._answered_ns > 0 and self.status.sample_period_mismatch_s is None:
+            periods = (stamp_ns - self._answered_ns) / (self.config.model.sample_time_s * 1e9)
+            if round(periods) < 1 or abs(periods - round(periods)) > 1e-3:
+                self.status.sample_period_mismatch_s = (stamp_ns - self._answered_ns) * 1e-9
         self._answered_ns = stamp_ns
         self._last_sample_ns = now_ns
         to_model = self.config.rad_s_per_y

@@ -46,44 +46,48 @@ SIDES = ('left', 'right')
 class WheelIONode(Node):
     """Base of the two I/O nodes."""
 
-    #: The parameters declared here, all fixed at start (a change needs a restart).
-    FIXED_PARAMETERS = ['sample_rate_hz', 'command_timeout_samples', 'command_min',
-                        'command_max', 'joint_names', 'spin_s', 'command_wait_s',
-                        'thread_priority']
+    #: The loop's parameters, shared by both I/O nodes; all fixed at start.
+    PARAMETERS: list[ru.Param] = [
+        ru.Param('sample_rate_hz', 20.0, 'sampling rate of the wheel loop in Hz', (1.0, 1000.0),
+                 fixed=True),
+        ru.Param('command_timeout_samples', 2, 'drive a motor at 0 after this many sample '
+                 'periods without a valid command', (1, 1000), fixed=True),
+        ru.Param('command_min', 0.0, 'lowest valid command in percent', (-100.0, 100.0), fixed=True),
+        ru.Param('command_max', 100.0, 'highest valid command in percent', (-100.0, 100.0),
+                 fixed=True),
+        ru.Param('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
+                 'JointState names of the left and right wheel', fixed=True),
+        ru.Param('spin_s', 0.001, 'busy-wait this long before each deadline (sampling precision)',
+                 (0.0, 0.01), fixed=True),
+        ru.Param('command_wait_s', 0.015, 'after publishing a sample, wait this long at most for '
+                 'both commands before the rest of the sample (joint states; wheel_io: the drive '
+                 'write)', (0.0, 1.0), fixed=True),
+        ru.Param('thread_priority', 50, 'SCHED_FIFO priority of the real-time device loop (as '
+                 'ros2_control\'s thread_priority; 0: the default scheduler)', (0, 99), fixed=True),
+        ru.Param('retry_initial_s', 0.1, 'first retry delay after a device error', (0.001, 60.0),
+                 fixed=True),
+        ru.Param('retry_max_s', 2.0, 'longest retry delay after device errors', (0.001, 600.0),
+                 fixed=True),
+    ]
 
-    def __init__(self, node_name: str, **kwargs: Any) -> None:
+    def __init__(self, node_name: str, spec: list[ru.Param], **kwargs: Any) -> None:
+        """Declare the node's one spec, the loop's :attr:`PARAMETERS` and the node's own
+        ``spec``; their values are in :attr:`parameters`."""
         super().__init__(node_name, **kwargs)
-        self.sample_rate_hz = ru.declare(self, 'sample_rate_hz', 20.0,
-                                         'sampling rate of the wheel loop in Hz (fixed at start)',
-                                         lo=1.0, hi=1000.0)
-        timeout = ru.declare(self, 'command_timeout_samples', 2,
-                             'drive a motor at 0 after this many sample periods without a '
-                             'valid command', lo=1, hi=1000)
-        u_min = ru.declare(self, 'command_min', 0.0, 'lowest valid command in percent',
-                           lo=-100.0, hi=100.0)
-        u_max = ru.declare(self, 'command_max', 100.0, 'highest valid command in percent',
-                           lo=-100.0, hi=100.0)
-        self.joint_names = ru.declare(self, 'joint_names', ['left_wheel_joint', 'right_wheel_joint'],
-                                      'JointState names of the left and right wheel')
-        self.spin_s = ru.declare(self, 'spin_s', 0.001,
-                                 'busy-wait this long before each deadline (sampling precision)',
-                                 lo=0.0, hi=0.01)
-        self.command_wait_s = ru.declare(
-            self, 'command_wait_s', 0.015, 'after publishing a sample, wait this long at most '
-            'for both commands before the rest of the sample (joint states; wheel_io: the '
-            'drive write)', lo=0.0, hi=1.0)
-        priority = ru.declare(
-            self, 'thread_priority', 50, 'SCHED_FIFO priority of the real-time device loop '
-            '(as ros2_control\'s thread_priority; 0: the default scheduler; fixed at start)',
-            lo=0, hi=99)
+        self.spec = self.PARAMETERS + spec
+        v = self.parameters = ru.declare_spec(self, self.spec)
+        self.sample_rate_hz = v['sample_rate_hz']
+        self.joint_names = list(v['joint_names'])
+        self.command_wait_s = v['command_wait_s']
         if len(self.joint_names) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(self.joint_names)}')
         self.period_s = 1.0 / self.sample_rate_hz
         self._cond = threading.Condition()
-        self.loop_config = LoopConfig(period_s=self.period_s, spin_s=self.spin_s,
-                                      command_wait_s=self.command_wait_s,
-                                      timeout_samples=timeout, u_min=u_min, u_max=u_max,
-                                      thread_priority=priority)
+        self.loop_config = LoopConfig(
+            period_s=self.period_s, spin_s=v['spin_s'], command_wait_s=self.command_wait_s,
+            timeout_samples=v['command_timeout_samples'], u_min=v['command_min'],
+            u_max=v['command_max'], thread_priority=v['thread_priority'],
+            retry_initial_s=v['retry_initial_s'], retry_max_s=v['retry_max_s'])
         #: The node's side of the loop: its publish of a sample to the command's arrival.
         self.stats = LoopStats()
         self._angles = {s: 0.0 for s in SIDES}
@@ -91,6 +95,9 @@ class WheelIONode(Node):
         self.joint = dict(zip(SIDES, self.joint_names, strict=True))
         self._speed_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/speed', 10)
                             for s in SIDES}
+        self._speed_msgs = {s: msgs.WheelMessage(self.joint[s], 'velocity') for s in SIDES}
+        self._joint_msg = JointState(name=list(self.joint_names), position=[0.0, 0.0],
+                                     velocity=[0.0, 0.0], effort=[0.0, 0.0])
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         for s in SIDES:
@@ -155,8 +162,7 @@ class WheelIONode(Node):
         for s, w in zip(SIDES, sample.speeds, strict=True):
             with self._cond:
                 self.stats.sent(s, time.perf_counter())
-            self._speed_pubs[s].publish(msgs.wheel_message(self.joint[s], sample.stamp_ns,
-                                                           velocity=w))
+            self._speed_pubs[s].publish(self._speed_msgs[s](sample.stamp_ns, w))
 
     def publish_joint_states(self, speeds: dict[str, float], stamp_ns: int,
                              applied: dict[str, float]) -> None:
@@ -170,12 +176,12 @@ class WheelIONode(Node):
             for s in SIDES:
                 self._angles[s] += 0.5 * (self._last_speeds[s] + speeds[s]) * self.period_s
         self._last_speeds = dict(speeds)
-        js = JointState()
-        js.header.stamp = msgs.ns_to_stamp(stamp_ns)
-        js.name = list(self.joint_names)
-        js.position = [self._angles[s] for s in SIDES]
-        js.velocity = [float(speeds[s]) for s in SIDES]
-        js.effort = [float(applied[s]) for s in SIDES]
+        js = self._joint_msg                        # set in place (see msgs.WheelMessage)
+        js.header.stamp.sec, js.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        for i, s in enumerate(SIDES):
+            js.position[i] = self._angles[s]
+            js.velocity[i] = speeds[s]
+            js.effort[i] = applied[s]
         self._joint_pub.publish(js)
 
     def publish_diagnostics(self, stamp_ns: int, level: int, message: str,

@@ -20,7 +20,6 @@ message and code 1.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from functools import partial
 from typing import Any, Callable, Sequence
 
@@ -30,23 +29,20 @@ from .device_proc import Sample
 from .io_node import SIDES, WheelIONode
 from .labjack import Calibration, U12Backend
 
-CALIBRATION: list[tuple[str, Any, str, tuple | None]] = [
-    ('labjack.left_ai', 0, 'U12 single-ended AI channel of the left tachometer', (0, 7)),
-    ('labjack.right_ai', 1, 'U12 single-ended AI channel of the right tachometer', (0, 7)),
-    ('labjack.left_ao', 0, 'U12 analog output (0 or 1) driving the left motor', (0, 1)),
-    ('labjack.right_ao', 1, 'U12 analog output (0 or 1) driving the right motor', (0, 1)),
-    ('tach.left_gain_rad_s_per_v', 1.6, 'left tachometer: rad/s per volt at the U12', (-1e4, 1e4)),
-    ('tach.right_gain_rad_s_per_v', 1.6, 'right tachometer: rad/s per volt at the U12', (-1e4, 1e4)),
-    ('tach.left_offset_rad_s', 0.0, 'left tachometer offset in rad/s', (-1e4, 1e4)),
-    ('tach.right_offset_rad_s', 0.0, 'right tachometer offset in rad/s', (-1e4, 1e4)),
-    ('drive.volts_per_percent', 0.05, 'U12 AO volts per percent of drive (0.05: 100 % = 5 V)',
-     (1e-6, 0.05)),
+P = ru.Param
+#: wheel_io's own parameters (beyond the loop's): the calibration, changeable while running.
+PARAMETERS: list[ru.Param] = [
+    P('labjack.left_ai', 0, 'U12 single-ended AI channel of the left tachometer', (0, 7)),
+    P('labjack.right_ai', 1, 'U12 single-ended AI channel of the right tachometer', (0, 7)),
+    P('labjack.left_ao', 0, 'U12 analog output (0 or 1) driving the left motor', (0, 1)),
+    P('labjack.right_ao', 1, 'U12 analog output (0 or 1) driving the right motor', (0, 1)),
+    P('tach.left_gain_rad_s_per_v', 1.6, 'left tachometer: rad/s per volt at the U12', (-1e4, 1e4)),
+    P('tach.right_gain_rad_s_per_v', 1.6, 'right tachometer: rad/s per volt at the U12', (-1e4, 1e4)),
+    P('tach.left_offset_rad_s', 0.0, 'left tachometer offset in rad/s', (-1e4, 1e4)),
+    P('tach.right_offset_rad_s', 0.0, 'right tachometer offset in rad/s', (-1e4, 1e4)),
+    P('drive.volts_per_percent', 0.05, 'U12 AO volts per percent of drive (0.05: 100 % = 5 V)',
+      (1e-6, 0.05)),
 ]
-OTHER: list[tuple[str, Any, str, tuple | None]] = [
-    ('retry_initial_s', 0.1, 'first retry delay after a device error', (0.001, 60.0)),
-    ('retry_max_s', 2.0, 'longest retry delay after device errors', (0.001, 600.0)),
-]
-CAL_NAMES = [p[0] for p in CALIBRATION]
 
 
 def calibration_from_parameters(v: dict[str, Any]) -> Calibration:
@@ -65,17 +61,11 @@ class WheelIONodeU12(WheelIONode):
 
     def __init__(self, node_name: str = 'wheel_io', *,
                  device_factory: Callable[[], Any] | None = None, **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        values = ru.declare_all(self, CALIBRATION + OTHER)
-        self.loop_config = replace(self.loop_config, retry_initial_s=values['retry_initial_s'],
-                                   retry_max_s=values['retry_max_s'])
-        cal = calibration_from_parameters(values)
+        super().__init__(node_name, PARAMETERS, **kwargs)
+        cal = calibration_from_parameters(self.parameters)
         self._stamp = None
         self._missed_reported = 0
-        ru.validated_parameters(
-            self, CAL_NAMES, calibration_from_parameters,
-            self._recalibrate,
-            fixed=[p[0] for p in OTHER] + self.FIXED_PARAMETERS)
+        ru.validated_parameters(self, self.spec, calibration_from_parameters, self._recalibrate)
         info = self.start_device(partial(U12Backend, cal, device_factory), self._on_sample,
                                  self._diagnose)
         self.get_logger().info(f'{info}: {self.sample_rate_hz:g} Hz')

@@ -15,7 +15,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
-
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
 
 #: Variance given to the directions a planar differential drive cannot move in.

@@ -19,38 +19,40 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from pip_rover_common import ros_util as ru
-
 from pip_rover_common import msgs
+from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D
+
 from .odometry import OdometryConfig, OdometryIntegrator
 
-PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
-    ('wheel_radius_m', 0.1, 'wheel radius r in m', (1e-3, 10.0)),
-    ('track_m', 0.5, 'track H between the driven wheels in m', (1e-3, 100.0)),
-    ('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed noise for the covariance', (0.0, 100.0)),
-    ('left_joint', 'left_wheel_joint', 'JointState name of the left wheel', None),
-    ('right_joint', 'right_wheel_joint', 'JointState name of the right wheel', None),
-    ('odom_frame', 'odom', 'frame of the pose', None),
-    ('base_frame', 'base_link', 'child frame (of the twist)', None),
-    ('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6)),
-    ('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6)),
-    ('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0)),
-    ('trajectory_every', 20, 'publish trajectory every this many samples', (1, 100000)),
-    ('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
+P = ru.Param
+#: The node's one parameter spec (all fixed at start).
+PARAMETERS: list[ru.Param] = [
+    P('wheel_radius_m', 0.1, 'wheel radius r in m', (1e-3, 10.0), fixed=True),
+    P('track_m', 0.5, 'track H between the driven wheels in m', (1e-3, 100.0), fixed=True),
+    P('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed noise for the covariance',
+      (0.0, 100.0), fixed=True),
+    P('left_joint', 'left_wheel_joint', 'JointState name of the left wheel', fixed=True),
+    P('right_joint', 'right_wheel_joint', 'JointState name of the right wheel', fixed=True),
+    P('odom_frame', 'odom', 'frame of the pose', fixed=True),
+    P('base_frame', 'base_link', 'child frame (of the twist)', fixed=True),
+    P('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6), fixed=True),
+    P('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6), fixed=True),
+    P('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0), fixed=True),
+    P('trajectory_every', 20, 'publish trajectory every this many samples', (1, 100000), fixed=True),
+    P('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
      '10 min at 20 Hz), so that a long run neither grows without bound nor slows down',
-     (1, 10_000_000)),
+     (1, 10_000_000), fixed=True),
 ]
 #: joint_states queue: a lock-step sim can run ahead of this node for a moment (another
 #: process takes the core), and every sample dropped from the queue is distance lost.
 JOINT_STATES_DEPTH = 1000
-NAMES = [p[0] for p in PARAMETERS]
 
 
 class OdometryNode(Node):
     def __init__(self, node_name: str = 'odometry', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        v = ru.declare_all(self, PARAMETERS)
+        v = ru.declare_spec(self, PARAMETERS)
         self.core = OdometryIntegrator(OdometryConfig(
             geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
             wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s']))
@@ -67,7 +69,6 @@ class OdometryNode(Node):
         self._path_pub = self.create_publisher(Path, 'trajectory', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joints, JOINT_STATES_DEPTH)
         self.create_service(Trigger, 'reset', self._on_reset)
-        ru.validated_parameters(self, (), dict, lambda *_: None, fixed=NAMES)
 
     def _on_joints(self, msg: JointState) -> None:
         try:

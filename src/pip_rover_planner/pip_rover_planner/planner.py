@@ -27,7 +27,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
-
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, wheel_speeds
 
 MAX_OBSTACLE_SIDE_M = 3.0       # the paper: the cube's side does not exceed 3 m

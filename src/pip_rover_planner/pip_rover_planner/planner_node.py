@@ -38,36 +38,39 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
 
-from pip_rover_common import ros_util as ru
-
 from pip_rover_common import msgs
+from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D
+
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
 
-PARAMETERS: list[tuple[str, Any, str, tuple | None]] = [
-    ('obstacle.enabled', True, 'plan around the obstacle below', None),
-    ('obstacle.x', 10.0, 'obstacle centre x in m (odom frame)', (-1e6, 1e6)),
-    ('obstacle.y', 0.3, 'obstacle centre y in m', (-1e6, 1e6)),
-    ('obstacle.size', 2.0, 'cube side in m (at most 3)', (0.01, 100.0)),
-    ('clearance_m', 0.3, 'gap kept between the rover\'s side and the obstacle', (0.0, 100.0)),
-    ('rover_half_width_m', 0.3, 'half the rover\'s width', (0.01, 10.0)),
-    ('cruise_speed_m_s', 0.4, 'cruise speed V', (0.001, 10.0)),
-    ('max_accel_m_s2', 0.2, 'start and stop ramps', (0.001, 100.0)),
-    ('wheel_radius_m', 0.1, 'wheel radius r', (1e-3, 10.0)),
-    ('track_m', 0.5, 'track H', (1e-3, 100.0)),
-    ('max_wheel_speed_rad_s', 5.76, 'wheel-speed limit (55 rpm in the paper)', (0.01, 1000.0)),
-    ('min_turn_radius_m', 1.0, 'smallest turn radius', (0.0, 1000.0)),
-    ('max_arc_angle_deg', 45.0, 'largest angle of each arc of an S-curve', (1.0, 90.0)),
-    ('start.x', 0.0, 'start x in m', (-1e6, 1e6)),
-    ('start.y', 0.0, 'start y in m', (-1e6, 1e6)),
-    ('start.yaw', 0.0, 'start heading (the direction of travel) in rad', (-10.0, 10.0)),
-    ('goal_distance_m', 20.0, 'goal distance along the start heading', (0.01, 1e6)),
-    ('sample_rate_hz', 20.0, 'reference rate', (1.0, 1000.0)),
-    ('frame_id', 'odom', 'frame of the planned path', None),
-    ('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
-     'JointState names of the left and right wheel', None),
+P = ru.Param
+#: The node's one parameter spec.
+PARAMETERS: list[ru.Param] = [
+    P('obstacle.enabled', True, 'plan around the obstacle below'),
+    P('obstacle.x', 10.0, 'obstacle centre x in m (odom frame)', (-1e6, 1e6)),
+    P('obstacle.y', 0.3, 'obstacle centre y in m', (-1e6, 1e6)),
+    P('obstacle.size', 2.0, 'cube side in m (at most 3)', (0.01, 100.0)),
+    P('clearance_m', 0.3, 'gap kept between the rover\'s side and the obstacle', (0.0, 100.0)),
+    P('rover_half_width_m', 0.3, 'half the rover\'s width', (0.01, 10.0)),
+    P('cruise_speed_m_s', 0.4, 'cruise speed V', (0.001, 10.0)),
+    P('max_accel_m_s2', 0.2, 'start and stop ramps', (0.001, 100.0)),
+    P('wheel_radius_m', 0.1, 'wheel radius r', (1e-3, 10.0)),
+    P('track_m', 0.5, 'track H', (1e-3, 100.0)),
+    P('max_wheel_speed_rad_s', 5.76, 'wheel-speed limit (55 rpm in the paper)', (0.01, 1000.0)),
+    P('min_turn_radius_m', 1.0, 'smallest turn radius', (0.0, 1000.0)),
+    P('max_arc_angle_deg', 45.0, 'largest angle of each arc of an S-curve', (1.0, 90.0)),
+    P('start.x', 0.0, 'start x in m', (-1e6, 1e6)),
+    P('start.y', 0.0, 'start y in m', (-1e6, 1e6)),
+    P('start.yaw', 0.0, 'start heading (the direction of travel) in rad', (-10.0, 10.0)),
+    P('goal_distance_m', 20.0, 'goal distance along the start heading', (0.01, 1e6)),
+    P('sample_rate_hz', 20.0, 'reference rate', (1.0, 1000.0), fixed=True),
+    P('frame_id', 'odom', 'frame of the planned path', fixed=True),
+    P('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
+     'JointState names of the left and right wheel', fixed=True),
+    P('wait_for_nodes', [], 'start the plan only once these nodes (the controllers, a recorder) '
+      'subscribe to the references', fixed=True, empty_type=Parameter.Type.STRING_ARRAY),
 ]
-NAMES = [p[0] for p in PARAMETERS]
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -89,17 +92,16 @@ def config_from_parameters(v: dict[str, Any]) -> tuple[PlannerConfig, Pose2D, Ob
 class PathPlannerNode(Node):
     def __init__(self, node_name: str = 'path_planner', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        v = ru.declare_all(self, PARAMETERS)
+        v = ru.declare_spec(self, PARAMETERS)
         self.frame_id = v['frame_id']
-        self.wait_for_nodes = set(ru.declare(
-            self, 'wait_for_nodes', [], 'start the plan only once these nodes (the controllers, '
-            'a recorder) subscribe to the references', empty_type=Parameter.Type.STRING_ARRAY) or [])
+        self.wait_for_nodes = set(v['wait_for_nodes'] or [])
         self.cfg, self.origin, self.obstacle = config_from_parameters(v)
         if len(v['joint_names']) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
         self.joints = dict(zip(('left', 'right'), v['joint_names'], strict=True))
         self._ref_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
                           for s in ('left', 'right')}
+        self._ref_msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in self.joints.items()}
         self._path_pub = self.create_publisher(Path, 'planned_path', LATCHED)
         self._status_pub = self.create_publisher(String, 'plan/status', LATCHED)
         self._done_pub = self.create_publisher(Bool, 'plan/finished', LATCHED)
@@ -121,8 +123,7 @@ class PathPlannerNode(Node):
         else:
             self.create_timer(self.cfg.sample_time_s,
                               lambda: self._tick(self.get_clock().now().nanoseconds))
-        ru.validated_parameters(self, NAMES, config_from_parameters, self._apply_parameters,
-                                fixed=('sample_rate_hz', 'frame_id', 'wait_for_nodes', 'joint_names'))
+        ru.validated_parameters(self, PARAMETERS, config_from_parameters, self._apply_parameters)
 
     # --- planning --------------------------------------------------------
     def _make_plan(self, start: Pose2D, offset: float, v0: float) -> Plan:
@@ -221,7 +222,7 @@ class PathPlannerNode(Node):
         """Both wheels' references for the tick stamped ``stamp_ns``, and the two-wheel
         copy for recorders."""
         for side, w in (('left', wl), ('right', wr)):
-            self._ref_pubs[side].publish(msgs.wheel_message(self.joints[side], stamp_ns, velocity=w))
+            self._ref_pubs[side].publish(self._ref_msgs[side](stamp_ns, w))
         js = JointState()
         js.header.stamp = msgs.ns_to_stamp(stamp_ns)
         js.name = [self.joints['left'], self.joints['right']]

@@ -77,6 +77,51 @@ def _param(data: dict, node: str, name: str, default):
     return default
 
 
+def _spec_default(spec, name: str):
+    return next(p.default for p in spec if p.name == name)
+
+
+def cross_check(data: dict) -> list[str]:
+    """What the params file gives one node and contradicts in another.
+
+    Raises ValueError (one line) if the nodes would sample at different rates;
+    returns one note per wheel whose controller's model is not rover_sim's true
+    motor (a reality gap may be meant, so it is said, not refused).
+    """
+    from pip_rover_control import controller_node
+    from pip_rover_hw.io_node import WheelIONode
+    from pip_rover_planner import planner_node
+
+    from . import sim_node
+    specs = {'rover_sim': WheelIONode.PARAMETERS, 'left_pip': controller_node.PARAMETERS,
+             'right_pip': controller_node.PARAMETERS, 'path_planner': planner_node.PARAMETERS}
+    rates = {n: float(_param(data, n, 'sample_rate_hz', _spec_default(spec, 'sample_rate_hz')))
+             for n, spec in specs.items()}
+    if len(set(rates.values())) > 1:
+        raise ValueError('the nodes would sample at different rates ('
+                         + ', '.join(f'{n} {r:g} Hz' for n, r in rates.items())
+                         + '): set sample_rate_hz once, in the /** section')
+    notes = []
+    for side in ('left', 'right'):
+        ctrl = f'{side}_pip'
+        if _param(data, ctrl, 'model_file', ''):
+            continue                          # the controller reads and checks it itself
+        model = {k: _param(data, ctrl, f'model.{k}', _spec_default(controller_node.PARAMETERS,
+                                                                    f'model.{k}'))
+                 for k in ('a', 'b', 'delay')}
+        true = {k: _param(data, 'rover_sim', f'{side}.{k}',
+                          _spec_default(sim_node.PARAMETERS, f'{side}.{k}'))
+                for k in ('a', 'b', 'delay')}
+        gaps = {k: _param(data, 'rover_sim', f'{side}.{k}', 1.0)
+                for k in ('gain_mismatch', 'pole_mismatch')}
+        if model != true or gaps != {'gain_mismatch': 1.0, 'pole_mismatch': 1.0}:
+            notes.append(f'{ctrl}\'s model (a={model["a"]}, b={model["b"]}, delay={model["delay"]}) '
+                         f'is not rover_sim\'s true {side} motor (a={true["a"]}, b={true["b"]}, '
+                         f'delay={true["delay"]}, gain x{gaps["gain_mismatch"]:g}, '
+                         f'poles x{gaps["pole_mismatch"]:g})')
+    return notes
+
+
 class Monitor:
     """An rclpy node in this process that records every sample (like ``ros2 topic echo``).
 
@@ -214,14 +259,15 @@ def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.context import Context
 
+    from pip_rover_common.kinematics import DriveGeometry
     from pip_rover_common.procs import spawn
     from pip_rover_common.ros_util import make_executor
 
-    from pip_rover_common.kinematics import DriveGeometry
     from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, trim_idle_tail, write_outputs
 
     config = Path(args.config).resolve()
     data = check_config(config)
+    notes = cross_check(data)
     out = Path(args.out)
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
@@ -243,6 +289,8 @@ def run(args: argparse.Namespace) -> int:
     mode = 'fast lock-step' if fast else 'real time'
     print(f'mission: {config.name}, {mode}, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, logs in {logs}/',
           flush=True)
+    for note in notes:
+        print(f'mission: note: {note}', flush=True)
     try:
         for name, pkg, exe, remap in NODES:
             ros_args = ['--params-file', str(config)]

@@ -15,7 +15,6 @@ from typing import Any
 import numpy as np
 
 from pip_rover_common.fileio import atomic_open
-
 from pip_rover_common.kinematics import DriveGeometry, body_velocity, wrap_angle
 from pip_rover_planner.planner import Obstacle
 

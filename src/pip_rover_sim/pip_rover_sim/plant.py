@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pip_rover_common import validate as v
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, advance_wheels
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, advance_wheels
 
 SIDES = ('left', 'right')
 

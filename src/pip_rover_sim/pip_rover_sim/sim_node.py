@@ -32,50 +32,50 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
-from pip_rover_common import msgs
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity
 
 from .device import EXTRA, SimDevice
 from .plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig
 
-#: Plant parameters that may change while running (validated together).
-DYNAMIC: list[tuple[str, Any, str, tuple | None]] = []
+P = ru.Param
+#: rover_sim's own parameters (beyond the loop's).  The plant's may change while running
+#: (validated together); the rest are fixed at start.
+PARAMETERS: list[ru.Param] = []
 for _s in SIDES:
     _m = PAPER_MODELS[_s]
-    DYNAMIC += [
-        (f'{_s}.a', _m.a.tolist(), f'true {_s} motor a1..an (rpm per percent model)', None),
-        (f'{_s}.b', _m.b.tolist(), f'true {_s} motor b_delta..', None),
-        (f'{_s}.delay', 1, f'true {_s} motor delay in samples', (1, 50)),
-        (f'{_s}.gain_mismatch', 1.0, f'factor on the {_s} motor gain (B)', (0.01, 100.0)),
-        (f'{_s}.pole_mismatch', 1.0, f'factor on the {_s} motor a coefficients', (0.0, 10.0)),
+    PARAMETERS += [
+        P(f'{_s}.a', _m.a.tolist(), f'true {_s} motor a1..an (rpm per percent model)'),
+        P(f'{_s}.b', _m.b.tolist(), f'true {_s} motor b_delta..'),
+        P(f'{_s}.delay', 1, f'true {_s} motor delay in samples', (1, 50)),
+        P(f'{_s}.gain_mismatch', 1.0, f'factor on the {_s} motor gain (B)', (0.01, 100.0)),
+        P(f'{_s}.pole_mismatch', 1.0, f'factor on the {_s} motor a coefficients', (0.0, 10.0)),
     ]
-DYNAMIC += [
-    ('dead_zone_percent', 0.0, 'commands below this magnitude do not move a motor', (0.0, 100.0)),
-    ('drive_min', 0.0, 'actuator saturation: lowest drive in percent', (-100.0, 100.0)),
-    ('drive_max', 100.0, 'actuator saturation: highest drive in percent', (-100.0, 100.0)),
-    ('tach_noise_std_rad_s', 0.0, 'tachometer noise standard deviation in rad/s', (0.0, 100.0)),
-    ('tach_quantum_rad_s', 0.0, 'tachometer quantisation step in rad/s (0: none)', (0.0, 100.0)),
-    ('wheel_radius_m', 0.1, 'wheel radius r in m', (1e-3, 10.0)),
-    ('track_m', 0.5, 'track H between the driven wheels in m', (1e-3, 100.0)),
+PARAMETERS += [
+    P('dead_zone_percent', 0.0, 'commands below this magnitude do not move a motor', (0.0, 100.0)),
+    P('drive_min', 0.0, 'actuator saturation: lowest drive in percent', (-100.0, 100.0)),
+    P('drive_max', 100.0, 'actuator saturation: highest drive in percent', (-100.0, 100.0)),
+    P('tach_noise_std_rad_s', 0.0, 'tachometer noise standard deviation in rad/s', (0.0, 100.0)),
+    P('tach_quantum_rad_s', 0.0, 'tachometer quantisation step in rad/s (0: none)', (0.0, 100.0)),
+    P('wheel_radius_m', 0.1, 'wheel radius r in m', (1e-3, 10.0)),
+    P('track_m', 0.5, 'track H between the driven wheels in m', (1e-3, 100.0)),
+    P('fast', False, 'lock-step fast mode publishing /clock', fixed=True),
+    P('fast_timeout_s', 0.5, 'fast mode: wall time to wait for commands before stepping anyway',
+      (0.001, 60.0), fixed=True),
+    P('fast_wait_nodes', [], 'fast mode: tick 0 waits until these nodes subscribe to the sim\'s '
+      'topics (so that they miss no sample) and for the tick-0 references of any of them that '
+      'publishes references', fixed=True, empty_type=Parameter.Type.STRING_ARRAY),
+    P('seed', 0, 'random seed of the tachometer noise', (0, 2 ** 31 - 1), fixed=True),
+    P('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6), fixed=True),
+    P('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6), fixed=True),
+    P('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0), fixed=True),
+    P('odom_frame', 'odom', 'frame of the ground-truth pose', fixed=True),
+    P('base_frame', 'base_link', 'child frame of the ground truth', fixed=True),
 ]
-#: Fixed at start: changing them needs a restart.
-STATIC: list[tuple[str, Any, str, tuple | None]] = [
-    ('fast', False, 'lock-step fast mode publishing /clock', None),
-    ('fast_timeout_s', 0.5, 'fast mode: wall time to wait for commands before stepping anyway',
-     (0.001, 60.0)),
-    ('seed', 0, 'random seed of the tachometer noise', (0, 2 ** 31 - 1)),
-    ('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6)),
-    ('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6)),
-    ('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0)),
-    ('odom_frame', 'odom', 'frame of the ground-truth pose', None),
-    ('base_frame', 'base_link', 'child frame of the ground truth', None),
-]
-DYNAMIC_NAMES = [p[0] for p in DYNAMIC]
-STATIC_NAMES = [p[0] for p in STATIC]
 
 
 def config_from_parameters(values: dict[str, Any], sample_time_s: float) -> SimConfig:
@@ -102,25 +102,19 @@ class RoverSimNode(WheelIONode):
     """The simulated plant; see the module docstring."""
 
     def __init__(self, node_name: str = 'rover_sim', **kwargs: Any) -> None:
-        super().__init__(node_name, **kwargs)
-        ru.declare_all(self, DYNAMIC + STATIC)
-        self.fast_wait_nodes = list(ru.declare(
-            self, 'fast_wait_nodes', [], 'fast mode: also wait until these nodes subscribe to '
-            'the sim\'s topics (so that they miss no sample)', empty_type=Parameter.Type.STRING_ARRAY)
-            or [])
-        values = ru.parameter_values(self, DYNAMIC_NAMES + STATIC_NAMES)
+        super().__init__(node_name, PARAMETERS, **kwargs)
+        values = self.parameters
+        self.fast_wait_nodes = list(values['fast_wait_nodes'] or [])
         self.sim_config = config_from_parameters(values, self.period_s)
         self.fast = bool(values['fast'])
         self.frames = (values['odom_frame'], values['base_frame'])
         self._last_stamp: int | None = None
         self._sim_k = 0
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
-        ru.validated_parameters(
-            self, DYNAMIC_NAMES + STATIC_NAMES,
-            lambda values: config_from_parameters(values, self.period_s),
-            self._reconfigure,
-            fixed=STATIC_NAMES + ['fast_wait_nodes', *self.FIXED_PARAMETERS])
-        self._diag_every = max(1, int(round(self.sample_rate_hz)))
+        self._truth_msg = Odometry()                  # filled in place every sample
+        ru.validated_parameters(self, self.spec,
+                                lambda values: config_from_parameters(values, self.period_s),
+                                self._reconfigure)
         if self.fast:
             clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.VOLATILE,
@@ -135,6 +129,7 @@ class RoverSimNode(WheelIONode):
                 for s in SIDES]
             self._fast_timer = self.create_timer(min(float(values['fast_timeout_s']) / 5.0, 0.05),
                                                  self._fast_watchdog, clock=ru.steady_clock())
+            self.create_timer(1.0, lambda: self._diagnose(self._last_stamp), clock=ru.steady_clock())
             self.get_logger().info('fast lock-step mode: waiting for both controllers'
                                    + (f' and {self.fast_wait_nodes}' if self.fast_wait_nodes else ''))
         else:
@@ -167,12 +162,13 @@ class RoverSimNode(WheelIONode):
         v, w = body_velocity(extra['true_left_rad_s'], extra['true_right_rad_s'], g)
         pose = Pose2D(extra['x'], extra['y'], extra['yaw'])
         self._truth_pub.publish(msgs.odometry(pose, v, w, msgs.ns_to_stamp(sample.stamp_ns),
-                                              *self.frames))
+                                              *self.frames, into=self._truth_msg))
         self._sim_k = int(extra['k'])
         self._last_stamp = sample.stamp_ns
 
     def _diagnose(self, stamp_ns: int | None) -> None:
-        """Once a second of samples (real time: when the device loop reports)."""
+        """Once a second of wall time (real time: when the device loop reports; fast
+        mode: on a timer, and at once after a lock-step timeout)."""
         if stamp_ns is not None:
             self.publish_diagnostics(stamp_ns, ru.OK, 'simulating',
                                      {'sim_k': self._sim_k, 'fast': self.fast},
@@ -186,8 +182,6 @@ class RoverSimNode(WheelIONode):
         """Lock step: ``/clock`` moves to the sample's instant, then the sample goes out."""
         self._clock_pub.publish(Clock(clock=msgs.ns_to_stamp(sample.stamp_ns)))
         self._publish_sample(sample, wait=False)
-        if sample.k % self._diag_every == 0:
-            self._diagnose(sample.stamp_ns)
 
     # --- fast lock-step: the start and the timeout ---------------------------
     def _graph_ready(self) -> bool:
@@ -246,6 +240,7 @@ class RoverSimNode(WheelIONode):
         if ls.poll():
             self.get_logger().warn(f'sample {k}: no command from {late} after '
                                    f'{ls.timeout_s:g} s; stepping without')
+            self._diagnose(self._last_stamp)          # the count is news: report it now
 
     def safe_stop(self) -> None:
         """Leave both motors at 0 (real time: the device loop writes 0 and exits)."""

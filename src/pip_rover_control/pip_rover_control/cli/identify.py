@@ -20,11 +20,12 @@ from typing import Sequence
 
 import numpy as np
 
+from pip_rover_common.cli import OneLineParser, run
+
 from ..ident import ConvergenceWarning, Estimate, IdentificationError, SearchEntry, search
 from ..ident.data import Experiment, load_csv
 from ..ident.sriv import best_controller_ready, parse_range
 from ..tdc import save_model
-from pip_rover_common.cli import OneLineParser, run
 
 
 def build_parser() -> OneLineParser:

@@ -24,9 +24,10 @@ from typing import Sequence
 
 import numpy as np
 
+from pip_rover_common.cli import OneLineParser, run
+
 from ..tdc import PIPDesign, TransferFunction, gains_design, load_model, lq_design, pole_design
 from ..tdc.nmss import nmss
-from pip_rover_common.cli import OneLineParser, run
 
 
 def _complex(text: str) -> complex:

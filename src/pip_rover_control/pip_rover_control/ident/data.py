@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pip_rover_common.fileio import atomic_open
+
 from .sriv import IdentificationError
 
 #: Names a time column is recognised by when none is named.

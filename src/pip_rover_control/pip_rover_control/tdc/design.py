@@ -24,6 +24,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from pip_rover_common import validate as v
+
 from .model import TransferFunction
 from .nmss import NMSS, check_controllable, controllability_matrix
 

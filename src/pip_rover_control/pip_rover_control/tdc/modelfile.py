@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from pip_rover_common.fileio import atomic_open
+
 from .model import TransferFunction
 
 
