@@ -5,6 +5,7 @@ import json
 import math
 import subprocess
 
+import numpy as np
 import pytest
 import yaml
 
@@ -93,10 +94,13 @@ def test_mission_paper_configuration_runs_and_reports(tmp_path):
     summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 53)
     assert summary['settling_samples'] == {'left': 28, 'right': 104}
     # The mismatched wheel dynamics turn the rover while it speeds up, so it ends far
-    # from the goal; yet each loop has unit DC gain, so each wheel turns exactly as far
-    # as its reference in all, and the final heading comes out right.
+    # from the goal.  Each loop has unit DC gain, so each wheel would in time turn exactly
+    # as far as its reference in all; but standstill stops the integral once a zero
+    # reference has lasted the settling time, and the slow right wheel (104 samples,
+    # pole 0.963) still has a little to catch up then: about half a degree of heading.
     assert summary['true_final_position_error_m'] > 1.0
-    assert summary['true_final_heading_error_deg'] < 0.1
+    assert 0.1 < summary['true_final_heading_error_deg'] < 1.0
+    assert summary['ended'] == 'at rest'
 
 
 def test_mission_bad_config_is_one_line(tmp_path):
@@ -169,3 +173,34 @@ def test_mission_refuses_nodes_at_different_rates_and_notes_model_gaps(tmp_path)
                           '--out', str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert check_config(MATCHED)
+
+
+def test_noisy_rover_comes_to_an_exact_stop_after_the_plan(executor):
+    """0.2 rad/s of tachometer noise: once the plan has ended, the controllers' standstill
+    drives exactly 0, and within 2 s of sim time the true wheel speeds are below 1e-6 rad/s
+    (the model motor decays geometrically at 0 drive: it reaches no exact 0) and keep
+    falling: no creep.  Without standstill they crept at 0.5-12 mm/s for ever."""
+    nodes = {}
+    for side in ('left', 'right'):
+        p = params(MATCHED, f'{side}_pip', lock_step=True, use_sim_time=True)
+        p.pop('wheel_radius_m', None), p.pop('track_m', None)
+        nodes[side] = make_node(executor, PIPControllerNode, f'{side}_pip', p)
+    planner = make_node(executor, PathPlannerNode, 'path_planner',
+                        params(MATCHED, 'path_planner', use_sim_time=True, goal_distance_m=4.0,
+                               **{'obstacle.enabled': False}))
+    sim = make_node(executor, RoverSimNode, 'rover_sim',
+                    params(MATCHED, 'rover_sim', fast=True, fast_timeout_s=0.5, seed=4,
+                           tach_noise_std_rad_s=0.2, fast_wait_nodes=['path_planner']))
+    spin_until(executor, lambda: planner.plan_done, timeout_s=120)
+    k_end = sim.plant.k
+    rows = []
+    spin_until(executor, lambda: rows.append(
+        (sim.plant.k, sim.plant.true_speed_rad_s('left'), sim.plant.true_speed_rad_s('right'),
+         *sim.plant.applied.values())) or sim.plant.k > k_end + 200, timeout_s=60)
+    after_2s = np.array([r[1:] for r in rows if r[0] >= k_end + 40])
+    assert len(after_2s) > 100
+    assert np.all(after_2s[:, 2:] == 0.0)                       # the drive: exactly 0
+    assert np.all(np.abs(after_2s[:, :2]) <= 1e-6)
+    assert np.all(np.diff(np.abs(after_2s[:, :2]), axis=0) <= 0.0)   # and falling
+    assert all(n.core.status.standstill for n in nodes.values())
+    assert sim.lock_step.timeouts == 0

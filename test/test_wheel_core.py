@@ -245,3 +245,46 @@ def test_lock_step_clock_steps_when_both_commands_are_in_or_on_timeout(monkeypat
     now[0] += 0.6                                               # nobody answers sample 1
     assert ls.poll() and ls.timeouts == 1
     assert [s.k for s in samples] == [0, 1, 2] and samples[2].stamp_ns == 150_000_000
+
+
+def closed_loop_at(c, refs, noise_std, seed=3):
+    """Run ``c`` against the true left motor at the references ``refs`` (rad/s, one per
+    sample) with white tachometer noise; returns the commands."""
+    from pip_rover_control.tdc.model import ModelSimulator
+    plant, rng, us = ModelSimulator(LEFT), np.random.default_rng(seed), []
+    for k, r in enumerate(refs, start=1):
+        c.on_reference(r, k * T_NS, k * T_NS)
+        (cmd,) = c.on_sample(plant.y * RPM + rng.normal(0.0, noise_std), k * T_NS, k * T_NS)
+        us.append(cmd.u)
+        plant.advance(cmd.u)
+    return np.array(us)
+
+
+def test_without_standstill_tachometer_noise_at_rest_is_rectified_into_drive():
+    """The failure the standstill mode exists for: at a zero reference the integral acts
+    on noise, and clipped at u_min = 0 it only ever pushes forward.  The oracle is the
+    same loop without the clip, where the noise averages out (mean within 0.1 % against a
+    spread of about 0.6 %); clipped, the mean drive is about 0.5 %."""
+    from pip_rover_control.tdc import ActuatorLimits
+    clipped = closed_loop_at(make(standstill_after_s=-1.0), [0.0] * 400, noise_std=0.2)
+    free = closed_loop_at(make(standstill_after_s=-1.0, limits=ActuatorLimits(-100.0, 100.0)),
+                          [0.0] * 400, noise_std=0.2)
+    assert abs(np.mean(free[100:])) < 0.1 < 0.4 < np.mean(clipped[100:])
+    assert np.all(clipped >= 0.0)
+
+
+def test_standstill_holds_exactly_zero_and_leaves_bumplessly():
+    from pip_rover_control.tdc import PIPLaw
+    c = make()                                        # hold = the design's settling time
+    hold = c.design.metrics.settling_samples
+    assert c.standstill_after_s == pytest.approx(hold * 0.05)
+    us = closed_loop_at(c, [3.0] * 100 + [0.0] * 300, noise_std=0.2)
+    assert np.all(us[100 + hold + 1:] == 0.0) and c.status.standstill
+    assert us[100:100 + hold].max() > 0.0             # it waited the settling time first
+    # The reference leaves 0: the law starts from rest at its own y, as a fresh one does.
+    y = 0.3
+    assert c.on_reference(2.0, 401 * T_NS, 401 * T_NS) == []
+    (cmd,) = c.on_sample(y, 401 * T_NS, 401 * T_NS)
+    fresh = PIPLaw(c.design.k, 1, limits=c.config.limits)
+    assert cmd.u == pytest.approx(fresh.step(y / RPM, 2.0 / RPM).u, abs=1e-12)
+    assert not c.status.standstill and c.status.standstill_events == 1

@@ -63,6 +63,9 @@ PARAMETERS: list[ru.Param] = [
     P('stale_timeout_s', 0.15, 'no speed sample for this long: stop and report', (0.001, 60.0)),
     P('reference_timeout_s', 2.0, 'a reference older than this decays to 0 (0: never)', (0.0, 3600.0)),
     P('max_reference_rad_s', 50.0, 'references beyond +-this are rejected', (0.0, 1e6)),
+    P('standstill_after_s', 0.0, 'a reference of exactly 0 held this long puts the wheel in '
+      'standstill: command 0, nothing integrates, until the reference leaves 0 (0: the '
+      'design\'s 2 % settling time; < 0: never)', (-1.0, 3600.0)),
     P('gains', [], 'the gains in force, k = [f0.., g1.., -k_I] (set by the node: a set from '
       'outside is refused)'),
 ]
@@ -101,7 +104,8 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
         limits=ActuatorLimits(values['limits.u_min'], values['limits.u_max']),
         stale_timeout_s=values['stale_timeout_s'],
         reference_timeout_s=values['reference_timeout_s'],
-        max_reference_rad_s=values['max_reference_rad_s'])
+        max_reference_rad_s=values['max_reference_rad_s'],
+        standstill_after_s=values['standstill_after_s'])
 
 
 class PIPControllerNode(Node):
@@ -196,7 +200,8 @@ class PIPControllerNode(Node):
                                                               self.core.config.limits.u_max):
             level, message = ru.WARN, 'actuator saturated'
         values = {'samples': st.samples, 'invalid_samples': st.invalid_samples,
-                  'old_samples': st.old_samples,
+                  'old_samples': st.old_samples, 'standstill': st.standstill,
+                  'standstill_events': st.standstill_events,
                   'sample_period_mismatch_s': st.sample_period_mismatch_s,
                   'rejected_references': st.rejected_references,
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,

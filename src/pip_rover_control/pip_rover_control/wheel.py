@@ -78,10 +78,14 @@ class ControllerConfig:
     stale_timeout_s: float = 0.15
     reference_timeout_s: float = 2.0
     max_reference_rad_s: float = 50.0
+    #: A reference of exactly 0 held this long puts the wheel in standstill (0: the
+    #: design's 2 % settling time; negative: never).
+    standstill_after_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.wheel not in WHEELS:
             raise ValueError(f'wheel must be one of {list(WHEELS)}, found {self.wheel!r}')
+        v.real_scalar('standstill_after_s', self.standstill_after_s)
         v.real_scalar('stale_timeout_s', self.stale_timeout_s, positive=True)
         v.real_scalar('reference_timeout_s', self.reference_timeout_s, nonnegative=True)
         v.real_scalar('max_reference_rad_s', self.max_reference_rad_s, positive=True)
@@ -131,6 +135,10 @@ class WheelStatus:
     #: Set when two samples in a row came a spacing apart that is no whole number of
     #: the model's sample time: the I/O node samples at another rate than the model's.
     sample_period_mismatch_s: float | None = None
+    #: Held at rest: the reference has been 0 for ``standstill_after_s``, the command
+    #: is 0 and nothing integrates (see :class:`WheelController`).
+    standstill: bool = False
+    standstill_events: int = 0
 
 
 class Command(NamedTuple):
@@ -196,6 +204,13 @@ class WheelController:
     * No measurement for ``stale_timeout_s``: :meth:`check_stale` flags it;
       the next sample restarts the law from rest with u = 0, which is where
       the I/O watchdog has put the motor.
+    * Standstill: once the reference has been exactly 0 for ``standstill_after_s``
+      (by default the design's 2 % settling time, so the wheel has come to rest),
+      the command is 0 and the law's history is dropped.  Otherwise the integral
+      action works on tachometer noise, and with the command clipped at
+      ``u_min = 0`` the noise is rectified into forward drive: the rover creeps.
+      When the reference leaves 0 the law starts from rest at its own y, from the
+      0 the motor has, so the change is bumpless.
 
     Times are integer nanoseconds: stamps on the sampling clock, ``now_ns`` on the
     node's clock (the same clock: wall time, or sim time in lock step).
@@ -211,6 +226,7 @@ class WheelController:
         self._answered_ns = -1                   # stamp of the newest sample answered
         self._held: tuple[int, float, int] | None = None     # (stamp, y, now) waiting
         self._last_sample_ns: int | None = None
+        self._zero_since_ns: int | None = None          # the reference is 0 since
 
     @property
     def waiting(self) -> bool:
@@ -290,12 +306,42 @@ class WheelController:
                 self.status.sample_period_mismatch_s = (stamp_ns - self._answered_ns) * 1e-9
         self._answered_ns = stamp_ns
         self._last_sample_ns = now_ns
-        to_model = self.config.rad_s_per_y
-        out = self.law.step(y_rad_s / to_model, self.reference_rad_s(stamp_ns) / to_model)
+        r = self.reference_rad_s(stamp_ns)
         self.status.samples += 1
+        if self._standstill(r, stamp_ns):
+            self.status.last_u = 0.0
+            return [Command(stamp_ns, 0.0)]
+        to_model = self.config.rad_s_per_y
+        out = self.law.step(y_rad_s / to_model, r / to_model)
         self.status.saturated_samples += int(out.saturated)
         self.status.last_u = out.u
         return [Command(stamp_ns, out.u)]
+
+    @property
+    def standstill_after_s(self) -> float:
+        """How long a zero reference is held before standstill (inf: never)."""
+        after = self.config.standstill_after_s
+        if after < 0:
+            return math.inf
+        if after == 0:
+            return self.design.metrics.settling_samples * self.config.model.sample_time_s
+        return after
+
+    def _standstill(self, r_rad_s: float, stamp_ns: int) -> bool:
+        """Whether this sample is one of standstill (entering or leaving it as due)."""
+        if r_rad_s != 0.0:
+            self._zero_since_ns = None
+            if self.status.standstill:              # leave: from rest at the next y
+                self.status.standstill = False
+            return False
+        if self._zero_since_ns is None:
+            self._zero_since_ns = stamp_ns
+        if (not self.status.standstill
+                and (stamp_ns - self._zero_since_ns) * 1e-9 >= self.standstill_after_s):
+            self.status.standstill = True
+            self.status.standstill_events += 1
+            self.law.reset(u0=0.0)
+        return self.status.standstill
 
     def check_stale(self, now_ns: int) -> bool:
         """Flag a measurement gap longer than ``stale_timeout_s``; True on the transition."""

@@ -4,7 +4,7 @@ Starts rover_sim, left_pip, right_pip, path_planner and odometry, each as its
 own process exactly as ``ros2 run`` would (no launch files), all with the
 same ``--params-file``.  Fast lock-step mode by default (the other nodes then
 use sim time); ``--realtime`` runs at 20 Hz of wall-clock time.  It records
-every sample, runs until the plan has finished and the rover has stopped (or
+every sample, runs until the plan has finished and both controllers report standstill (or
 until ``--max-sim-time``, reported as cut short), stops every process cleanly
 and writes summary.json, mission.csv, trajectory.png, wheels.png and
 velocity.png to ``--out``.
@@ -157,6 +157,7 @@ class Monitor:
         self.plan_status: dict | None = None
         self.planned_path = np.zeros((0, 3))
         self.plan_finished = False
+        self.finished_at: float | None = None        # when plan/finished turned true
         self.controllers: dict[str, dict[str, str]] = {}
         self.sim_status: dict[str, str] = {}
         self.diag_stamps: dict[str, float] = {}
@@ -207,6 +208,7 @@ class Monitor:
 
     def _on_finished(self, msg) -> None:
         self.plan_finished = bool(msg.data)
+        self.finished_at = time.monotonic() if self.plan_finished else None
 
     def _on_path(self, msg) -> None:
         self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
@@ -220,6 +222,14 @@ class Monitor:
                 self.diag_stamps[name[:-4]] = time.monotonic()
             elif name == 'rover_sim':
                 self.sim_status = {kv.key: kv.value for kv in st.values}
+
+    def at_rest(self) -> bool:
+        """The plan has finished and both controllers have reported standstill since (their
+        diagnostics, not a threshold on noisy speeds)."""
+        if not self.plan_finished or self.finished_at is None:
+            return False
+        return all(self.controllers.get(s, {}).get('standstill') == 'True'
+                   and self.diag_stamps.get(s, 0.0) > self.finished_at for s in ('left', 'right'))
 
     @property
     def sim_time_s(self) -> float:
@@ -329,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
                 end_stamp = mon.first_stamp + int(round(args.max_sim_time * 1e9))
                 break
             moving = abs(mon.truth[3]) > 1e-4 or abs(mon.truth[4]) > 1e-4
-            if mon.plan_finished and not moving:
+            if mon.at_rest() and not moving:
                 stopped_since = stopped_since or time.monotonic()
                 if time.monotonic() - stopped_since > (0.3 if fast else 1.0):
                     end_stamp = mon.last_stamp

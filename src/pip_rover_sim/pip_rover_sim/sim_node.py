@@ -122,11 +122,16 @@ class RoverSimNode(WheelIONode):
             self._clock_pub = self.create_publisher(Clock, '/clock', clock_qos)
             self.start_lock_step(SimDevice(self.sim_config), float(values['fast_timeout_s']),
                                  self._on_fast_sample)
-            # Tick 0 waits for the references of tick 0 where a node publishes them.
+            # Tick 0 waits for the references of tick 0 where a node publishes them.  Before
+            # tick 0 only /clock t0 is out, so any reference that comes is for tick 0 or typed
+            # by hand (stamp 0): either counts, and its content is not needed.  So the
+            # subscriptions are raw (no deserialization), and they stay: destroying an entity
+            # while the executor spins is not safe in rclpy.
             self._first_refs: set[str] = set()
-            self._ref_subs = [self.create_subscription(
-                JointState, f'wheel/{s}/reference', lambda m, side=s: self._on_first_reference(side, m), 10)
-                for s in SIDES]
+            for s in SIDES:
+                self.create_subscription(JointState, f'wheel/{s}/reference',
+                                         lambda _raw, side=s: self._first_refs.add(side), 1,
+                                         raw=True)
             self._fast_timer = self.create_timer(min(float(values['fast_timeout_s']) / 5.0, 0.05),
                                                  self._fast_watchdog, clock=ru.steady_clock())
             self.create_timer(1.0, lambda: self._diagnose(self._last_stamp), clock=ru.steady_clock())
@@ -208,12 +213,6 @@ class RoverSimNode(WheelIONode):
                    & nodes(self.get_subscriptions_info_by_topic(self.resolve_topic_name(f'wheel/{s}/speed')))
                    for s in SIDES)
 
-    def _on_first_reference(self, side: str, msg: JointState) -> None:
-        """Before tick 0: a reference for tick 0 (or one meant from now on) has come."""
-        got = msgs.wheel_value(msg, 'velocity')
-        if got is not None and got[1] in (0, self.lock_step.loop.stamp_ns(0)):
-            self._first_refs.add(side)
-
     def _references_in(self) -> bool:
         """Where a node of ``fast_wait_nodes`` publishes a wheel's references (the planner),
         one for tick 0 has come (references typed by hand are not waited for)."""
@@ -228,9 +227,6 @@ class RoverSimNode(WheelIONode):
             if self._graph_ready():
                 if self._references_in():
                     self.get_logger().info('graph matched: stepping')
-                    for sub in self._ref_subs:
-                        self.destroy_subscription(sub)
-                    self._ref_subs = []
                     ls.start()
                 else:   # ask for tick 0's references until they come
                     self._clock_pub.publish(Clock(clock=msgs.ns_to_stamp(ls.loop.stamp_ns(0))))
