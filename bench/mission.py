@@ -4,7 +4,9 @@
 Runs the ~20 m obstacle mission in fast mode N times (both configurations),
 process start-up included, and reports wall time and real-time factor (sim
 time over wall time, the ratio that does not depend on how loaded the shared
-machine is at the time).  Writes results/bench_mission.json.
+machine is at the time), and each configuration's mission figures (final
+errors in ground truth, clearance; the lock step makes them the same every
+run).  Writes results/bench_mission.json.
 """
 
 import argparse
@@ -28,7 +30,7 @@ def main() -> int:
     exe = str(executable_path('pip_rover_sim', 'mission'))
     result = {}
     for name in ('rover.yaml', 'rover_matched.yaml'):
-        walls, rtf = [], []
+        walls, rtf, outcome = [], [], {}
         for i in range(args.runs):
             with tempfile.TemporaryDirectory() as out:
                 t = time.monotonic()
@@ -37,10 +39,15 @@ def main() -> int:
                 walls.append(time.monotonic() - t)
                 s = json.loads((Path(out) / 'summary.json').read_text())
                 rtf.append(s['real_time_factor'])
+                outcome = {k: s[k] for k in ('true_final_position_error_m',
+                                             'true_final_heading_error_deg',
+                                             'min_obstacle_clearance_m', 'ended',
+                                             'lock_step_timeouts')}
             print(f'bench: {name} run {i + 1}: {walls[-1]:.1f} s wall, real-time factor {rtf[-1]:.1f}',
                   flush=True)
         result[name] = {'wall_s_median': float(np.median(walls)), 'wall_s_max': float(max(walls)),
-                        'real_time_factor_median': float(np.median(rtf)), 'runs': args.runs}
+                        'real_time_factor_median': float(np.median(rtf)), 'runs': args.runs,
+                        'last_run': outcome}
     write_result('mission', result)
     return 0
 
