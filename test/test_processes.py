@@ -38,6 +38,9 @@ class Client(Node):
         self.speeds = {'left': [], 'right': []}
         self.commands = {'left': [], 'right': []}
         self.joints = []            # (stamp in s, left speed, left drive over the period to it)
+        self.io_status: dict[str, str] = {}     # the I/O node's newest diagnostics values
+        from diagnostic_msgs.msg import DiagnosticArray
+        self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
         self.create_subscription(
             JointState, 'joint_states',
             lambda m: self.joints.append((Time.from_msg(m.header.stamp).nanoseconds * 1e-9,
@@ -51,6 +54,11 @@ class Client(Node):
             self.create_subscription(
                 JointState, f'wheel/{s}/command',
                 lambda m, s=s: self.commands[s].append((time.monotonic(), m.effort[0])), 100)
+
+    def _on_diag(self, msg):
+        for st in msg.status:
+            if 'wheel I/O' in st.name:
+                self.io_status = {kv.key: kv.value for kv in st.values}
 
     def send(self, value):
         """References by hand, stamped 0 (``ros2 topic pub`` sends no stamp)."""
@@ -94,23 +102,30 @@ def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
         assert not res.results[0].successful
 
         # kill -9 the left controller: its wheel must be stopped within 150 ms.  The stop
-        # is timed on the sim's own sample stamps (host clock), not on arrival here: a
-        # joint state's effort is the drive over the period that ends at its stamp, and
-        # the device loop writes the drive at most command_wait_s after a sample.
+        # is timed on the sim's own sample stamps (host clock), not on arrival here: the
+        # device loop reports the stamp of the sample at which its watchdog stopped the
+        # motor, and writes that sample's drive at most command_wait_s after it.  (The
+        # joint states cannot show it: after a kill -9, Fast DDS now and then stalls
+        # the I/O node for about a second, and the node then skips the stale samples;
+        # the device loop, in its own process, stops the motor all the same.)
         spin_until(executor, lambda: client.send(3.0) and len(client.joints) > 40, timeout_s=10)
         assert client.joints[-1][2] > 0.0
         procs['left'].send_signal(signal.SIGKILL)
         t_kill = time.time()
         procs['left'].wait(timeout=10)
 
-        def zero_drive():
-            return [t for t, _w, u in client.joints if t > t_kill and u == 0.0]
+        def stop_stamp():
+            return int(client.io_status.get('left_watchdog_stop_stamp_ns', 0)) * 1e-9
 
-        spin_until(executor, lambda: client.send(3.0) and zero_drive(), timeout_s=5)
+        spin_until(executor, lambda: client.send(3.0) and stop_stamp() > t_kill, timeout_s=5)
         after = [(round(t - t_kill, 3), round(w, 3), round(u, 2)) for t, w, u in client.joints
                  if t > t_kill]
-        stop_s = zero_drive()[0] - 0.05 + 0.015 - t_kill
+        stop_s = stop_stamp() + 0.015 - t_kill
         assert stop_s <= 0.150, f'stopped {1e3 * stop_s:.0f} ms after kill: {after}'
+        # and the joint states agree: the drive is 0 once they come through
+        spin_until(executor, lambda: client.send(3.0)
+                   and any(t > t_kill + stop_s and u == 0.0 for t, _w, u in client.joints),
+                   timeout_s=5)
         spin_until(executor, lambda: client.send(3.0) and client.joints[-1][1] < 0.01 * 3.0,
                    timeout_s=5)                                   # and the wheel comes to rest
 

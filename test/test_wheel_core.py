@@ -57,16 +57,21 @@ def test_stale_measurements_stop_and_restart_from_rest():
     assert not c.status.stale
 
 
-def test_samples_spaced_unlike_the_models_sample_time_are_flagged():
+@pytest.mark.parametrize('spacing_ms, flagged', [
+    (50.0, False), (100.0, True), (40.0, True), (30.0, True)])
+def test_samples_at_another_rate_than_the_models_are_flagged(spacing_ms, flagged):
     c = make()                                            # a 50 ms model
-    for k in range(1, 4):
-        c.on_sample(1.0, k * T_NS, k * T_NS)
-    c.on_sample(1.0, 6 * T_NS, 6 * T_NS)                  # missed samples are whole periods
-    assert c.status.sample_period_mismatch_s is None
-    c.on_sample(1.0, 6 * T_NS + 2 * T_NS // 5 * 5, 0)     # 100 ms later: still whole
-    assert c.status.sample_period_mismatch_s is None
-    c.on_sample(1.0, 8 * T_NS + 30_000_000, 0)            # 30 ms more: another rate
-    assert c.status.sample_period_mismatch_s == pytest.approx(0.03)
+    rng = np.random.default_rng(0)
+    t = 0
+    for k in range(1, 42):
+        jitter = int(rng.uniform(-2e6, 2e6))              # +-2 ms, as a hand-timed publisher
+        skip = 3 if k % 7 == 0 else 1                     # and now and then a missed sample
+        t += int(spacing_ms * 1e6) * skip + jitter
+        c.on_sample(1.0, t, t)
+    got = c.status.sample_period_mismatch_s
+    assert (got is not None) == flagged
+    if flagged:
+        assert got == pytest.approx(spacing_ms * 1e-3, abs=2.5e-3)
 
 
 def test_old_and_duplicate_samples_are_counted_and_not_answered():
@@ -288,3 +293,13 @@ def test_standstill_holds_exactly_zero_and_leaves_bumplessly():
     fresh = PIPLaw(c.design.k, 1, limits=c.config.limits)
     assert cmd.u == pytest.approx(fresh.step(y / RPM, 2.0 / RPM).u, abs=1e-12)
     assert not c.status.standstill and c.status.standstill_events == 1
+
+
+def test_command_gate_reports_the_stamp_of_the_sample_it_stopped_at():
+    g = CommandGate(timeout_samples=2)
+    for k in range(1, 4):
+        g.expect(k, 1000 * k)
+        if k == 1:
+            assert g.offer(30.0, 1000)
+        g.take(k)
+    assert g.stale and g.stopped_at_ns == 3000       # two samples after the last answered

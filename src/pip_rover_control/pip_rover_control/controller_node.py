@@ -133,6 +133,7 @@ class PIPControllerNode(Node):
         # Diagnostics go by wall time (CLOCK_MONOTONIC, rcl's steady clock), whatever the
         # node's clock: time.monotonic_ns is read on every command, so it must be cheap.
         self._diag_last_ns = time.monotonic_ns()
+        self._reported_standstill = self.core.status.standstill
         self.create_timer(DIAG_PERIOD_S / 2, self._diagnostics_without_samples,
                           clock=ru.steady_clock())
         self.get_logger().info(self._describe())
@@ -170,8 +171,10 @@ class PIPControllerNode(Node):
     def _publish(self, commands) -> None:
         for c in commands:
             self._pub.publish(self._command(c.stamp_ns, c.u))
-        if commands and (time.monotonic_ns() - self._diag_last_ns
-                         >= DIAG_PERIOD_S * 1e9):
+        # Once a second, and at once when the wheel enters or leaves standstill (a change
+        # of state is news: the mission's at-rest rule waits for it).
+        if commands and (time.monotonic_ns() - self._diag_last_ns >= DIAG_PERIOD_S * 1e9
+                         or self.core.status.standstill != self._reported_standstill):
             self._publish_diagnostics()
 
     def _diagnostics_without_samples(self) -> None:
@@ -186,6 +189,7 @@ class PIPControllerNode(Node):
 
     def _publish_diagnostics(self) -> None:
         self._diag_last_ns = time.monotonic_ns()
+        self._reported_standstill = self.core.status.standstill
         st = self.core.status
         level = ru.OK
         message = 'running'

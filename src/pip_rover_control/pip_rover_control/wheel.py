@@ -132,8 +132,8 @@ class WheelStatus:
     stale: bool = True
     reference_stale: bool = False
     last_u: float = 0.0
-    #: Set when two samples in a row came a spacing apart that is no whole number of
-    #: the model's sample time: the I/O node samples at another rate than the model's.
+    #: Set (to the smallest spacing seen) when, over a window of samples, no two came
+    #: the model's sample time apart: the I/O node samples at another rate.
     sample_period_mismatch_s: float | None = None
     #: Held at rest: the reference has been 0 for ``standstill_after_s``, the command
     #: is 0 and nothing integrates (see :class:`WheelController`).
@@ -227,6 +227,7 @@ class WheelController:
         self._held: tuple[int, float, int] | None = None     # (stamp, y, now) waiting
         self._last_sample_ns: int | None = None
         self._zero_since_ns: int | None = None          # the reference is 0 since
+        self._spacing_min_ns, self._spacings = 2 ** 63, 0  # the sample-period check
 
     @property
     def waiting(self) -> bool:
@@ -300,10 +301,8 @@ class WheelController:
         if self.status.stale:
             self.law.reset(u0=0.0)           # restart from rest: the motor is at 0 now
             self.status.stale = False
-        elif self._answered_ns > 0 and self.status.sample_period_mismatch_s is None:
-            periods = (stamp_ns - self._answered_ns) / (self.config.model.sample_time_s * 1e9)
-            if round(periods) < 1 or abs(periods - round(periods)) > 1e-3:
-                self.status.sample_period_mismatch_s = (stamp_ns - self._answered_ns) * 1e-9
+        elif self._answered_ns > 0:
+            self._check_period(stamp_ns - self._answered_ns)
         self._answered_ns = stamp_ns
         self._last_sample_ns = now_ns
         r = self.reference_rad_s(stamp_ns)
@@ -316,6 +315,24 @@ class WheelController:
         self.status.saturated_samples += int(out.saturated)
         self.status.last_u = out.u
         return [Command(stamp_ns, out.u)]
+
+    #: Samples per window of the sample-period check, and its tolerance.
+    PERIOD_WINDOW, PERIOD_TOLERANCE = 20, 0.1
+
+    def _check_period(self, spacing_ns: int) -> None:
+        """Over each window of samples, the smallest stamp spacing must be the model's
+        sample time within 10 %: missed samples only widen some spacings and a hand-timed
+        publisher jitters far less, but an I/O node at another rate shows on every one."""
+        if self.status.sample_period_mismatch_s is not None:
+            return
+        self._spacing_min_ns = min(self._spacing_min_ns, spacing_ns)
+        self._spacings += 1
+        if self._spacings < self.PERIOD_WINDOW:
+            return
+        t_ns = self.config.model.sample_time_s * 1e9
+        if abs(self._spacing_min_ns - t_ns) > self.PERIOD_TOLERANCE * t_ns:
+            self.status.sample_period_mismatch_s = self._spacing_min_ns * 1e-9
+        self._spacing_min_ns, self._spacings = 2 ** 63, 0
 
     @property
     def standstill_after_s(self) -> float:

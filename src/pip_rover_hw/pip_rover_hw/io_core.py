@@ -125,6 +125,8 @@ class CommandGate:
         self.old_commands = 0
         self.accepted = 0
         self.stale_events = 0
+        #: The stamp of the sample at which the watchdog last stopped the motor.
+        self.stopped_at_ns: int | None = None
 
     def expect(self, k: int, stamp_ns: int) -> None:
         """Sample ``k``, stamped ``stamp_ns``, went out: from now on commands answer it."""
@@ -163,6 +165,7 @@ class CommandGate:
                          else max(0, k - self._answers))
         if self.stale and not was_stale:
             self.stale_events += 1
+            self.stopped_at_ns = self._expect[1] if self._expect is not None else None
         return 0.0 if self.stale else self._u
 
     def zero(self) -> None:
@@ -242,6 +245,7 @@ def loop_figures(stats: LoopStats, gates: dict[str, CommandGate]) -> dict[str, f
         out[f'{s}_rejected_commands'] = g.rejected
         out[f'{s}_old_commands'] = g.old_commands
         out[f'{s}_watchdog_stops'] = g.stale_events
+        out[f'{s}_watchdog_stop_stamp_ns'] = g.stopped_at_ns if g.stopped_at_ns is not None else 0
         out[f'{s}_command_stale'] = g.stale
     return out
 
