@@ -76,11 +76,12 @@ def test_the_readme_states_the_order():
 
 
 def test_the_project_stands_alone():
-    """No tracked file points outside the repository (a sibling folder, an absolute
-    path of this machine); the conventions the code cites are in the repository."""
+    """No tracked file points at a folder beside the repository (whatever sits there on
+    this machine); the conventions the code cites are in the repository."""
     files = subprocess.run(['git', 'ls-files'], cwd=ROOT, capture_output=True, text=True,
                            check=True).stdout.split()
-    outside = [f for f in files if f != 'test/test_workspace.py'
-               and '../shared' in (ROOT / f).read_text(errors='replace')]
+    siblings = [d.name for d in ROOT.parent.iterdir() if d.is_dir() and d != ROOT]
+    outside = [(f, name) for f in files for name in siblings
+               if f'../{name}' in (ROOT / f).read_text(errors='replace')]
     assert outside == []
     assert (ROOT / 'CONVENTIONS.md').exists()
