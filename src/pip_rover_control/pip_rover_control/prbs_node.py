@@ -68,7 +68,8 @@ class PRBSExperimentNode(Node):
         self.finished = False
         self._pubs = {w: self.create_publisher(JointState, f'wheel/{w}/command', 10)
                       for w in self.wheels}
-        self._last = {w: ('', 0) for w in self.wheels}     # (joint, stamp) of the newest sample
+        self._commands = {w: msgs.WheelMessage(f'{w}_wheel_joint', 'effort') for w in self.wheels}
+        self._last = {w: 0 for w in self.wheels}            # stamp of the newest sample
         for w in self.wheels:
             self.create_subscription(JointState, f'wheel/{w}/speed',
                                      lambda m, w=w: self._on_speed(w, m), 10)
@@ -77,15 +78,16 @@ class PRBSExperimentNode(Node):
                                f'({self.spec.length / self.rate:.1f} s), writing {self.output_csv}')
 
     def _command(self, wheel: str, u: float) -> None:
-        joint, stamp = self._last[wheel]
-        self._pubs[wheel].publish(msgs.wheel_message(joint, stamp, effort=u))
+        self._pubs[wheel].publish(self._commands[wheel](self._last[wheel], u))
 
     def _on_speed(self, wheel: str, msg: JointState) -> None:
         got = msgs.wheel_value(msg, 'velocity')
         if got is None:
             return
         joint, stamp, y = got
-        self._last[wheel] = (joint or f'{wheel}_wheel_joint', stamp)
+        self._last[wheel] = stamp
+        if joint and joint != self._commands[wheel].msg.name[0]:
+            self._commands[wheel].msg.name = [joint]      # answer in the I/O node's joint name
         rec = self.records[wheel]
         k = len(rec)
         u_seq = self.inputs[wheel]

@@ -156,12 +156,15 @@ class WheelIONode(Node):
         (:meth:`wait_answers`), so that it holds neither a core nor the GIL
         while the controllers answer.
         """
-        with self._cond:
-            self._answered = {s: False for s in SIDES}
-            self._published_stamp = sample.stamp_ns
-        for s, w in zip(SIDES, sample.speeds, strict=True):
+        relayed = self.device is not None   # the node's round trip: only when it relays
+        if relayed:
             with self._cond:
-                self.stats.sent(s, time.perf_counter())
+                self._answered = {s: False for s in SIDES}
+                self._published_stamp = sample.stamp_ns
+        for s, w in zip(SIDES, sample.speeds, strict=True):
+            if relayed:
+                with self._cond:
+                    self.stats.sent(s, time.perf_counter())
             self._speed_pubs[s].publish(self._speed_msgs[s](sample.stamp_ns, w))
 
     def publish_joint_states(self, speeds: dict[str, float], stamp_ns: int,
