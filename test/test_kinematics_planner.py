@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pip_rover_common.kinematics import (
     DriveGeometry,
@@ -90,10 +92,31 @@ def _check_plan(plan, cfg):
     # Wheel limits: both wheels within [0, omega_max].
     for w in (plan.omega_left, plan.omega_right):
         assert w.min() >= -1e-12 and w.max() <= cfg.max_wheel_speed_rad_s + 1e-9
-    # Back on the original line and heading at the goal.
-    assert plan.end_pose.x == pytest.approx(cfg.goal_distance_m, abs=1e-9)
-    assert plan.end_pose.y == pytest.approx(0.0, abs=1e-9)
-    assert plan.end_pose.yaw == pytest.approx(0.0, abs=1e-9)
+    # Back on the original line and heading at the goal (the stream's sampling moves the
+    # end by far less than the 1 mm and 0.01 deg asked of it).
+    assert plan.end_pose.x == pytest.approx(cfg.goal_distance_m, abs=1e-3)
+    assert plan.end_pose.y == pytest.approx(0.0, abs=1e-3)
+    assert plan.end_pose.yaw == pytest.approx(0.0, abs=math.radians(0.01))
+    _check_stream_end(plan, cfg)
+
+
+def _check_stream_end(plan, cfg):
+    """The references, integrated independently (eqs. 3-4 inverted, each sample's wheel
+    speeds held, the exact arc in closed form), end at the plan's reported end pose."""
+    x = y = yaw = 0.0
+    x, y, yaw = plan.start.x, plan.start.y, plan.start.yaw
+    r, H, T = cfg.geometry.wheel_radius_m, cfg.geometry.track_m, cfg.sample_time_s
+    for wl, wr in zip(plan.omega_left, plan.omega_right, strict=True):
+        V, W = r * (wl + wr) / 2, r * (wr - wl) / H
+        if abs(W) < 1e-12:
+            x, y = x + V * T * math.cos(yaw), y + V * T * math.sin(yaw)
+        else:
+            x += V / W * (math.sin(yaw + W * T) - math.sin(yaw))
+            y -= V / W * (math.cos(yaw + W * T) - math.cos(yaw))
+            yaw += W * T
+    end = plan.end_pose
+    assert math.hypot(x - end.x, y - end.y) <= 1e-3
+    assert abs(math.degrees(yaw - end.yaw)) <= 0.01
 
 
 @pytest.mark.parametrize('ox', [7.5, 9.0, 10.0, 11.0, 12.0])
@@ -129,8 +152,10 @@ def test_world_frame_start_pose():
     obs = Obstacle.cube(start.x + 10 * c - 0.3 * s, start.y + 10 * s + 0.3 * c, 2.0)
     p = plan_path(start, obs, cfg)
     assert p.status == 'avoid' and p.min_clearance_m >= cfg.clearance_m - 1e-9
-    assert (p.end_pose.x, p.end_pose.y) == pytest.approx((start.x + 20 * c, start.y + 20 * s))
-    assert p.end_pose.yaw == pytest.approx(start.yaw)
+    assert (p.end_pose.x, p.end_pose.y) == pytest.approx((start.x + 20 * c, start.y + 20 * s),
+                                                         abs=1e-3)
+    assert p.end_pose.yaw == pytest.approx(start.yaw, abs=math.radians(0.01))
+    _check_stream_end(p, cfg)
 
 
 @pytest.mark.parametrize('obstacle, words', [
@@ -155,7 +180,30 @@ def test_replan_from_an_offset_with_speed():
                   start_offset_m=-1.3, start_speed_m_s=0.4, line_origin=Pose2D())
     assert p.v[0] <= 0.4 + 0.2 * 0.05 and p.v[0] >= 0.4 - 0.2 * 0.05
     assert p.min_clearance_m >= cfg.clearance_m - 1e-9
-    assert (p.end_pose.x, p.end_pose.y, p.end_pose.yaw) == pytest.approx((30.0, 0.0, 0.0), abs=1e-9)
+    assert (p.end_pose.x, p.end_pose.y) == pytest.approx((30.0, 0.0), abs=1e-3)
+    assert p.end_pose.yaw == pytest.approx(0.0, abs=math.radians(0.01))
+    _check_stream_end(p, cfg)
+
+
+@settings(max_examples=150, deadline=None)
+@given(ox=st.floats(4.0, 16.0), oy=st.floats(-2.5, 2.5), size=st.floats(0.05, 3.0),
+       budget=st.sampled_from([0.0, 0.05, 0.1]))
+def test_every_plan_streams_to_its_reported_end_pose(ox, oy, size, budget):
+    """For any placement and size in range, the references integrate to the end pose the
+    planner reports (1 mm, 0.01 deg), the end pose is the goal, and the sampled stream
+    keeps the clearance with the tracking budget."""
+    cfg = PlannerConfig(geometry=G, tracking_budget_m=budget)
+    obs = Obstacle.cube(ox, oy, size)
+    try:
+        plan = plan_path(Pose2D(), obs, cfg)
+    except PlanningError as exc:
+        plan = exc.stop_plan
+        _check_stream_end(plan, cfg)
+        assert obs.distance(plan.poses[:, :2]).min() - cfg.rover_half_width_m \
+            >= cfg.clearance_m + budget - 1e-9
+        return
+    _check_plan(plan, cfg)
+    assert plan.min_clearance_m >= cfg.clearance_m + budget - 1e-9
 
 
 def test_config_validation():

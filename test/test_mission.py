@@ -45,13 +45,14 @@ def test_full_graph_in_process_reaches_the_goal(executor):
     spin_until(executor, lambda: planner.plan_done and sim.plant.k > 0
                and abs(sim.plant.true_speed_rad_s('left')) < 1e-4
                and abs(sim.plant.true_speed_rad_s('right')) < 1e-4, timeout_s=180)
-    end = planner.plan.end_pose
+    end = planner.tracker.goal
     truth = sim.plant.pose
     assert math.hypot(truth.x - end.x, truth.y - end.y) <= 0.05
     assert abs(math.degrees(truth.yaw - end.yaw)) <= 0.1
     est = odo.core.pose
     assert math.hypot(est.x - truth.x, est.y - truth.y) <= 1e-6     # noise-free: odometry = truth
     assert planner.plan.status == 'avoid' and planner.plan.min_clearance_m >= 0.3 - 1e-9
+    assert planner.tracker.status.goal_reached and planner.tracker.status.mode == 'closed_loop'
     assert sim.lock_step.timeouts == 0
 
 
@@ -72,8 +73,12 @@ def test_mission_matched_configuration_meets_its_targets(tmp_path):
                              'true_final_position_error_m', 'true_final_heading_error_deg',
                              'min_obstacle_clearance_m', 'settling_samples', 'wheel_speed_iae',
                              'peak_command', 'saturation_count', 'wall_time_s',
-                             'real_time_factor', 'ended', 'lock_step_timeouts', 'config']
+                             'real_time_factor', 'ended', 'lock_step_timeouts', 'config',
+                             'cross_track_error_max_m', 'cross_track_error_rms_m',
+                             'goal_reached', 'tracking_mode']
     assert summary['ended'] == 'at rest'
+    assert summary['tracking_mode'] == 'closed_loop' and summary['goal_reached'] is True
+    assert summary['cross_track_error_max_m'] <= 0.01
     # The targets of the mission issue, in ground truth, on the nominal simulated plant.
     assert summary['true_final_heading_error_deg'] <= 0.1
     assert summary['true_final_position_error_m'] <= 0.05
@@ -90,17 +95,32 @@ def test_mission_matched_configuration_meets_its_targets(tmp_path):
     assert float(rows[-1]['true_x']) == pytest.approx(20.0, abs=0.05)
 
 
-def test_mission_paper_configuration_runs_and_reports(tmp_path):
+def test_mission_paper_configuration_reaches_the_goal_with_tracking(tmp_path):
+    """The default job: the paper's gains, pose tracking on, ends within 5 cm and 0.5 deg
+    in ground truth with the clearance kept."""
     summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 53)
     assert summary['settling_samples'] == {'left': 28, 'right': 104}
-    # The mismatched wheel dynamics turn the rover while it speeds up, so it ends far
-    # from the goal.  Each loop has unit DC gain, so each wheel would in time turn exactly
-    # as far as its reference in all; but standstill stops the integral once a zero
-    # reference has lasted the settling time, and the slow right wheel (104 samples,
-    # pole 0.963) still has a little to catch up then: about half a degree of heading.
-    assert summary['true_final_position_error_m'] > 1.0
+    assert summary['tracking_mode'] == 'closed_loop' and summary['goal_reached'] is True
+    assert summary['true_final_position_error_m'] <= 0.05
+    assert summary['true_final_heading_error_deg'] <= 0.5
+    assert summary['min_obstacle_clearance_m'] >= 0.3
+    assert summary['ended'] == 'at rest'
+
+
+def test_mission_paper_configuration_open_loop_is_the_paper(tmp_path):
+    """tracking.mode open_loop streams the plan alone, as the paper does: the mismatched
+    wheel dynamics turn the rover while it speeds up, so it ends far from the goal.  Each
+    loop has unit DC gain, so each wheel would in time turn exactly as far as its reference
+    in all; but standstill stops the integral once a zero reference has lasted the settling
+    time, and the slow right wheel (104 samples, pole 0.963) still has a little to catch up
+    then: about half a degree of heading."""
+    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 54,
+                             '--set', 'path_planner:tracking.mode=open_loop')
+    assert summary['tracking_mode'] == 'open_loop'
+    assert summary['true_final_position_error_m'] > 10.0
     assert 0.1 < summary['true_final_heading_error_deg'] < 1.0
     assert summary['ended'] == 'at rest'
+    assert 'tracking.mode=open_loop' in summary['config']
 
 
 def test_mission_bad_config_is_one_line(tmp_path):
@@ -139,8 +159,8 @@ def test_odometry_trajectory_keeps_the_newest_poses(executor):
 def test_seeded_noisy_missions_are_byte_identical(tmp_path):
     """Eight fast-mode missions with a seeded tachometer noise of 0.05 rad/s give the
     same mission.csv to the byte: the lock step pairs by stamp, tick 0 starts once the
-    graph is matched, and the noise is drawn by sample index.  A noisy mission does
-    not come to rest (the integral action creeps on noise), so each is cut at 20 s."""
+    graph is matched, the planner pairs each tick with the pose of the sample before,
+    and the noise is drawn by sample index.  Each is cut at 20 s to keep the test short."""
     data = yaml.safe_load(MATCHED.read_text())
     data['/**/rover_sim']['ros__parameters'].update(tach_noise_std_rad_s=0.05, seed=11)
     config = tmp_path / 'noisy.yaml'

@@ -3,10 +3,12 @@
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.signal
 
 from pip_rover_control.tdc import (
     DesignError,
     TransferFunction,
+    closed_loop_tf,
     gains_design,
     lq_design,
     matched_design,
@@ -18,10 +20,13 @@ RIGHT = TransferFunction(a=[-0.2507], b=[0.9572])
 LEFT = TransferFunction(a=[-0.25], b=[1.2639])
 
 
-@pytest.mark.parametrize('model, q, r, k_paper', [
+PAPER_CASES = [
     (RIGHT, [700, 1], 10, [0.2580, -0.0384]),     # paper section 7, eq. (16), right motor
     (LEFT, [50, 1], 1, [0.1957, -0.1036]),         # paper section 7, eq. (16), left motor
-])
+]
+
+
+@pytest.mark.parametrize('model, q, r, k_paper', PAPER_CASES)
 def test_paper_gains_eq16(model, q, r, k_paper):
     d = lq_design(model, q, r)
     np.testing.assert_allclose(np.round(d.k, 4), k_paper, atol=1e-12)
@@ -167,3 +172,21 @@ def test_matched_design_equalises_the_transient():
     # First-order, one-sample delay: same poles and unit DC gain give the same step response.
     np.testing.assert_allclose(right.metrics.y[:200], left.metrics.y[:200], atol=1e-9)
     assert right.metrics.settling_samples == left.metrics.settling_samples == 28
+
+
+@pytest.mark.parametrize('model, q, r, k_paper', PAPER_CASES)
+def test_closed_loop_tf_first_order_closed_form(model, q, r, k_paper):
+    """Reference to speed of the first-order PIP loop, worked by hand: from
+    (1 - z^-1) A y = b z^-1 (1 - z^-1) u and u = -f0 y + k_I z,
+    y/r = b k_I z^-1 / [(1 - z^-1)(1 + a z^-1) + b f0 z^-1 (1 - z^-1) + b k_I z^-1]."""
+    d = lq_design(model, q, r)
+    num, den = closed_loop_tf(d)
+    a, b, f0, ki = model.a[0], model.b[0], d.k[0], d.k_i
+    want_den = np.convolve([1, -1], [1, a]) + b * f0 * np.array([0, 1, -1]) + b * ki * np.array([0, 1, 0])
+    np.testing.assert_allclose(den, want_den, atol=1e-12)
+    np.testing.assert_allclose(np.trim_zeros(num, 'b'), [0.0, b * ki], atol=1e-12)
+    # The same loop as the design's own step response, and poles, and DC gain 1.
+    step = scipy.signal.lfilter(num, den, np.ones(d.metrics.y.size))
+    np.testing.assert_allclose(step, d.metrics.y, atol=1e-10)
+    np.testing.assert_allclose(np.sort_complex(np.roots(den)), d.closed_loop_poles, atol=1e-9)
+    assert np.sum(num) / np.sum(den) == pytest.approx(1.0)

@@ -41,13 +41,16 @@ def wheel_speeds(v_m_s: float, radius_m: float, geom: DriveGeometry) -> tuple[fl
     Eqs. (3)-(5): ``omega_R = V/r + V H/(2 R r)``, ``omega_L = V/r - V H/(2 R r)``
     with signed R (eq. 5 when R is infinite).
     """
-    r, H = geom.wheel_radius_m, geom.track_m
     if radius_m == 0:
         raise ValueError('radius_m must be non-zero (use inf for a straight line)')
     curvature = 0.0 if math.isinf(radius_m) else 1.0 / radius_m
-    base = v_m_s / r
-    delta = v_m_s * H * curvature / (2.0 * r)
-    return base - delta, base + delta
+    return wheels_from_twist(v_m_s, v_m_s * curvature, geom)
+
+
+def wheels_from_twist(v_m_s: float, omega_rad_s: float, geom: DriveGeometry) -> tuple[float, float]:
+    """``(omega_L, omega_R)`` for a body twist (V, Omega): eqs. (3)-(4) with Omega = V/R."""
+    r, half = geom.wheel_radius_m, geom.track_m / 2.0
+    return (v_m_s - omega_rad_s * half) / r, (v_m_s + omega_rad_s * half) / r
 
 
 def body_velocity(omega_l: float, omega_r: float, geom: DriveGeometry) -> tuple[float, float]:

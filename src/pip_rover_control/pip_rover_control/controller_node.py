@@ -10,7 +10,11 @@ Topics (relative, so ``__ns`` moves a whole rover; sensor_msgs/JointState, one j
 * pub ``wheel/<wheel>/command`` (``effort``, percent of drive voltage, stamped with
   the sample it answers);
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): right after a
-  command, so that it never delays one; without samples, from a timer.
+  command, so that it never delays one; without samples, from a timer;
+* pub ``wheel/<wheel>/closed_loop`` (std_msgs/String, JSON, transient local): the
+  loop in force from reference to speed, ``num``/``den`` in powers of z^-1
+  (:func:`~pip_rover_control.tdc.closed_loop_tf`), its sample time and settling
+  samples; again after every redesign.  The planner designs its pose loop on it.
 
 Changing the model or design parameters redesigns the gains in flight,
 bumplessly; an invalid change is rejected with the reason and the running
@@ -19,6 +23,7 @@ gains stay.  The gains in force are the read-only parameter ``gains``.
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from typing import Any, Sequence
@@ -27,11 +32,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 
-from .tdc import ActuatorLimits, PIPDesign, TransferFunction, load_model
+from .tdc import ActuatorLimits, PIPDesign, TransferFunction, closed_loop_tf, load_model
 from .wheel import ControllerConfig, DesignSpec, WheelController, check_design
 
 P = ru.Param
@@ -127,6 +133,8 @@ class PIPControllerNode(Node):
         self._pub = self.create_publisher(JointState, f'wheel/{side}/command', 10)
         self._command = msgs.WheelMessage(f'{side}_wheel_joint', 'effort')   # renamed by samples
         self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._loop_pub = self.create_publisher(String, f'wheel/{side}/closed_loop', ru.LATCHED)
+        self._publish_closed_loop()
         self.create_subscription(JointState, f'wheel/{side}/reference', self._on_reference, 10)
         self.create_subscription(JointState, f'wheel/{side}/speed', self._on_speed, 10)
         self.create_timer(config.stale_timeout_s / 3.0, self._check_stale)
@@ -231,11 +239,20 @@ class PIPControllerNode(Node):
         self.core.reconfigure(config, design)
         if tuple(old) != tuple(self.core.design.k):
             self._publish_gains()
+            self._publish_closed_loop()
             self.get_logger().info('redesigned: ' + self._describe())
 
     def _publish_gains(self) -> None:
         self._owned.set([Parameter('gains', Parameter.Type.DOUBLE_ARRAY,
                                    list(map(float, self.core.design.k)))])
+
+    def _publish_closed_loop(self) -> None:
+        d = self.core.design
+        num, den = closed_loop_tf(d)
+        self._loop_pub.publish(String(data=json.dumps({
+            'wheel': self.core.config.wheel, 'num': num.tolist(), 'den': den.tolist(),
+            'sample_time_s': d.model.sample_time_s,
+            'settling_samples': d.metrics.settling_samples, 'gains': d.k.tolist()})))
 
     def _describe(self) -> str:
         d = self.core.design

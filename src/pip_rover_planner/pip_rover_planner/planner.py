@@ -11,7 +11,9 @@ an axis-aligned square); what counts is its extent in that frame, so any
 footprint orientation is handled conservatively.
 
 Collision freedom by construction: the rover's centre keeps a distance
-``w = rover_half_width + clearance`` from the footprint's bounding box.  The
+``w`` (:attr:`PlannerConfig.corridor_m`: half the rover's width, the clearance,
+the tracking budget and the stream's sampling margin) from the footprint's
+bounding box.  The
 outgoing S-curve ends ``w`` before the obstacle's near face and the return one
 starts ``w`` after its far face, so every point of the S-curves is at least
 ``w`` away along x, and the passing line is ``w`` away along y.  The clearance
@@ -27,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, wheel_speeds
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_pose, wheels_from_twist
 
 MAX_OBSTACLE_SIDE_M = 3.0       # the paper: the cube's side does not exceed 3 m
 
@@ -101,12 +103,14 @@ class PlannerConfig:
     clearance_m: float = 0.3
     rover_half_width_m: float = 0.3
     sample_time_s: float = 0.05
+    tracking_budget_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('cruise_speed_m_s', 'max_wheel_speed_rad_s', 'min_turn_radius_m',
                      'max_accel_m_s2', 'goal_distance_m', 'sample_time_s', 'rover_half_width_m'):
             v.real_scalar(name, getattr(self, name), positive=True)
         v.real_scalar('clearance_m', self.clearance_m, nonnegative=True)
+        v.real_scalar('tracking_budget_m', self.tracking_budget_m, nonnegative=True)
         if not 0 < self.max_arc_angle_deg <= 90:
             raise ValueError(f'max_arc_angle_deg must be in (0, 90], found {self.max_arc_angle_deg}')
         top = self.cruise_speed_m_s / self.geometry.wheel_radius_m
@@ -116,8 +120,22 @@ class PlannerConfig:
 
     @property
     def corridor_m(self) -> float:
-        """``w``: the distance the rover's centre keeps from the obstacle."""
-        return self.rover_half_width_m + self.clearance_m
+        """``w``: the distance the planned centre line keeps from the obstacle.
+
+        Half the rover's width and the clearance, plus ``tracking_budget_m`` (the
+        cross-track error the rover is allowed off the plan, so that the clearance
+        holds for the rover, not only for its plan), plus :attr:`stream_margin_m`.
+        """
+        return (self.rover_half_width_m + self.clearance_m + self.tracking_budget_m
+                + self.stream_margin_m)
+
+    @property
+    def stream_margin_m(self) -> float:
+        """How far the sampled stream can cut inside the lines and arcs: a sample that
+        straddles two segments moves along one arc of their blended curvature, off the
+        two by at most ``ds^2 |dk| / 8`` with ``ds = V T`` and ``|dk| <= 2 / R_min``."""
+        ds = self.cruise_speed_m_s * self.sample_time_s
+        return ds * ds / (4.0 * self.min_arc_radius_m())
 
     def min_arc_radius_m(self) -> float:
         """Smallest radius with both wheels in [0, omega_max] at cruise speed."""
@@ -216,7 +234,7 @@ def _lane_segments(x_from: float, y_from: float, x_to: float, y_to: float,
 
 def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
               start_offset_m: float = 0.0, start_speed_m_s: float = 0.0,
-              line_origin: Pose2D | None = None) -> Plan:
+              line_origin: Pose2D | None = None, end_trim_m: float = 0.0) -> Plan:
     """Plan from ``start`` to the goal ``goal_distance_m`` along the original line.
 
     Parameters
@@ -232,6 +250,10 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
     line_origin : Pose2D, optional
         Replanning: the original line's start pose (its heading is the line's);
         default ``start``.
+    end_trim_m : float
+        Shorten the final straight by this much (:func:`.tracking.lag_trimmed_plan`:
+        the wheel loops' lag, which rounds the S-curves, carries the rover that
+        much further along the line).  Ignored if the plan ends on an arc.
 
     Raises
     ------
@@ -279,6 +301,8 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
         segs = back
         if obstacle is not None:
             message = 'obstacle not in the way: no manoeuvre'
+    if end_trim_m and segs and segs[-1].curvature == 0.0 and segs[-1].length_m > end_trim_m:
+        segs[-1] = Segment(segs[-1].length_m - end_trim_m)
     return _timed(start, tuple(s for s in segs if s.length_m > 1e-12), start_speed_m_s, cfg,
                   obstacle, status, message)
 
@@ -328,27 +352,33 @@ def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: Planner
     dt = cfg.sample_time_s
     s, v = speed_profile(total, v0, cfg.cruise_speed_m_s, cfg.max_accel_m_s2, dt)
     ends = np.cumsum([seg.length_m for seg in segments]) if segments else np.zeros(0)
-    # Pose at each s, exactly along lines and arcs.
-    poses = np.empty((s.size, 3))
-    curv = np.zeros(s.size)
+    # The heading the geometry has at each sample's arc length, exactly along lines and arcs.
+    yaw_geo = np.empty(s.size)
     for k, sk in enumerate(s):
-        x, y, yaw = start.x, start.y, start.yaw
-        done = 0.0
+        yaw, done = start.yaw, 0.0
         for seg, end in zip(segments, ends, strict=False):
             ds = min(sk, end) - done
             if ds <= 0:
                 break
-            x, y, yaw = _advance(x, y, yaw, ds, seg.curvature)
+            yaw += seg.curvature * ds
             done += ds
-        poses[k] = (x, y, yaw)
-        if segments:
-            i = int(np.searchsorted(ends, sk + 0.5 * v[k] * dt, side='right'))
-            curv[k] = segments[min(i, len(segments) - 1)].curvature
-    # Wheel references from eqs. (3)-(5), using the curvature under the mid-sample point.
+        yaw_geo[k] = yaw
+    # Each sample holds (V, Omega) constant, as the wheel loop holds its references: Omega
+    # turns exactly the heading the geometry turns over the sample (a sample that straddles
+    # two segments gets their blend), and the poses are the references' own integral, so
+    # the stream ends where the plan says it does.
+    omega = np.zeros(s.size)
+    omega[:-1] = np.diff(yaw_geo) / dt
+    poses = np.empty((s.size, 3))
+    pose = start
+    poses[0] = (pose.x, pose.y, pose.yaw)
+    for k in range(s.size - 1):
+        pose = integrate_pose(pose, float(v[k]), float(omega[k]), dt)
+        poses[k + 1] = (pose.x, pose.y, pose.yaw)
+    # Wheel references from eqs. (3)-(5).
     wl, wr = np.zeros(s.size), np.zeros(s.size)
     for k in range(s.size):
-        radius = math.inf if curv[k] == 0 else 1.0 / curv[k]
-        wl[k], wr[k] = wheel_speeds(v[k], radius, cfg.geometry)
+        wl[k], wr[k] = wheels_from_twist(float(v[k]), float(omega[k]), cfg.geometry)
     clearance = math.inf
     if obstacle is not None:
         clearance = float(np.min(obstacle.distance(poses[:, :2]))) - cfg.rover_half_width_m
@@ -356,10 +386,3 @@ def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: Planner
                 omega_left=wl, omega_right=wr, min_clearance_m=clearance, status=status,
                 message=message)
 
-
-def _advance(x: float, y: float, yaw: float, ds: float, kappa: float) -> tuple[float, float, float]:
-    if kappa == 0.0:
-        return x + ds * math.cos(yaw), y + ds * math.sin(yaw), yaw
-    yaw1 = yaw + kappa * ds
-    return (x + (math.sin(yaw1) - math.sin(yaw)) / kappa,
-            y - (math.cos(yaw1) - math.cos(yaw)) / kappa, yaw1)

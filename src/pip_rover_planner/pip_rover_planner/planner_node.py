@@ -6,15 +6,37 @@
   the lock-step sim.  The plan starts at the first tick at which every listener
   (``wait_for_nodes``) is matched; until then no reference goes out, so the
   controllers hold the wheels at rest and a lock-step sim waits for tick 0's;
-* pub ``planned_path`` (nav_msgs/Path, transient local: late subscribers get it);
+* pub ``planned_path`` (nav_msgs/Path, transient local: late subscribers get it):
+  with the wheel loops known, the path they are expected to drive, which the
+  tracking follows; else the plan's lines and arcs;
 * pub ``plan/status`` (std_msgs/String, JSON, transient local): status, end
-  pose, length, minimum clearance, message;
-* pub ``plan/finished`` (std_msgs/Bool, transient local): true once the plan
-  has run out (references then stay 0);
+  pose, length, minimum clearance, message, and ``tracking``: the along-track,
+  cross-track and heading errors, their maxima so far, the phase and whether the
+  goal was reached within tolerance; on a new plan, once a second of ticks and
+  at every change of phase;
+* pub ``plan/finished`` (std_msgs/Bool, transient local): true once the
+  references are 0 for good (the plan and its approach are over) *and* both
+  wheel controllers have reported standstill since;
 * pub ``plan/wheel_reference`` (sensor_msgs/JointState): the same references,
   stamped (velocity = [left, right]), for recorders;
+* pub ``diagnostics``: the tracking state, WARN while a closed loop has no usable
+  pose (it then runs open loop);
 * sub ``obstacle`` (geometry_msgs/PolygonStamped, the footprint): replan;
-* sub ``odom`` (nav_msgs/Odometry): the rover's state to replan from.
+* sub ``pose_topic`` (nav_msgs/Odometry, ``odom`` by default): the pose tracked,
+  and the state to replan from;
+* sub ``wheel/<side>/closed_loop`` (std_msgs/String, from the controllers): the
+  wheel loops the pose loop is designed on (:mod:`.tracking`);
+* sub ``diagnostics``: the controllers' standstill, for ``plan/finished``.
+
+Tracking (``tracking.mode``): ``closed_loop`` (default) equalises the wheels,
+tracks the pose the equalised wheels are expected to reach with Kanayama's law
+and stops the rover if the cross-track error passes ``tracking.max_cross_track_m``
+(which the plan's corridor budgets for); ``open_loop`` streams the plan's
+references alone, as the paper does.  A switch, or a pose that goes bad (not
+finite, covariance not finite, another frame, too old), fades over
+``tracking.blend_s``.  With ``lock_step`` (under a lock-step sim) tick k waits for
+the pose of sample ``k - tracking.latency_samples``, so the run stays
+deterministic.
 
 Replanning (a new ``obstacle`` message, or ``ros2 param set /path_planner
 obstacle.x 6.0``) starts from the rover's current position and lateral offset
@@ -27,13 +49,16 @@ from __future__ import annotations
 
 import json
 import math
+import time
+from collections import deque
 from typing import Any, Sequence
 
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
@@ -43,6 +68,18 @@ from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D
 
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
+from .tracking import (
+    SIDES,
+    PlanTracker,
+    PoseSample,
+    TrackingConfig,
+    TrackingDesign,
+    TrackingError,
+    WheelLoop,
+    design_tracking,
+    lag_trimmed_plan,
+    pose_problem,
+)
 
 P = ru.Param
 #: The node's one parameter spec.
@@ -70,9 +107,48 @@ PARAMETERS: list[ru.Param] = [
      'JointState names of the left and right wheel', fixed=True),
     P('wait_for_nodes', [], 'start the plan only once these nodes (the controllers, a recorder) '
       'subscribe to the references', fixed=True, empty_type=Parameter.Type.STRING_ARRAY),
+    P('lock_step', False, 'under a lock-step sim (needs use_sim_time): tick k waits for the '
+      'pose of sample k - tracking.latency_samples', fixed=True),
+    P('pose_topic', 'odom', 'the pose tracked (nav_msgs/Odometry), in frame frame_id', fixed=True),
+    P('pose_wait_s', 0.5, 'lock step: wall time a tick waits for its pose before it goes on '
+      'without', (0.001, 60.0), fixed=True),
+    P('tracking.mode', 'closed_loop', 'closed_loop: track the pose; open_loop: the plan\'s '
+      'references alone (the paper)'),
+    P('tracking.equalise', True, 'pass the faster wheel\'s reference through G_slow/G_fast'),
+    P('tracking.bandwidth_rad_s', 0.0, 'the pose loop\'s bandwidth (0: half the slower wheel '
+      'loop\'s)', (0.0, 100.0)),
+    P('tracking.damping', 1.0, 'the lateral error\'s damping ratio', (0.05, 10.0)),
+    P('tracking.latency_samples', 1, 'samples between the pose and the tick that uses it',
+      (0, 20)),
+    P('tracking.blend_s', 1.0, 'fade time of a mode switch or a lost pose', (0.05, 60.0)),
+    P('tracking.xy_goal_tolerance_m', 0.05, 'goal reached within this distance', (1e-4, 100.0)),
+    P('tracking.yaw_goal_tolerance_rad', 0.00873, 'goal reached within this heading (0.5 deg)',
+      (1e-5, 3.2)),
+    P('tracking.max_cross_track_m', 0.1, 'cross-track error budgeted in the corridor; beyond it '
+      'the rover is stopped', (0.001, 10.0)),
+    P('tracking.max_pose_age_s', 0.25, 'an older pose is not tracked', (0.001, 60.0)),
+    P('tracking.approach_timeout_s', 20.0, 'after the plan, time to settle on the goal before '
+      'stopping short', (0.05, 3600.0)),
+    P('tracking.min_wheel_speed_rad_s', 0.0, 'lowest wheel reference (0: the wheels do not '
+      'reverse, as in the paper)', (-1000.0, 1000.0)),
 ]
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Parameters that retune the tracking and need no new plan.
+TRACKING_ONLY = {p.name for p in PARAMETERS
+                 if p.name.startswith('tracking.') and p.name != 'tracking.max_cross_track_m'}
+STATUS_EVERY_TICKS = 20
+
+
+def tracking_from_parameters(v: dict[str, Any]) -> TrackingConfig:
+    return TrackingConfig(
+        mode=v['tracking.mode'], equalise=v['tracking.equalise'],
+        bandwidth_rad_s=v['tracking.bandwidth_rad_s'], damping=v['tracking.damping'],
+        latency_samples=v['tracking.latency_samples'], blend_s=v['tracking.blend_s'],
+        xy_goal_tolerance_m=v['tracking.xy_goal_tolerance_m'],
+        yaw_goal_tolerance_rad=v['tracking.yaw_goal_tolerance_rad'],
+        max_cross_track_m=v['tracking.max_cross_track_m'],
+        max_pose_age_s=v['tracking.max_pose_age_s'],
+        approach_timeout_s=v['tracking.approach_timeout_s'],
+        min_wheel_speed_rad_s=v['tracking.min_wheel_speed_rad_s'])
 
 
 def config_from_parameters(v: dict[str, Any]) -> tuple[PlannerConfig, Pose2D, Obstacle | None]:
@@ -82,7 +158,8 @@ def config_from_parameters(v: dict[str, Any]) -> tuple[PlannerConfig, Pose2D, Ob
         min_turn_radius_m=v['min_turn_radius_m'], max_arc_angle_deg=v['max_arc_angle_deg'],
         max_accel_m_s2=v['max_accel_m_s2'], goal_distance_m=v['goal_distance_m'],
         clearance_m=v['clearance_m'], rover_half_width_m=v['rover_half_width_m'],
-        sample_time_s=1.0 / v['sample_rate_hz'])
+        sample_time_s=1.0 / v['sample_rate_hz'],
+        tracking_budget_m=v['tracking.max_cross_track_m'])
     start = Pose2D(v['start.x'], v['start.y'], v['start.yaw'])
     obstacle = (Obstacle.cube(v['obstacle.x'], v['obstacle.y'], v['obstacle.size'])
                 if v['obstacle.enabled'] else None)
@@ -95,25 +172,53 @@ class PathPlannerNode(Node):
         v = ru.declare_spec(self, PARAMETERS)
         self.frame_id = v['frame_id']
         self.wait_for_nodes = set(v['wait_for_nodes'] or [])
+        self.lock_step = bool(v['lock_step'])
+        if self.lock_step and not self.get_parameter('use_sim_time').value:
+            raise ValueError('lock_step:=true follows the ticks of a lock-step sim: start the '
+                             'planner with use_sim_time:=true as well')
+        self.pose_wait_ns = int(v['pose_wait_s'] * 1e9)
         self.cfg, self.origin, self.obstacle = config_from_parameters(v)
+        self.tracking_cfg = tracking_from_parameters(v)
         if len(v['joint_names']) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
         self.joints = dict(zip(('left', 'right'), v['joint_names'], strict=True))
         self._ref_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
                           for s in ('left', 'right')}
         self._ref_msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in self.joints.items()}
-        self._path_pub = self.create_publisher(Path, 'planned_path', LATCHED)
-        self._status_pub = self.create_publisher(String, 'plan/status', LATCHED)
-        self._done_pub = self.create_publisher(Bool, 'plan/finished', LATCHED)
+        self._path_pub = self.create_publisher(Path, 'planned_path', ru.LATCHED)
+        self._status_pub = self.create_publisher(String, 'plan/status', ru.LATCHED)
+        self._done_pub = self.create_publisher(Bool, 'plan/finished', ru.LATCHED)
         self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference', 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.create_subscription(PolygonStamped, 'obstacle', self._on_obstacle, 10)
-        self.create_subscription(Odometry, 'odom', self._on_odom, 10)
+        self.pose_topic = v['pose_topic']
+        self._pose_sub = self.create_subscription(Odometry, self.pose_topic, self._on_pose, 50)
+        for side in SIDES:
+            self.create_subscription(String, f'wheel/{side}/closed_loop',
+                                     lambda m, side=side: self._on_closed_loop(side, m), ru.LATCHED)
+        self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 50)
+        self.loops: dict[str, WheelLoop] = {}
+        self.design: TrackingDesign | None = None
+        self.tracker = PlanTracker(None, self.tracking_cfg, self.cfg.geometry,
+                                   self.cfg.sample_time_s, self.cfg.max_wheel_speed_rad_s,
+                                   self.cfg.max_accel_m_s2)
+        self._poses: deque[tuple[int, Pose2D, str]] = deque(maxlen=64)   # stamp, pose, problem
         self.odom_pose: Pose2D | None = None
-        self.plan: Plan = self._make_plan(self.origin, 0.0, 0.0)
         self._t0_ns: int | None = None
         self._k = 0
+        self._pending_ns: int | None = None          # a lock-step tick waiting for its pose
+        self._pending_since = 0
+        self.pose_wait_timeouts = 0
         self._replan_pending = False
         self.plan_done = False
+        self._refs_over = False                      # references 0 for good
+        self._standstill_seen: set[str] = set()
+        self._reported_problem: str | None = None
+        self._phase = ''
+        self._started = False
+        self._said_waiting = False
+        self.plan: Plan
+        self._start_plan(self.origin, 0.0, 0.0)
         self._publish_plan()
         if self.get_parameter('use_sim_time').value:
             # Under a lock-step sim every /clock message is one tick: one reference each,
@@ -123,37 +228,80 @@ class PathPlannerNode(Node):
         else:
             self.create_timer(self.cfg.sample_time_s,
                               lambda: self._tick(self.get_clock().now().nanoseconds))
-        ru.validated_parameters(self, PARAMETERS, config_from_parameters, self._apply_parameters)
+        self.create_timer(0.05, self._pose_watchdog, clock=ru.steady_clock())
+        self.create_timer(1.0, self._publish_diagnostics, clock=ru.steady_clock())
+        ru.validated_parameters(self, PARAMETERS, self._check, self._apply_parameters)
 
     # --- planning --------------------------------------------------------
-    def _make_plan(self, start: Pose2D, offset: float, v0: float) -> Plan:
-        try:
-            plan = plan_path(start, self.obstacle, self.cfg, start_offset_m=offset,
-                             start_speed_m_s=v0, line_origin=self.origin)
-        except PlanningError as exc:
-            self.get_logger().error(str(exc))
-            plan = exc.stop_plan
+    def _start_plan(self, start: Pose2D, offset: float, v0: float,
+                    initial: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Plan from ``start`` and hand it to the tracker; with the wheel loops known, the
+        final straight is trimmed so that the expected path ends at the goal."""
+        def make(trim: float) -> Plan:
+            try:
+                return plan_path(start, self.obstacle, self.cfg, start_offset_m=offset,
+                                 start_speed_m_s=v0, line_origin=self.origin, end_trim_m=trim)
+            except PlanningError as exc:
+                if trim == 0.0:
+                    self.get_logger().error(str(exc))
+                return exc.stop_plan
+        plan = make(0.0)
+        goal = plan.end_pose
+        expected = None
+        if self.design is not None:
+            plan, expected = lag_trimmed_plan(make, goal, self.design.loops[self.design.slow],
+                                              self.cfg.geometry, initial)
+        self.plan = plan
+        self.tracker.set_plan(plan, initial, goal, expected)
+        end = plan.end_pose
         self.get_logger().info(
-            f'plan: {plan.status}, {plan.length_m:.2f} m in {plan.t[-1]:.1f} s, end '
-            f'({plan.end_pose.x:.2f}, {plan.end_pose.y:.2f}, {math.degrees(plan.end_pose.yaw):.1f} deg)'
+            f'plan: {plan.status}, {plan.length_m:.2f} m in {plan.t[-1]:.1f} s, goal '
+            f'({goal.x:.2f}, {goal.y:.2f}, {math.degrees(goal.yaw):.1f} deg)'
+            + (f', references end {math.hypot(goal.x - end.x, goal.y - end.y):.3f} m short '
+               'of it for the wheel loops\' lag' if expected is not None else '')
             + (f', min clearance {plan.min_clearance_m:.2f} m' if math.isfinite(plan.min_clearance_m) else '')
             + (f'; {plan.message}' if plan.message else ''))
-        return plan
 
     def _publish_plan(self) -> None:
         stamp = self.get_clock().now().to_msg()
-        p = self.plan
-        poses = [Pose2D(*row) for row in p.poses[:: max(1, len(p.poses) // 400)]] + [p.end_pose]
+        # The path the rover is meant to drive: with the wheel loops known, the one they are
+        # expected to drive (the plan's lines and arcs rounded by their lag), else the plan's.
+        e = self.tracker.expected
+        rows = e.poses if e is not None else self.plan.poses
+        poses = [Pose2D(*row) for row in rows[:: max(1, len(rows) // 400)]] + [Pose2D(*rows[-1])]
         self._path_pub.publish(msgs.path(poses, stamp, self.frame_id))
+        self._publish_status()
+        self.plan_done = False
+        self._refs_over = False
+        self._done_pub.publish(Bool(data=False))
+
+    def _publish_status(self) -> None:
+        p = self.plan
         end = p.end_pose
+        d = self.design
         self._status_pub.publish(String(data=json.dumps({
             'status': p.status, 'message': p.message, 'length_m': p.length_m,
             'duration_s': float(p.t[-1]), 'end_pose': [end.x, end.y, end.yaw],
+            'goal': [self.tracker.goal.x, self.tracker.goal.y, self.tracker.goal.yaw],
+            'expected_min_clearance_m': self._expected_clearance(),
             'min_clearance_m': p.min_clearance_m if math.isfinite(p.min_clearance_m) else None,
             'rover_half_width_m': self.cfg.rover_half_width_m,
-            'obstacle': [list(v) for v in self.obstacle.vertices] if self.obstacle else None})))
-        self.plan_done = False
-        self._done_pub.publish(Bool(data=False))
+            'clearance_m': self.cfg.clearance_m,
+            'obstacle': [list(v) for v in self.obstacle.vertices] if self.obstacle else None,
+            'tracking': self.tracker.status.to_dict(),
+            'tracking_design': None if d is None else {
+                'slow_wheel': d.slow, 'bandwidth_rad_s': d.bandwidth_rad_s,
+                'k_x': d.gains.k_x, 'k_y': d.gains.k_y, 'k_theta': d.gains.k_theta,
+                'spectral_radius': d.spectral_radius},
+            'pose_wait_timeouts': self.pose_wait_timeouts})))
+
+    def _expected_clearance(self) -> float | None:
+        """The clearance of the path the wheels are expected to drive (None: no obstacle or
+        no wheel loops)."""
+        e = self.tracker.expected
+        if e is None or self.obstacle is None:
+            return None
+        return float(np.min(self.obstacle.distance(e.poses[:, :2]))) - self.cfg.rover_half_width_m
 
     def _replan_now(self) -> None:
         k = min(self._k, len(self.plan.t) - 1)
@@ -163,7 +311,7 @@ class PathPlannerNode(Node):
         c, s = math.cos(self.origin.yaw), math.sin(self.origin.yaw)
         offset = -(pose.x - self.origin.x) * s + (pose.y - self.origin.y) * c
         start = Pose2D(pose.x, pose.y, self.origin.yaw)
-        self.plan = self._make_plan(start, offset, v0)
+        self._start_plan(start, offset, v0, self.tracker.expected_wheels(self._k))
         self._t0_ns = None
         self._k = 0
         self._publish_plan()
@@ -178,6 +326,41 @@ class PathPlannerNode(Node):
         self._replan_pending = False
         self._replan_now()
 
+    # --- the wheel loops and the tracking design -------------------------
+    def _on_closed_loop(self, side: str, msg: String) -> None:
+        try:
+            data = json.loads(msg.data)
+            self.loops[side] = WheelLoop(np.asarray(data['num'], float), np.asarray(data['den'], float),
+                                         float(data['sample_time_s']))
+        except (ValueError, KeyError, TypeError) as exc:
+            self.get_logger().warn(f'wheel/{side}/closed_loop ignored: {exc}')
+            return
+        if set(self.loops) == set(SIDES):
+            try:
+                self._set_design(self._design_for(self.tracking_cfg, self.loops))
+            except ValueError as exc:
+                self.get_logger().error(f'{exc}: running open loop')
+                self._set_design(None)
+
+    def _design_for(self, cfg: TrackingConfig, loops: dict[str, WheelLoop]) -> TrackingDesign | None:
+        if set(loops) != set(SIDES):
+            return None
+        if any(not math.isclose(loops[s].sample_time_s, self.cfg.sample_time_s) for s in SIDES):
+            raise TrackingError('the wheel loops\' sample time is not the planner\'s '
+                                f'({self.cfg.sample_time_s:g} s)')
+        return design_tracking(loops, cfg, self.cfg.cruise_speed_m_s)
+
+    def _set_design(self, design: TrackingDesign | None) -> None:
+        self.design = design
+        self.tracker.reconfigure(design, self.tracking_cfg)
+        if design is not None:
+            self.get_logger().info(design.describe())
+        if not self._started:
+            self._start_plan(self.origin, 0.0, 0.0)     # trimmed for these loops
+            self._publish_plan()
+        else:
+            self._request_replan()                      # from here, for the new loops
+
     # --- callbacks -------------------------------------------------------
     def _tick(self, now: int) -> None:
         if self._t0_ns is None:
@@ -186,28 +369,147 @@ class PathPlannerNode(Node):
             if not self._listeners_ready():
                 return
             self._t0_ns = now
+            self._started = True
         self._k = int(round((now - self._t0_ns) * 1e-9 / self.cfg.sample_time_s))
-        k = self._k
         if self._replan_pending:
-            _, seg = self.plan.segment_at(float(self.plan.s[min(k, len(self.plan.t) - 1)]))
+            _, seg = self.plan.segment_at(float(self.plan.s[min(self._k, len(self.plan.t) - 1)]))
             if seg.curvature == 0.0:
                 self._replan_pending = False
                 self._replan_now()
                 self._t0_ns = now
-                k = self._k
-        if k < len(self.plan.t):
-            wl, wr = float(self.plan.omega_left[k]), float(self.plan.omega_right[k])
-        else:
-            wl = wr = 0.0
-            if not self.plan_done:
-                self.plan_done = True
-                self._done_pub.publish(Bool(data=True))
-                self.get_logger().info('plan finished')
-        self._publish_references(now, wl, wr)
+                self._k = 0
+        if self._waits_for_pose(now):
+            self._pending_ns, self._pending_since = now, time.monotonic_ns()
+            return
+        self._answer(now)
+
+    def _pose_due_ns(self, now: int) -> int:
+        return now - int(round(self.tracking_cfg.latency_samples * self.cfg.sample_time_s * 1e9))
+
+    def _waits_for_pose(self, now: int) -> bool:
+        """Lock step, a pose source present and a pose due: tick ``now`` waits for the pose
+        stamped ``latency_samples`` before it (deterministic pairing; in open loop too, for
+        the errors and the goal check it reports)."""
+        if not self.lock_step:
+            return False
+        if (self.tracker.status.phase not in ('plan', 'approach')
+                or self._k < self.tracking_cfg.latency_samples):
+            return False
+        if self._pose_sub.get_publisher_count() == 0:
+            return False
+        due = self._pose_due_ns(now)
+        return not any(stamp >= due for stamp, _, _ in self._poses)
+
+    def _pose_watchdog(self) -> None:
+        if (self._pending_ns is not None
+                and time.monotonic_ns() - self._pending_since > self.pose_wait_ns):
+            self.pose_wait_timeouts += 1
+            self.get_logger().warn(f'no pose for the tick at {self._pending_ns * 1e-9:.2f} s after '
+                                   f'{self.pose_wait_ns * 1e-9:g} s: going on without')
+            self._answer(self._pending_ns)
+
+    def _pose_for(self, now: int) -> tuple[PoseSample | None, str]:
+        """The newest pose not after the one due for tick ``now`` (all in lock step: exactly
+        the one due), as a plan sample, and what is wrong with it."""
+        due = self._pose_due_ns(now) if self.lock_step else now
+        best = None
+        for entry in self._poses:
+            if entry[0] <= due + 1_000_000 and (best is None or entry[0] > best[0]):
+                best = entry
+        if best is None or self._t0_ns is None:
+            return None, 'no pose yet'
+        stamp, pose, problem = best
+        if not problem:
+            age = (now - stamp) * 1e-9 - (self.tracking_cfg.latency_samples * self.cfg.sample_time_s
+                                          if self.lock_step else 0.0)
+            problem = pose_problem(pose, None, self.frame_id, self.frame_id, age,
+                                   self.tracking_cfg.max_pose_age_s)
+        j = (stamp - self._t0_ns) * 1e-9 / self.cfg.sample_time_s
+        return PoseSample(pose, j), problem
+
+    def _answer(self, now: int) -> None:
+        self._pending_ns = None
+        pose, problem = self._pose_for(now)
+        out = self.tracker.step(self._k, None if problem else pose, problem)
+        st = self.tracker.status
+        self._publish_references(now, out.omega_left, out.omega_right)
+        wanted = st.pose_problem if self.tracking_cfg.mode == 'closed_loop' and st.phase in (
+            'plan', 'approach') else ''
+        if wanted != (self._reported_problem or ''):
+            if wanted:
+                self.get_logger().warn(f'tracking falls back to open loop: {wanted}')
+            elif self._reported_problem:
+                self.get_logger().info('tracking: pose usable again, closing the loop')
+            self._reported_problem = wanted
+            self._publish_diagnostics()
+        if st.phase != self._phase:
+            if st.phase == 'stopped':
+                self.get_logger().error(f'stopping the rover: {st.stop_reason}')
+            elif st.phase == 'done':
+                self.get_logger().info(
+                    'goal reached within tolerance' if st.goal_reached else
+                    'plan over, goal not reached within tolerance' if st.goal_reached is False
+                    else 'plan over (no pose to check the goal with)')
+            self._phase = st.phase
+            self._publish_status()
+        elif self._k % STATUS_EVERY_TICKS == 0:
+            self._publish_status()
+        if out.finished and not self._refs_over:
+            self._refs_over = True
+            self._standstill_seen.clear()
+        self._check_finished()
+
+    def _check_finished(self) -> None:
+        if self._refs_over and not self.plan_done and self._standstill_seen >= set(SIDES):
+            self.plan_done = True
+            self._publish_status()
+            self._done_pub.publish(Bool(data=True))
+            self.get_logger().info('plan finished: references 0 and both wheels at standstill')
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            side = status.hardware_id.removeprefix('wheel/')
+            if side in SIDES and status.hardware_id.startswith('wheel/'):
+                values = {kv.key: kv.value for kv in status.values}
+                if values.get('standstill') == 'True' and self._refs_over:
+                    self._standstill_seen.add(side)
+                elif values.get('standstill') == 'False':
+                    self._standstill_seen.discard(side)
+        self._check_finished()
+
+    def _publish_diagnostics(self) -> None:
+        st = self.tracker.status
+        level, message = ru.OK, f'tracking {st.mode}, {st.phase}'
+        if self._reported_problem:
+            level, message = ru.WARN, f'open loop: {self._reported_problem}'
+        elif st.phase == 'stopped':
+            level, message = ru.ERROR, f'stopped: {st.stop_reason}'
+        values = {'mode': st.mode, 'phase': st.phase, 'weight': st.weight,
+                  'cross_track_m': st.cross_track_m, 'max_cross_track_m': st.max_cross_track_m,
+                  'heading_rad': st.heading_rad, 'goal_reached': st.goal_reached,
+                  'pose_wait_timeouts': self.pose_wait_timeouts}
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: pose tracking', 'path_planner',
+                                               level, message, values))
+        self._diag_pub.publish(arr)
 
     def _listeners_ready(self) -> bool:
         """Every node of ``wait_for_nodes`` subscribes to one of the reference topics, and
-        every subscription discovered on them is matched by this node's writer."""
+        every subscription discovered on them is matched by this node's writer; in lock
+        step, the pose source is matched (each tick after the first pairs with its pose) and,
+        in closed loop, both wheel loops are known, so that every run starts with the same
+        plan."""
+        if self.lock_step:
+            missing = ([f'a publisher of {self.pose_topic}'] if self._pose_sub.get_publisher_count() == 0
+                       else [])
+            if self.tracking_cfg.mode == 'closed_loop' and set(self.loops) != set(SIDES):
+                missing.append('both controllers\' wheel/<side>/closed_loop')
+            if missing:
+                if not self._said_waiting:
+                    self._said_waiting = True
+                    self.get_logger().info('lock step: waiting for ' + ' and '.join(missing))
+                return False
         pubs = {self.resolve_topic_name(f'wheel/{s}/reference'): p for s, p in self._ref_pubs.items()}
         pubs[self.resolve_topic_name('plan/wheel_reference')] = self._stamped_pub
         seen: set[str] = set()
@@ -229,8 +531,21 @@ class PathPlannerNode(Node):
         js.velocity = [wl, wr]
         self._stamped_pub.publish(js)
 
-    def _on_odom(self, msg: Odometry) -> None:
-        self.odom_pose = msgs.pose_from_odometry(msg)
+    def _on_pose(self, msg: Odometry) -> None:
+        pose = msgs.pose_from_odometry(msg)
+        problem = ''
+        if not np.all(np.isfinite(msg.pose.covariance)):
+            problem = 'pose covariance is not finite'
+        elif msg.header.frame_id and msg.header.frame_id != self.frame_id:
+            problem = f'pose in frame {msg.header.frame_id!r}, expected {self.frame_id!r}'
+        elif not all(math.isfinite(x) for x in (pose.x, pose.y, pose.yaw)):
+            problem = 'pose is not finite'
+        else:
+            self.odom_pose = pose
+        stamp = msgs.stamp_to_ns(msg.header.stamp)
+        self._poses.append((stamp, pose, problem))
+        if self._pending_ns is not None and stamp >= self._pose_due_ns(self._pending_ns):
+            self._answer(self._pending_ns)
 
     def _on_obstacle(self, msg: PolygonStamped) -> None:
         if msg.header.frame_id and msg.header.frame_id != self.frame_id:
@@ -244,10 +559,29 @@ class PathPlannerNode(Node):
             return
         self._request_replan()
 
+    # --- parameters ------------------------------------------------------
+    def _check(self, values: dict[str, Any]):
+        """The whole change, checked off the running state: the plan's configuration and the
+        tracking design on the wheel loops known now (an unstable one is refused)."""
+        planning = config_from_parameters(values)
+        tracking = tracking_from_parameters(values)
+        design = self._design_for(tracking, self.loops)
+        return planning, tracking, design
+
     def _apply_parameters(self, candidate, params) -> None:
-        self.cfg, origin, self.obstacle = candidate
+        (self.cfg, origin, self.obstacle), self.tracking_cfg, design = candidate
         if any(p.name.startswith('start.') for p in params):
             self.origin = origin
+        self.tracker.hi = self.cfg.max_wheel_speed_rad_s
+        self.tracker.max_accel = self.cfg.max_accel_m_s2
+        self.tracker.geometry = self.cfg.geometry
+        self.design = design
+        self.tracker.reconfigure(design, self.tracking_cfg)
+        if all(p.name in TRACKING_ONLY for p in params):
+            self.get_logger().info(f'tracking {self.tracking_cfg.mode}'
+                                   + (f'; {design.describe()}' if design else ''))
+            self._publish_status()
+            return
         self._request_replan()
 
     def safe_stop(self) -> None:

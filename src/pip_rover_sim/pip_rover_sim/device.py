@@ -11,7 +11,7 @@ from .plant import SIDES, RoverPlant, SimConfig
 
 #: What :meth:`SimDevice.read` reports besides the measured speeds, in order.
 EXTRA = ('x', 'y', 'yaw', 'true_left_rad_s', 'true_right_rad_s', 'applied_left',
-         'applied_right', 'k')
+         'applied_right', 'k', 'true_v', 'true_w')
 
 
 class SimDevice:
@@ -44,7 +44,7 @@ class SimDevice:
         m, p = plant.measured, plant.pose
         return ((m['left'], m['right']),
                 (p.x, p.y, p.yaw, plant.true_speed_rad_s('left'), plant.true_speed_rad_s('right'),
-                 plant.applied['left'], plant.applied['right'], float(plant.k)))
+                 plant.applied['left'], plant.applied['right'], float(plant.k), *plant.twist()))
 
     def write(self, left: float, right: float) -> None:
         self._drive = {'left': left, 'right': right}

@@ -48,7 +48,18 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit in s (default 300)')
     p.add_argument('--max-sim-time', type=float, default=None, metavar='S',
                    help='end the run after S s of sim time, reported as cut short')
-    return p.parse_args(argv)
+    p.add_argument('--set', action='append', default=[], metavar='NODE:NAME=VALUE',
+                   help='override one parameter of one node (as -p on its command line; '
+                        'repeatable), e.g. path_planner:tracking.mode=open_loop')
+    args = p.parse_args(argv)
+    args.overrides = {}
+    names = [n for n, *_ in NODES]
+    for item in args.set:
+        node, sep, assignment = item.partition(':')
+        if not sep or '=' not in assignment or node not in names:
+            p.error(f'--set {item!r}: expected NODE:NAME=VALUE with NODE one of {names}')
+        args.overrides.setdefault(node, []).append(assignment)
+    return args
 
 
 def check_config(path: Path) -> dict:
@@ -138,15 +149,14 @@ class Monitor:
         from nav_msgs.msg import Odometry
         from nav_msgs.msg import Path as PathMsg
         from rclpy.node import Node
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool, String
 
         from pip_rover_common.msgs import quaternion_to_yaw
+        from pip_rover_common.ros_util import LATCHED
         self._yaw = quaternion_to_yaw
         self.node = Node('mission_monitor', context=context)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = LATCHED
         self.truth_rows: dict[int, tuple] = {}
         self.joint_rows: dict[int, tuple] = {}
         self.odom_rows: dict[int, tuple] = {}
@@ -157,10 +167,8 @@ class Monitor:
         self.plan_status: dict | None = None
         self.planned_path = np.zeros((0, 3))
         self.plan_finished = False
-        self.finished_at: float | None = None        # when plan/finished turned true
         self.controllers: dict[str, dict[str, str]] = {}
         self.sim_status: dict[str, str] = {}
-        self.diag_stamps: dict[str, float] = {}
         self.last_message = time.monotonic()
         n = self.node
         n.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
@@ -208,7 +216,6 @@ class Monitor:
 
     def _on_finished(self, msg) -> None:
         self.plan_finished = bool(msg.data)
-        self.finished_at = time.monotonic() if self.plan_finished else None
 
     def _on_path(self, msg) -> None:
         self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
@@ -219,17 +226,13 @@ class Monitor:
             name = st.name.split(':')[0]
             if name in ('left_pip', 'right_pip'):
                 self.controllers[name[:-4]] = {kv.key: kv.value for kv in st.values}
-                self.diag_stamps[name[:-4]] = time.monotonic()
             elif name == 'rover_sim':
                 self.sim_status = {kv.key: kv.value for kv in st.values}
 
     def at_rest(self) -> bool:
-        """The plan has finished and both controllers have reported standstill since (their
-        diagnostics, not a threshold on noisy speeds)."""
-        if not self.plan_finished or self.finished_at is None:
-            return False
-        return all(self.controllers.get(s, {}).get('standstill') == 'True'
-                   and self.diag_stamps.get(s, 0.0) > self.finished_at for s in ('left', 'right'))
+        """The planner says finished: its references are 0 for good and both controllers
+        have reported standstill since (their state, not a threshold on noisy speeds)."""
+        return self.plan_finished
 
     @property
     def sim_time_s(self) -> float:
@@ -277,10 +280,21 @@ def run(args: argparse.Namespace) -> int:
 
     config = Path(args.config).resolve()
     data = check_config(config)
-    notes = cross_check(data)
     out = Path(args.out)
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
+    params_file = config
+    if args.overrides:
+        # One params file for the run, the overrides in the nodes' own sections (which come
+        # before /** and /**/<node>), kept with the results.
+        for node, assignments in args.overrides.items():
+            section = data.setdefault(node, {}).setdefault('ros__parameters', {})
+            for assignment in assignments:
+                key, _, value = assignment.partition('=')
+                section[key] = yaml.safe_load(value)
+        params_file = (out / 'params.yaml').resolve()
+        params_file.write_text(yaml.safe_dump(data, sort_keys=False))
+    notes = cross_check(data)
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
@@ -297,22 +311,24 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     tty = sys.stdout.isatty()
     mode = 'fast lock-step' if fast else 'real time'
-    print(f'mission: {config.name}, {mode}, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, logs in {logs}/',
+    print(f'mission: {config.name}' + (f' with {", ".join(args.set)}' if args.set else '')
+          + f', {mode}, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, logs in {logs}/',
           flush=True)
     for note in notes:
         print(f'mission: note: {note}', flush=True)
     try:
         for name, pkg, exe, remap in NODES:
-            ros_args = ['--params-file', str(config)]
+            ros_args = ['--params-file', str(params_file)]
             if remap:
                 ros_args += ['-r', f'__node:={remap}']
             if name == 'path_planner':
                 ros_args += ['-p', 'wait_for_nodes:=[left_pip, right_pip, mission_monitor]']
+
             if fast:
                 ros_args += (['-p', 'fast:=true', '-p', 'fast_timeout_s:=2.0', '-p',
                               'fast_wait_nodes:=[odometry, path_planner, mission_monitor]']
                              if name == 'rover_sim' else ['-p', 'use_sim_time:=true'])
-                if remap:                            # the controllers
+                if remap or name == 'path_planner':  # the controllers and the planner
                     ros_args += ['-p', 'lock_step:=true']
             procs[name] = spawn(pkg, exe, ros_args, env=env, log_path=logs / f'{name}.log')
         last_print = 0.0
@@ -382,7 +398,8 @@ def run(args: argparse.Namespace) -> int:
                   _param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
     timeouts = int(mon.sim_status['lock_step_timeouts']) if fast and mon.sim_status else None
     summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
-                        config=str(config), ended=ended, lock_step_timeouts=timeouts)
+                        config=str(config) + ''.join(f' --set {x}' for x in args.set),
+                        ended=ended, lock_step_timeouts=timeouts)
     assert tuple(summary) == SUMMARY_KEYS
     files = write_outputs(out, rec, summary)
     print(f'mission: plan {mon.plan_status["status"]}, {mon.plan_status["length_m"]:.2f} m, '

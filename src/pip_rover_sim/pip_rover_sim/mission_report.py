@@ -24,7 +24,9 @@ COLUMNS = ('t', 'true_x', 'true_y', 'true_yaw', 'true_v', 'true_w', 'odom_x', 'o
 SUMMARY_KEYS = ('final_position_error_m', 'final_heading_error_deg', 'true_final_position_error_m',
                 'true_final_heading_error_deg', 'min_obstacle_clearance_m', 'settling_samples',
                 'wheel_speed_iae', 'peak_command', 'saturation_count', 'wall_time_s',
-                'real_time_factor', 'ended', 'lock_step_timeouts', 'config')
+                'real_time_factor', 'ended', 'lock_step_timeouts', 'config',
+                'cross_track_error_max_m', 'cross_track_error_rms_m', 'goal_reached',
+                'tracking_mode')
 
 
 @dataclass
@@ -65,7 +67,9 @@ def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
     ``settling_samples`` is each running loop's 2 % step settling, as its
     controller reports it.
     """
-    end = rec.plan_status['end_pose']
+    # The goal: where the plan is meant to end (its references end short of it when they
+    # are trimmed for the wheel loops' lag).
+    end = rec.plan_status.get('goal') or rec.plan_status['end_pose']
 
     def errors(prefix: str) -> tuple[float, float]:
         ok = np.flatnonzero(np.isfinite(rec.col(f'{prefix}_x')))
@@ -81,6 +85,9 @@ def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
         obs = Obstacle(tuple(tuple(v) for v in rec.plan_status['obstacle']))
         pts = np.column_stack([rec.col('true_x'), rec.col('true_y')])
         clearance = float(obs.distance(pts).min() - rec.plan_status['rover_half_width_m'])
+    cross = cross_track(np.column_stack([rec.col('true_x'), rec.col('true_y')]),
+                        rec.planned_path[:, :2]) if rec.planned_path.shape[0] >= 2 else None
+    tracking = rec.plan_status.get('tracking') or {}
     T = rec.sample_time_s
     iae = {s: float(np.nansum(np.abs(rec.col(f'ref_{s}') - rec.col(f'speed_{s}'))) * T)
            for s in ('left', 'right')}
@@ -105,7 +112,25 @@ def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
         'ended': ended,
         'lock_step_timeouts': lock_step_timeouts,
         'config': config,
+        'cross_track_error_max_m': None if cross is None else float(np.max(cross)),
+        'cross_track_error_rms_m': None if cross is None else float(np.sqrt(np.mean(cross ** 2))),
+        'goal_reached': tracking.get('goal_reached'),
+        'tracking_mode': tracking.get('mode'),
     }
+
+
+def cross_track(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Each point's distance to the polyline ``path`` (the true rover against its plan)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    denom = np.maximum(np.einsum('ij,ij->i', ab, ab), 1e-300)
+    out = np.empty(points.shape[0])
+    for i in range(0, points.shape[0], 512):          # blocks: bounded memory
+        P = points[i:i + 512, None, :]
+        t = np.clip(np.einsum('nmj,mj->nm', P - a, ab) / denom, 0.0, 1.0)
+        d = np.linalg.norm(P - (a + t[..., None] * ab), axis=2)
+        out[i:i + 512] = d.min(axis=1)
+    return out
 
 
 def table(summary: dict[str, Any]) -> str:
@@ -148,7 +173,9 @@ def plot_all(out: Path, rec: MissionRecord) -> list[Path]:
     if rec.plan_status.get('obstacle'):
         ax.add_patch(Polygon(np.asarray(rec.plan_status['obstacle']), closed=True, color='0.6',
                              alpha=0.7, label='obstacle'))
-    end = rec.plan_status['end_pose']
+    # The goal: where the plan is meant to end (its references end short of it when they
+    # are trimmed for the wheel loops' lag).
+    end = rec.plan_status.get('goal') or rec.plan_status['end_pose']
     ax.plot([pp[0, 0]], [pp[0, 1]], 'go', label='start')
     ax.plot([end[0]], [end[1]], 'rx', ms=10, label='goal')
     ax.set_aspect('equal', adjustable='datalim')

@@ -2,9 +2,11 @@
 
 Each motor is a discrete transfer function in the paper's units (rpm out,
 percent of drive voltage in; default: the paper's eq. (14) models), run one
-sample at a time.  Around it: actuator saturation and dead zone, model
-mismatch, tachometer noise and quantisation.  The pose follows the wheels'
-true speeds exactly along arcs.
+sample at a time.  Around it, what breaks a controller or an odometry in the
+field: actuator saturation and a dead zone (static friction: it subtracts),
+model mismatch, each wheel's true radius and slip on the ground, and the
+tachometer's gain error, bias, noise and quantisation.  The pose follows the
+wheels' true ground speeds exactly along arcs.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pip_rover_common import validate as v
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, advance_wheels
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_pose
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
 
@@ -33,8 +35,11 @@ class MotorConfig:
     """One motor's true model and its departures from it.
 
     ``gain_mismatch`` scales B (the true gain against the nominal model) and
-    ``pole_mismatch`` scales a1..an.  ``dead_zone_percent``: a command whose
-    magnitude is below it does not move the motor.
+    ``pole_mismatch`` scales a1..an.  ``dead_zone_percent``: static friction, the
+    motor gets ``sign(u) max(|u| - dead_zone, 0)``.  The wheel: ``radius_m`` its
+    true radius (None: the geometry's), ``slip`` the fraction of its ground speed
+    lost.  Its tachometer reads ``tach_gain * omega + tach_bias_rad_s`` (plus the
+    rover's noise and quantisation).
     """
 
     model: TransferFunction
@@ -43,11 +48,20 @@ class MotorConfig:
     dead_zone_percent: float = 0.0
     u_min: float = 0.0
     u_max: float = 100.0
+    radius_m: float | None = None
+    slip: float = 0.0
+    tach_gain: float = 1.0
+    tach_bias_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ('gain_mismatch', 'pole_mismatch'):
+        for name in ('gain_mismatch', 'pole_mismatch', 'tach_gain'):
             v.real_scalar(name, getattr(self, name), positive=True)
         v.real_scalar('dead_zone_percent', self.dead_zone_percent, nonnegative=True)
+        v.real_scalar('tach_bias_rad_s', self.tach_bias_rad_s)
+        if self.radius_m is not None:
+            v.real_scalar('radius_m', self.radius_m, positive=True)
+        if not 0.0 <= self.slip < 1.0:
+            raise ValueError(f'slip must be in [0, 1), found {self.slip}')
         if not self.u_min < self.u_max:
             raise ValueError(f'u_min must be < u_max, found {self.u_min} and {self.u_max}')
 
@@ -70,11 +84,12 @@ class SimConfig:
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
     tach_noise_std_rad_s: float = 0.0
     tach_quantum_rad_s: float = 0.0
+    slip_noise_std: float = 0.0
     initial_pose: Pose2D = field(default_factory=Pose2D)
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ('tach_noise_std_rad_s', 'tach_quantum_rad_s'):
+        for name in ('tach_noise_std_rad_s', 'tach_quantum_rad_s', 'slip_noise_std'):
             v.real_scalar(name, getattr(self, name), nonnegative=True)
         if not math.isclose(self.left.model.sample_time_s, self.right.model.sample_time_s):
             raise ValueError('both motor models must have the same sample_time_s, found '
@@ -83,6 +98,10 @@ class SimConfig:
     @property
     def sample_time_s(self) -> float:
         return self.left.model.sample_time_s
+
+    def radius(self, side: str) -> float:
+        r = getattr(self, side).radius_m
+        return self.geometry.wheel_radius_m if r is None else r
 
 
 class RoverPlant:
@@ -120,10 +139,31 @@ class RoverPlant:
         left, right = np.random.default_rng((self.config.seed, k)).normal(0.0, std, size=2)
         return (float(left), float(right))
 
+    def slip(self, k: int) -> tuple[float, float]:
+        """Each wheel's slip over sample ``k``: its constant part plus noise drawn from
+        ``(seed, k, 1)``, within [0, 0.99]."""
+        out = [getattr(self.config, s).slip for s in SIDES]
+        std = self.config.slip_noise_std
+        if std > 0:
+            out = [a + b for a, b in zip(out, np.random.default_rng((self.config.seed, k, 1))
+                                         .normal(0.0, std, size=2), strict=True)]
+        return tuple(min(max(float(x), 0.0), 0.99) for x in out)
+
+    def ground_speed_m_s(self, side: str, slip: float) -> float:
+        """The wheel's contact point's speed over the ground: ``r_true omega (1 - slip)``."""
+        return self.config.radius(side) * self.true_speed_rad_s(side) * (1.0 - slip)
+
+    def twist(self) -> tuple[float, float]:
+        """The true body twist (V, Omega) now, with this sample's slip."""
+        sl, sr = self.slip(self.k)
+        vl, vr = self.ground_speed_m_s('left', sl), self.ground_speed_m_s('right', sr)
+        return 0.5 * (vl + vr), (vr - vl) / self.config.geometry.track_m
+
     def _measure(self) -> dict[str, float]:
         out = {}
         for s, n in zip(SIDES, self.noise(self.k), strict=True):
-            w = self.true_speed_rad_s(s) + n
+            mc = getattr(self.config, s)
+            w = mc.tach_gain * self.true_speed_rad_s(s) + mc.tach_bias_rad_s + n
             q = self.config.tach_quantum_rad_s
             if q > 0:
                 w = q * round(w / q)
@@ -131,21 +171,28 @@ class RoverPlant:
         return out
 
     def actuate(self, side: str, command_percent: float) -> float:
-        """What the motor actually gets for a command: saturation, then dead zone."""
+        """What the motor actually gets for a command: saturation, then the dead zone of
+        static friction (it subtracts)."""
         mc = getattr(self.config, side)
         u = min(max(command_percent, mc.u_min), mc.u_max)
-        return 0.0 if abs(u) < mc.dead_zone_percent else u
+        return math.copysign(max(abs(u) - mc.dead_zone_percent, 0.0), u)
 
     def step(self, commands: dict[str, float]) -> dict[str, float]:
-        """Apply this sample's commands (percent), advance one sample, return the new reading."""
-        before = {s: self.true_speed_rad_s(s) for s in SIDES}
+        """Apply this sample's commands (percent), advance one sample, return the new reading.
+
+        The pose moves along the exact arc of the interval's mean ground speeds (the
+        trapezoid of the true wheel speeds, each wheel's radius and this sample's slip).
+        """
+        slip = dict(zip(SIDES, self.slip(self.k), strict=True))
+        before = {s: self.ground_speed_m_s(s, slip[s]) for s in SIDES}
         for s in SIDES:
             self.applied[s] = self.actuate(s, commands[s])
             self._motors[s].advance(self.applied[s])
-        after = {s: self.true_speed_rad_s(s) for s in SIDES}
-        self.pose = advance_wheels(self.pose, (before['left'], after['left']),
-                                   (before['right'], after['right']),
-                                   self.config.sample_time_s, self.config.geometry)
+        after = {s: self.ground_speed_m_s(s, slip[s]) for s in SIDES}
+        vl, vr = 0.5 * (before['left'] + after['left']), 0.5 * (before['right'] + after['right'])
+        self.pose = integrate_pose(self.pose, 0.5 * (vl + vr),
+                                   (vr - vl) / self.config.geometry.track_m,
+                                   self.config.sample_time_s)
         self.k += 1
         self.measured = self._measure()
         return self.measured

@@ -34,7 +34,7 @@ from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity
+from pip_rover_common.kinematics import DriveGeometry, Pose2D
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
@@ -54,9 +54,16 @@ for _s in SIDES:
         P(f'{_s}.delay', 1, f'true {_s} motor delay in samples', (1, 50)),
         P(f'{_s}.gain_mismatch', 1.0, f'factor on the {_s} motor gain (B)', (0.01, 100.0)),
         P(f'{_s}.pole_mismatch', 1.0, f'factor on the {_s} motor a coefficients', (0.0, 10.0)),
+        P(f'{_s}.radius_m', 0.0, f'true {_s} wheel radius in m (0: wheel_radius_m)', (0.0, 10.0)),
+        P(f'{_s}.slip', 0.0, f'fraction of the {_s} wheel\'s ground speed lost', (0.0, 0.9)),
+        P(f'{_s}.tach_gain', 1.0, f'{_s} tachometer gain (reading per true rad/s)', (0.01, 100.0)),
+        P(f'{_s}.tach_bias_rad_s', 0.0, f'{_s} tachometer bias in rad/s', (-100.0, 100.0)),
     ]
 PARAMETERS += [
-    P('dead_zone_percent', 0.0, 'commands below this magnitude do not move a motor', (0.0, 100.0)),
+    P('dead_zone_percent', 0.0, 'static friction: a motor gets the command less this much '
+      '(toward 0; nothing below it)', (0.0, 100.0)),
+    P('slip_noise_std', 0.0, 'standard deviation of each wheel\'s slip from sample to sample',
+      (0.0, 0.5)),
     P('drive_min', 0.0, 'actuator saturation: lowest drive in percent', (-100.0, 100.0)),
     P('drive_max', 100.0, 'actuator saturation: highest drive in percent', (-100.0, 100.0)),
     P('tach_noise_std_rad_s', 0.0, 'tachometer noise standard deviation in rad/s', (0.0, 100.0)),
@@ -87,12 +94,16 @@ def config_from_parameters(values: dict[str, Any], sample_time_s: float) -> SimC
         motors[s] = MotorConfig(model=model, gain_mismatch=values[f'{s}.gain_mismatch'],
                                 pole_mismatch=values[f'{s}.pole_mismatch'],
                                 dead_zone_percent=values['dead_zone_percent'],
-                                u_min=values['drive_min'], u_max=values['drive_max'])
+                                u_min=values['drive_min'], u_max=values['drive_max'],
+                                radius_m=values[f'{s}.radius_m'] or None, slip=values[f'{s}.slip'],
+                                tach_gain=values[f'{s}.tach_gain'],
+                                tach_bias_rad_s=values[f'{s}.tach_bias_rad_s'])
         motors[s].true_model()          # stability check
     return SimConfig(left=motors['left'], right=motors['right'],
                      geometry=DriveGeometry(values['wheel_radius_m'], values['track_m']),
                      tach_noise_std_rad_s=values['tach_noise_std_rad_s'],
                      tach_quantum_rad_s=values['tach_quantum_rad_s'],
+                     slip_noise_std=values['slip_noise_std'],
                      initial_pose=Pose2D(values['initial_pose.x'], values['initial_pose.y'],
                                          values['initial_pose.yaw']),
                      seed=values['seed'])
@@ -163,11 +174,10 @@ class RoverSimNode(WheelIONode):
             self.wait_answers(self.command_wait_s)
         self.publish_joint_states(dict(zip(SIDES, sample.speeds, strict=True)), sample.stamp_ns,
                                   {'left': extra['applied_left'], 'right': extra['applied_right']})
-        g = self.sim_config.geometry
-        v, w = body_velocity(extra['true_left_rad_s'], extra['true_right_rad_s'], g)
         pose = Pose2D(extra['x'], extra['y'], extra['yaw'])
-        self._truth_pub.publish(msgs.odometry(pose, v, w, msgs.ns_to_stamp(sample.stamp_ns),
-                                              *self.frames, into=self._truth_msg))
+        self._truth_pub.publish(msgs.odometry(pose, extra['true_v'], extra['true_w'],
+                                              msgs.ns_to_stamp(sample.stamp_ns), *self.frames,
+                                              into=self._truth_msg))
         self._sim_k = int(extra['k'])
         self._last_stamp = sample.stamp_ns
 

@@ -8,6 +8,7 @@ from .design import (
                      DesignError,
                      PIPDesign,
                      StepMetrics,
+                     closed_loop_tf,
                      gains_design,
                      lq_design,
                      matched_design,
@@ -22,6 +23,6 @@ from .nmss import NMSS, UncontrollableError, check_controllable, nmss
 __all__ = [
     'ActuatorLimits', 'ControlOutput', 'DesignError', 'NMSS', 'PIPDesign', 'PIPLaw',
     'StepMetrics', 'TransferFunction', 'UncontrollableError', 'Y_UNITS_TO_RAD_S',
-    'check_controllable', 'gains_design', 'load_model', 'lq_design', 'matched_design',
+    'check_controllable', 'closed_loop_tf', 'gains_design', 'load_model', 'lq_design', 'matched_design',
     'nmss', 'pole_design', 'save_model', 'step_metrics',
 ]

@@ -21,12 +21,13 @@ from typing import Sequence
 
 import numpy as np
 import scipy.linalg
+import scipy.signal
 from numpy.typing import ArrayLike, NDArray
 
 from pip_rover_common import validate as v
 
 from .model import TransferFunction
-from .nmss import NMSS, check_controllable, controllability_matrix
+from .nmss import NMSS, check_controllable, controllability_matrix, nmss
 
 
 class DesignError(ValueError):
@@ -115,6 +116,23 @@ def gain_vector_check(model: TransferFunction, k: ArrayLike) -> NDArray[np.float
 def closed_loop_matrix(system: NMSS, k: NDArray[np.float64]) -> NDArray[np.float64]:
     """``F - g k``: the closed-loop NMSS transition matrix."""
     return system.F - np.outer(system.g, k)
+
+
+def closed_loop_tf(design: PIPDesign) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The PIP loop from reference to output, ``y = N(z^-1)/D(z^-1) r``, as ``(N, D)``.
+
+    The loop ``x_k = (F - g k) x_(k-1) + d r_k``, ``y_k = h x_k`` in the state
+    ``x_(k-1)``, converted by ``scipy.signal.ss2tf``; ``D[0] = 1``.  Its DC gain is
+    1 (the integral action), and its unit-step response is :attr:`StepMetrics.y`.
+    The actuator limits are not in it: it is the loop as designed.
+    """
+    system = nmss(design.model)
+    A = closed_loop_matrix(system, design.k)
+    num, den = scipy.signal.ss2tf(A, system.d[:, None], (system.h @ A)[None, :],
+                                  np.array([[system.h @ system.d]]))
+    num = np.asarray(num, dtype=float).ravel()
+    den = np.asarray(den, dtype=float).ravel()
+    return num / den[0], den / den[0]
 
 
 def step_metrics(system: NMSS, k: NDArray[np.float64], *, band: float = 0.02,

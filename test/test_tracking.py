@@ -1,0 +1,292 @@
+"""Pose tracking (pip_rover_planner.tracking) against closed forms and the wheel loops' own model.
+
+Oracles: the linearised error dynamics' closed-form solution, the closed-loop
+transfer functions (scipy.signal), eqs. (3)-(4), and the plant of rover_sim run
+with the PIP laws (the cascade the check is about).
+"""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.signal
+
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
+from pip_rover_control.tdc import ActuatorLimits, PIPLaw, closed_loop_tf, lq_design
+from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S
+from pip_rover_planner.planner import Obstacle, PlannerConfig, plan_path
+from pip_rover_planner.tracking import (
+    SIDES,
+    ExpectedPath,
+    PlanTracker,
+    PoseSample,
+    TrackingConfig,
+    TrackingError,
+    TrackingGains,
+    WheelLoop,
+    cascade_check,
+    design_tracking,
+    equaliser,
+    gains_from_spec,
+    lag_trimmed_plan,
+    limit_twist,
+    pose_error,
+    pose_problem,
+)
+from pip_rover_sim.plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig
+
+G = DriveGeometry(0.1, 0.5)
+T = 0.05
+PAPER = {'left': lq_design(PAPER_MODELS['left'], [50, 1], 1),       # section 7, eq. (16)
+         'right': lq_design(PAPER_MODELS['right'], [700, 1], 10)}
+LOOPS = {s: WheelLoop(*closed_loop_tf(d), T) for s, d in PAPER.items()}
+IDEAL = WheelLoop(np.array([0.0, 1.0]), np.array([1.0]), T)      # y_k = r_(k-1)
+
+
+def test_equaliser_makes_the_fast_wheel_answer_like_the_slow_one():
+    num, den = equaliser(LOOPS['right'], LOOPS['left'])
+    r = np.r_[np.zeros(5), np.linspace(0, 4, 40), np.full(200, 4.0), np.linspace(4, 0, 40), np.zeros(300)]
+    fast = scipy.signal.lfilter(LOOPS['left'].num, LOOPS['left'].den, scipy.signal.lfilter(num, den, r))
+    slow = scipy.signal.lfilter(LOOPS['right'].num, LOOPS['right'].den, r)
+    np.testing.assert_allclose(fast, slow, atol=1e-9)
+    # A loop whose zero lies outside the unit circle cannot be inverted.
+    nonmin = WheelLoop(np.array([0.0, 1.0, -2.0]) / -1.0, np.array([1.0, -0.5, 0.0]) , T)
+    with pytest.raises(TrackingError, match='outside the unit circle'):
+        equaliser(LOOPS['right'], nonmin)
+
+
+def test_wheel_loop_metrics_match_the_design():
+    for s, d in PAPER.items():
+        assert LOOPS[s].settling_samples() == d.metrics.settling_samples
+        assert LOOPS[s].dc_gain == pytest.approx(1.0)
+        bw = LOOPS[s].bandwidth_rad_s()
+        _, h = scipy.signal.freqz(LOOPS[s].num, LOOPS[s].den, worN=[bw * T])
+        assert abs(h[0]) == pytest.approx(1 / math.sqrt(2), abs=2e-3)
+    assert LOOPS['right'].bandwidth_rad_s() < LOOPS['left'].bandwidth_rad_s()
+
+
+def _unicycle_run(gains, ey0, eth0, ex0, v_r, n, dt):
+    """The tracking law on an ideal unicycle (no wheel lag) along the x axis, Euler-free:
+    exact arcs at the commanded (v, omega)."""
+    pose = Pose2D(-ex0, -ey0, -eth0)
+    out = []
+    for k in range(n):
+        ref = Pose2D(v_r * k * dt, 0.0, 0.0)
+        ex, ey, eth = pose_error(ref, pose)
+        out.append((ex, ey, eth))
+        v = v_r * math.cos(eth) + gains.k_x * ex
+        w = v_r * (gains.k_y * ey + gains.k_theta * math.sin(eth))
+        pose = integrate_pose(pose, v, w, dt)
+    return np.array(out)
+
+
+def test_tracking_law_error_dynamics_closed_form():
+    """Kanayama's law linearised on a straight line: e_x decays as exp(-k_x t) and e_y
+    obeys e_y'' + V k_theta e_y' + V^2 k_y e_y = 0; for the critically damped design of
+    gains_from_spec, e_y(t) = e_y0 (1 + w_n t) exp(-w_n t) from rest in e_theta = 0."""
+    wn, V, dt = 0.4, 0.4, 0.002
+    gains = gains_from_spec(wn, 1.0, V)
+    assert gains.k_y == pytest.approx((wn / V) ** 2) and gains.k_theta == pytest.approx(2 * wn / V)
+    n = int(15 / dt)
+    e = _unicycle_run(gains, ey0=0.01, eth0=0.0, ex0=0.01, v_r=V, n=n, dt=dt)
+    t = np.arange(n) * dt
+    np.testing.assert_allclose(e[:, 1], 0.01 * (1 + wn * t) * np.exp(-wn * t), atol=5e-5)
+    np.testing.assert_allclose(e[:, 0], 0.01 * np.exp(-wn * t), atol=5e-5)
+    # Under-damped: e_y = e_y0 exp(-zeta wn t) (cos wd t + zeta/sqrt(1-zeta^2) sin wd t).
+    z = 0.5
+    gains = gains_from_spec(wn, z, V)
+    e = _unicycle_run(gains, ey0=0.01, eth0=0.0, ex0=0.0, v_r=V, n=n, dt=dt)
+    wd = wn * math.sqrt(1 - z * z)
+    want = 0.01 * np.exp(-z * wn * t) * (np.cos(wd * t) + z / math.sqrt(1 - z * z) * np.sin(wd * t))
+    np.testing.assert_allclose(e[:, 1], want, atol=5e-5)
+
+
+def test_cascade_check_passes_the_default_and_fails_a_fast_gain():
+    d = design_tracking(LOOPS, TrackingConfig(), 0.4)
+    assert d.slow == 'right' and d.spectral_radius < 1.0
+    # Deliberately fast: a pose-loop bandwidth above the slow wheel loop's.
+    fast = gains_from_spec(3.0, 1.0, 0.4)
+    with pytest.raises(TrackingError, match='unstable'):
+        cascade_check(fast, LOOPS['right'], 0.4)
+    with pytest.raises(TrackingError, match='unstable'):
+        design_tracking(LOOPS, TrackingConfig(bandwidth_rad_s=3.0), 0.4)
+    # With ideal wheels the same gain is stable: the check is about the wheel loops.
+    assert cascade_check(fast, IDEAL, 0.4, latency_samples=0) < 1.0
+
+
+def _cascade_sim(gains, loop, V, n):
+    """The linearised loop simulated directly: errors -> corrections (one sample late) ->
+    wheel loop (lfilter) -> errors by the trapezoid."""
+    e = np.array([0.0, 0.05, 0.0])
+    hist = [e.copy()]
+    cv, cw = [], []
+    dv = dw = np.zeros(0)
+    prev = e.copy()
+    for _ in range(n):
+        cv.append(gains.k_x * prev[0])
+        cw.append(V * (gains.k_y * prev[1] + gains.k_theta * prev[2]))
+        dv = scipy.signal.lfilter(loop.num, loop.den, cv)
+        dw = scipy.signal.lfilter(loop.num, loop.den, cw)
+        a_v = dv[-1] if dv.size < 2 else 0.5 * (dv[-2] + dv[-1])
+        a_w = dw[-1] if dw.size < 2 else 0.5 * (dw[-2] + dw[-1])
+        prev = e.copy()
+        e = e + T * np.array([-a_v, V * e[2], -a_w])
+        hist.append(e.copy())
+    return np.array(hist)
+
+
+def test_cascade_check_agrees_with_a_direct_simulation():
+    """Stable by the check <=> the simulated linear cascade decays; unstable <=> it grows."""
+    ok = gains_from_spec(0.3, 1.0, 0.4)
+    bad = gains_from_spec(2.5, 1.0, 0.4)
+    assert cascade_check(ok, LOOPS['right'], 0.4) < 1.0
+    with pytest.raises(TrackingError):
+        cascade_check(bad, LOOPS['right'], 0.4)
+    h_ok = _cascade_sim(ok, LOOPS['right'], 0.4, 2000)
+    h_bad = _cascade_sim(bad, LOOPS['right'], 0.4, 2000)
+    assert np.abs(h_ok[-200:]).max() < 1e-3
+    assert np.abs(h_bad[-200:]).max() > 1.0
+
+
+def test_limit_twist_keeps_the_curvature_above_and_the_turn_below():
+    v, w, lim = limit_twist(0.6, 0.6, G, 0.0, 5.76)
+    wl, wr = (v - w * 0.25) / 0.1, (v + w * 0.25) / 0.1
+    assert lim and max(wl, wr) == pytest.approx(5.76) and w / v == pytest.approx(1.0)
+    v, w, lim = limit_twist(0.0, 0.2, G, 0.0, 5.76)        # turn on the spot: pivot
+    wl, wr = (v - w * 0.25) / 0.1, (v + w * 0.25) / 0.1
+    assert lim and wl == pytest.approx(0.0) and w == pytest.approx(0.2)
+    assert limit_twist(0.3, 0.1, G, 0.0, 5.76) == (0.3, 0.1, False)
+
+
+def test_lag_trimmed_plan_expected_path_ends_at_the_goal():
+    cfg = PlannerConfig(geometry=G)
+    obs = Obstacle.cube(10.0, 0.3, 2.0)
+    goal = plan_path(Pose2D(), obs, cfg).end_pose
+    untrimmed = ExpectedPath.of(plan_path(Pose2D(), obs, cfg), LOOPS['right'], G)
+    assert untrimmed.poses[-1][0] - goal.x > 0.05          # the lag's overshoot, ~10 cm
+    plan, exp = lag_trimmed_plan(lambda trim: plan_path(Pose2D(), obs, cfg, end_trim_m=trim),
+                                 goal, LOOPS['right'], G)
+    x, y, yaw = exp.poses[-1]
+    assert math.hypot(x - goal.x, y - goal.y) < 1e-3 and abs(yaw - goal.yaw) < math.radians(0.01)
+    # The expected wheel speeds are the plan's references through the loop (its own oracle).
+    want = scipy.signal.lfilter(LOOPS['right'].num, LOOPS['right'].den,
+                                np.r_[plan.omega_left, np.zeros(exp.samples - plan.t.size)])
+    np.testing.assert_allclose(exp.omega_left, want, atol=1e-12)
+
+
+def _mission(tracker_cfg=TrackingConfig(), gains=(1.0, 1.0), pose_hook=None, n=3000, on_tick=None):
+    """rover_sim's plant under the paper's PIP laws, the tracker closing the pose loop on
+    the true pose one sample late (as in lock step)."""
+    cfg = PlannerConfig(geometry=G, tracking_budget_m=tracker_cfg.max_cross_track_m)
+    design = design_tracking(LOOPS, tracker_cfg, cfg.cruise_speed_m_s)
+    obs = Obstacle.cube(10.0, 0.3, 2.0)
+    goal = plan_path(Pose2D(), obs, cfg).end_pose
+    plan, exp = lag_trimmed_plan(lambda trim: plan_path(Pose2D(), obs, cfg, end_trim_m=trim),
+                                 goal, design.loops[design.slow], G)
+    tr = PlanTracker(design, tracker_cfg, G, T, cfg.max_wheel_speed_rad_s, cfg.max_accel_m_s2)
+    tr.set_plan(plan, goal=goal, expected=exp)
+    plant = RoverPlant(SimConfig(left=MotorConfig(PAPER_MODELS['left'], gain_mismatch=gains[0]),
+                                 right=MotorConfig(PAPER_MODELS['right'], gain_mismatch=gains[1])))
+    laws = {s: PIPLaw(PAPER[s].k, 1, limits=ActuatorLimits(0, 100)) for s in SIDES}
+    per_rad_s = 1.0 / Y_UNITS_TO_RAD_S['rpm']
+    prev, refs, weights = None, [], []
+    for k in range(n):
+        if on_tick is not None:
+            on_tick(k, tr, design)
+        out = tr.step(k, *((prev, '') if pose_hook is None else pose_hook(k, prev)))
+        refs.append((out.omega_left, out.omega_right))
+        weights.append(tr.status.weight)
+        prev = PoseSample(plant.pose, k)          # the pose of sample k, used at tick k + 1
+        y = plant.measured
+        plant.step({s: laws[s].step(y[s] * per_rad_s, r * per_rad_s).u
+                    for s, r in zip(SIDES, (out.omega_left, out.omega_right), strict=True)})
+        if out.finished:
+            break
+    return tr, plant, goal, np.array(refs), np.array(weights)
+
+
+def _plan_refs(tr, n):
+    p = tr.plan
+    out = np.zeros((n, 2))
+    m = min(n, p.t.size)
+    out[:m, 0], out[:m, 1] = p.omega_left[:m], p.omega_right[:m]
+    return out
+
+
+@pytest.mark.parametrize('gains', [(1.0, 1.0), (1.1, 1.0), (1.0, 0.9)])
+def test_paper_gains_reach_the_goal_with_tracking(gains):
+    tr, plant, goal, _, _ = _mission(gains=gains)
+    err = math.hypot(plant.pose.x - goal.x, plant.pose.y - goal.y)
+    assert tr.status.phase == 'done' and tr.status.goal_reached
+    assert err < 0.05 and abs(math.degrees(plant.pose.yaw - goal.yaw)) < 0.5
+
+
+def test_open_loop_is_the_paper_and_misses():
+    tr, plant, goal, _, w = _mission(TrackingConfig(mode='open_loop'))
+    assert np.all(w == 0.0)
+    assert math.hypot(plant.pose.x - goal.x, plant.pose.y - goal.y) > 10.0
+
+
+def test_bad_pose_falls_back_to_open_loop_without_a_jump():
+    """A pose that goes bad mid-run: the weight fades to 0 over blend_s, the references
+    move by no more than one tick of the plan's own change plus the fade's share."""
+    cfg = TrackingConfig(blend_s=1.0)
+
+    def hook(k, prev):
+        if 400 <= k < 460:
+            return (None, 'pose is not finite')
+        return (prev, '')
+    tr, _, _, refs, w = _mission(cfg, pose_hook=hook, n=700)
+    assert w[399] == pytest.approx(1.0) and w[459] == 0.0 and w[479] == pytest.approx(1.0)
+    assert np.all(np.abs(np.diff(w)) <= T / cfg.blend_s + 1e-12)
+    assert w[410] == pytest.approx(1.0 - 11 * T / cfg.blend_s)
+    # No jump: the correction (references less the plan's own) changes smoothly, and in
+    # open loop it is 0.
+    corr = refs - _plan_refs(tr, refs.shape[0])
+    assert np.abs(np.diff(corr[380:500], axis=0)).max() < 0.05
+    assert np.all(corr[420:460] == 0.0)
+    assert tr.status.phase == 'plan'
+    assert 'not finite' in pose_problem(Pose2D(math.nan, 0, 0), None, 'odom', 'odom', 0.0, 1.0)
+    assert 'covariance' in pose_problem(Pose2D(), [math.inf], 'odom', 'odom', 0.0, 1.0)
+    assert 'frame' in pose_problem(Pose2D(), None, 'map', 'odom', 0.0, 1.0)
+    assert 'old' in pose_problem(Pose2D(), None, 'odom', 'odom', 2.0, 1.0)
+    assert pose_problem(Pose2D(), None, 'odom', 'odom', 0.1, 1.0) == ''
+
+
+def test_cross_track_beyond_the_bound_stops_the_rover():
+    """A pose that jumps 0.3 m sideways (beyond max_cross_track_m 0.1): the rover brakes at
+    the plan's deceleration and stays at 0."""
+    def hook(k, prev):
+        if prev is not None and k >= 300:
+            p = prev.pose
+            return (PoseSample(Pose2D(p.x, p.y + 0.3, p.yaw), prev.j), '')
+        return (prev, '')
+    tr, plant, _, refs, _ = _mission(pose_hook=hook, n=1500)
+    assert tr.status.phase == 'stopped' and 'cross-track' in tr.status.stop_reason
+    assert tr.status.goal_reached is False
+    v = np.array([body_velocity(a, b, G)[0] for a, b in refs])
+    k0 = int(np.flatnonzero(v[300:] < v[299] - 1e-9)[0]) + 300
+    assert np.all(np.diff(v[k0 - 1:]) <= 1e-12) and v[-1] == 0.0
+    assert np.all(np.diff(v[k0 - 1:]) >= -0.2 * T - 1e-12)
+
+
+def test_mode_switch_is_bumpless():
+    """tracking.mode switched live, closed -> open -> closed, mid-run: the weight ramps at
+    T / blend_s and the references move no more than the plan's own steps allow."""
+    def on_tick(k, tr, design):
+        if k == 500:
+            tr.reconfigure(design, TrackingConfig(mode='open_loop'))
+        elif k == 560:
+            tr.reconfigure(design, TrackingConfig())
+    tr, _, _, refs, w = _mission(n=1000, on_tick=on_tick)
+    assert w[499] == 1.0 and w[519] == pytest.approx(0.0) and w[559] == 0.0
+    assert w[579] == pytest.approx(1.0)
+    assert np.all(np.abs(np.diff(w)) <= T / 1.0 + 1e-12)
+    corr = refs - _plan_refs(tr, refs.shape[0])
+    assert np.abs(np.diff(corr[480:620], axis=0)).max() < 0.05
+    assert np.all(corr[520:560] == 0.0)
+    assert tr.status.phase == 'plan'
+    with pytest.raises(ValueError, match='tracking.mode'):
+        TrackingConfig(mode='sideways')
+    with pytest.raises(ValueError):
+        TrackingGains(-1.0, 1.0, 1.0)
