@@ -75,7 +75,9 @@ def test_mission_matched_configuration_meets_its_targets(tmp_path):
                              'peak_command', 'saturation_count', 'wall_time_s',
                              'real_time_factor', 'ended', 'lock_step_timeouts', 'config',
                              'cross_track_error_max_m', 'cross_track_error_rms_m',
-                             'goal_reached', 'tracking_mode']
+                             'goal_reached', 'tracking_mode', 'fused_final_position_error_m',
+                             'fused_final_heading_error_deg']
+    assert summary['fused_final_position_error_m'] is None      # no fixes in this config
     assert summary['ended'] == 'at rest'
     assert summary['tracking_mode'] == 'closed_loop' and summary['goal_reached'] is True
     assert summary['cross_track_error_max_m'] <= 0.01

@@ -184,7 +184,7 @@ def test_closed_loop_tf_first_order_closed_form(model, q, r, k_paper):
     a, b, f0, ki = model.a[0], model.b[0], d.k[0], d.k_i
     want_den = np.convolve([1, -1], [1, a]) + b * f0 * np.array([0, 1, -1]) + b * ki * np.array([0, 1, 0])
     np.testing.assert_allclose(den, want_den, atol=1e-12)
-    np.testing.assert_allclose(np.trim_zeros(num, 'b'), [0.0, b * ki], atol=1e-12)
+    np.testing.assert_allclose(num, [0.0, b * ki, 0.0], atol=1e-12)
     # The same loop as the design's own step response, and poles, and DC gain 1.
     step = scipy.signal.lfilter(num, den, np.ones(d.metrics.y.size))
     np.testing.assert_allclose(step, d.metrics.y, atol=1e-10)

@@ -253,21 +253,28 @@ def test_bad_pose_falls_back_to_open_loop_without_a_jump():
     assert pose_problem(Pose2D(), None, 'odom', 'odom', 0.1, 1.0) == ''
 
 
-def test_cross_track_beyond_the_bound_stops_the_rover():
-    """A pose that jumps 0.3 m sideways (beyond max_cross_track_m 0.1): the rover brakes at
-    the plan's deceleration and stays at 0."""
+def test_cross_track_beyond_the_bound_replans_then_stops_the_rover():
+    """A pose that jumps 0.3 m sideways (beyond max_cross_track_m 0.1) and stays there (this
+    harness does not replan): the tracker asks for a new plan max_replans times, then the
+    rover brakes at the plan's deceleration and stays at 0."""
     def hook(k, prev):
         if prev is not None and k >= 300:
             p = prev.pose
             return (PoseSample(Pose2D(p.x, p.y + 0.3, p.yaw), prev.j), '')
         return (prev, '')
-    tr, plant, _, refs, _ = _mission(pose_hook=hook, n=1500)
-    assert tr.status.phase == 'stopped' and 'cross-track' in tr.status.stop_reason
+    asked = []
+
+    def on_tick(k, tr, design):
+        asked.append(tr.status.replans)
+    tr, plant, _, refs, _ = _mission(TrackingConfig(max_replans=2), pose_hook=hook, n=1500,
+                                     on_tick=on_tick)
+    assert tr.status.phase == 'stopped' and 'after 2 replans' in tr.status.stop_reason
+    assert asked[300] == 0 and asked[301] == 1 and asked[302] == 2
     assert tr.status.goal_reached is False
     v = np.array([body_velocity(a, b, G)[0] for a, b in refs])
-    k0 = int(np.flatnonzero(v[300:] < v[299] - 1e-9)[0]) + 300
-    assert np.all(np.diff(v[k0 - 1:]) <= 1e-12) and v[-1] == 0.0
-    assert np.all(np.diff(v[k0 - 1:]) >= -0.2 * T - 1e-12)
+    k0 = 303                                      # the tick after the second replan
+    assert np.all(np.diff(v[k0:]) <= 1e-12) and v[-1] == 0.0
+    assert np.all(np.diff(v[k0:]) >= -0.2 * T - 1e-12)
 
 
 def test_mode_switch_is_bumpless():

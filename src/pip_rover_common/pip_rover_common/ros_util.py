@@ -25,7 +25,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -243,7 +243,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
         except NodeExit as exc:
             print(f'{prog}: error: {exc}', file=sys.stderr)
             return exc.code
-        except (ValueError, TypeError) as exc:       # a bad configuration: the user's to fix
+        except (ValueError, TypeError, ParameterException) as exc:   # a bad configuration
             print(f'{prog}: error: {str(exc).splitlines()[0]}', file=sys.stderr)
             return 2
         executor.add_node(node)

@@ -93,3 +93,31 @@ class OdometryIntegrator:
         var_v, var_w = self.twist_variance()
         return np.diag([var_v, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE,
                         PLANAR_VARIANCE, var_w]).ravel()
+
+
+class RestDetector:
+    """Wheels that have had no drive for ``rest_after_s`` are at rest.
+
+    A motor left at exactly 0 % decays to rest within its settling time, but its
+    tachometer still reads noise (and bias), which odometry would integrate into a
+    random walk of the pose of a rover that stands still.  So, with the drive each
+    sample reports (JointState ``effort``: what the motors got over the period),
+    a wheel whose drive has been exactly 0 for ``rest_after_s`` reads 0.  Nothing
+    changes while there is drive, or without the drive reported.
+    """
+
+    def __init__(self, rest_after_s: float, sample_time_s: float) -> None:
+        v.real_scalar('rest_after_s', rest_after_s, nonnegative=True)
+        self.samples = int(math.ceil(rest_after_s / sample_time_s)) if rest_after_s > 0 else 0
+        self._idle = [0, 0]
+        self.rest_samples = 0
+
+    def __call__(self, omega_l: float, omega_r: float,
+                 drive: tuple[float, float] | None) -> tuple[float, float]:
+        if not self.samples or drive is None:
+            return omega_l, omega_r
+        self._idle = [n + 1 if d == 0.0 else 0 for n, d in zip(self._idle, drive, strict=True)]
+        if min(self._idle) >= self.samples:
+            self.rest_samples += 1
+            return 0.0, 0.0
+        return omega_l, omega_r

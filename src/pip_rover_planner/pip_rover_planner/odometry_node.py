@@ -7,12 +7,25 @@
 * pub ``trajectory`` (nav_msgs/Path): the pose history (the newest
   ``trajectory_max_poses``), the paper's Figure 11;
 * srv ``reset`` (std_srvs/Trigger): back to the initial pose, history cleared.
+
+With ``fix_topic`` set (e.g. ``sim/pose_fix``), absolute fixes are fused too
+(:mod:`.fusion`): ``odom`` stays the wheels' alone (continuous, as REP-105 wants
+of the odom frame), and
+
+* sub ``fix_topic`` (geometry_msgs/PoseWithCovarianceStamped, frame ``map_frame``):
+  each applied at its own stamp, outliers gated;
+* pub ``pose`` (nav_msgs/Odometry, frame ``map_frame``, child ``base_frame``): the
+  fused pose with its covariance, once per wheel sample;
+* pub ``diagnostics``: fixes applied, outliers, too old, rejected, and the wheel
+  radii and track estimated from the fixes with their standard errors.
 """
 
 from __future__ import annotations
 
 from typing import Any, Sequence
 
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from rclpy.time import Time
@@ -23,7 +36,8 @@ from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D
 
-from .odometry import OdometryConfig, OdometryIntegrator
+from .fusion import Fix, FusionConfig, PoseFusion
+from .odometry import OdometryConfig, OdometryIntegrator, RestDetector
 
 P = ru.Param
 #: The node's one parameter spec (all fixed at start).
@@ -43,7 +57,21 @@ PARAMETERS: list[ru.Param] = [
     P('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
      '10 min at 20 Hz), so that a long run neither grows without bound nor slows down',
      (1, 10_000_000), fixed=True),
+    P('rest_after_s', 0.5, 'wheels with exactly 0 drive (JointState effort) for this long are at '
+      'rest: their tachometer noise is not integrated (0: off)', (0.0, 60.0), fixed=True),
+    P('sample_rate_hz', 20.0, 'the wheel loop\'s sampling rate (for rest_after_s; shared in the '
+      'params file)', (1.0, 1000.0), fixed=True),
+    P('fix_topic', '', 'absolute pose fixes to fuse (geometry_msgs/PoseWithCovarianceStamped); '
+      'empty: none', fixed=True),
+    P('map_frame', 'map', 'frame of the fixes and of the fused pose', fixed=True),
+    P('fusion.calibrate', True, 'estimate the wheel radii and the track from the fixes',
+      fixed=True),
+    P('fusion.gate_probability', 0.999, 'a fix whose innovation lies beyond this chi-square '
+      'quantile is an outlier', (0.6, 0.999999), fixed=True),
+    P('fusion.history_s', 5.0, 'how late a fix may come (its stamp against the newest sample)',
+      (0.1, 120.0), fixed=True),
 ]
+DIAG_PERIOD_S = 1.0
 #: joint_states queue: a lock-step sim can run ahead of this node for a moment (another
 #: process takes the core), and every sample dropped from the queue is distance lost.
 JOINT_STATES_DEPTH = 1000
@@ -58,6 +86,7 @@ class OdometryNode(Node):
             wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s']))
         self.initial = Pose2D(v['initial_pose.x'], v['initial_pose.y'], v['initial_pose.yaw'])
         self.core.reset(self.initial)
+        self.rest = RestDetector(v['rest_after_s'], 1.0 / v['sample_rate_hz'])
         self.joints = (v['left_joint'], v['right_joint'])
         self.frames = (v['odom_frame'], v['base_frame'])
         self.every = int(v['trajectory_every'])
@@ -69,6 +98,21 @@ class OdometryNode(Node):
         self._path_pub = self.create_publisher(Path, 'trajectory', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joints, JOINT_STATES_DEPTH)
         self.create_service(Trigger, 'reset', self._on_reset)
+        self.map_frame = v['map_frame']
+        self.fusion: PoseFusion | None = None
+        self.rejected_fixes = 0
+        self._warned_frame = False
+        if v['fix_topic']:
+            self.fusion = PoseFusion(FusionConfig(
+                geometry=self.core.config.geometry,
+                wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
+                calibrate=v['fusion.calibrate'], gate_probability=v['fusion.gate_probability'],
+                history_s=v['fusion.history_s']), self.initial)
+            self._pose_pub = self.create_publisher(Odometry, 'pose', 10)
+            self._pose_msg = Odometry()
+            self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+            self.create_subscription(PoseWithCovarianceStamped, v['fix_topic'], self._on_fix, 50)
+            self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
 
     def _on_joints(self, msg: JointState) -> None:
         try:
@@ -76,6 +120,8 @@ class OdometryNode(Node):
             wl, wr = msg.velocity[il], msg.velocity[ir]
         except (ValueError, IndexError):
             return                           # another robot's joints, or no velocities
+        drive = (msg.effort[il], msg.effort[ir]) if len(msg.effort) > max(il, ir) else None
+        wl, wr = self.rest(wl, wr, drive)
         t = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
         pose = self.core.update(wl, wr, t)
         poses = self._path.poses
@@ -86,13 +132,59 @@ class OdometryNode(Node):
             pose, self.core.v, self.core.w, msg.header.stamp, *self.frames,
             pose_covariance=self.core.pose_covariance(),
             twist_covariance=self.core.twist_covariance()))
+        if self.fusion is not None:
+            self.fusion.predict(t, wl, wr)
+            self._pose_pub.publish(msgs.odometry(
+                self.fusion.pose, self.core.v, self.core.w, msg.header.stamp, self.map_frame,
+                self.frames[1], pose_covariance=self.fusion.pose_covariance(),
+                twist_covariance=self.core.twist_covariance(), into=self._pose_msg))
         self._n += 1
         if self._n % self.every == 0:
             self._path.header.stamp = msg.header.stamp
             self._path_pub.publish(self._path)
 
+    def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:
+        if msg.header.frame_id != self.map_frame:
+            self.rejected_fixes += 1
+            if not self._warned_frame:
+                self._warned_frame = True
+                self.get_logger().warn(f'fix in frame {msg.header.frame_id!r} ignored: expected '
+                                       f'{self.map_frame!r} (no TF here)')
+            return
+        try:
+            p = msg.pose.pose
+            fix = Fix.from_pose_covariance(
+                msgs.stamp_to_ns(msg.header.stamp) * 1e-9,
+                Pose2D(p.position.x, p.position.y, msgs.quaternion_to_yaw(p.orientation)),
+                msg.pose.covariance)
+        except ValueError:
+            self.rejected_fixes += 1
+            return
+        self.fusion.add_fix(fix)
+
+    def _publish_diagnostics(self) -> None:
+        st = self.fusion.stats
+        values = {'fixes': st.fixes, 'applied': st.applied, 'outliers': st.outliers,
+                  'too_old': st.too_old, 'rejected': self.rejected_fixes,
+                  'last_nis': st.last_nis}
+        for name, (est, std) in (self.fusion.calibration() or {}).items():
+            values[name] = est
+            values[f'{name}_std'] = std
+        level, message = ru.OK, 'fusing fixes'
+        if st.fixes == 0:
+            level, message = ru.WARN, 'no fixes yet'
+        elif st.outliers:
+            message = f'fusing fixes ({st.outliers} outliers gated)'
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: pose fusion', 'odometry',
+                                               level, message, values))
+        self._diag.publish(arr)
+
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.core.reset(self.initial)
+        if self.fusion is not None:
+            self.fusion.reset(self.initial)
         self._path.poses = []
         response.success = True
         response.message = (f'odometry reset to ({self.initial.x:g}, {self.initial.y:g}, '

@@ -125,10 +125,14 @@ PARAMETERS: list[ru.Param] = [
     P('tracking.yaw_goal_tolerance_rad', 0.00873, 'goal reached within this heading (0.5 deg)',
       (1e-5, 3.2)),
     P('tracking.max_cross_track_m', 0.1, 'cross-track error budgeted in the corridor; beyond it '
-      'the rover is stopped', (0.001, 10.0)),
+      'the plan is made anew from the rover\'s pose', (0.001, 10.0)),
+    P('tracking.max_replans', 3, 'replans for the cross-track error; one more stops the rover',
+      (0, 1000)),
     P('tracking.max_pose_age_s', 0.25, 'an older pose is not tracked', (0.001, 60.0)),
     P('tracking.approach_timeout_s', 20.0, 'after the plan, time to settle on the goal before '
       'stopping short', (0.05, 3600.0)),
+    P('tracking.goal_settle_s', 2.0, 'the final approach holds within half the goal tolerances '
+      'this long before it ends', (0.0, 600.0)),
     P('tracking.min_wheel_speed_rad_s', 0.0, 'lowest wheel reference (0: the wheels do not '
       'reverse, as in the paper)', (-1000.0, 1000.0)),
 ]
@@ -146,8 +150,10 @@ def tracking_from_parameters(v: dict[str, Any]) -> TrackingConfig:
         xy_goal_tolerance_m=v['tracking.xy_goal_tolerance_m'],
         yaw_goal_tolerance_rad=v['tracking.yaw_goal_tolerance_rad'],
         max_cross_track_m=v['tracking.max_cross_track_m'],
+        max_replans=v['tracking.max_replans'],
         max_pose_age_s=v['tracking.max_pose_age_s'],
         approach_timeout_s=v['tracking.approach_timeout_s'],
+        goal_settle_s=v['tracking.goal_settle_s'],
         min_wheel_speed_rad_s=v['tracking.min_wheel_speed_rad_s'])
 
 
@@ -303,10 +309,11 @@ class PathPlannerNode(Node):
             return None
         return float(np.min(self.obstacle.distance(e.poses[:, :2]))) - self.cfg.rover_half_width_m
 
-    def _replan_now(self) -> None:
+    def _replan_now(self, pose: Pose2D | None = None) -> None:
+        """Plan anew from ``pose`` (default: the newest pose, else the plan's own)."""
         k = min(self._k, len(self.plan.t) - 1)
         v0 = float(self.plan.v[k])
-        pose = self.odom_pose or Pose2D(*self.plan.poses[k])
+        pose = pose or self.odom_pose or Pose2D(*self.plan.poses[k])
         # Lateral offset from the original line; the heading is taken as the line's.
         c, s = math.cos(self.origin.yaw), math.sin(self.origin.yaw)
         offset = -(pose.x - self.origin.x) * s + (pose.y - self.origin.y) * c
@@ -433,6 +440,14 @@ class PathPlannerNode(Node):
         out = self.tracker.step(self._k, None if problem else pose, problem)
         st = self.tracker.status
         self._publish_references(now, out.omega_left, out.omega_right)
+        if out.replan:
+            self.get_logger().warn(f'{out.replan}: replanning from the pose '
+                                   f'({pose.pose.x:.2f}, {pose.pose.y:.2f}) '
+                                   f'[{st.replans} of {self.tracking_cfg.max_replans}]')
+            self._replan_now(pose.pose)
+            self._t0_ns = now + int(round(self.cfg.sample_time_s * 1e9))    # tick 0: the next
+            self._started = True
+            return
         wanted = st.pose_problem if self.tracking_cfg.mode == 'closed_loop' and st.phase in (
             'plan', 'approach') else ''
         if wanted != (self._reported_problem or ''):

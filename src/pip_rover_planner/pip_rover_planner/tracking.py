@@ -263,7 +263,8 @@ class TrackingConfig:
 
     ``bandwidth_rad_s`` 0 means: :data:`AUTO_BANDWIDTH_FRACTION` of the slower
     wheel loop's bandwidth.  ``max_cross_track_m`` is both the error the plan's
-    corridor allows for and the bound beyond which the rover is stopped.
+    corridor allows for and the bound beyond which the plan is made anew from
+    the rover's pose (``max_replans`` times at most; then the rover is stopped).
     """
 
     mode: str = 'closed_loop'
@@ -275,8 +276,10 @@ class TrackingConfig:
     xy_goal_tolerance_m: float = 0.05
     yaw_goal_tolerance_rad: float = math.radians(0.5)
     max_cross_track_m: float = 0.1
+    max_replans: int = 3
     max_pose_age_s: float = 0.25
     approach_timeout_s: float = 20.0
+    goal_settle_s: float = 2.0
     min_wheel_speed_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -286,7 +289,9 @@ class TrackingConfig:
         for name in ('damping', 'blend_s', 'xy_goal_tolerance_m', 'yaw_goal_tolerance_rad',
                      'max_cross_track_m', 'max_pose_age_s', 'approach_timeout_s'):
             v.real_scalar(f'tracking.{name}', getattr(self, name), positive=True)
+        v.real_scalar('tracking.goal_settle_s', self.goal_settle_s, nonnegative=True)
         v.integer('tracking.latency_samples', self.latency_samples, minimum=0)
+        v.integer('tracking.max_replans', self.max_replans, minimum=0)
         v.real_scalar('tracking.min_wheel_speed_rad_s', self.min_wheel_speed_rad_s)
 
 
@@ -466,6 +471,7 @@ class TrackingStatus:
     goal_error_m: float = math.nan
     goal_heading_error_rad: float = math.nan
     limited_ticks: int = 0
+    replans: int = 0
     stop_reason: str = ''
 
     def to_dict(self) -> dict:
@@ -499,9 +505,13 @@ def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_fr
 
 @dataclass
 class TrackerOutput:
+    """One tick's references; ``finished``: 0 for good; ``replan``: why the plan should be
+    made anew from the pose just tracked ('' if not)."""
+
     omega_left: float
     omega_right: float
     finished: bool
+    replan: str = ''
 
 
 class PlanTracker:
@@ -533,8 +543,9 @@ class PlanTracker:
         self._goal = Pose2D()
         self._correction = (0.0, 0.0)
         self._stop_from: tuple[float, float] | None = None
-        self._cross_sq = 0.0
-        self._errors_n = 0
+        self._settled = 0
+        self._creep: bool = True                   # the final approach's two corrections
+        self._turn: float | None = None
 
     def reconfigure(self, design: TrackingDesign | None, config: TrackingConfig) -> None:
         """New gains or settings; the prefilters restart only if they changed (bumpless
@@ -575,6 +586,8 @@ class PlanTracker:
             for s, w in zip(SIDES, initial, strict=True):
                 self._filters[s].reset(w)
         self.status.phase = 'plan'
+        self._settled = 0
+        self._creep, self._turn = True, None
         self.status.goal_reached = None
         self.status.stop_reason = ''
         self._stop_from = None
@@ -599,6 +612,7 @@ class PlanTracker:
         wl_p, wr_p = ((float(plan.omega_left[k]), float(plan.omega_right[k])) if in_plan
                       else (0.0, 0.0))
         w_p = body_velocity(wl_p, wr_p, self.geometry)[1]
+        replan = ''
         st.pose_ok = pose is not None and not problem and self.expected is not None
         st.pose_problem = '' if st.pose_ok else (problem or ('no pose yet' if pose is None
                                                              else 'no wheel-loop design yet'))
@@ -609,12 +623,23 @@ class PlanTracker:
         if st.pose_ok:
             g = self.design.gains
             if final:
-                # The expected motion is over: settle on the goal itself, turning on the
-                # spot for the heading (Kanayama's heading term fades with the speed).
+                # The expected motion is over: settle on the goal itself, with one
+                # correction of each kind that never turns back (chasing a pose estimate
+                # that wanders at rest would walk the rover off): creep forward (the
+                # wheels do not reverse) while beyond the position tolerance and short of
+                # the goal; turn on the spot (Kanayama's heading term fades with the
+                # speed) until within half the heading tolerance or past the goal heading.
                 ex, ey, eth = pose_error(self.goal, pose.pose)
                 cap = APPROACH_SPEED_FRACTION * float(np.max(np.abs(plan.v)))
-                dv = min(max(g.k_x * ex, -cap), cap)
-                dw = self.design.bandwidth_rad_s * math.sin(eth)
+                if self._creep and not (math.hypot(ex, ey) > cfg.xy_goal_tolerance_m and ex > 0):
+                    self._creep = False
+                if self._turn is None:
+                    self._turn = math.copysign(1.0, eth)
+                if self._turn and (abs(eth) <= APPROACH_AIM * cfg.yaw_goal_tolerance_rad
+                                   or math.copysign(1.0, eth) != self._turn):
+                    self._turn = 0.0
+                dv = min(g.k_x * ex, cap) if self._creep else 0.0
+                dw = self.design.bandwidth_rad_s * math.sin(eth) if self._turn else 0.0
             else:
                 exp_pose, v_r = self.expected.at(pose.j)
                 ex, ey, eth = pose_error(exp_pose, pose.pose)
@@ -624,12 +649,19 @@ class PlanTracker:
             self._correction = (dv, dw)
             if (abs(ey) > cfg.max_cross_track_m and st.weight > 0.0 and not final
                     and st.phase in ('plan', 'approach')):
-                return self._start_stop(v_p, w_p, f'cross-track error {ey:+.3f} m beyond '
-                                        f'tracking.max_cross_track_m {cfg.max_cross_track_m:g}')
+                why = (f'cross-track error {ey:+.3f} m beyond tracking.max_cross_track_m '
+                       f'{cfg.max_cross_track_m:g}')
+                if st.replans >= cfg.max_replans:
+                    return self._start_stop(v_p, w_p, f'{why}, after {st.replans} replans')
+                st.replans += 1
+                replan = why
         if final:
-            # Aim at half the tolerances (what the pose source says is not the truth);
-            # the goal counts as reached within the tolerances when the approach ends.
-            if (self._goal_check(pose, APPROACH_AIM) or st.weight == 0.0
+            # Done once nothing has been left to correct for goal_settle_s (a fused pose
+            # keeps improving at rest and may show that the rover is not there yet), or
+            # at the timeout; the goal counts as reached within the tolerances then.
+            idle = st.pose_ok and self._correction == (0.0, 0.0)
+            self._settled = self._settled + 1 if idle else 0
+            if (self._settled * self.T >= cfg.goal_settle_s or st.weight == 0.0
                     or k >= settle_k + cfg.approach_timeout_s / self.T):
                 st.phase = 'done'
                 st.goal_reached = self._goal_check(pose)
@@ -651,8 +683,8 @@ class PlanTracker:
             out_l = out_r = 0.0
         lo = self.config.min_wheel_speed_rad_s
         out_l, out_r = min(max(out_l, lo), self.hi), min(max(out_r, lo), self.hi)
-        return TrackerOutput(out_l, out_r, finished=st.phase == 'done' and out_l == out_r == 0.0
-                             or (st.phase == 'done' and not in_plan and w == 0.0))
+        return TrackerOutput(out_l, out_r, finished=st.phase == 'done' and out_l == out_r == 0.0,
+                             replan=replan)
 
     def _goal_check(self, pose: PoseSample | None, fraction: float = 1.0) -> bool | None:
         """Within ``fraction`` of the goal tolerances (None: no pose to tell)."""

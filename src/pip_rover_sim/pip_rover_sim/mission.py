@@ -51,7 +51,17 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--set', action='append', default=[], metavar='NODE:NAME=VALUE',
                    help='override one parameter of one node (as -p on its command line; '
                         'repeatable), e.g. path_planner:tracking.mode=open_loop')
+    p.add_argument('--pose-fixes', type=float, default=0.0, metavar='HZ',
+                   help='absolute pose fixes at HZ, fused by odometry and tracked by the planner '
+                        '(sets rover_sim pose_fix.rate_hz, odometry fix_topic, path_planner '
+                        'pose_topic pose and frame_id map)')
     args = p.parse_args(argv)
+    if args.pose_fixes < 0:
+        p.error('--pose-fixes must be >= 0')
+    if args.pose_fixes:
+        args.set = [f'rover_sim:pose_fix.rate_hz={float(args.pose_fixes)!r}',
+                    'odometry:fix_topic=sim/pose_fix', 'path_planner:pose_topic=pose',
+                    'path_planner:frame_id=map'] + args.set
     args.overrides = {}
     names = [n for n, *_ in NODES]
     for item in args.set:
@@ -90,6 +100,33 @@ def _param(data: dict, node: str, name: str, default):
 
 def _spec_default(spec, name: str):
     return next(p.default for p in spec if p.name == name)
+
+
+def node_specs() -> dict[str, list]:
+    """Each mission node's parameter spec."""
+    from pip_rover_control import controller_node
+    from pip_rover_hw.io_node import WheelIONode
+    from pip_rover_planner import odometry_node, planner_node
+
+    from . import sim_node
+    return {'rover_sim': WheelIONode.PARAMETERS + sim_node.PARAMETERS,
+            'left_pip': controller_node.PARAMETERS, 'right_pip': controller_node.PARAMETERS,
+            'path_planner': planner_node.PARAMETERS, 'odometry': odometry_node.PARAMETERS}
+
+
+def override_value(node: str, name: str, text: str, spec) -> object:
+    """``--set NODE:NAME=TEXT`` as the parameter's own type (an integer for a real one is
+    taken as real); ValueError (one line) for an unknown name or a wrong type."""
+    param = next((p for p in spec if p.name == name), None)
+    if param is None:
+        raise ValueError(f'--set {node}:{name}: {node} has no parameter {name!r}')
+    value = yaml.safe_load(text)
+    if isinstance(param.default, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if type(value) is not type(param.default) and not (isinstance(param.default, list)
+                                                         and isinstance(value, list)):
+        raise ValueError(f'--set {node}:{name}={text}: expected a {type(param.default).__name__}')
+    return value
 
 
 def cross_check(data: dict) -> list[str]:
@@ -174,6 +211,8 @@ class Monitor:
         n.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
         n.create_subscription(JointState, 'plan/wheel_reference', self._on_ref, self.DEPTH)
         n.create_subscription(Odometry, 'odom', self._on_odom, self.DEPTH)
+        n.create_subscription(Odometry, 'pose', self._on_fused, self.DEPTH)
+        self.fused: tuple[float, float, float] | None = None
         n.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, self.DEPTH)
         n.create_subscription(String, 'plan/status', self._on_status, latched)
         n.create_subscription(Bool, 'plan/finished', self._on_finished, latched)
@@ -199,6 +238,11 @@ class Monitor:
         p = msg.pose.pose
         self.odom_rows[self._ns(msg.header.stamp)] = (p.position.x, p.position.y,
                                                       self._yaw(p.orientation))
+
+    def _on_fused(self, msg) -> None:
+        self.last_message = time.monotonic()
+        p = msg.pose.pose
+        self.fused = (p.position.x, p.position.y, self._yaw(p.orientation))
 
     def _on_truth(self, msg) -> None:
         self.last_message = time.monotonic()
@@ -287,11 +331,12 @@ def run(args: argparse.Namespace) -> int:
     if args.overrides:
         # One params file for the run, the overrides in the nodes' own sections (which come
         # before /** and /**/<node>), kept with the results.
+        specs = node_specs()
         for node, assignments in args.overrides.items():
             section = data.setdefault(node, {}).setdefault('ros__parameters', {})
             for assignment in assignments:
-                key, _, value = assignment.partition('=')
-                section[key] = yaml.safe_load(value)
+                key, _, text = assignment.partition('=')
+                section[key] = override_value(node, key, text, specs[node])
         params_file = (out / 'params.yaml').resolve()
         params_file.write_text(yaml.safe_dump(data, sort_keys=False))
     notes = cross_check(data)
@@ -398,6 +443,7 @@ def run(args: argparse.Namespace) -> int:
                   _param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
     timeouts = int(mon.sim_status['lock_step_timeouts']) if fast and mon.sim_status else None
     summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
+                        fused=mon.fused,
                         config=str(config) + ''.join(f' --set {x}' for x in args.set),
                         ended=ended, lock_step_timeouts=timeouts)
     assert tuple(summary) == SUMMARY_KEYS

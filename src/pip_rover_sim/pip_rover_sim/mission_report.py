@@ -26,7 +26,7 @@ SUMMARY_KEYS = ('final_position_error_m', 'final_heading_error_deg', 'true_final
                 'wheel_speed_iae', 'peak_command', 'saturation_count', 'wall_time_s',
                 'real_time_factor', 'ended', 'lock_step_timeouts', 'config',
                 'cross_track_error_max_m', 'cross_track_error_rms_m', 'goal_reached',
-                'tracking_mode')
+                'tracking_mode', 'fused_final_position_error_m', 'fused_final_heading_error_deg')
 
 
 @dataclass
@@ -54,7 +54,7 @@ def trim_idle_tail(rows: np.ndarray, *, keep: int = 20, eps: float = 1e-4) -> np
 def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
               limits: dict[str, tuple[float, float]], wall_time_s: float,
               config: str, ended: str = 'at rest', lock_step_timeouts: int | None = None,
-              ) -> dict[str, Any]:
+              fused: tuple[float, float, float] | None = None) -> dict[str, Any]:
     """The summary.json of the mission (exactly ``SUMMARY_KEYS``).
 
     ``ended`` says how the run ended: ``'at rest'`` (the plan finished and the
@@ -65,7 +65,10 @@ def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
     ``saturation_count`` counts wheel-samples whose command sat on an actuator
     limit while the wheel was asked to move (at rest, 0 % is no saturation).
     ``settling_samples`` is each running loop's 2 % step settling, as its
-    controller reports it.
+    controller reports it.  ``fused`` is the final fused pose (odometry with pose
+    fixes), whose errors against the goal are reported like the odometry's (None
+    without fixes).  ``cross_track_error_*`` are the true pose's distances to the
+    planned path; ``goal_reached`` and ``tracking_mode`` are the planner's.
     """
     # The goal: where the plan is meant to end (its references end short of it when they
     # are trimmed for the wheel loops' lag).
@@ -116,6 +119,10 @@ def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
         'cross_track_error_rms_m': None if cross is None else float(np.sqrt(np.mean(cross ** 2))),
         'goal_reached': tracking.get('goal_reached'),
         'tracking_mode': tracking.get('mode'),
+        'fused_final_position_error_m': (None if fused is None else
+                                         float(math.hypot(fused[0] - end[0], fused[1] - end[1]))),
+        'fused_final_heading_error_deg': (None if fused is None else
+                                          float(abs(math.degrees(wrap_angle(fused[2] - end[2]))))),
     }
 
 

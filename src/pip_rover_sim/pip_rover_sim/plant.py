@@ -196,3 +196,38 @@ class RoverPlant:
         self.k += 1
         self.measured = self._measure()
         return self.measured
+
+
+@dataclass(frozen=True)
+class PoseFixConfig:
+    """The sim's absolute pose fix, like a GNSS receiver or a motion-capture system: the
+    true pose plus noise every ``round(sample rate / rate_hz)`` samples (``rate_hz`` 0:
+    none), out ``latency_s`` after the sample it is of.  A negative
+    ``heading_noise_std_rad`` means the fix has no heading."""
+
+    rate_hz: float = 0.0
+    noise_std_m: float = 0.05
+    heading_noise_std_rad: float = -1.0
+    latency_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ('rate_hz', 'latency_s'):
+            v.real_scalar(f'pose_fix.{name}', getattr(self, name), nonnegative=True)
+        v.real_scalar('pose_fix.noise_std_m', self.noise_std_m, positive=True)
+        v.real_scalar('pose_fix.heading_noise_std_rad', self.heading_noise_std_rad)
+
+    def every(self, sample_time_s: float) -> int:
+        """Samples between fixes (0: no fixes)."""
+        if self.rate_hz <= 0:
+            return 0
+        return max(1, int(round(1.0 / (self.rate_hz * sample_time_s))))
+
+    def fix(self, k: int, pose: Pose2D, seed: int) -> tuple[Pose2D, float | None]:
+        """The fix of sample ``k``: the pose with noise drawn from ``(seed, k, 2)``, and the
+        heading's standard deviation (None: no heading; the yaw is then the true one,
+        unused)."""
+        n = np.random.default_rng((seed, k, 2)).normal(0.0, 1.0, size=3)
+        heading = self.heading_noise_std_rad if self.heading_noise_std_rad >= 0 else None
+        yaw = pose.yaw + (n[2] * heading if heading else 0.0)
+        return (Pose2D(pose.x + self.noise_std_m * n[0], pose.y + self.noise_std_m * n[1], yaw),
+                heading)

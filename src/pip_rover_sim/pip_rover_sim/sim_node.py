@@ -1,8 +1,11 @@
 """``rover_sim``: the simulated rover as a wheel-I/O node, plus its true pose.
 
 Besides the wheel-I/O topics (see :mod:`pip_rover_hw.io_node`) it publishes
-``sim/ground_truth`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``)
-and, in fast mode, ``/clock``.  The plant (:class:`~pip_rover_sim.device.SimDevice`)
+``sim/ground_truth`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``),
+``sim/pose_fix`` (geometry_msgs/PoseWithCovarianceStamped, frame ``map``: the true
+pose plus noise at ``pose_fix.rate_hz``, stamped with its sample and out
+``pose_fix.latency_s`` later, like a GNSS receiver; off by default) and, in fast
+mode, ``/clock``.  The plant (:class:`~pip_rover_sim.device.SimDevice`)
 is the device of the same loop as wheel_io's U12: the same gates, watchdog and
 statistics, under one of two clocks.
 
@@ -23,9 +26,13 @@ statistics, under one of two clocks.
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from functools import partial
 from typing import Any, Sequence
 
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -38,9 +45,10 @@ from pip_rover_common.kinematics import DriveGeometry, Pose2D
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
+from pip_rover_planner.fusion import NO_HEADING_VARIANCE
 
 from .device import EXTRA, SimDevice
-from .plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig
+from .plant import PAPER_MODELS, MotorConfig, PoseFixConfig, RoverPlant, SimConfig
 
 P = ru.Param
 #: rover_sim's own parameters (beyond the loop's).  The plant's may change while running
@@ -80,9 +88,24 @@ PARAMETERS += [
     P('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6), fixed=True),
     P('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6), fixed=True),
     P('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0), fixed=True),
+    P('pose_fix.rate_hz', 0.0, 'absolute pose fixes on sim/pose_fix per second (0: none)',
+      (0.0, 1000.0)),
+    P('pose_fix.noise_std_m', 0.05, 'fix position noise standard deviation in m', (1e-6, 100.0)),
+    P('pose_fix.heading_noise_std_rad', -1.0, 'fix heading noise standard deviation in rad '
+      '(< 0: the fix has no heading)', (-1.0, 10.0)),
+    P('pose_fix.latency_s', 0.0, 'a fix comes out this long after the sample it is of',
+      (0.0, 10.0)),
+    P('pose_fix.frame_id', 'map', 'frame of the fixes', fixed=True),
     P('odom_frame', 'odom', 'frame of the ground-truth pose', fixed=True),
     P('base_frame', 'base_link', 'child frame of the ground truth', fixed=True),
 ]
+
+
+def fix_config_from_parameters(values: dict[str, Any]) -> PoseFixConfig:
+    return PoseFixConfig(rate_hz=values['pose_fix.rate_hz'],
+                         noise_std_m=values['pose_fix.noise_std_m'],
+                         heading_noise_std_rad=values['pose_fix.heading_noise_std_rad'],
+                         latency_s=values['pose_fix.latency_s'])
 
 
 def config_from_parameters(values: dict[str, Any], sample_time_s: float) -> SimConfig:
@@ -123,8 +146,13 @@ class RoverSimNode(WheelIONode):
         self._sim_k = 0
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
         self._truth_msg = Odometry()                  # filled in place every sample
+        self.fix_config = fix_config_from_parameters(values)
+        self.fix_frame = values['pose_fix.frame_id']
+        self._fix_pub = self.create_publisher(PoseWithCovarianceStamped, 'sim/pose_fix', 10)
+        self._fixes: deque[tuple[int, PoseWithCovarianceStamped]] = deque()
         ru.validated_parameters(self, self.spec,
-                                lambda values: config_from_parameters(values, self.period_s),
+                                lambda values: (config_from_parameters(values, self.period_s),
+                                                fix_config_from_parameters(values)),
                                 self._reconfigure)
         if self.fast:
             clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -158,7 +186,8 @@ class RoverSimNode(WheelIONode):
         """Fast mode: the plant, in this process (in real time it is in the device process)."""
         return self.lock_step.loop.device.plant if self.lock_step is not None else None
 
-    def _reconfigure(self, config: SimConfig, _params) -> None:
+    def _reconfigure(self, configs: tuple[SimConfig, PoseFixConfig], _params) -> None:
+        config, self.fix_config = configs
         self.sim_config = config
         if self.lock_step is not None:
             self.lock_step.loop.device.configure(config)
@@ -180,6 +209,29 @@ class RoverSimNode(WheelIONode):
                                               into=self._truth_msg))
         self._sim_k = int(extra['k'])
         self._last_stamp = sample.stamp_ns
+        self._pose_fix(self._sim_k, pose, sample.stamp_ns)
+
+    def _pose_fix(self, k: int, truth: Pose2D, stamp_ns: int) -> None:
+        """Queue the fix of sample ``k`` if one is due, and publish those whose latency
+        has passed (counted in samples, so that fast mode is deterministic)."""
+        fc = self.fix_config
+        every = fc.every(self.period_s)
+        if every and k % every == 0:
+            pose, heading_std = fc.fix(k, truth, self.sim_config.seed)
+            msg = PoseWithCovarianceStamped()
+            msg.header.stamp = msgs.ns_to_stamp(stamp_ns)
+            msg.header.frame_id = self.fix_frame
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            p.x, p.y = pose.x, pose.y
+            q.z, q.w = math.sin(pose.yaw / 2.0), math.cos(pose.yaw / 2.0)
+            cov = np.zeros(36)
+            cov[0] = cov[7] = fc.noise_std_m ** 2
+            cov[14] = cov[21] = cov[28] = 1e-9               # planar
+            cov[35] = NO_HEADING_VARIANCE if heading_std is None else heading_std ** 2
+            msg.pose.covariance = cov.tolist()
+            self._fixes.append((k + int(round(fc.latency_s / self.period_s)), msg))
+        while self._fixes and self._fixes[0][0] <= k:
+            self._fix_pub.publish(self._fixes.popleft()[1])
 
     def _diagnose(self, stamp_ns: int | None) -> None:
         """Once a second of wall time (real time: when the device loop reports; fast

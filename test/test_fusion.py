@@ -1,0 +1,214 @@
+"""The EKF that fuses pose fixes with wheel odometry (pip_rover_planner.fusion).
+
+Oracles: Monte-Carlo spread against the filter's own covariance (NEES within its
+chi-square bounds), the same fixes delivered on time and late (the result must
+not differ), scipy's chi-square quantile for the gate, and rover_sim's plant with
+a known radius error for the calibration.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from pip_rover_common.kinematics import DriveGeometry, Pose2D
+from pip_rover_planner.fusion import Fix, FusionConfig, PoseFusion
+
+G = DriveGeometry(0.1, 0.5)
+T = 0.05
+
+
+def _fix(t, x, y, std):
+    return Fix(t, x, y, None, np.eye(2) * std ** 2)
+
+
+def _truth_run(rng, n, w=(4.0, 4.2), sigma=0.05):
+    """A constant-twist run: the true pose at each sample and the noisy wheel speeds.
+    The noise is white per sample, as a tachometer's; its trapezoid mean per interval is
+    then correlated, with the long-run variance sigma^2 that the filter assumes."""
+    r, H = G.wheel_radius_m, G.track_m
+    V, W = r * (w[0] + w[1]) / 2, r * (w[1] - w[0]) / H
+    t = np.arange(n) * T
+    yaw = W * t
+    x, y = V / W * np.sin(yaw), V / W * (1 - np.cos(yaw))
+    meas = np.array(w) + rng.normal(0.0, sigma, size=(n, 2))
+    return t, np.column_stack([x, y, yaw]), meas
+
+
+def test_nees_within_its_chi_square_bounds():
+    """Consistency: over M Monte-Carlo runs the average normalised estimation error
+    squared of the pose, (e' P^-1 e), lies in the two-sided 99 % chi-square interval of
+    M * 3 degrees of freedom, at several instants between and right after fixes."""
+    M, n, every, std = 200, 401, 20, 0.05
+    rng = np.random.default_rng(7)
+    checks = (99, 200, 201, 350, 400)
+    nees = {k: [] for k in checks}
+    # The gate would drop one good fix in a thousand by design: opened wide here.
+    cfg = FusionConfig(geometry=G, wheel_speed_noise_std_rad_s=0.05, calibrate=False,
+                       initial_pose_std_m=0.02, initial_heading_std_rad=0.02,
+                       gate_probability=1 - 1e-9)
+    for _ in range(M):
+        t, truth, meas = _truth_run(rng, n)
+        start = Pose2D(*(truth[0] + rng.normal(0, [0.02, 0.02, 0.02])))
+        f = PoseFusion(cfg, start)
+        for k in range(n):
+            f.predict(t[k], *meas[k])
+            if k and k % every == 0:
+                z = truth[k, :2] + rng.normal(0, std, 2)
+                assert f.add_fix(_fix(t[k], *z, std)) == 'applied'
+            if k in nees:
+                e = truth[k] - f.s
+                nees[k].append(float(e @ np.linalg.solve(f.P, e)))
+    lo, hi = scipy.stats.chi2.ppf([0.005, 0.995], M * 3) / M
+    for k, vals in nees.items():
+        assert lo <= np.mean(vals) <= hi, (k, np.mean(vals), lo, hi)
+
+
+def test_outliers_are_gated_counted_and_not_applied():
+    f = PoseFusion(FusionConfig(geometry=G, calibrate=False))
+    for k in range(40):
+        f.predict(k * T, 4.0, 4.0)
+    before = (f.s.copy(), f.P.copy())
+    assert f.add_fix(_fix(39 * T, f.s[0] + 5.0, f.s[1], 0.05)) == 'outlier'
+    assert f.stats.outliers == 1 and f.stats.applied == 0
+    np.testing.assert_array_equal(f.s, before[0])
+    np.testing.assert_array_equal(f.P, before[1])
+    # The gate is scipy's chi-square quantile: just inside it is applied.
+    S = f.P[:2, :2] + np.eye(2) * 0.05 ** 2
+    d = math.sqrt(scipy.stats.chi2.ppf(0.999, 2) * 0.98 * S[0, 0])
+    assert f.add_fix(_fix(39 * T, f.s[0] + d, f.s[1], 0.05)) == 'applied'
+    assert f.stats.last_nis == pytest.approx(d * d * np.linalg.inv(S)[0, 0])
+
+
+def test_a_late_fix_is_applied_at_its_own_stamp():
+    """The same fixes delivered on time, and 0.5 s late (after ten more samples, between
+    two samples too): the final estimate is the same to rounding."""
+    rng = np.random.default_rng(3)
+    t, truth, meas = _truth_run(rng, 300)
+    fixes = [(k, truth[k, :2] + rng.normal(0, 0.05, 2)) for k in range(20, 300, 20)]
+    fixes += [(k + 0.4, truth[k, :2]) for k in (150, 230)]        # between two samples
+    on_time, late = (PoseFusion(FusionConfig(geometry=G)) for _ in range(2))
+    queue = []
+    for k in range(300):
+        for f in (on_time, late):
+            f.predict(t[k], *meas[k])
+        for kf, z in fixes:
+            if k == math.ceil(kf):
+                on_time.add_fix(_fix(kf * T, *z, 0.05))
+                queue.append((k + 10, _fix(kf * T, *z, 0.05)))
+        for due, fx in [q for q in queue if q[0] == k]:
+            assert late.add_fix(fx) == 'applied'
+    for due, fx in queue:
+        if due >= 300:
+            late.add_fix(fx)
+    assert on_time.stats.applied == late.stats.applied == len(fixes)
+    np.testing.assert_allclose(late.s, on_time.s, atol=1e-9)
+    np.testing.assert_allclose(late.P, on_time.P, atol=1e-12)
+    # A fix from before the history is dropped and counted.
+    assert late.add_fix(_fix(0.0, 0.0, 0.0, 0.05)) == 'too old' and late.stats.too_old == 1
+
+
+def test_radius_error_is_found_from_fixes():
+    """rover_sim's plant with the right wheel 2 % larger than the nominal radius, driven
+    round S-curves; 1 Hz fixes of 5 cm.  The filter finds the right radius to within
+    0.5 %, and its standard error covers the error."""
+    from pip_rover_planner.planner import Obstacle, PlannerConfig, plan_path
+    from pip_rover_sim.plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig
+    rng = np.random.default_rng(5)
+    true_r = 0.102
+    plant = RoverPlant(SimConfig(left=MotorConfig(PAPER_MODELS['left']),
+                                 right=MotorConfig(PAPER_MODELS['left'], radius_m=true_r),
+                                 geometry=G, tach_noise_std_rad_s=0.05, seed=2))
+    plan = plan_path(Pose2D(), Obstacle.cube(10.0, 0.3, 2.0), PlannerConfig(geometry=G))
+    f = PoseFusion(FusionConfig(geometry=G))
+    per_rad_s_to_percent = 1.0 / (PAPER_MODELS['left'].dc_gain * 2 * math.pi / 60)
+    for k in range(plan.t.size + 100):
+        m = plant.measured
+        f.predict(k * T, m['left'], m['right'])
+        if k % 20 == 0 and k:
+            z = np.array([plant.pose.x, plant.pose.y]) + rng.normal(0, 0.05, 2)
+            f.add_fix(_fix(k * T, *z, 0.05))
+        i = min(k, plan.t.size - 1)
+        # Open-loop drive at the references' steady-state command (wheel speeds follow).
+        plant.step({'left': plan.omega_left[i] * per_rad_s_to_percent,
+                    'right': plan.omega_right[i] * per_rad_s_to_percent})
+    cal = f.calibration()
+    est, std = cal['right_radius_m']
+    assert abs(est - true_r) / true_r < 0.005, cal
+    assert abs(est - true_r) < 3 * std
+    assert abs(cal['left_radius_m'][0] - 0.1) / 0.1 < 0.005, cal
+
+
+def test_rest_detector_stops_integrating_noise_at_zero_drive():
+    from pip_rover_planner.odometry import RestDetector
+    rest = RestDetector(0.5, T)                     # 10 samples
+    out = [rest(0.3, -0.2, (0.0, 0.0)) for _ in range(12)]
+    assert out[:9] == [(0.3, -0.2)] * 9 and out[9:] == [(0.0, 0.0)] * 3
+    assert rest(0.3, -0.2, (5.0, 0.0)) == (0.3, -0.2)        # drive again: measured
+    assert rest(0.3, -0.2, None) == (0.3, -0.2)              # no drive reported: measured
+    assert RestDetector(0.0, T)(0.3, 0.1, (0.0, 0.0)) == (0.3, 0.1)
+
+
+@pytest.mark.ros
+def test_odometry_node_fuses_fixes_and_reports_the_calibration(executor):
+    """The node end to end: joint states (with drive) and late fixes in frame map in, the
+    fused pose on ``pose`` in frame map, ``odom`` from the wheels alone, outliers and
+    frame errors counted, the radii on diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from helpers import make_node, spin_until
+    from pip_rover_common import msgs
+    from pip_rover_planner.odometry_node import OdometryNode
+    odo = make_node(executor, OdometryNode, 'odometry', {'fix_topic': 'fix'})
+    probe = Node('probe', context=executor.context)
+    executor.add_node(probe)
+    fused, odom, diags = [], [], []
+    probe.create_subscription(Odometry, 'pose', fused.append, 100)
+    probe.create_subscription(Odometry, 'odom', odom.append, 100)
+    probe.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
+    js_pub = probe.create_publisher(JointState, 'joint_states', 100)
+    fix_pub = probe.create_publisher(PoseWithCovarianceStamped, 'fix', 10)
+    spin_until(executor, lambda: js_pub.get_subscription_count() and fix_pub.get_subscription_count()
+               and probe.count_publishers('pose') and probe.count_subscribers('diagnostics') >= 0)
+
+    def fix(k, x, frame='map'):
+        m = PoseWithCovarianceStamped()
+        m.header.stamp = msgs.ns_to_stamp(int(k * T * 1e9))
+        m.header.frame_id = frame
+        m.pose.pose.position.x = x
+        m.pose.pose.orientation.w = 1.0
+        cov = [0.0] * 36
+        cov[0] = cov[7] = 0.05 ** 2
+        cov[35] = 1e6                              # no heading
+        m.pose.covariance = cov
+        return m
+    for k in range(60):                            # 1 rad/s: 0.1 m/s straight ahead
+        js = JointState(name=['left_wheel_joint', 'right_wheel_joint'], velocity=[1.0, 1.0],
+                        effort=[10.0, 10.0])
+        js.header.stamp = msgs.ns_to_stamp(int(k * T * 1e9))
+        js_pub.publish(js)
+        if k == 50:                                 # the fix of sample 40, 0.5 s late
+            fix_pub.publish(fix(40, 0.20 + 0.03))
+        if k == 55:
+            fix_pub.publish(fix(45, 9.0))           # an outlier
+            fix_pub.publish(fix(45, 0.225, frame='odom'))   # another frame
+        spin_until(executor, lambda: len(fused) > k, timeout_s=5)
+    spin_until(executor, lambda: diags and diags[-1].status[0].values, timeout_s=5)
+    assert fused[-1].header.frame_id == 'map' and odom[-1].header.frame_id == 'odom'
+    assert odom[-1].pose.pose.position.x == pytest.approx(59 * T * 0.1, abs=1e-9)  # wheels alone
+    # Pulled forward by the late fix, exactly as the core does with the same inputs.
+    core = PoseFusion(FusionConfig(geometry=G))
+    for k in range(60):
+        core.predict(k * T, 1.0, 1.0)
+        if k == 50:
+            core.add_fix(Fix(40 * T, 0.23, 0.0, None, np.eye(2) * 0.05 ** 2))
+    assert fused[-1].pose.pose.position.x == pytest.approx(core.s[0], abs=1e-12)
+    assert fused[-1].pose.pose.position.x > 0.295 + 1e-3
+    values = {kv.key: kv.value for kv in diags[-1].status[0].values}
+    assert values['applied'] == '1' and values['outliers'] == '1' and values['rejected'] == '1'
+    assert float(values['right_radius_m_std']) > 0 and 'track_m' in values
