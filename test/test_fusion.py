@@ -164,7 +164,7 @@ def test_odometry_node_fuses_fixes_and_reports_the_calibration(executor):
     from helpers import make_node, spin_until
     from pip_rover_common import msgs
     from pip_rover_planner.odometry_node import OdometryNode
-    odo = make_node(executor, OdometryNode, 'odometry', {'fix_topic': 'fix'})
+    make_node(executor, OdometryNode, 'odometry', {'fix_topic': 'fix'})
     probe = Node('probe', context=executor.context)
     executor.add_node(probe)
     fused, odom, diags = [], [], []

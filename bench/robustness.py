@@ -1,0 +1,192 @@
+#!/usr/bin/env python3
+"""Robustness grid of the mission: run with ``scripts/bench robustness [--jobs N]``.
+
+Runs the fast-mode mission over the reality gaps of the reach-the-goal issue,
+for both configurations, with pose fixes off and on (1 Hz, 0.05 m), plus the
+paper's open loop for reference, and judges each run in ground truth against
+the targets: within 5 cm and 0.5 deg of the goal, clearance >= 0.3 m, finished
+by the mission's own rule.  Fixes off, the targets hold for the plant-side
+cases (gains, poles, dead zone, obstacle placements, drive limit); fixes on,
+for every case.  Writes results/bench_robustness.json, results/robustness.md
+(the table of the README) and results/robustness.png.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
+
+from pip_rover_common.procs import executable_path  # noqa: E402
+
+CONFIGS = ('rover.yaml', 'rover_matched.yaml')
+TARGET_M, TARGET_DEG, CLEARANCE_M = 0.05, 0.5, 0.3
+
+
+def cases() -> list[tuple[str, bool, list[str]]]:
+    """(name, plant-side, --set overrides).  Plant-side cases are those the wheel odometry
+    cannot see (the targets hold for them with fixes off)."""
+    out = [('nominal', True, [])]
+    for side in ('left', 'right'):
+        for g in (1.1, 0.9):
+            out.append((f'{side} gain x{g:g}', True, [f'rover_sim:{side}.gain_mismatch={g}']))
+    for d, f in (('+0.05', 1.2), ('-0.05', 0.8)):     # pole 0.25 -> 0.30 / 0.20 on both motors
+        out.append((f'poles {d}', True, [f'rover_sim:{s}.pole_mismatch={f}' for s in ('left', 'right')]))
+    for noise in (0.05, 0.2):
+        for seed in (1, 2, 3):
+            out.append((f'tach noise {noise:g} (seed {seed})', False,
+                        [f'rover_sim:tach_noise_std_rad_s={noise}', f'rover_sim:seed={seed}',
+                         f'odometry:wheel_speed_noise_std_rad_s={max(0.05, noise)}']))
+    out.append(('dead zone 5 %', True, ['rover_sim:dead_zone_percent=5.0']))
+    out.append(('right radius +2 %', False, ['rover_sim:right.radius_m=0.102']))
+    out.append(('both radii +2 %', False, ['rover_sim:left.radius_m=0.102',
+                                           'rover_sim:right.radius_m=0.102']))
+    out.append(('track +2 %', False, ['rover_sim:track_m=0.51']))
+    out.append(('tach quantum 0.1 rad/s', False, ['rover_sim:tach_quantum_rad_s=0.1']))
+    out.append(('drive_max 30 %', True, ['rover_sim:drive_max=30.0']))
+    out.append(('obstacle y -0.5', True, ['path_planner:obstacle.y=-0.5']))
+    out.append(('obstacle x 6', True, ['path_planner:obstacle.x=6.0']))
+    out.append(('obstacle size 1', True, ['path_planner:obstacle.size=1.0']))
+    return out
+
+
+def run_one(job: dict, timeout_s: float) -> dict:
+    exe = str(executable_path('pip_rover_sim', 'mission'))
+    env = dict(os.environ, ROS_DOMAIN_ID=str(job['domain']), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    with tempfile.TemporaryDirectory() as out:
+        cmd = [exe, '--config', str(ROOT / 'config' / job['config']), '--out', out,
+               '--timeout', str(timeout_s), '--max-sim-time', '400']
+        if job['fixes']:
+            cmd += ['--pose-fixes', '1']
+        for s in job['set']:
+            cmd += ['--set', s]
+        t = time.monotonic()
+        res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s + 60)
+        wall = time.monotonic() - t
+        row = dict(job, wall_s=round(wall, 1))
+        if res.returncode != 0:
+            row['error'] = (res.stderr.strip().splitlines() or ['?'])[-1]
+            return row
+        s = json.loads((Path(out) / 'summary.json').read_text())
+        status = {}
+        for line in (Path(out) / 'logs' / 'path_planner.log').read_text().splitlines():
+            if 'stopping the rover' in line or 'replanning' in line or 'plan: stop' in line:
+                status.setdefault('events', []).append(line.split(']: ', 1)[-1][:120])
+    row.update({k: s[k] for k in ('true_final_position_error_m', 'true_final_heading_error_deg',
+                                  'min_obstacle_clearance_m', 'cross_track_error_max_m',
+                                  'ended', 'goal_reached', 'lock_step_timeouts',
+                                  'fused_final_position_error_m')})
+    row['events'] = status.get('events', [])
+    clear = row['min_obstacle_clearance_m']
+    row['meets'] = bool(row['true_final_position_error_m'] <= TARGET_M
+                        and row['true_final_heading_error_deg'] <= TARGET_DEG
+                        and (clear is None or clear >= CLEARANCE_M) and row['ended'] == 'at rest')
+    row['safe'] = clear is None or clear >= 0.0
+    row['target_applies'] = job['mode'] == 'closed_loop' and (job['fixes'] or job['plant_side'])
+    return row
+
+
+def table(rows: list[dict]) -> str:
+    head = ('| config | fixes | mode | case | position error m | heading error deg | clearance m '
+            '| cross-track max m | finished | target |\n|---|---|---|---|---|---|---|---|---|---|')
+    lines = [head]
+    for r in rows:
+        if 'error' in r:
+            lines.append(f"| {r['config']} | {'on' if r['fixes'] else 'off'} | {r['mode']} | "
+                         f"{r['name']} | run failed: {r['error']} | | | | | |")
+            continue
+        target = ('met' if r['meets'] else '**not met**') if r['target_applies'] else '(none)'
+        note = '; ' + r['events'][-1] if r['events'] and not r['meets'] else ''
+        clear = r['min_obstacle_clearance_m']
+        lines.append(
+            f"| {r['config'].replace('.yaml', '')} | {'on' if r['fixes'] else 'off'} | "
+            f"{r['mode'].replace('_', ' ')} | {r['name']} | {r['true_final_position_error_m']:.3f} | "
+            f"{r['true_final_heading_error_deg']:.2f} | "
+            f"{'-' if clear is None else f'{clear:.3f}'} | {r['cross_track_error_max_m']:.3f} | "
+            f"{'yes' if r['ended'] == 'at rest' else r['ended']} | {target}{note} |")
+    return '\n'.join(lines)
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    import numpy as np
+    ok = [r for r in rows if 'error' not in r and r['mode'] == 'closed_loop']
+    groups = [(c, f) for c in CONFIGS for f in (False, True)]
+    names = list(dict.fromkeys(r['name'] for r in ok))
+    fig, axes = plt.subplots(1, 2, figsize=(14, 0.32 * len(names) + 2), sharey=True)
+    y = np.arange(len(names))
+    for ax, key, limit, label in ((axes[0], 'true_final_position_error_m', TARGET_M, 'final position error (m)'),
+                                  (axes[1], 'true_final_heading_error_deg', TARGET_DEG, 'final heading error (deg)')):
+        for i, (c, f) in enumerate(groups):
+            vals = [next((r[key] for r in ok if r['name'] == n and r['config'] == c and r['fixes'] == f),
+                         np.nan) for n in names]
+            ax.barh(y + (i - 1.5) * 0.2, vals, height=0.2,
+                    label=f"{c.replace('.yaml', '')}, fixes {'on' if f else 'off'}")
+        ax.axvline(limit, color='k', ls='--', lw=1)
+        ax.set_xscale('log')
+        ax.set_xlabel(label + ', target dashed')
+        ax.grid(True, axis='x', which='both', alpha=0.3)
+    axes[0].set_yticks(y, names)
+    axes[0].invert_yaxis()
+    axes[1].legend(loc='lower right', fontsize=8)
+    fig.suptitle('Mission robustness, closed-loop tracking, ground truth')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--jobs', type=int, default=2, help='missions at a time (each on its own ROS_DOMAIN_ID)')
+    ap.add_argument('--timeout', type=float, default=240.0, help='wall-clock limit per mission in s')
+    ap.add_argument('--only', default='', help='run only the cases whose name contains this')
+    args = ap.parse_args()
+    base = int(os.environ.get('ROS_DOMAIN_ID', '1'))
+    jobs = []
+    for config in CONFIGS:
+        jobs.append(dict(config=config, fixes=False, mode='open_loop', name='nominal', plant_side=True,
+                         set=['path_planner:tracking.mode=open_loop']))
+        for fixes in (False, True):
+            for name, plant_side, sets in cases():
+                if args.only in name:
+                    jobs.append(dict(config=config, fixes=fixes, mode='closed_loop', name=name,
+                                     plant_side=plant_side, set=sets))
+    for i, job in enumerate(jobs):
+        job['domain'] = (base + 1 + i % max(1, args.jobs)) % 100 + 1
+    rows: list[dict] = [None] * len(jobs)
+    t0 = time.monotonic()
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = {pool.submit(run_one, job, args.timeout): i for i, job in enumerate(jobs)}
+        for n, fut in enumerate(futures, 1):
+            i = futures[fut]
+            rows[i] = fut.result()
+            r = rows[i]
+            what = (r.get('error') or f"{r['true_final_position_error_m']:.3f} m, "
+                    f"{r['true_final_heading_error_deg']:.2f} deg, clearance "
+                    f"{r['min_obstacle_clearance_m']}, {'meets' if r['meets'] else 'misses'}")
+            print(f"bench: [{n}/{len(jobs)}, {time.monotonic() - t0:.0f} s] {r['config']} fixes "
+                  f"{'on' if r['fixes'] else 'off'} {r['mode']} {r['name']}: {what}", flush=True)
+    md = table(rows)
+    (ROOT / 'results').mkdir(exist_ok=True)
+    (ROOT / 'results' / 'robustness.md').write_text(md + '\n')
+    plot(rows, ROOT / 'results' / 'robustness.png')
+    applies = [r for r in rows if 'error' not in r and r['target_applies']]
+    summary = {'runs': len(rows), 'failed_runs': sum('error' in r for r in rows),
+               'target_cases': len(applies), 'target_met': sum(r['meets'] for r in applies),
+               'unsafe_runs': sum(not r['safe'] for r in rows if 'error' not in r),
+               'wall_s': round(time.monotonic() - t0, 1), 'rows': rows}
+    write_result('robustness', summary)
+    print(md)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
