@@ -49,7 +49,10 @@ def cases() -> list[tuple[str, bool, list[str]]]:
                                            'rover_sim:right.radius_m=0.102']))
     out.append(('track +2 %', False, ['rover_sim:track_m=0.51']))
     out.append(('tach quantum 0.1 rad/s', False, ['rover_sim:tach_quantum_rad_s=0.1']))
-    out.append(('drive_max 30 %', True, ['rover_sim:drive_max=30.0']))
+    # The drive limited to 30 %, and the controllers told (their limits.u_max): the planner
+    # then plans within what the wheels reach.
+    out.append(('drive_max 30 %', True, ['rover_sim:drive_max=30.0', 'left_pip:limits.u_max=30.0',
+                                         'right_pip:limits.u_max=30.0']))
     out.append(('obstacle y -0.5', True, ['path_planner:obstacle.y=-0.5']))
     out.append(('obstacle x 6', True, ['path_planner:obstacle.x=6.0']))
     out.append(('obstacle size 1', True, ['path_planner:obstacle.size=1.0']))
@@ -123,8 +126,9 @@ def plot(rows: list[dict], path: Path) -> None:
     names = list(dict.fromkeys(r['name'] for r in ok))
     fig, axes = plt.subplots(1, 2, figsize=(14, 0.32 * len(names) + 2), sharey=True)
     y = np.arange(len(names))
-    for ax, key, limit, label in ((axes[0], 'true_final_position_error_m', TARGET_M, 'final position error (m)'),
-                                  (axes[1], 'true_final_heading_error_deg', TARGET_DEG, 'final heading error (deg)')):
+    panels = ((axes[0], 'true_final_position_error_m', TARGET_M, 'final position error (m)'),
+              (axes[1], 'true_final_heading_error_deg', TARGET_DEG, 'final heading error (deg)'))
+    for ax, key, limit, label in panels:
         for i, (c, f) in enumerate(groups):
             vals = [next((r[key] for r in ok if r['name'] == n and r['config'] == c and r['fixes'] == f),
                          np.nan) for n in names]
@@ -171,7 +175,7 @@ def main() -> int:
             r = rows[i]
             what = (r.get('error') or f"{r['true_final_position_error_m']:.3f} m, "
                     f"{r['true_final_heading_error_deg']:.2f} deg, clearance "
-                    f"{r['min_obstacle_clearance_m']}, {'meets' if r['meets'] else 'misses'}")
+                    f"{r['min_obstacle_clearance_m'] or 0:.3f} m, {'meets' if r['meets'] else 'misses'}")
             print(f"bench: [{n}/{len(jobs)}, {time.monotonic() - t0:.0f} s] {r['config']} fixes "
                   f"{'on' if r['fixes'] else 'off'} {r['mode']} {r['name']}: {what}", flush=True)
     md = table(rows)

@@ -212,3 +212,53 @@ def test_odometry_node_fuses_fixes_and_reports_the_calibration(executor):
     values = {kv.key: kv.value for kv in diags[-1].status[0].values}
     assert values['applied'] == '1' and values['outliers'] == '1' and values['rejected'] == '1'
     assert float(values['right_radius_m_std']) > 0 and 'track_m' in values
+
+
+def test_a_fix_between_samples_is_applied_at_its_instant():
+    """Straight ahead at 0.4 m/s, noise-free, the estimate 3 cm ahead of the truth, and one
+    fix of the true position 0.4 of a sample after sample 150, delivered 10 samples late.
+    The filter weighs the fix against its prediction *at the fix's instant*, so the
+    estimate moves by the Kalman gain times (fix - prediction) exactly; weighed against
+    sample 150's state (8 mm behind), it would move by 8 mm times the gain more."""
+    f = PoseFusion(FusionConfig(geometry=G, calibrate=False, wheel_speed_noise_std_rad_s=0.0,
+                                initial_pose_std_m=0.05), Pose2D(0.03, 0.0, 0.0))
+    v = 0.4
+    for k in range(200):
+        f.predict(k * T, v / 0.1, v / 0.1)
+        if k == 160:
+            p_xx = f.P[0, 0]                         # no process noise: the same at 150.4
+            assert f.add_fix(_fix(150.4 * T, v * 150.4 * T, 0.0, 0.05)) == 'applied'
+    gain = p_xx / (p_xx + 0.05 ** 2)
+    assert f.s[0] - v * 199 * T == pytest.approx(0.03 * (1 - gain), abs=1e-9)
+
+
+def test_prediction_jacobians_match_finite_differences():
+    """The EKF's state and input Jacobians against central differences of its own
+    transition (the calibrated model, a turning rover)."""
+    f = PoseFusion(FusionConfig(geometry=G))
+    s = np.array([1.0, -0.5, 0.3, 0.101, 0.099, 0.51])
+    P = np.zeros((6, 6))
+    wl, wr, dt = 3.0, 4.5, T
+    s1, _ = f._propagate(s, P, wl, wr, dt)
+    F_num = np.empty((6, 6))
+    for i in range(6):
+        h = np.zeros(6)
+        h[i] = 1e-7
+        F_num[:, i] = (f._propagate(s + h, P, wl, wr, dt)[0] - f._propagate(s - h, P, wl, wr, dt)[0]) / 2e-7
+    # The analytic F, read back from the covariance step: P1 = F P F' + Q with P = e_i e_i'.
+    Q = f._propagate(s, np.zeros((6, 6)), wl, wr, dt)[1]
+    for i in range(6):
+        E = np.zeros((6, 6))
+        E[i, i] = 1.0
+        col = f._propagate(s, E, wl, wr, dt)[1] - Q
+        np.testing.assert_allclose(np.outer(F_num[:, i], F_num[:, i]), col, atol=1e-9)
+    # The input Jacobian: the pose block of Q is q J J' with J from differences in (wl, wr).
+    q = f.config.wheel_speed_noise_std_rad_s ** 2
+
+    def moved(dl, dr):
+        return f._propagate(s, P, wl + dl, wr + dr, dt)[0]
+    J = np.column_stack([(moved(1e-6, 0) - moved(-1e-6, 0)) / 2e-6,
+                         (moved(0, 1e-6) - moved(0, -1e-6)) / 2e-6])
+    np.testing.assert_allclose(Q[:3, :3], q * (J @ J.T)[:3, :3], atol=1e-12)
+    np.testing.assert_array_equal(Q[:3, 3:], 0.0)
+    assert s1[2] == pytest.approx(0.3 + (0.099 * 4.5 - 0.101 * 3.0) / 0.51 * dt)

@@ -297,3 +297,42 @@ def test_mode_switch_is_bumpless():
         TrackingConfig(mode='sideways')
     with pytest.raises(ValueError):
         TrackingGains(-1.0, 1.0, 1.0)
+
+
+def test_track_design_cli_prints_the_planners_design(tmp_path):
+    """track_design on the paper's params file: the same design as the core's on the
+    paper's gains, and an unstable specification is one line with exit code 2."""
+    import json
+    import subprocess
+
+    from helpers import ROOT, executable
+    exe = executable('pip_rover_planner', 'track_design')
+    res = subprocess.run([exe, '--config', str(ROOT / 'config' / 'rover.yaml'), '--json'],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    d = design_tracking(LOOPS, TrackingConfig(), 0.4)
+    assert out['slow_wheel'] == 'right' and out['settling_samples'] == {'left': 28, 'right': 104}
+    assert out['k_x'] == pytest.approx(d.gains.k_x) and out['k_theta'] == pytest.approx(d.gains.k_theta)
+    assert out['spectral_radius'] == pytest.approx(d.spectral_radius)
+    res = subprocess.run([exe, '--config', str(ROOT / 'config' / 'rover.yaml'), '--bandwidth', '3'],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+    assert 'unstable' in res.stderr
+
+
+def test_plans_stay_within_the_wheels_reach():
+    """Drive limited to 30 %: the right motor reaches 1.2775 rpm/% x 30 = 38.3 rpm = 4.01 rad/s,
+    so the planner plans with wheel speeds up to 90 % of that and cruises at 80 % of those;
+    every wheel reference of the plan is then within reach."""
+    from pip_rover_planner.planner_node import within_reach
+    cfg = PlannerConfig(geometry=G)
+    reach = {'left': 1.2639 / 0.75 * 30 * 2 * math.pi / 60, 'right': 0.9572 / 0.7493 * 30 * 2 * math.pi / 60}
+    assert within_reach(cfg, {'left': 100.0, 'right': 100.0}) == cfg
+    assert within_reach(cfg, {'left': 1.0}) == cfg                       # one wheel unknown
+    lim = within_reach(cfg, reach)
+    assert lim.max_wheel_speed_rad_s == pytest.approx(0.9 * reach['right'])
+    assert lim.cruise_speed_m_s == pytest.approx(0.8 * 0.9 * reach['right'] * 0.1)
+    plan = plan_path(Pose2D(), Obstacle.cube(10.0, 0.3, 2.0), lim)
+    assert plan.status == 'avoid'
+    assert max(plan.omega_left.max(), plan.omega_right.max()) <= lim.max_wheel_speed_rad_s + 1e-9

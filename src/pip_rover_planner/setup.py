@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'path_planner = pip_rover_planner.planner_node:main',
             'odometry = pip_rover_planner.odometry_node:main',
+            'track_design = pip_rover_planner.track_design:main',
         ],
     },
 )

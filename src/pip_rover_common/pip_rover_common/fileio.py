@@ -25,3 +25,12 @@ def atomic_open(path: str | os.PathLike, mode: str = 'w', **kwargs) -> Iterator[
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def node_parameters(data: dict, node: str) -> dict:
+    """The parameters a params file gives ``node``: its ``/**`` section, then ``/**/<node>``,
+    then ``<node>``, each over the one before (the order the mission's files use)."""
+    out: dict = {}
+    for key in ('/**', f'/**/{node}', node):
+        out.update((data.get(key) or {}).get('ros__parameters', {}) or {})
+    return out

@@ -13,8 +13,9 @@ Topics (relative, so ``__ns`` moves a whole rover; sensor_msgs/JointState, one j
   command, so that it never delays one; without samples, from a timer;
 * pub ``wheel/<wheel>/closed_loop`` (std_msgs/String, JSON, transient local): the
   loop in force from reference to speed, ``num``/``den`` in powers of z^-1
-  (:func:`~pip_rover_control.tdc.closed_loop_tf`), its sample time and settling
-  samples; again after every redesign.  The planner designs its pose loop on it.
+  (:func:`~pip_rover_control.tdc.closed_loop_tf`), its sample time, settling
+  samples and the highest steady speed the drive limits allow; again after
+  every redesign or limit change.  The planner designs its pose loop on it.
 
 Changing the model or design parameters redesigns the gains in flight,
 bumplessly; an invalid change is rejected with the reason and the running
@@ -239,8 +240,8 @@ class PIPControllerNode(Node):
         self.core.reconfigure(config, design)
         if tuple(old) != tuple(self.core.design.k):
             self._publish_gains()
-            self._publish_closed_loop()
             self.get_logger().info('redesigned: ' + self._describe())
+        self._publish_closed_loop()
 
     def _publish_gains(self) -> None:
         self._owned.set([Parameter('gains', Parameter.Type.DOUBLE_ARRAY,
@@ -252,7 +253,8 @@ class PIPControllerNode(Node):
         self._loop_pub.publish(String(data=json.dumps({
             'wheel': self.core.config.wheel, 'num': num.tolist(), 'den': den.tolist(),
             'sample_time_s': d.model.sample_time_s,
-            'settling_samples': d.metrics.settling_samples, 'gains': d.k.tolist()})))
+            'settling_samples': d.metrics.settling_samples, 'gains': d.k.tolist(),
+            'max_speed_rad_s': top if math.isfinite(top := self.core.reachable_speed_rad_s()) else None})))
 
     def _describe(self) -> str:
         d = self.core.design

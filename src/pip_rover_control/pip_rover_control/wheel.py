@@ -229,6 +229,11 @@ class WheelController:
         self._zero_since_ns: int | None = None          # the reference is 0 since
         self._spacing_min_ns, self._spacings = 2 ** 63, 0  # the sample-period check
 
+    def reachable_speed_rad_s(self) -> float:
+        """The highest steady wheel speed the drive limits allow: the model's DC gain times
+        ``u_max`` (rad/s; inf for a model with a pole at 1)."""
+        return float(self.config.model.dc_gain * self.config.limits.u_max * self.config.rad_s_per_y)
+
     @property
     def waiting(self) -> bool:
         """Lock step: a sample is held for the reference of its tick."""

@@ -51,6 +51,7 @@ import json
 import math
 import time
 from collections import deque
+from dataclasses import replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -65,7 +66,7 @@ from std_msgs.msg import Bool, String
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
-from pip_rover_common.kinematics import DriveGeometry, Pose2D
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, wrap_angle
 
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
 from .tracking import (
@@ -124,7 +125,7 @@ PARAMETERS: list[ru.Param] = [
     P('tracking.xy_goal_tolerance_m', 0.05, 'goal reached within this distance', (1e-4, 100.0)),
     P('tracking.yaw_goal_tolerance_rad', 0.00873, 'goal reached within this heading (0.5 deg)',
       (1e-5, 3.2)),
-    P('tracking.max_cross_track_m', 0.1, 'cross-track error budgeted in the corridor; beyond it '
+    P('tracking.max_cross_track_m', 0.2, 'cross-track error budgeted in the corridor; beyond it '
       'the plan is made anew from the rover\'s pose', (0.001, 10.0)),
     P('tracking.max_replans', 3, 'replans for the cross-track error; one more stops the rover',
       (0, 1000)),
@@ -140,6 +141,24 @@ PARAMETERS: list[ru.Param] = [
 TRACKING_ONLY = {p.name for p in PARAMETERS
                  if p.name.startswith('tracking.') and p.name != 'tracking.max_cross_track_m'}
 STATUS_EVERY_TICKS = 20
+#: The planner's wheel-speed limit stays within this share of what the drive reaches ...
+REACH_HEADROOM = 0.9
+#: ... and its cruise speed within this share of that limit.
+CRUISE_HEADROOM = 0.8
+#: A cross-track replan starts parallel to the original line: only from within this heading.
+REPLAN_MAX_HEADING_RAD = math.radians(10.0)
+
+
+def within_reach(cfg: PlannerConfig, reachable: dict[str, float]) -> PlannerConfig:
+    """``cfg`` with its wheel-speed limit no higher than :data:`REACH_HEADROOM` of what the
+    controllers' drive limits reach (``reachable``, rad/s per wheel), and its cruise speed
+    no higher than :data:`CRUISE_HEADROOM` of that limit (room for the arcs' outer wheel
+    and the tracking's corrections): a plan the wheels cannot drive is not made."""
+    if set(reachable) != set(SIDES):
+        return cfg
+    top = min(cfg.max_wheel_speed_rad_s, REACH_HEADROOM * min(reachable.values()))
+    cruise = min(cfg.cruise_speed_m_s, CRUISE_HEADROOM * top * cfg.geometry.wheel_radius_m)
+    return replace(cfg, max_wheel_speed_rad_s=top, cruise_speed_m_s=cruise)
 
 
 def tracking_from_parameters(v: dict[str, Any]) -> TrackingConfig:
@@ -183,7 +202,9 @@ class PathPlannerNode(Node):
             raise ValueError('lock_step:=true follows the ticks of a lock-step sim: start the '
                              'planner with use_sim_time:=true as well')
         self.pose_wait_ns = int(v['pose_wait_s'] * 1e9)
-        self.cfg, self.origin, self.obstacle = config_from_parameters(v)
+        self.asked_cfg, self.origin, self.obstacle = config_from_parameters(v)
+        self.reachable: dict[str, float] = {}
+        self._set_cfg()
         self.tracking_cfg = tracking_from_parameters(v)
         if len(v['joint_names']) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
@@ -334,14 +355,33 @@ class PathPlannerNode(Node):
         self._replan_now()
 
     # --- the wheel loops and the tracking design -------------------------
+    def _set_cfg(self) -> None:
+        """The configuration in force: the one asked for, within the wheels' reach."""
+        cfg = within_reach(self.asked_cfg, self.reachable)
+        if cfg != self.asked_cfg and cfg != getattr(self, 'cfg', None):
+            self.get_logger().warn(
+                f'the drive limits reach {min(self.reachable.values()):.3f} rad/s at the slower '
+                f'wheel: planning with wheel speeds up to {cfg.max_wheel_speed_rad_s:.3f} rad/s '
+                f'and a cruise speed of {cfg.cruise_speed_m_s:.3f} m/s (asked: '
+                f'{self.asked_cfg.max_wheel_speed_rad_s:g} rad/s, '
+                f'{self.asked_cfg.cruise_speed_m_s:g} m/s)')
+        self.cfg = cfg
+
     def _on_closed_loop(self, side: str, msg: String) -> None:
         try:
             data = json.loads(msg.data)
             self.loops[side] = WheelLoop(np.asarray(data['num'], float), np.asarray(data['den'], float),
                                          float(data['sample_time_s']))
+            top = data.get('max_speed_rad_s')
+            if top is None:
+                self.reachable.pop(side, None)
+            else:
+                self.reachable[side] = float(top)
         except (ValueError, KeyError, TypeError) as exc:
             self.get_logger().warn(f'wheel/{side}/closed_loop ignored: {exc}')
             return
+        self._set_cfg()
+        self.tracker.hi = self.cfg.max_wheel_speed_rad_s
         if set(self.loops) == set(SIDES):
             try:
                 self._set_design(self._design_for(self.tracking_cfg, self.loops))
@@ -349,13 +389,17 @@ class PathPlannerNode(Node):
                 self.get_logger().error(f'{exc}: running open loop')
                 self._set_design(None)
 
-    def _design_for(self, cfg: TrackingConfig, loops: dict[str, WheelLoop]) -> TrackingDesign | None:
+    def _design_for(self, cfg: TrackingConfig, loops: dict[str, WheelLoop],
+                    planning: PlannerConfig | None = None) -> TrackingDesign | None:
+        """The tracking design for ``loops`` at ``planning``'s cruise speed (default the
+        configuration in force)."""
+        planning = within_reach(planning, self.reachable) if planning else self.cfg
         if set(loops) != set(SIDES):
             return None
-        if any(not math.isclose(loops[s].sample_time_s, self.cfg.sample_time_s) for s in SIDES):
+        if any(not math.isclose(loops[s].sample_time_s, planning.sample_time_s) for s in SIDES):
             raise TrackingError('the wheel loops\' sample time is not the planner\'s '
-                                f'({self.cfg.sample_time_s:g} s)')
-        return design_tracking(loops, cfg, self.cfg.cruise_speed_m_s)
+                                f'({planning.sample_time_s:g} s)')
+        return design_tracking(loops, cfg, planning.cruise_speed_m_s)
 
     def _set_design(self, design: TrackingDesign | None) -> None:
         self.design = design
@@ -441,13 +485,20 @@ class PathPlannerNode(Node):
         st = self.tracker.status
         self._publish_references(now, out.omega_left, out.omega_right)
         if out.replan:
-            self.get_logger().warn(f'{out.replan}: replanning from the pose '
-                                   f'({pose.pose.x:.2f}, {pose.pose.y:.2f}) '
-                                   f'[{st.replans} of {self.tracking_cfg.max_replans}]')
-            self._replan_now(pose.pose)
-            self._t0_ns = now + int(round(self.cfg.sample_time_s * 1e9))    # tick 0: the next
-            self._started = True
-            return
+            off = wrap_angle(pose.pose.yaw - self.origin.yaw)
+            if abs(off) > REPLAN_MAX_HEADING_RAD:
+                # A plan starts parallel to the original line: from a heading this far off
+                # it would begin with an error as large as the one it is meant to remove.
+                self.tracker.stop(f'{out.replan}, heading {math.degrees(off):+.1f} deg off the '
+                                  'line: too far to replan from')
+            else:
+                self.get_logger().warn(f'{out.replan}: replanning from the pose '
+                                       f'({pose.pose.x:.2f}, {pose.pose.y:.2f}) '
+                                       f'[{st.replans} of {self.tracking_cfg.max_replans}]')
+                self._replan_now(pose.pose)
+                self._t0_ns = now + int(round(self.cfg.sample_time_s * 1e9))  # tick 0: the next
+                self._started = True
+                return
         wanted = st.pose_problem if self.tracking_cfg.mode == 'closed_loop' and st.phase in (
             'plan', 'approach') else ''
         if wanted != (self._reported_problem or ''):
@@ -580,11 +631,12 @@ class PathPlannerNode(Node):
         tracking design on the wheel loops known now (an unstable one is refused)."""
         planning = config_from_parameters(values)
         tracking = tracking_from_parameters(values)
-        design = self._design_for(tracking, self.loops)
+        design = self._design_for(tracking, self.loops, planning[0])
         return planning, tracking, design
 
     def _apply_parameters(self, candidate, params) -> None:
-        (self.cfg, origin, self.obstacle), self.tracking_cfg, design = candidate
+        (self.asked_cfg, origin, self.obstacle), self.tracking_cfg, design = candidate
+        self._set_cfg()
         if any(p.name.startswith('start.') for p in params):
             self.origin = origin
         self.tracker.hi = self.cfg.max_wheel_speed_rad_s

@@ -275,7 +275,7 @@ class TrackingConfig:
     blend_s: float = 1.0
     xy_goal_tolerance_m: float = 0.05
     yaw_goal_tolerance_rad: float = math.radians(0.5)
-    max_cross_track_m: float = 0.1
+    max_cross_track_m: float = 0.2
     max_replans: int = 3
     max_pose_age_s: float = 0.25
     approach_timeout_s: float = 20.0
@@ -543,6 +543,8 @@ class PlanTracker:
         self._goal = Pose2D()
         self._correction = (0.0, 0.0)
         self._stop_from: tuple[float, float] | None = None
+        self._last_cmd = (0.0, 0.0)                # the twist commanded last
+        self._stopped = False
         self._settled = 0
         self._creep: bool = True                   # the final approach's two corrections
         self._turn: float | None = None
@@ -591,6 +593,7 @@ class PlanTracker:
         self.status.goal_reached = None
         self.status.stop_reason = ''
         self._stop_from = None
+        self._stopped = False
 
     @property
     def goal(self) -> Pose2D:
@@ -652,7 +655,7 @@ class PlanTracker:
                 why = (f'cross-track error {ey:+.3f} m beyond tracking.max_cross_track_m '
                        f'{cfg.max_cross_track_m:g}')
                 if st.replans >= cfg.max_replans:
-                    return self._start_stop(v_p, w_p, f'{why}, after {st.replans} replans')
+                    return self._start_stop(f'{why}, after {st.replans} replans')
                 st.replans += 1
                 replan = why
         if final:
@@ -674,6 +677,7 @@ class PlanTracker:
         v_c, w_c, limited = limit_twist(v_p + dv, w_p + dw, self.geometry,
                                         self.config.min_wheel_speed_rad_s, self.hi)
         st.limited_ticks += int(limited)
+        self._last_cmd = (v_c, w_c)
         wl_c, wr_c = wheels_from_twist(v_c, w_c, self.geometry)
         eq = {'left': self._filters['left'](wl_c), 'right': self._filters['right'](wr_c)}
         w = st.weight
@@ -704,20 +708,34 @@ class PlanTracker:
         st.max_cross_track_m = max(st.max_cross_track_m, abs(ey))
         st.max_heading_rad = max(st.max_heading_rad, abs(eth))
 
-    def _start_stop(self, v_now: float, w_now: float, reason: str) -> TrackerOutput:
+    def stop(self, reason: str) -> None:
+        """Brake from the motion commanded last (the next :meth:`step` starts it)."""
         st = self.status
         st.phase, st.stop_reason, st.goal_reached = 'stopped', reason, False
-        self._stop_from = (v_now, w_now)
+        self._stop_from = self._last_cmd
+        self._stopped = False
+
+    def _start_stop(self, reason: str) -> TrackerOutput:
+        self.stop(reason)
         return self._stopping()
 
     def _stopping(self) -> TrackerOutput:
-        """Brake at the plan's deceleration along the current curvature, then hold 0."""
+        """Brake at the plan's deceleration along the curvature commanded last, through the
+        equalising prefilters (unequal wheels braking apart would turn the rover), then
+        hold exactly 0 once both references are below 1e-4 rad/s."""
+        self.status.weight = 0.0
+        if self._stopped:
+            return TrackerOutput(0.0, 0.0, finished=True)
         v0, w0 = self._stop_from
         v1 = max(0.0, v0 - self.max_accel * self.T)
         w1 = w0 * (v1 / v0) if v0 > 0 else 0.0
         self._stop_from = (v1, w1)
         wl, wr = wheels_from_twist(v1, w1, self.geometry)
+        if self.design is not None:
+            wl, wr = self._filters['left'](wl), self._filters['right'](wr)
+        if v1 == 0.0 and max(abs(wl), abs(wr)) < 1e-4:
+            self._stopped = True
+            return TrackerOutput(0.0, 0.0, finished=True)
         lo = self.config.min_wheel_speed_rad_s
         wl, wr = min(max(wl, lo), self.hi), min(max(wr, lo), self.hi)
-        self.status.weight = 0.0
-        return TrackerOutput(wl, wr, finished=v1 == 0.0)
+        return TrackerOutput(wl, wr, finished=False)

@@ -90,12 +90,9 @@ def check_config(path: Path) -> dict:
 
 
 def _param(data: dict, node: str, name: str, default):
-    """A node's parameter from a params file (its own section, then /**), else ``default``."""
-    for key in (node, f'/**/{node}', '/**'):
-        section = (data.get(key) or {}).get('ros__parameters', {})
-        if name in section:
-            return section[name]
-    return default
+    """A node's parameter from a params file, else ``default``."""
+    from pip_rover_common.fileio import node_parameters
+    return node_parameters(data, node).get(name, default)
 
 
 def _spec_default(spec, name: str):
