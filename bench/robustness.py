@@ -3,7 +3,8 @@
 
 Runs the fast-mode mission over the reality gaps of the reach-the-goal issue,
 for both configurations, with pose fixes off and on (1 Hz, 0.05 m), plus the
-paper's open loop for reference, and judges each run in ground truth against
+paper's open loop for reference (two jobs at a time: about 15 minutes here), and
+judges each run in ground truth against
 the targets: within 5 cm and 0.5 deg of the goal, clearance >= 0.3 m, finished
 by the mission's own rule.  Fixes off, the targets hold for the plant-side
 cases (gains, poles, dead zone, obstacle placements, drive limit); fixes on,
@@ -116,6 +117,44 @@ def table(rows: list[dict]) -> str:
     return '\n'.join(lines)
 
 
+def condensed(rows: list[dict]) -> str:
+    """One line per case, one column per configuration and fixes: final position error,
+    heading error and clearance in ground truth; bold where a target applies and is not met."""
+    cols = [(c, f) for c in CONFIGS for f in (False, True)]
+    head = ('| case | ' + ' | '.join(f"{c.replace('.yaml', '')}, fixes {'on' if f else 'off'}"
+                                    for c, f in cols) + ' |\n|---|' + '---|' * len(cols))
+    lines = [head]
+    keys = list(dict.fromkeys((r['mode'], r['name']) for r in rows))
+    for mode, name in keys:
+        cells = []
+        for c, f in cols:
+            r = next((r for r in rows if r['config'] == c and r['fixes'] == f and r['mode'] == mode
+                      and r['name'] == name), None)
+            if r is None:
+                cells.append('')
+                continue
+            if 'error' in r:
+                cells.append('run failed')
+                continue
+            clear = r['min_obstacle_clearance_m']
+            text = (f"{100 * r['true_final_position_error_m']:.1f} cm, "
+                    f"{r['true_final_heading_error_deg']:.2f}°, "
+                    f"{'-' if clear is None else f'{clear:.2f}'} m")
+            if r['ended'] != 'at rest':
+                text += f" ({r['ended']})"
+            cells.append(f'**{text}**' if r['target_applies'] and not r['meets'] else text)
+        label = name if mode == 'closed_loop' else f'{name}, open loop (the paper)'
+        lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def write_tables(rows: list[dict]) -> None:
+    out = ROOT / 'results'
+    out.mkdir(exist_ok=True)
+    (out / 'robustness.md').write_text(table(rows) + '\n\n' + condensed(rows) + '\n')
+    plot(rows, out / 'robustness.png')
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
     matplotlib.use('Agg')
@@ -152,7 +191,13 @@ def main() -> int:
     ap.add_argument('--jobs', type=int, default=2, help='missions at a time (each on its own ROS_DOMAIN_ID)')
     ap.add_argument('--timeout', type=float, default=240.0, help='wall-clock limit per mission in s')
     ap.add_argument('--only', default='', help='run only the cases whose name contains this')
+    ap.add_argument('--tables-from', metavar='JSON', default=None,
+                    help='only write the tables and the plot again from a bench_robustness.json')
     args = ap.parse_args()
+    if args.tables_from:
+        write_tables(json.loads(Path(args.tables_from).read_text())['rows'])
+        print((ROOT / 'results' / 'robustness.md').read_text())
+        return 0
     base = int(os.environ.get('ROS_DOMAIN_ID', '1'))
     jobs = []
     for config in CONFIGS:
@@ -178,17 +223,14 @@ def main() -> int:
                     f"{r['min_obstacle_clearance_m'] or 0:.3f} m, {'meets' if r['meets'] else 'misses'}")
             print(f"bench: [{n}/{len(jobs)}, {time.monotonic() - t0:.0f} s] {r['config']} fixes "
                   f"{'on' if r['fixes'] else 'off'} {r['mode']} {r['name']}: {what}", flush=True)
-    md = table(rows)
-    (ROOT / 'results').mkdir(exist_ok=True)
-    (ROOT / 'results' / 'robustness.md').write_text(md + '\n')
-    plot(rows, ROOT / 'results' / 'robustness.png')
+    write_tables(rows)
     applies = [r for r in rows if 'error' not in r and r['target_applies']]
     summary = {'runs': len(rows), 'failed_runs': sum('error' in r for r in rows),
                'target_cases': len(applies), 'target_met': sum(r['meets'] for r in applies),
                'unsafe_runs': sum(not r['safe'] for r in rows if 'error' not in r),
                'wall_s': round(time.monotonic() - t0, 1), 'rows': rows}
     write_result('robustness', summary)
-    print(md)
+    print(condensed(rows))
     return 0
 
 

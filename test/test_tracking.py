@@ -336,3 +336,33 @@ def test_plans_stay_within_the_wheels_reach():
     plan = plan_path(Pose2D(), Obstacle.cube(10.0, 0.3, 2.0), lim)
     assert plan.status == 'avoid'
     assert max(plan.omega_left.max(), plan.omega_right.max()) <= lim.max_wheel_speed_rad_s + 1e-9
+
+
+@pytest.mark.ros
+def test_tracking_mode_switches_live_without_a_new_plan(executor):
+    """ros2 param set /path_planner tracking.mode open_loop: accepted, in force at once, the
+    plan kept (no replan for a tracking parameter); a bad mode or an unstable bandwidth is
+    refused and changes nothing."""
+    import json as _json
+
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+
+    from helpers import make_node, spin_until
+    from pip_rover_planner.planner_node import PathPlannerNode
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {})
+    for side, d in PAPER.items():              # the controllers' closed loops, as they publish them
+        num, den = closed_loop_tf(d)
+        planner._on_closed_loop(side, String(data=_json.dumps(
+            {'num': num.tolist(), 'den': den.tolist(), 'sample_time_s': T,
+             'max_speed_rad_s': None})))
+    spin_until(executor, lambda: planner.design is not None)
+    plan = planner.plan
+    ok = planner.set_parameters([Parameter('tracking.mode', value='open_loop')])
+    assert ok[0].successful and planner.tracker.config.mode == 'open_loop'
+    assert planner.plan is plan
+    bad = planner.set_parameters([Parameter('tracking.mode', value='sideways')])
+    assert not bad[0].successful and 'tracking.mode' in bad[0].reason
+    bad = planner.set_parameters([Parameter('tracking.bandwidth_rad_s', value=3.0)])
+    assert not bad[0].successful and 'unstable' in bad[0].reason
+    assert planner.tracker.config.mode == 'open_loop' and planner.design.bandwidth_rad_s < 1.0

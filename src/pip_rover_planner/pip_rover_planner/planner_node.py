@@ -111,7 +111,7 @@ PARAMETERS: list[ru.Param] = [
     P('lock_step', False, 'under a lock-step sim (needs use_sim_time): tick k waits for the '
       'pose of sample k - tracking.latency_samples', fixed=True),
     P('pose_topic', 'odom', 'the pose tracked (nav_msgs/Odometry), in frame frame_id', fixed=True),
-    P('pose_wait_s', 0.5, 'lock step: wall time a tick waits for its pose before it goes on '
+    P('pose_wait_s', 2.0, 'lock step: wall time a tick waits for its pose before it goes on '
       'without', (0.001, 60.0), fixed=True),
     P('tracking.mode', 'closed_loop', 'closed_loop: track the pose; open_loop: the plan\'s '
       'references alone (the paper)'),

@@ -438,7 +438,10 @@ def run(args: argparse.Namespace) -> int:
                         geometry=geometry)
     limits = {s: (_param(data, f'{s}_pip', 'limits.u_min', 0.0),
                   _param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
-    timeouts = int(mon.sim_status['lock_step_timeouts']) if fast and mon.sim_status else None
+    # Ticks that went on without a command (rover_sim) or without their pose (the planner).
+    timeouts = (int(mon.sim_status['lock_step_timeouts'])
+                + int(mon.plan_status.get('pose_wait_timeouts') or 0)
+                if fast and mon.sim_status else None)
     summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
                         fused=mon.fused,
                         config=str(config) + ''.join(f' --set {x}' for x in args.set),
@@ -451,9 +454,9 @@ def run(args: argparse.Namespace) -> int:
     print(table(summary))
     print('mission: wrote ' + ', '.join(str(f) for f in files))
     if timeouts:
-        print(f'mission: warning: rover_sim went on without a command {timeouts} time(s) '
-              f'(lock-step timeout), so this run is not reproducible; see '
-              f'{logs / "rover_sim.log"}', file=sys.stderr)
+        print(f'mission: warning: the lock step went on without a command or a pose '
+              f'{timeouts} time(s) (lock-step timeout), so this run is not reproducible; see '
+              f'{logs / "rover_sim.log"} and {logs / "path_planner.log"}', file=sys.stderr)
     return 0
 
 
