@@ -181,6 +181,16 @@ class OdometryNode(Node):
                                                level, message, values))
         self._diag.publish(arr)
 
+    def safe_stop(self) -> None:
+        """On shutdown, with fixes: one line of what the filter made of them."""
+        if self.fusion is None:
+            return
+        st, cal = self.fusion.stats, self.fusion.calibration() or {}
+        self.get_logger().info(
+            f'fusion: {st.applied} of {st.fixes} fixes applied, {st.outliers} outliers, '
+            f'{st.too_old} too old, {self.rejected_fixes} rejected'
+            + ''.join(f'; {name} {est:.5f} +- {std:.5f}' for name, (est, std) in cal.items()))
+
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.core.reset(self.initial)
         if self.fusion is not None:
