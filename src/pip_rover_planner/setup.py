@@ -21,6 +21,7 @@ setup(
             'path_planner = pip_rover_planner.planner_node:main',
             'odometry = pip_rover_planner.odometry_node:main',
             'track_design = pip_rover_planner.track_design:main',
+            'twist_to_wheels = pip_rover_planner.twist_node:main',
         ],
     },
 )

@@ -85,6 +85,8 @@ from .tracking import (
 P = ru.Param
 #: The node's one parameter spec.
 PARAMETERS: list[ru.Param] = [
+    P('enabled', True, 'publish wheel references (exactly one of path_planner and '
+      'twist_to_wheels may be enabled); enabled again, it plans anew from the rover\'s pose'),
     P('obstacle.enabled', True, 'plan around the obstacle below'),
     P('obstacle.x', 10.0, 'obstacle centre x in m (odom frame)', (-1e6, 1e6)),
     P('obstacle.y', 0.3, 'obstacle centre y in m', (-1e6, 1e6)),
@@ -137,9 +139,10 @@ PARAMETERS: list[ru.Param] = [
     P('tracking.min_wheel_speed_rad_s', 0.0, 'lowest wheel reference (0: the wheels do not '
       'reverse, as in the paper)', (-1000.0, 1000.0)),
 ]
-#: Parameters that retune the tracking and need no new plan.
+#: Parameters that retune the tracking, or hand the wheels over, and need no new plan.
 TRACKING_ONLY = {p.name for p in PARAMETERS
                  if p.name.startswith('tracking.') and p.name != 'tracking.max_cross_track_m'}
+TRACKING_ONLY.add('enabled')
 STATUS_EVERY_TICKS = 20
 #: The planner's wheel-speed limit stays within this share of what the drive reaches ...
 REACH_HEADROOM = 0.9
@@ -197,6 +200,7 @@ class PathPlannerNode(Node):
         v = ru.declare_spec(self, PARAMETERS)
         self.frame_id = v['frame_id']
         self.wait_for_nodes = set(v['wait_for_nodes'] or [])
+        self.enabled = bool(v['enabled'])
         self.lock_step = bool(v['lock_step'])
         if self.lock_step and not self.get_parameter('use_sim_time').value:
             raise ValueError('lock_step:=true follows the ticks of a lock-step sim: start the '
@@ -330,16 +334,20 @@ class PathPlannerNode(Node):
             return None
         return float(np.min(self.obstacle.distance(e.poses[:, :2]))) - self.cfg.rover_half_width_m
 
-    def _replan_now(self, pose: Pose2D | None = None) -> None:
-        """Plan anew from ``pose`` (default: the newest pose, else the plan's own)."""
+    def _replan_now(self, pose: Pose2D | None = None, v0: float | None = None) -> None:
+        """Plan anew from ``pose`` (default: the newest pose, else the plan's own) at the
+        speed ``v0`` (default: the plan's at this tick)."""
         k = min(self._k, len(self.plan.t) - 1)
-        v0 = float(self.plan.v[k])
+        if v0 is None:
+            v0, initial = float(self.plan.v[k]), self.tracker.expected_wheels(self._k)
+        else:
+            initial = (v0 / self.cfg.geometry.wheel_radius_m,) * 2
         pose = pose or self.odom_pose or Pose2D(*self.plan.poses[k])
         # Lateral offset from the original line; the heading is taken as the line's.
         c, s = math.cos(self.origin.yaw), math.sin(self.origin.yaw)
         offset = -(pose.x - self.origin.x) * s + (pose.y - self.origin.y) * c
         start = Pose2D(pose.x, pose.y, self.origin.yaw)
-        self._start_plan(start, offset, v0, self.tracker.expected_wheels(self._k))
+        self._start_plan(start, offset, v0, initial)
         self._t0_ns = None
         self._k = 0
         self._publish_plan()
@@ -414,6 +422,8 @@ class PathPlannerNode(Node):
 
     # --- callbacks -------------------------------------------------------
     def _tick(self, now: int) -> None:
+        if not self.enabled:
+            return
         if self._t0_ns is None:
             # Nothing goes out until every listener is matched: a reference published
             # before then could reach one controller and not the other.
@@ -644,6 +654,14 @@ class PathPlannerNode(Node):
         self.tracker.geometry = self.cfg.geometry
         self.design = design
         self.tracker.reconfigure(design, self.tracking_cfg)
+        was = self.enabled
+        self.enabled = bool(self.get_parameter('enabled').value)
+        if self.enabled and not was:
+            self.get_logger().info('enabled: planning anew from the rover\'s pose, at rest')
+            self._replan_now(v0=0.0)
+            return
+        if not self.enabled and was:
+            self.get_logger().info('disabled: no wheel references from here on')
         if all(p.name in TRACKING_ONLY for p in params):
             self.get_logger().info(f'tracking {self.tracking_cfg.mode}'
                                    + (f'; {design.describe()}' if design else ''))

@@ -205,16 +205,32 @@ class Monitor:
         self.sim_status: dict[str, str] = {}
         self.last_message = time.monotonic()
         n = self.node
-        n.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
+        self._types = (JointState, Odometry)
         n.create_subscription(JointState, 'plan/wheel_reference', self._on_ref, self.DEPTH)
-        n.create_subscription(Odometry, 'odom', self._on_odom, self.DEPTH)
-        n.create_subscription(Odometry, 'pose', self._on_fused, self.DEPTH)
+        self._odom_sub = n.create_subscription(Odometry, 'odom', self._on_odom, self.DEPTH)
+        self._pose_sub = n.create_subscription(Odometry, 'pose', self._on_fused, self.DEPTH)
+        self.recording = False
         self.fused: tuple[float, float, float] | None = None
-        n.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, self.DEPTH)
         n.create_subscription(String, 'plan/status', self._on_status, latched)
         n.create_subscription(Bool, 'plan/finished', self._on_finished, latched)
         n.create_subscription(PathMsg, 'planned_path', self._on_path, latched)
         n.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
+
+    def start_recording(self, expect_fused: bool) -> bool:
+        """Subscribe to rover_sim's own topics once the odometry's are matched (and its
+        fused pose, with fixes).  A lock-step sim waits for this node to subscribe to its
+        topics (``fast_wait_nodes``), so tick 0 comes only when every sample will be
+        recorded.  Returns whether recording has begun."""
+        if self.recording:
+            return True
+        if self._odom_sub.get_publisher_count() == 0 or (
+                expect_fused and self._pose_sub.get_publisher_count() == 0):
+            return False
+        JointState, Odometry = self._types
+        self.node.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
+        self.node.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, self.DEPTH)
+        self.recording = True
+        return True
 
     @staticmethod
     def _ns(stamp) -> int:
@@ -378,8 +394,10 @@ def run(args: argparse.Namespace) -> int:
         end_stamp = None
         ended = 'at rest'
         travelled, last_xy = 0.0, (0.0, 0.0)
+        expect_fused = bool(_param(data, 'odometry', 'fix_topic', ''))
         while not stop.is_set():
             ex.spin_once(timeout_sec=0.02)
+            mon.start_recording(expect_fused)
             wall = time.monotonic() - t_start
             for name, p in procs.items():
                 if p.poll() is not None:

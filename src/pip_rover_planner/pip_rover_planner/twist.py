@@ -1,0 +1,89 @@
+"""A body twist (cmd_vel) as the two wheel references, with diff_drive_controller's limits.
+
+Pure Python (no rclpy).  Each tick:
+
+1. the command in force: the newest twist, or (0, 0) once none has come for
+   ``cmd_vel_timeout_s`` (the rover then comes to rest under the limits below);
+2. velocity limits, keeping the curvature: V and Omega are scaled together so
+   that ``|V| <= max_linear`` and ``|Omega| <= max_angular``;
+3. acceleration limits: from the twist of the last tick, the largest step along
+   the way to the command with ``|dV| <= a_lin T`` and ``|dOmega| <= a_ang T``
+   (both move by the same fraction of their way, so the rover eases along the
+   line from the old twist to the new one);
+4. the wheel-speed limits of :func:`.tracking.limit_twist` (curvature kept above
+   the top speed; the turn kept at the bottom, for wheels that do not reverse);
+5. eqs. (3)-(4): the wheel speeds.
+
+These are the limits of ros2_control's diff_drive_controller
+(``linear.x.max_velocity``, ``linear.x.max_acceleration``,
+``angular.z.max_velocity``, ``angular.z.max_acceleration``, ``cmd_vel_timeout``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from pip_rover_common import validate as v
+from pip_rover_common.kinematics import DriveGeometry, wheels_from_twist
+
+from .tracking import limit_twist
+
+
+@dataclass(frozen=True)
+class TwistLimits:
+    geometry: DriveGeometry = field(default_factory=DriveGeometry)
+    max_linear_m_s: float = 0.4
+    max_angular_rad_s: float = 1.0
+    max_linear_accel_m_s2: float = 0.2
+    max_angular_accel_rad_s2: float = 1.0
+    max_wheel_speed_rad_s: float = 5.76
+    min_wheel_speed_rad_s: float = 0.0
+    cmd_vel_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ('max_linear_m_s', 'max_angular_rad_s', 'max_linear_accel_m_s2',
+                     'max_angular_accel_rad_s2', 'max_wheel_speed_rad_s', 'cmd_vel_timeout_s'):
+            v.real_scalar(name, getattr(self, name), positive=True)
+        v.real_scalar('min_wheel_speed_rad_s', self.min_wheel_speed_rad_s)
+        if self.min_wheel_speed_rad_s >= self.max_wheel_speed_rad_s:
+            raise ValueError('min_wheel_speed_rad_s must be below max_wheel_speed_rad_s, found '
+                             f'{self.min_wheel_speed_rad_s} and {self.max_wheel_speed_rad_s}')
+
+
+class TwistToWheels:
+    """Wheel references per tick from the newest body twist (see the module docstring)."""
+
+    def __init__(self, limits: TwistLimits) -> None:
+        self.limits = limits
+        self.twist = (0.0, 0.0)                 # the twist of the last tick, limited
+        self._cmd: tuple[float, float] = (0.0, 0.0)
+        self._cmd_s: float | None = None
+        self.timed_out = True
+        self.rejected = 0
+
+    def command(self, v_m_s: float, w_rad_s: float, t_s: float) -> bool:
+        """A new twist at time ``t_s``; a non-finite one is counted and ignored."""
+        if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s) and math.isfinite(t_s)):
+            self.rejected += 1
+            return False
+        self._cmd, self._cmd_s = (float(v_m_s), float(w_rad_s)), float(t_s)
+        return True
+
+    def step(self, t_s: float, dt_s: float) -> tuple[float, float]:
+        """The wheel references ``(omega_L, omega_R)`` for the tick at ``t_s``."""
+        lim = self.limits
+        self.timed_out = self._cmd_s is None or t_s - self._cmd_s > lim.cmd_vel_timeout_s
+        v_c, w_c = (0.0, 0.0) if self.timed_out else self._cmd
+        scale = min(1.0, lim.max_linear_m_s / abs(v_c) if v_c else 1.0,
+                    lim.max_angular_rad_s / abs(w_c) if w_c else 1.0)
+        v_c, w_c = v_c * scale, w_c * scale
+        v0, w0 = self.twist
+        dv, dw = v_c - v0, w_c - w0
+        frac = min(1.0, lim.max_linear_accel_m_s2 * dt_s / abs(dv) if dv else 1.0,
+                   lim.max_angular_accel_rad_s2 * dt_s / abs(dw) if dw else 1.0)
+        v1, w1 = v0 + frac * dv, w0 + frac * dw
+        v1, w1, _ = limit_twist(v1, w1, lim.geometry, lim.min_wheel_speed_rad_s,
+                                lim.max_wheel_speed_rad_s)
+        self.twist = (v1, w1)
+        return wheels_from_twist(v1, w1, lim.geometry)

@@ -1,0 +1,149 @@
+"""``twist_to_wheels``: drive the PIP wheel loops with ``cmd_vel`` (a thin rclpy adapter).
+
+* sub ``cmd_vel``: geometry_msgs/TwistStamped (``use_stamped:=true``, the default,
+  as diff_drive_controller in Jazzy), or geometry_msgs/Twist (``use_stamped:=false``,
+  as teleop_twist_keyboard and Nav2 can send); ``linear.x`` and ``angular.z`` are
+  used, the rest of a planar robot's twist ignored;
+* pub ``wheel/left/reference``, ``wheel/right/reference`` (sensor_msgs/JointState,
+  one joint, stamped with the tick, as the planner's) once per sample: on a 20 Hz
+  timer, or with ``use_sim_time`` once per ``/clock`` tick;
+* pub ``diagnostics``: whether the command timed out, commands rejected.
+
+The limits (:mod:`.twist`) are diff_drive_controller's, under its parameter names:
+velocity saturation keeps the curvature; a command older than
+``cmd_vel_timeout`` (0.5 s, by this node's clock) brings the rover to rest.
+
+**Who has the wheels.** ``path_planner`` and ``twist_to_wheels`` both publish
+wheel references, so exactly one of them may be ``enabled`` (a live parameter on
+each; a disabled node publishes nothing, but keeps its publishers, so a
+disabled planner and an enabled twist_to_wheels can run side by side).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist, TwistStamped
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from pip_rover_common import msgs
+from pip_rover_common import ros_util as ru
+from pip_rover_common.kinematics import DriveGeometry
+
+from .twist import TwistLimits, TwistToWheels
+
+P = ru.Param
+#: The node's one parameter spec.
+PARAMETERS: list[ru.Param] = [
+    P('enabled', True, 'publish wheel references (exactly one of path_planner and '
+      'twist_to_wheels may be enabled)'),
+    P('use_stamped', True, 'cmd_vel is geometry_msgs/TwistStamped (false: Twist)', fixed=True),
+    P('cmd_vel_timeout', 0.5, 'a command older than this (s) brings the rover to rest',
+      (0.01, 60.0)),
+    P('linear.x.max_velocity', 0.4, 'top forward speed in m/s', (0.001, 10.0)),
+    P('linear.x.max_acceleration', 0.2, 'forward acceleration limit in m/s^2', (0.001, 100.0)),
+    P('angular.z.max_velocity', 1.0, 'top turn rate in rad/s', (0.001, 100.0)),
+    P('angular.z.max_acceleration', 1.0, 'turn-rate acceleration limit in rad/s^2',
+      (0.001, 1000.0)),
+    P('max_wheel_speed_rad_s', 5.76, 'wheel-speed limit (55 rpm in the paper)', (0.01, 1000.0)),
+    P('min_wheel_speed_rad_s', 0.0, 'lowest wheel reference (0: the wheels do not reverse)',
+      (-1000.0, 1000.0)),
+    P('wheel_radius_m', 0.1, 'wheel radius r', (1e-3, 10.0)),
+    P('track_m', 0.5, 'track H', (1e-3, 100.0)),
+    P('sample_rate_hz', 20.0, 'reference rate', (1.0, 1000.0), fixed=True),
+    P('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
+      'JointState names of the left and right wheel', fixed=True),
+]
+
+
+def limits_from_parameters(v: dict[str, Any]) -> TwistLimits:
+    return TwistLimits(
+        geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
+        max_linear_m_s=v['linear.x.max_velocity'], max_angular_rad_s=v['angular.z.max_velocity'],
+        max_linear_accel_m_s2=v['linear.x.max_acceleration'],
+        max_angular_accel_rad_s2=v['angular.z.max_acceleration'],
+        max_wheel_speed_rad_s=v['max_wheel_speed_rad_s'],
+        min_wheel_speed_rad_s=v['min_wheel_speed_rad_s'], cmd_vel_timeout_s=v['cmd_vel_timeout'])
+
+
+class TwistToWheelsNode(Node):
+    def __init__(self, node_name: str = 'twist_to_wheels', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        v = ru.declare_spec(self, PARAMETERS)
+        self.enabled = bool(v['enabled'])
+        self.core = TwistToWheels(limits_from_parameters(v))
+        self.period_s = 1.0 / v['sample_rate_hz']
+        if len(v['joint_names']) != 2:
+            raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
+        joints = dict(zip(('left', 'right'), v['joint_names'], strict=True))
+        self._pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
+                      for s in joints}
+        self._msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in joints.items()}
+        self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        if v['use_stamped']:
+            self.create_subscription(TwistStamped, 'cmd_vel',
+                                     lambda m: self._on_twist(m.twist), 10)
+        else:
+            self.create_subscription(Twist, 'cmd_vel', self._on_twist, 10)
+        self._last_tick_ns: int | None = None
+        if self.get_parameter('use_sim_time').value:
+            self.create_subscription(Clock, '/clock', lambda m: self._tick(
+                m.clock.sec * 1_000_000_000 + m.clock.nanosec), 10)
+        else:
+            self.create_timer(self.period_s, lambda: self._tick(self.get_clock().now().nanoseconds))
+        self.create_timer(1.0, self._check, clock=ru.steady_clock())
+        ru.validated_parameters(self, PARAMETERS, limits_from_parameters, self._apply)
+
+    def _on_twist(self, msg: Twist) -> None:
+        self.core.command(msg.linear.x, msg.angular.z, self.get_clock().now().nanoseconds * 1e-9)
+
+    def _tick(self, now_ns: int) -> None:
+        if not self.enabled:
+            return
+        # Nothing goes out until both controllers listen (as the planner: a reference
+        # reaching one wheel and not the other would turn the rover).
+        if any(p.get_subscription_count() == 0 for p in self._pubs.values()):
+            return
+        dt = self.period_s if self._last_tick_ns is None else max(
+            0.0, (now_ns - self._last_tick_ns) * 1e-9)
+        self._last_tick_ns = now_ns
+        wl, wr = self.core.step(now_ns * 1e-9, min(dt, 10 * self.period_s))
+        for side, w in (('left', wl), ('right', wr)):
+            self._pubs[side].publish(self._msgs[side](now_ns, w))
+
+    def _check(self) -> None:
+        """Diagnostics, once a second."""
+        level, message = ru.OK, 'driving from cmd_vel'
+        if not self.enabled:
+            message = 'disabled'
+        elif self.core.timed_out:
+            level, message = ru.WARN, 'cmd_vel timed out: at rest'
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status.append(ru.diagnostic_status(
+            f'{self.get_name()}: twist to wheels', 'cmd_vel', level, message,
+            {'enabled': self.enabled, 'timed_out': self.core.timed_out,
+             'rejected': self.core.rejected, 'linear_m_s': self.core.twist[0],
+             'angular_rad_s': self.core.twist[1]}))
+        self._diag.publish(arr)
+
+    def _apply(self, limits: TwistLimits, params) -> None:
+        self.core.limits = limits
+        self.enabled = bool(self.get_parameter('enabled').value)
+
+    def safe_stop(self) -> None:
+        """References of 0 from now on (stamped 0)."""
+        if self.enabled:
+            for side in self._pubs:
+                self._pubs[side].publish(self._msgs[side](0, 0.0))
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return ru.run_node(TwistToWheelsNode, args, prog='twist_to_wheels')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,142 @@
+"""cmd_vel to the wheel loops: the limits against closed forms, and the sim driven by twists."""
+
+import math
+
+import pytest
+
+from helpers import load_params, make_node, spin_until
+from pip_rover_common.kinematics import DriveGeometry, body_velocity
+from pip_rover_planner.twist import TwistLimits, TwistToWheels
+
+G = DriveGeometry(0.1, 0.5)
+T = 0.05
+
+
+def _run(core, cmd, n, t0=0.0):
+    out = []
+    for k in range(n):
+        t = t0 + k * T
+        if cmd is not None:
+            core.command(*cmd, t)
+        out.append(core.step(t, T))
+    return out
+
+
+def test_acceleration_limit_ramps_and_velocity_limit_keeps_the_curvature():
+    core = TwistToWheels(TwistLimits(geometry=G, max_linear_m_s=0.4, max_angular_rad_s=0.5,
+                                     max_linear_accel_m_s2=0.2, max_angular_accel_rad_s2=10.0))
+    # 1 m/s and 1 rad/s asked: both scaled by 0.4 (the linear limit binds), R = 1 m kept.
+    out = _run(core, (1.0, 1.0), 200)
+    v, w = core.twist
+    assert v == pytest.approx(0.4) and w == pytest.approx(0.4)
+    # The ramp: 0.2 m/s^2 at 20 Hz is 0.01 m/s per tick, with the turn in proportion.
+    speeds = [body_velocity(a, b, G) for a, b in out[:5]]
+    for k, (vk, wk) in enumerate(speeds, 1):
+        assert vk == pytest.approx(0.01 * k) and wk == pytest.approx(0.01 * k)
+    # The angular limit binds: 0.1 m/s and 2 rad/s -> scaled by 0.25, still R = 0.05 m.
+    core2 = TwistToWheels(TwistLimits(geometry=G, max_angular_rad_s=0.5, min_wheel_speed_rad_s=-10.0,
+                                      max_angular_accel_rad_s2=100.0, max_linear_accel_m_s2=100.0))
+    _run(core2, (0.1, 2.0), 5)
+    assert core2.twist == pytest.approx((0.025, 0.5))
+
+
+def test_wheel_speed_limit_and_wheels_that_do_not_reverse():
+    core = TwistToWheels(TwistLimits(geometry=G, max_linear_m_s=1.0, max_wheel_speed_rad_s=5.0,
+                                     max_linear_accel_m_s2=100.0, max_angular_accel_rad_s2=100.0))
+    wl, wr = _run(core, (0.8, 0.4), 3)[-1]
+    assert max(wl, wr) == pytest.approx(5.0)
+    v, w = body_velocity(wl, wr, G)
+    assert w / v == pytest.approx(0.4 / 0.8)                 # the curvature kept
+    wl, wr = _run(core, (-0.3, 0.0), 3)[-1]                  # reverse asked: the wheels stop
+    assert (wl, wr) == (0.0, 0.0)
+
+
+def test_timeout_brings_the_rover_to_rest_under_the_ramp():
+    core = TwistToWheels(TwistLimits(geometry=G, cmd_vel_timeout_s=0.5))
+    _run(core, (0.3, 0.0), 60)                               # 3 s: at 0.3 m/s
+    assert core.twist[0] == pytest.approx(0.3)
+    out = _run(core, None, 60, t0=60 * T)                    # silence from t = 3 s
+    v = [body_velocity(a, b, G)[0] for a, b in out]
+    assert all(x == pytest.approx(0.3) for x in v[:10])      # 0.5 s of grace
+    assert core.timed_out and v[-1] == 0.0
+    steps = [a - b for a, b in zip(v, v[1:], strict=False)]
+    assert all(-1e-12 <= d <= 0.01 + 1e-12 for d in steps)   # down at 0.01 m/s per tick at most
+    assert sum(d > 0.01 - 1e-9 for d in steps) == 30          # 0.3 m/s in 30 full steps
+    assert core.command(math.nan, 0.0, 10.0) is False and core.rejected == 1
+
+
+@pytest.mark.ros
+def test_cmd_vel_drives_the_simulated_rover(executor):
+    """twist_to_wheels, the two PIP controllers (the paper's gains) and rover_sim in fast
+    mode: after the wheels settle the true body velocity is the commanded twist, and once
+    the commands stop the rover comes to rest."""
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.node import Node
+
+    from helpers import ROOT
+    from pip_rover_control.controller_node import PIPControllerNode
+    from pip_rover_planner.twist_node import TwistToWheelsNode
+    from pip_rover_sim.sim_node import RoverSimNode
+    cfg = ROOT / 'config' / 'rover.yaml'
+    for side in ('left', 'right'):
+        p = load_params(cfg, f'{side}_pip')
+        make_node(executor, PIPControllerNode, f'{side}_pip',
+                  dict(p, lock_step=True, use_sim_time=True))
+    twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels',
+                      {'use_sim_time': True, 'angular.z.max_velocity': 1.0})
+    sim = make_node(executor, RoverSimNode, 'rover_sim',
+                    dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.5,
+                         fast_wait_nodes=['twist_to_wheels']))
+    probe = Node('teleop', context=executor.context)
+    executor.add_node(probe)
+    pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
+    spin_until(executor, lambda: pub.get_subscription_count() > 0)
+
+    def drive(v, w, seconds):
+        k_end = sim.plant.k + int(seconds / T)
+        msg = TwistStamped()
+        msg.twist.linear.x, msg.twist.angular.z = v, w
+
+        def go():
+            pub.publish(msg)
+            return sim.plant.k >= k_end
+        spin_until(executor, go, timeout_s=60)
+        return sim.plant.twist()
+    V, W = drive(0.3, 0.0, 15.0)
+    assert V == pytest.approx(0.3, abs=2e-3) and W == pytest.approx(0.0, abs=2e-3)
+    V, W = drive(0.2, 0.3, 15.0)
+    assert V == pytest.approx(0.2, abs=2e-3) and W == pytest.approx(0.3, abs=5e-3)
+    # Commands stop: after the timeout the references ramp to 0 and the rover stops.
+    k_end = sim.plant.k + int(15.0 / T)
+    spin_until(executor, lambda: sim.plant.k >= k_end, timeout_s=60)
+    V, W = sim.plant.twist()
+    assert abs(V) < 1e-4 and abs(W) < 1e-4 and twist.core.timed_out
+    assert sim.lock_step.timeouts == 0
+
+
+@pytest.mark.ros
+def test_only_the_enabled_source_drives_the_wheels(executor):
+    """path_planner enabled:=false and twist_to_wheels enabled: every reference on the wheel
+    topics is the twist node's; swapped live, the planner plans anew and drives."""
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from pip_rover_planner.planner_node import PathPlannerNode
+    from pip_rover_planner.twist_node import TwistToWheelsNode
+    got = []
+    probe = Node('listener', context=executor.context)
+    executor.add_node(probe)
+    for side in ('left', 'right'):
+        probe.create_subscription(JointState, f'wheel/{side}/reference',
+                                  lambda m, side=side: got.append((side, m.velocity[0])), 50)
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'enabled': False})
+    twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
+    spin_until(executor, lambda: len(got) >= 40, timeout_s=20)
+    assert all(value == 0.0 for _, value in got)          # the twist node, timed out: at rest
+    ok = twist.set_parameters([Parameter('enabled', value=False)])
+    ok += planner.set_parameters([Parameter('enabled', value=True)])
+    assert all(r.successful for r in ok)
+    got.clear()
+    spin_until(executor, lambda: any(value > 0.0 for _, value in got), timeout_s=20)
+    assert planner.enabled and not twist.enabled
