@@ -229,6 +229,7 @@ class PathPlannerNode(Node):
                                      lambda m, side=side: self._on_closed_loop(side, m), ru.LATCHED)
         self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 50)
         self.loops: dict[str, WheelLoop] = {}
+        self._loop_msgs: dict[str, str] = {}
         self.design: TrackingDesign | None = None
         self.tracker = PlanTracker(None, self.tracking_cfg, self.cfg.geometry,
                                    self.cfg.sample_time_s, self.cfg.max_wheel_speed_rad_s,
@@ -376,6 +377,9 @@ class PathPlannerNode(Node):
         self.cfg = cfg
 
     def _on_closed_loop(self, side: str, msg: String) -> None:
+        if self._loop_msgs.get(side) == msg.data:
+            return              # the same loop again (a controller parameter that is not its design)
+        self._loop_msgs[side] = msg.data
         try:
             data = json.loads(msg.data)
             self.loops[side] = WheelLoop(np.asarray(data['num'], float), np.asarray(data['den'], float),
