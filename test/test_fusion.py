@@ -262,3 +262,31 @@ def test_prediction_jacobians_match_finite_differences():
     np.testing.assert_allclose(Q[:3, :3], q * (J @ J.T)[:3, :3], atol=1e-12)
     np.testing.assert_array_equal(Q[:3, 3:], 0.0)
     assert s1[2] == pytest.approx(0.3 + (0.099 * 4.5 - 0.101 * 3.0) / 0.51 * dt)
+
+
+@pytest.mark.ros
+def test_odometry_reset_service_is_private(executor):
+    """The reset service is the node's own, ``/odometry/reset`` (as ``ros2 service call``
+    would reach it): the pose goes back to the initial one."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from helpers import make_node, spin_until
+    from pip_rover_common import msgs
+    from pip_rover_planner.odometry_node import OdometryNode
+    odo = make_node(executor, OdometryNode, 'odometry', {})
+    probe = Node('probe', context=executor.context)
+    executor.add_node(probe)
+    pub = probe.create_publisher(JointState, 'joint_states', 10)
+    spin_until(executor, lambda: pub.get_subscription_count() > 0)
+    for k in range(5):
+        js = JointState(name=['left_wheel_joint', 'right_wheel_joint'], velocity=[1.0, 1.0])
+        js.header.stamp = msgs.ns_to_stamp(int(k * T * 1e9))
+        pub.publish(js)
+    spin_until(executor, lambda: odo.core.pose.x > 0.0)
+    client = probe.create_client(Trigger, '/odometry/reset')
+    spin_until(executor, client.service_is_ready)
+    future = client.call_async(Trigger.Request())
+    spin_until(executor, future.done)
+    assert future.result().success and odo.core.pose.x == 0.0

@@ -4,6 +4,7 @@ import csv
 import json
 import math
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -226,3 +227,18 @@ def test_noisy_rover_comes_to_an_exact_stop_after_the_plan(executor):
     assert np.all(np.diff(np.abs(after_2s[:, :2]), axis=0) <= 0.0)   # and falling
     assert all(n.core.status.standstill for n in nodes.values())
     assert sim.lock_step.timeouts == 0
+
+
+def test_params_files_are_installed_and_found_outside_the_tree(tmp_path, monkeypatch):
+    """config/ goes to pip_rover_sim's share/, so a mission started outside the source tree
+    finds the paper's params file there."""
+    from ament_index_python.packages import get_package_share_directory
+
+    from pip_rover_sim.mission import default_config
+    share = Path(get_package_share_directory('pip_rover_sim')) / 'config'
+    assert (share / 'rover.yaml').read_text() == (ROOT / 'config' / 'rover.yaml').read_text()
+    assert (share / 'rover_matched.yaml').is_file()
+    monkeypatch.chdir(tmp_path)
+    assert default_config() == share / 'rover.yaml'
+    monkeypatch.chdir(ROOT)
+    assert default_config() == Path('config/rover.yaml')

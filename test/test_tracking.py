@@ -366,3 +366,33 @@ def test_tracking_mode_switches_live_without_a_new_plan(executor):
     bad = planner.set_parameters([Parameter('tracking.bandwidth_rad_s', value=3.0)])
     assert not bad[0].successful and 'unstable' in bad[0].reason
     assert planner.tracker.config.mode == 'open_loop' and planner.design.bandwidth_rad_s < 1.0
+
+
+@pytest.mark.ros
+def test_planner_shows_the_obstacle_path_and_goal(executor):
+    """obstacle/current and plan/markers are latched: a late subscriber gets the obstacle
+    the plan goes round, the box, the path (the expected one) and the goal."""
+    from geometry_msgs.msg import PolygonStamped
+    from rclpy.node import Node
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from helpers import make_node, spin_until
+    from pip_rover_common.ros_util import LATCHED
+    from pip_rover_planner.planner_node import PathPlannerNode
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {})
+    probe = Node('viewer', context=executor.context)
+    executor.add_node(probe)
+    got = {}
+    probe.create_subscription(PolygonStamped, 'obstacle/current', lambda m: got.update(poly=m), LATCHED)
+    probe.create_subscription(MarkerArray, 'plan/markers', lambda m: got.update(markers=m), LATCHED)
+    spin_until(executor, lambda: {'poly', 'markers'} <= set(got))
+    pts = [c for p in got['poly'].polygon.points for c in (p.x, p.y)]
+    assert pts == pytest.approx([9.0, -0.7, 11.0, -0.7, 11.0, 1.3, 9.0, 1.3])
+    kinds = {m.id: m for m in got['markers'].markers}
+    box, line, goal = kinds[0], kinds[2], kinds[3]
+    assert box.type == Marker.CUBE and (box.scale.x, box.scale.y, box.scale.z) == pytest.approx((2, 2, 2))
+    assert (box.pose.position.x, box.pose.position.y) == pytest.approx((10.0, 0.3))
+    assert line.type == Marker.LINE_STRIP and len(line.points) > 100
+    assert (goal.pose.position.x, goal.pose.position.y) == pytest.approx(
+        (planner.tracker.goal.x, planner.tracker.goal.y))
+    assert all(m.header.frame_id == 'odom' for m in got['markers'].markers)

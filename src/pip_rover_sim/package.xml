@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>pip_rover_common</exec_depend>
   <exec_depend>pip_rover_control</exec_depend>
   <exec_depend>pip_rover_hw</exec_depend>

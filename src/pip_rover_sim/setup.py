@@ -1,3 +1,5 @@
+from glob import glob
+
 from setuptools import find_packages, setup
 
 package_name = 'pip_rover_sim'
@@ -9,6 +11,9 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
+        # The repository's params files, so that a run outside the source tree finds them:
+        # --params-file $(ros2 pkg prefix pip_rover_sim)/share/pip_rover_sim/config/rover.yaml
+        ('share/' + package_name + '/config', sorted(glob('../../config/*.yaml'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

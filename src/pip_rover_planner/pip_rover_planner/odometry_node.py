@@ -6,7 +6,8 @@
   in base_link; covariance from ``wheel_speed_noise_std_rad_s``);
 * pub ``trajectory`` (nav_msgs/Path): the pose history (the newest
   ``trajectory_max_poses``), the paper's Figure 11;
-* srv ``reset`` (std_srvs/Trigger): back to the initial pose, history cleared.
+* srv ``~/reset`` (std_srvs/Trigger, ``/odometry/reset``): back to the initial pose,
+  history cleared (the fused pose too).
 
 With ``fix_topic`` set (e.g. ``sim/pose_fix``), absolute fixes are fused too
 (:mod:`.fusion`): ``odom`` stays the wheels' alone (continuous, as REP-105 wants
@@ -97,7 +98,7 @@ class OdometryNode(Node):
         self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
         self._path_pub = self.create_publisher(Path, 'trajectory', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joints, JOINT_STATES_DEPTH)
-        self.create_service(Trigger, 'reset', self._on_reset)
+        self.create_service(Trigger, '~/reset', self._on_reset)
         self.map_frame = v['map_frame']
         self.fusion: PoseFusion | None = None
         self.rejected_fixes = 0

@@ -9,6 +9,11 @@
 * pub ``planned_path`` (nav_msgs/Path, transient local: late subscribers get it):
   with the wheel loops known, the path they are expected to drive, which the
   tracking follows; else the plan's lines and arcs;
+* pub ``obstacle/current`` (geometry_msgs/PolygonStamped, transient local): the
+  obstacle planned around (no points: none);
+* pub ``plan/markers`` (visualization_msgs/MarkerArray, transient local): the
+  obstacle as a box and its outline, the planned path and the goal, for rviz2 or
+  Foxglove;
 * pub ``plan/status`` (std_msgs/String, JSON, transient local): status, end
   pose, length, minimum clearance, message, and ``tracking``: the along-track,
   cross-track and heading errors, their maxima so far, the phase and whether the
@@ -63,6 +68,7 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, String
+from visualization_msgs.msg import MarkerArray
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
@@ -217,6 +223,8 @@ class PathPlannerNode(Node):
                           for s in ('left', 'right')}
         self._ref_msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in self.joints.items()}
         self._path_pub = self.create_publisher(Path, 'planned_path', ru.LATCHED)
+        self._obstacle_pub = self.create_publisher(PolygonStamped, 'obstacle/current', ru.LATCHED)
+        self._markers_pub = self.create_publisher(MarkerArray, 'plan/markers', ru.LATCHED)
         self._status_pub = self.create_publisher(String, 'plan/status', ru.LATCHED)
         self._done_pub = self.create_publisher(Bool, 'plan/finished', ru.LATCHED)
         self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference', 10)
@@ -302,6 +310,10 @@ class PathPlannerNode(Node):
         rows = e.poses if e is not None else self.plan.poses
         poses = [Pose2D(*row) for row in rows[:: max(1, len(rows) // 400)]] + [Pose2D(*rows[-1])]
         self._path_pub.publish(msgs.path(poses, stamp, self.frame_id))
+        vertices = list(self.obstacle.vertices) if self.obstacle else []
+        self._obstacle_pub.publish(msgs.polygon(vertices, stamp, self.frame_id))
+        self._markers_pub.publish(msgs.plan_markers(vertices, poses, self.tracker.goal, stamp,
+                                                    self.frame_id))
         self._publish_status()
         self.plan_done = False
         self._refs_over = False

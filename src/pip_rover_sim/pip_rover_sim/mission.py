@@ -42,7 +42,9 @@ class MissionError(RuntimeError):
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     from pip_rover_common.cli import OneLineParser
     p = OneLineParser(prog='mission', description=__doc__.splitlines()[0])
-    p.add_argument('--config', default='config/rover.yaml', help='ROS params file for every node')
+    p.add_argument('--config', default=None,
+                   help='ROS params file for every node (default: config/rover.yaml here, else '
+                        'the one installed in pip_rover_sim\'s share/)')
     p.add_argument('--out', default='results', help='output folder (default results/)')
     p.add_argument('--realtime', action='store_true', help='run at 20 Hz of wall-clock time')
     p.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit in s (default 300)')
@@ -56,6 +58,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         '(sets rover_sim pose_fix.rate_hz, odometry fix_topic, path_planner '
                         'pose_topic pose and frame_id map)')
     args = p.parse_args(argv)
+    if args.config is None:
+        args.config = str(default_config())
     if args.pose_fixes < 0:
         p.error('--pose-fixes must be >= 0')
     if args.pose_fixes:
@@ -70,6 +74,16 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
             p.error(f'--set {item!r}: expected NODE:NAME=VALUE with NODE one of {names}')
         args.overrides.setdefault(node, []).append(assignment)
     return args
+
+
+def default_config() -> Path:
+    """``config/rover.yaml`` in the working folder (the source tree), else the copy
+    installed with pip_rover_sim (``share/pip_rover_sim/config/rover.yaml``)."""
+    here = Path('config/rover.yaml')
+    if here.is_file():
+        return here
+    from ament_index_python.packages import get_package_share_directory
+    return Path(get_package_share_directory('pip_rover_sim')) / 'config' / 'rover.yaml'
 
 
 def check_config(path: Path) -> dict:
