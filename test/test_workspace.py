@@ -8,6 +8,7 @@ left, and its package.xml names exactly the ones it imports.
 import ast
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -32,7 +33,7 @@ def test_package_xml_is_valid_format3(pkg):
     p = parse_package(ROOT / 'src' / pkg / 'package.xml')   # raises on an invalid manifest
     assert p.package_format == 3 and p.name == pkg
     deps = {d.name for d in p.exec_depends}
-    assert {'rclpy', 'std_msgs', 'python3-numpy', 'python3-scipy', 'python3-yaml'} <= deps
+    assert {'rclpy', 'python3-numpy'} <= deps       # every package has nodes and numpy cores
     assert 'python3-pytest' in {d.name for d in p.test_depends}
     assert p.get_build_type() == 'ament_python'
     assert (ROOT / 'src' / pkg / 'resource' / pkg).exists()
@@ -45,8 +46,9 @@ def test_ament_index_resolves_installed_package(pkg):
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).exists()
 
 
-def imported_packages(pkg: str) -> set[str]:
-    """The pip_rover packages that any module of ``pkg`` imports (absolute imports)."""
+def imported_modules(pkg: str) -> set[str]:
+    """The top-level modules that any module of ``pkg`` imports (absolute imports, the
+    standard library and the package itself left out)."""
     found: set[str] = set()
     for path in (ROOT / 'src' / pkg / pkg).rglob('*.py'):
         for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
@@ -56,8 +58,31 @@ def imported_packages(pkg: str) -> set[str]:
                 names = [node.module]
             else:
                 continue
-            found |= {n.split('.')[0] for n in names if n.startswith('pip_rover_')}
-    return found - {pkg}
+            found |= {n.split('.')[0] for n in names}
+    return found - set(sys.stdlib_module_names) - {pkg}
+
+
+def imported_packages(pkg: str) -> set[str]:
+    """The pip_rover packages that any module of ``pkg`` imports."""
+    return {m for m in imported_modules(pkg) if m.startswith('pip_rover_')}
+
+
+#: Python modules to their rosdep keys (a ROS package's module is its own key).
+ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
+               'matplotlib': 'python3-matplotlib'}
+#: Imported, but with no rosdep key: installed otherwise, as the README says.
+NOT_IN_ROSDEP = {'u12'}          # LabJackPython, from PyPI
+
+
+@pytest.mark.parametrize('pkg', ORDER)
+def test_package_xml_declares_exactly_what_the_package_imports(pkg):
+    """What rosdep installs for a package is what its code imports: every imported module
+    has its key among the exec_depends, and no exec_depend is left that nothing imports."""
+    from catkin_pkg.package import parse_package
+    want = {ROSDEP_KEYS.get(m, m) for m in imported_modules(pkg) - NOT_IN_ROSDEP}
+    declared = {d.name for d in parse_package(ROOT / 'src' / pkg / 'package.xml').exec_depends}
+    assert declared == want, (f'missing {sorted(want - declared)}, '
+                              f'not imported {sorted(declared - want)}')
 
 
 @pytest.mark.parametrize('pkg', ORDER)
