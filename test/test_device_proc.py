@@ -94,3 +94,16 @@ def test_a_priority_the_kernel_refuses_warns_and_the_loop_keeps_sampling():
 def test_loop_config_refuses_bad_values_by_name(kwargs, words):
     with pytest.raises(ValueError, match=words):
         LoopConfig(**{'period_s': 0.05, **kwargs})
+
+
+def test_rising_trouble_counters_raise_the_level_only_while_they_rise():
+    from pip_rover_hw.io_core import RisingCounters
+    r = RisingCounters(('left', 'right'))
+    base = {'missed_samples': 0, 'left_watchdog_stops': 0, 'right_old_commands': 0, 'samples': 10}
+    assert r.rose(base) == []                                   # the first report: a baseline
+    assert r.rose(dict(base, samples=30)) == []                 # not a trouble counter
+    assert sorted(r.rose(dict(base, left_watchdog_stops=1, right_old_commands=2))) == [
+        'left_watchdog_stops', 'right_old_commands']
+    assert r.rose(dict(base, left_watchdog_stops=1, right_old_commands=2)) == []   # settled
+    assert r.rose(dict(base, left_watchdog_stops=1, right_old_commands=2, missed_samples=3)) == [
+        'missed_samples']

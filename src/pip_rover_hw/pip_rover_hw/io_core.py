@@ -250,6 +250,34 @@ def loop_figures(stats: LoopStats, gates: dict[str, CommandGate]) -> dict[str, f
     return out
 
 
+#: Counters of trouble on an I/O node's diagnostics (per wheel where ``{s}``).
+TROUBLE_COUNTERS = ('missed_samples', 'malformed_commands', 'dropped_commands',
+                    'skipped_stale_samples', 'lock_step_timeouts', '{s}_rejected_commands',
+                    '{s}_old_commands', '{s}_watchdog_stops', '{s}_unanswered_samples')
+
+
+class RisingCounters:
+    """Which trouble counters rose since the last report (as diagnostic_updater's
+    frequency and counter checks do): a node's diagnostics stay at WARN for as long as
+    one keeps rising, and go back to OK once none has for a report."""
+
+    def __init__(self, sides: tuple[str, ...]) -> None:
+        self.names = [n.format(s=s) for n in TROUBLE_COUNTERS for s in sides if '{s}' in n] \
+            + [n for n in TROUBLE_COUNTERS if '{s}' not in n]
+        self._last: dict[str, float] = {}
+
+    def rose(self, values: dict) -> list[str]:
+        out = []
+        for name in self.names:
+            if name not in values:
+                continue
+            now = float(values[name])
+            if now > self._last.get(name, now):
+                out.append(name)
+            self._last[name] = now
+        return out
+
+
 def percentiles_ms(values: deque[float],
                    qs: tuple[float, ...] = (50.0, 99.0)) -> dict[str, float]:
     """``{'p50': .., 'p99': ..}`` of durations in s, in ms (NaN when there are none)."""

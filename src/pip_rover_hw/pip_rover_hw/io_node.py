@@ -38,7 +38,7 @@ from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 
 from .device_proc import Device, DeviceLoop, DeviceProcess, DeviceUnavailable, LockStep, LoopConfig, Sample
-from .io_core import LoopStats, percentiles_ms
+from .io_core import LoopStats, RisingCounters, percentiles_ms
 
 SIDES = ('left', 'right')
 
@@ -100,6 +100,7 @@ class WheelIONode(Node):
                                      velocity=[0.0, 0.0], effort=[0.0, 0.0])
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
         self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._rising = RisingCounters(SIDES)
         for s in SIDES:
             self.create_subscription(JointState, f'wheel/{s}/command',
                                      lambda msg, side=s: self._on_command(side, msg), 10)
@@ -209,8 +210,11 @@ class WheelIONode(Node):
                 base[f'relay_delay_{q}_ms'] = relay[q]
                 base[f'node_round_trip_{q}_ms'] = trip[q]
         base.update(values)
+        rising = self._rising.rose(base)
         if level == ru.OK and any(base.get(f'{s}_command_stale') for s in SIDES):
             level, message = ru.WARN, 'no commands: motor(s) held at 0 by the watchdog'
+        elif level == ru.OK and rising:
+            level, message = ru.WARN, 'rising since the last report: ' + ', '.join(rising)
         arr = DiagnosticArray()
         arr.header.stamp = msgs.ns_to_stamp(stamp_ns)
         arr.status.append(ru.diagnostic_status(f'{self.get_name()}: wheel I/O', hardware_id,
