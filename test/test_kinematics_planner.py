@@ -211,3 +211,18 @@ def test_config_validation():
         PlannerConfig(geometry=G, cruise_speed_m_s=0.7)
     with pytest.raises(ValueError, match='max_arc_angle_deg'):
         PlannerConfig(max_arc_angle_deg=120)
+
+
+def test_a_stop_plan_without_segments_can_be_replanned_from():
+    """Issue 15, defect 1-2: an obstacle too large (or absurdly far out) gives a stop plan;
+    one made at the stop point has no segments, and asking it for its segment (as a replan
+    does) must not fail."""
+    cfg = PlannerConfig(geometry=G)
+    with pytest.raises(PlanningError) as info:
+        plan_path(Pose2D(), Obstacle.cube(0.5, 0.0, 50.0), cfg)
+    stop = info.value.stop_plan
+    assert stop.segments == () and stop.status == 'stop'
+    assert stop.segment_at(0.0)[1].curvature == 0.0
+    huge = Obstacle(((-1e30, -1e30), (1e30, -1e30), (1e30, 1e30), (-1e30, 1e30)))
+    with pytest.raises(PlanningError):
+        plan_path(Pose2D(), huge, cfg)

@@ -396,3 +396,34 @@ def test_planner_shows_the_obstacle_path_and_goal(executor):
     assert (goal.pose.position.x, goal.pose.position.y) == pytest.approx(
         (planner.tracker.goal.x, planner.tracker.goal.y))
     assert all(m.header.frame_id == 'odom' for m in got['markers'].markers)
+
+
+@pytest.mark.ros
+def test_planner_survives_replanning_from_a_stop_plan(executor):
+    """Issue 15, defects 1-2: obstacle.size 50 (a stop plan made at the stop point), then
+    obstacle.y 0, and a footprint at +-1e30 on the topic: every change is taken, none
+    kills the planner, and the plan stops the rover before the obstacle."""
+    from geometry_msgs.msg import Point32, PolygonStamped
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from helpers import make_node, spin_until
+    from pip_rover_planner.planner_node import PathPlannerNode
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'obstacle.x': 1.0})
+    assert planner.set_parameters([Parameter('obstacle.size', value=50.0)])[0].successful
+    assert planner.plan.status == 'stop'
+    assert planner.set_parameters([Parameter('obstacle.y', value=0.0)])[0].successful
+    assert planner.plan.status == 'stop'
+    probe = Node('obstacles', context=executor.context)
+    executor.add_node(probe)
+    pub = probe.create_publisher(PolygonStamped, 'obstacle', 10)
+    spin_until(executor, lambda: pub.get_subscription_count() > 0)
+    msg = PolygonStamped()
+    msg.header.frame_id = 'odom'
+    msg.polygon.points = [Point32(x=float(x), y=float(y)) for x, y in
+                          ((-1e30, -1e30), (1e30, -1e30), (1e30, 1e30), (-1e30, 1e30))]
+    for _ in range(2):
+        pub.publish(msg)
+    spin_until(executor, lambda: planner.obstacle.vertices[0][0] < -1e29)
+    executor.spin_once(timeout_sec=0.2)
+    assert planner.plan.status == 'stop'

@@ -184,6 +184,10 @@ class Plan:
         return float(sum(seg.length_m for seg in self.segments))
 
     def segment_at(self, s: float) -> tuple[int, Segment]:
+        """The segment under arc length ``s`` and its index; a plan with no segments (a
+        stop plan made at the stop point) is one straight of length 0, index -1."""
+        if not self.segments:
+            return -1, Segment(0.0)
         acc = 0.0
         for i, seg in enumerate(self.segments):
             acc += seg.length_m
