@@ -242,3 +242,45 @@ def test_params_files_are_installed_and_found_outside_the_tree(tmp_path, monkeyp
     assert default_config() == share / 'rover.yaml'
     monkeypatch.chdir(ROOT)
     assert default_config() == Path('config/rover.yaml')
+
+
+def test_a_killed_mission_leaves_no_node_behind(tmp_path):
+    """Issue 15, defect 9: kill -9 the runner mid-run; within 2 s every node it started
+    (found by the run's own params file on their command lines) has stopped by itself."""
+    import os
+    import signal
+    import time
+    runner = subprocess.Popen([executable('pip_rover_sim', 'mission'), '--config',
+                               str(ROOT / 'config' / 'rover.yaml'), '--out', str(tmp_path),
+                               '--set', 'rover_sim:seed=1'], env=own_domain_env(70),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def ours() -> list[int]:
+        found = []
+        for pid in os.listdir('/proc'):
+            if pid.isdigit() and int(pid) != runner.pid:
+                try:
+                    cmd = open(f'/proc/{pid}/cmdline', 'rb').read()
+                except OSError:
+                    continue
+                if str(tmp_path / 'params.yaml').encode() in cmd:
+                    found.append(int(pid))
+        return found
+    try:
+        end = time.monotonic() + 60
+        while len(ours()) < 5 and time.monotonic() < end:
+            time.sleep(0.2)
+        assert len(ours()) == 5, 'the mission did not start its five nodes'
+        time.sleep(1.0)
+        runner.send_signal(signal.SIGKILL)
+        runner.wait(timeout=10)
+        end = time.monotonic() + 2.0
+        while ours() and time.monotonic() < end:
+            time.sleep(0.1)
+        left = ours()
+        assert left == [], f'nodes left behind: {left}'
+    finally:
+        for pid in ours():
+            os.kill(pid, signal.SIGKILL)
+        if runner.poll() is None:
+            runner.kill()

@@ -28,17 +28,26 @@ def executable_path(package: str, executable: str) -> Path:
     return path
 
 
+#: Set by :func:`spawn` to the runner's PID: a node started so ends when its runner has gone
+#: (:func:`pip_rover_common.ros_util.run_node` checks it), so that a killed runner leaves
+#: no node behind.  A node started by hand (``ros2 run``) does not have it.
+PARENT_ENV = 'PIP_ROVER_PARENT_PID'
+
+
 def spawn(package: str, executable: str, ros_args: Sequence[str] = (), *,
           env: Mapping[str, str] | None = None, log_path: str | os.PathLike | None = None,
           ) -> subprocess.Popen:
-    """Start ``executable`` of ``package`` with ``--ros-args ros_args`` as its own process."""
+    """Start ``executable`` of ``package`` with ``--ros-args ros_args`` as its own process
+    (a session of its own, so a terminal's Ctrl-C reaches the runner, which stops it
+    cleanly); it ends by itself if this process goes (:data:`PARENT_ENV`)."""
     cmd = [str(executable_path(package, executable))]
     if ros_args:
         cmd += ['--ros-args', *ros_args]
+    child_env = dict(os.environ if env is None else env)
+    child_env[PARENT_ENV] = str(os.getpid())
     out = open(log_path, 'w') if log_path is not None else subprocess.DEVNULL  # noqa: SIM115
     try:
-        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
-                                env=dict(env) if env is not None else None,
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=child_env,
                                 start_new_session=True)
     finally:
         if log_path is not None:

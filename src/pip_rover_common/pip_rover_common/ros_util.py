@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import os
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
@@ -217,6 +219,13 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
+def _runner_pid() -> int | None:
+    """The PID of the runner that started this node (:func:`procs.spawn`), or None."""
+    from .procs import PARENT_ENV
+    text = os.environ.get(PARENT_ENV, '')
+    return int(text) if text.isdigit() else None
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
              prog: str) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, then ``safe_stop()`` and shut down.
@@ -252,11 +261,19 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
         # of a sample costs only what was allocated since.
         gc.collect()
         gc.freeze()
+        runner = _runner_pid()
+        checked = time.monotonic()
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.05)
             if getattr(node, 'finished', False):
                 code = getattr(node, 'exit_code', 0)
                 break
+            if runner is not None and time.monotonic() - checked > 0.2:
+                checked = time.monotonic()
+                if os.getppid() != runner:
+                    print(f'{prog}: the process that started it ({runner}) has gone: stopping',
+                          file=sys.stderr)
+                    break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
