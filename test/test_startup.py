@@ -1,0 +1,57 @@
+"""Issue 15, defect 5: a bad start-up parameter is refused before the node runs, for every
+node and every ranged parameter of its spec (generated from the spec), and the one main
+of every executable turns that into one line and exit code 2 (a process check)."""
+
+import subprocess
+
+import pytest
+
+from helpers import executable, own_domain_env
+
+pytestmark = pytest.mark.ros
+
+
+def _specs():
+    from pip_rover_control import controller_node
+    from pip_rover_hw.io_node import WheelIONode
+    from pip_rover_hw.wheel_io_node import WheelIONodeU12
+    from pip_rover_planner import odometry_node, planner_node, twist_node
+    from pip_rover_sim import sim_node
+    from pip_rover_sim.sim_node import RoverSimNode
+    return [(controller_node.PIPControllerNode, controller_node.PARAMETERS),
+            (planner_node.PathPlannerNode, planner_node.PARAMETERS),
+            (odometry_node.OdometryNode, odometry_node.PARAMETERS),
+            (twist_node.TwistToWheelsNode, twist_node.PARAMETERS),
+            (RoverSimNode, WheelIONode.PARAMETERS + sim_node.PARAMETERS),
+            (WheelIONodeU12, WheelIONode.PARAMETERS)]
+
+
+def test_every_ranged_parameter_refuses_a_bad_start_value(ros_context):
+    from rclpy.exceptions import ParameterException
+    from rclpy.parameter import Parameter
+    tried = 0
+    for cls, spec in _specs():
+        for p in spec:
+            if p.range is None or isinstance(p.default, bool):
+                continue
+            lo, hi = p.range
+            bad = hi + abs(hi) + 1 if isinstance(p.default, float) else int(hi) + 1
+            with pytest.raises((ParameterException, ValueError)):
+                node = cls(f'n{tried}', context=ros_context, use_global_arguments=False,
+                           parameter_overrides=[Parameter(p.name, value=bad)])
+                node.destroy_node()                 # not reached when refused
+            tried += 1
+    assert tried > 60
+
+
+@pytest.mark.parametrize('pkg, exe, arg', [
+    ('pip_rover_control', 'pip_controller', 'design.r:=-1.0'),
+    ('pip_rover_planner', 'odometry', 'track_m:=0.0'),
+    ('pip_rover_hw', 'wheel_io', 'sample_rate_hz:=.nan'),
+    ('pip_rover_planner', 'path_planner', 'tracking.mode:=sideways'),
+])
+def test_a_bad_start_parameter_is_one_line_and_exit_2(pkg, exe, arg):
+    res = subprocess.run([executable(pkg, exe), '--ros-args', '-p', arg], env=own_domain_env(80),
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert res.stderr.startswith(f'{exe}: error: ')
