@@ -72,7 +72,12 @@ def test_odometry_exact_on_arcs_and_covariance():
     assert C[5, 5] == pytest.approx(var_w * T * T * n)          # heading variance grows linearly
     assert np.all(np.linalg.eigvalsh(C) >= -1e-15)
     odo.update(math.nan, 1.0, 99.0)
-    assert odo.skipped == 1
+    assert odo.rejected == 1 and odo.skipped == 0
+    # Issue 15, defect 6: absurd speeds (a corrupt reading) are rejected, the pose kept.
+    before = odo.pose
+    odo.update(1e30, 1e30, (n + 1) * T)
+    odo.update(1e30, -1e30, (n + 2) * T)
+    assert odo.rejected == 3 and odo.pose == before
 
 
 def test_speed_profile_ramps_within_the_limit_and_ends_at_rest():

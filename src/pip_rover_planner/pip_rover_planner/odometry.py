@@ -26,11 +26,13 @@ class OdometryConfig:
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
     wheel_speed_noise_std_rad_s: float = 0.05
     max_dt_s: float = 1.0
+    max_wheel_speed_rad_s: float = 20.0
 
     def __post_init__(self) -> None:
         v.real_scalar('wheel_speed_noise_std_rad_s', self.wheel_speed_noise_std_rad_s,
                       nonnegative=True)
         v.real_scalar('max_dt_s', self.max_dt_s, positive=True)
+        v.real_scalar('max_wheel_speed_rad_s', self.max_wheel_speed_rad_s, positive=True)
 
 
 class OdometryIntegrator:
@@ -48,6 +50,7 @@ class OdometryIntegrator:
         self.distance_m = 0.0
         self._last: tuple[float, float, float] | None = None
         self.skipped = 0
+        self.rejected = 0
 
     def twist_variance(self) -> tuple[float, float]:
         """(var V, var Omega) from the per-wheel speed noise."""
@@ -56,9 +59,17 @@ class OdometryIntegrator:
         return r * r * s2 / 2.0, 2.0 * r * r * s2 / (H * H)
 
     def update(self, omega_l: float, omega_r: float, t_s: float) -> Pose2D:
-        """Add the sample taken at ``t_s``; the first sample (and any after a gap) only starts."""
-        if not (math.isfinite(omega_l) and math.isfinite(omega_r) and math.isfinite(t_s)):
-            self.skipped += 1
+        """Add the sample taken at ``t_s``; the first sample (and any after a gap) only starts.
+
+        A sample that is not finite, or whose speed is beyond ``max_wheel_speed_rad_s``
+        (no motor turns that fast: a corrupt reading), is counted in ``rejected`` and
+        left out: the next good one integrates from the last good one, or, after more
+        than ``max_dt_s`` or out of order, starts afresh (counted in ``skipped``).
+        """
+        top = self.config.max_wheel_speed_rad_s
+        if not (math.isfinite(omega_l) and math.isfinite(omega_r) and math.isfinite(t_s)
+                and abs(omega_l) <= top and abs(omega_r) <= top):
+            self.rejected += 1
             return self.pose
         g = self.config.geometry
         if self._last is not None:

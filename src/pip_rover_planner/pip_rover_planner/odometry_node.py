@@ -58,6 +58,8 @@ PARAMETERS: list[ru.Param] = [
     P('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
      '10 min at 20 Hz), so that a long run neither grows without bound nor slows down',
      (1, 10_000_000), fixed=True),
+    P('max_wheel_speed_rad_s', 20.0, 'a wheel speed beyond this (no motor turns so fast: a '
+      'corrupt reading) is rejected and counted', (0.01, 1e4), fixed=True),
     P('rest_after_s', 0.5, 'wheels with exactly 0 drive (JointState effort) for this long are at '
       'rest: their tachometer noise is not integrated (0: off)', (0.0, 60.0), fixed=True),
     P('sample_rate_hz', 20.0, 'the wheel loop\'s sampling rate (for rest_after_s; shared in the '
@@ -84,7 +86,8 @@ class OdometryNode(Node):
         v = ru.declare_spec(self, PARAMETERS)
         self.core = OdometryIntegrator(OdometryConfig(
             geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
-            wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s']))
+            wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
+            max_wheel_speed_rad_s=v['max_wheel_speed_rad_s']))
         self.initial = Pose2D(v['initial_pose.x'], v['initial_pose.y'], v['initial_pose.yaw'])
         self.core.reset(self.initial)
         self.rest = RestDetector(v['rest_after_s'], 1.0 / v['sample_rate_hz'])
@@ -111,9 +114,10 @@ class OdometryNode(Node):
                 history_s=v['fusion.history_s']), self.initial)
             self._pose_pub = self.create_publisher(Odometry, 'pose', 10)
             self._pose_msg = Odometry()
-            self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
             self.create_subscription(PoseWithCovarianceStamped, v['fix_topic'], self._on_fix, 50)
-            self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
+        self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
+        self._rejected_reported = 0
 
     def _on_joints(self, msg: JointState) -> None:
         try:
@@ -124,7 +128,9 @@ class OdometryNode(Node):
         drive = (msg.effort[il], msg.effort[ir]) if len(msg.effort) > max(il, ir) else None
         wl, wr = self.rest(wl, wr, drive)
         t = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
+        rejected = self.core.rejected
         pose = self.core.update(wl, wr, t)
+        good = self.core.rejected == rejected
         poses = self._path.poses
         poses.append(msgs.pose_stamped(pose, msg.header.stamp, self.frames[0]))
         if len(poses) > self.max_poses:
@@ -134,7 +140,8 @@ class OdometryNode(Node):
             pose_covariance=self.core.pose_covariance(),
             twist_covariance=self.core.twist_covariance()))
         if self.fusion is not None:
-            self.fusion.predict(t, wl, wr)
+            if good:
+                self.fusion.predict(t, wl, wr)
             self._pose_pub.publish(msgs.odometry(
                 self.fusion.pose, self.core.v, self.core.w, msg.header.stamp, self.map_frame,
                 self.frames[1], pose_covariance=self.fusion.pose_covariance(),
@@ -164,21 +171,34 @@ class OdometryNode(Node):
         self.fusion.add_fix(fix)
 
     def _publish_diagnostics(self) -> None:
-        st = self.fusion.stats
-        values = {'fixes': st.fixes, 'applied': st.applied, 'outliers': st.outliers,
-                  'too_old': st.too_old, 'rejected': self.rejected_fixes,
-                  'last_nis': st.last_nis}
-        for name, (est, std) in (self.fusion.calibration() or {}).items():
-            values[name] = est
-            values[f'{name}_std'] = std
-        level, message = ru.OK, 'fusing fixes'
-        if st.fixes == 0:
-            level, message = ru.WARN, 'no fixes yet'
-        elif st.outliers:
-            message = f'fusing fixes ({st.outliers} outliers gated)'
+        """Once a second: the wheel samples left out, and the fusion's state with fixes."""
+        core = self.core
+        values = {'rejected_samples': core.rejected, 'skipped_samples': core.skipped,
+                  'rest_samples': self.rest.rest_samples}
+        level, message = ru.OK, 'integrating wheel speeds'
+        if core.rejected > self._rejected_reported:
+            level, message = ru.WARN, (f'{core.rejected - self._rejected_reported} wheel '
+                                       'sample(s) rejected (not finite or beyond '
+                                       'max_wheel_speed_rad_s)')
+            self.get_logger().warn(message)
+        self._rejected_reported = core.rejected
+        if self.fusion is not None:
+            st = self.fusion.stats
+            values.update({'fixes': st.fixes, 'applied': st.applied, 'outliers': st.outliers,
+                           'too_old': st.too_old, 'rejected': self.rejected_fixes,
+                           'last_nis': st.last_nis})
+            for name, (est, std) in (self.fusion.calibration() or {}).items():
+                values[name] = est
+                values[f'{name}_std'] = std
+            if level == ru.OK:
+                message = 'fusing fixes'
+                if st.fixes == 0:
+                    level, message = ru.WARN, 'no fixes yet'
+                elif st.outliers:
+                    message = f'fusing fixes ({st.outliers} outliers gated)'
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: pose fusion', 'odometry',
+        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: odometry', 'odometry',
                                                level, message, values))
         self._diag.publish(arr)
 
