@@ -267,11 +267,12 @@ def test_a_killed_mission_leaves_no_node_behind(tmp_path):
                     found.append(int(pid))
         return found
     try:
+        # Killed mid-run: once rover_sim steps, every node is up and spinning.
+        log = tmp_path / 'logs' / 'rover_sim.log'
         end = time.monotonic() + 60
-        while len(ours()) < 5 and time.monotonic() < end:
-            time.sleep(0.2)
+        while time.monotonic() < end and not (log.is_file() and 'stepping' in log.read_text()):
+            time.sleep(0.1)
         assert len(ours()) == 5, 'the mission did not start its five nodes'
-        time.sleep(1.0)
         runner.send_signal(signal.SIGKILL)
         runner.wait(timeout=10)
         end = time.monotonic() + 2.0

@@ -181,6 +181,11 @@ def cross_check(data: dict) -> list[str]:
     return notes
 
 
+#: How long the recorder waits, once it sees odometry's writers, before it lets the
+#: lock step start (the writers' side of the match completes a moment later).
+MATCH_SETTLE_S = 1.0
+
+
 class Monitor:
     """An rclpy node in this process that records every sample (like ``ros2 topic echo``).
 
@@ -224,6 +229,7 @@ class Monitor:
         self._odom_sub = n.create_subscription(Odometry, 'odom', self._on_odom, self.DEPTH)
         self._pose_sub = n.create_subscription(Odometry, 'pose', self._on_fused, self.DEPTH)
         self.recording = False
+        self._matched_at: float | None = None
         self.fused: tuple[float, float, float] | None = None
         n.create_subscription(String, 'plan/status', self._on_status, latched)
         n.create_subscription(Bool, 'plan/finished', self._on_finished, latched)
@@ -239,6 +245,13 @@ class Monitor:
             return True
         if self._odom_sub.get_publisher_count() == 0 or (
                 expect_fused and self._pose_sub.get_publisher_count() == 0):
+            self._matched_at = None
+            return False
+        # This reader sees the writer before the writer has matched the reader, and a
+        # sample published in between would not reach it: give the other side a moment.
+        now = time.monotonic()
+        self._matched_at = self._matched_at or now
+        if now - self._matched_at < MATCH_SETTLE_S:
             return False
         JointState, Odometry = self._types
         self.node.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
