@@ -30,4 +30,11 @@ if [ -f "$PIP_ROVER_ROOT/install/setup.bash" ]; then
   source "$PIP_ROVER_ROOT/install/setup.bash"
   [ "$_pr_nounset" = 1 ] && set -u
   unset _pr_nounset
+  # ament_python puts executables in lib/<pkg>/, where `ros2 run` finds them; path (b)
+  # has no ros2 command, so they go on PATH too (pip_design, mission, track_design, ...).
+  for _pr_lib in "$PIP_ROVER_ROOT"/install/pip_rover_*/lib/pip_rover_*; do
+    case ":$PATH:" in *":$_pr_lib:"*) ;; *) [ -d "$_pr_lib" ] && PATH="$_pr_lib:$PATH";; esac
+  done
+  unset _pr_lib
+  export PATH
 fi
