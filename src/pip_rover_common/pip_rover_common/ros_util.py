@@ -8,7 +8,7 @@
   spec (name, default and so type, description, range, fixed); fixed ones are
   declared read-only, so ``ros2 param describe`` says so and rclpy refuses a set.
 * :func:`validated_parameters`: the one way a node takes a parameter change.
-* :func:`diagnostic_status`: the one way a node reports on ``diagnostics``.
+* :func:`diagnostic_array`: the one way a node reports on ``diagnostics``.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
@@ -192,6 +192,15 @@ def rejected(reason: str) -> SetParametersResult:
 
 def accepted() -> SetParametersResult:
     return SetParametersResult(successful=True)
+
+
+def diagnostic_array(stamp, name: str, hardware_id: str, level: int, message: str,
+                     values: dict[str, Any]) -> DiagnosticArray:
+    """A node's report: one status, with ``values`` as strings, in a stamped array."""
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    arr.status.append(diagnostic_status(name, hardware_id, level, message, values))
+    return arr
 
 
 def diagnostic_status(name: str, hardware_id: str, level: int, message: str,

@@ -220,12 +220,9 @@ class PIPControllerNode(Node):
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,
                   'command': st.last_u, 'gains': list(self.core.design.k.round(6)),
                   'settling_samples': self.core.design.metrics.settling_samples}
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.append(ru.diagnostic_status(
-            f'{self.get_name()}: PIP wheel controller', f'wheel/{self.core.config.wheel}',
-            level, message, values))
-        self._diag.publish(arr)
+        self._diag.publish(ru.diagnostic_array(
+            self.get_clock().now().to_msg(), f'{self.get_name()}: PIP wheel controller',
+            f'wheel/{self.core.config.wheel}', level, message, values))
 
     # --- parameters ------------------------------------------------------
     @staticmethod

@@ -215,11 +215,9 @@ class WheelIONode(Node):
             level, message = ru.WARN, 'no commands: motor(s) held at 0 by the watchdog'
         elif level == ru.OK and rising:
             level, message = ru.WARN, 'rising since the last report: ' + ', '.join(rising)
-        arr = DiagnosticArray()
-        arr.header.stamp = msgs.ns_to_stamp(stamp_ns)
-        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: wheel I/O', hardware_id,
-                                               level, message, base))
-        self._diag_pub.publish(arr)
+        self._diag_pub.publish(ru.diagnostic_array(msgs.ns_to_stamp(stamp_ns),
+                                                   f'{self.get_name()}: wheel I/O', hardware_id,
+                                                   level, message, base))
 
     # --- real time: the device process ------------------------------------
     def start_device(self, factory: Callable[[], Device],

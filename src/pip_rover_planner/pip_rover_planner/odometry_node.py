@@ -196,11 +196,9 @@ class OdometryNode(Node):
                     level, message = ru.WARN, 'no fixes yet'
                 elif st.outliers:
                     message = f'fusing fixes ({st.outliers} outliers gated)'
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: odometry', 'odometry',
+        self._diag.publish(ru.diagnostic_array(self.get_clock().now().to_msg(),
+                                               f'{self.get_name()}: odometry', 'odometry',
                                                level, message, values))
-        self._diag.publish(arr)
 
     def safe_stop(self) -> None:
         """On shutdown, with fixes: one line of what the filter made of them."""

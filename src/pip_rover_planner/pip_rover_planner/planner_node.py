@@ -580,11 +580,9 @@ class PathPlannerNode(Node):
                   'cross_track_m': st.cross_track_m, 'max_cross_track_m': st.max_cross_track_m,
                   'heading_rad': st.heading_rad, 'goal_reached': st.goal_reached,
                   'pose_wait_timeouts': self.pose_wait_timeouts}
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.append(ru.diagnostic_status(f'{self.get_name()}: pose tracking', 'path_planner',
-                                               level, message, values))
-        self._diag_pub.publish(arr)
+        self._diag_pub.publish(ru.diagnostic_array(self.get_clock().now().to_msg(),
+                                                   f'{self.get_name()}: pose tracking',
+                                                   'path_planner', level, message, values))
 
     def _listeners_ready(self) -> bool:
         """Every node of ``wait_for_nodes`` subscribes to one of the reference topics, and

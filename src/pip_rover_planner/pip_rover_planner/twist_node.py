@@ -121,14 +121,12 @@ class TwistToWheelsNode(Node):
             message = 'disabled'
         elif self.core.timed_out:
             level, message = ru.WARN, 'cmd_vel timed out: at rest'
-        arr = DiagnosticArray()
-        arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status.append(ru.diagnostic_status(
-            f'{self.get_name()}: twist to wheels', 'cmd_vel', level, message,
+        self._diag.publish(ru.diagnostic_array(
+            self.get_clock().now().to_msg(), f'{self.get_name()}: twist to wheels', 'cmd_vel',
+            level, message,
             {'enabled': self.enabled, 'timed_out': self.core.timed_out,
              'rejected': self.core.rejected, 'linear_m_s': self.core.twist[0],
              'angular_rad_s': self.core.twist[1]}))
-        self._diag.publish(arr)
 
     def _apply(self, limits: TwistLimits, params) -> None:
         self.core.limits = limits
