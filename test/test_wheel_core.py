@@ -303,3 +303,21 @@ def test_command_gate_reports_the_stamp_of_the_sample_it_stopped_at():
             assert g.offer(30.0, 1000)
         g.take(k)
     assert g.stale and g.stopped_at_ns == 3000       # two samples after the last answered
+
+
+@pytest.mark.parametrize('name, value, words', [
+    ('design.gains', [math.nan, 0.1], 'design.gains'),
+    ('match.a', [math.nan], 'a'),
+    ('design.q', [-1.0, 1.0], 'design.q must be >= 0'),
+    ('design.poles', [math.inf, 0.5], 'design.poles must be finite'),
+])
+def test_dormant_design_parameters_are_validated_too(name, value, words):
+    """Issue 15, defect 4: while design.method is lq, the gains, poles and the matched
+    model are not used, but a parameter the node holds must still be valid."""
+    from pip_rover_control.controller_node import PARAMETERS, config_from_parameters
+    values = {p.name: p.default for p in PARAMETERS}
+    assert values['design.method'] == 'lq'
+    config_from_parameters(values)                       # the defaults are valid
+    values[name] = value
+    with pytest.raises((ValueError, TypeError), match=words):
+        config_from_parameters(values)

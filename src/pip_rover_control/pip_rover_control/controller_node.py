@@ -99,11 +99,10 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
                          f'({len(re)}), found {len(im)}')
     poles = tuple(complex(x, y) for x, y in zip(re, im or [0.0] * len(re), strict=False))
     method = values['design.method']
-    match = None
-    if method == 'matched':
-        match = TransferFunction(a=values['match.a'], b=values['match.b'],
-                                 delay=values['match.delay'],
-                                 sample_time_s=model.sample_time_s, y_unit=model.y_unit)
+    # Built (so checked) whatever the method: a parameter the node holds is always valid.
+    match = TransferFunction(a=values['match.a'], b=values['match.b'],
+                             delay=values['match.delay'],
+                             sample_time_s=model.sample_time_s, y_unit=model.y_unit)
     spec = DesignSpec(method=method, q=tuple(values['design.q'] or ()), r=values['design.r'],
                       poles=poles, gains=tuple(values['design.gains'] or ()), match_model=match)
     return ControllerConfig(

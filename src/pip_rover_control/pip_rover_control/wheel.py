@@ -61,8 +61,18 @@ class DesignSpec:
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f'design.method must be one of {list(METHODS)}, found {self.method!r}')
-        if self.method in ('lq', 'matched'):
-            v.real_scalar('design.r', self.r, positive=True)
+        # Every field is checked, used by the method or not (a held parameter is always
+        # valid); lengths depend on the model and are the design's to check.
+        v.real_scalar('design.r', self.r, positive=True)
+        if self.q:
+            v.real_vector('design.q', self.q)
+            if any(x < 0 for x in self.q):
+                raise ValueError(f'design.q must be >= 0, found {list(self.q)}')
+        if self.gains:
+            v.real_vector('design.gains', self.gains)
+        for p in self.poles:
+            if not (math.isfinite(p.real) and math.isfinite(p.imag)):
+                raise ValueError(f'design.poles must be finite, found {list(self.poles)}')
         if self.method == 'matched' and self.match_model is None:
             raise ValueError('design.method matched needs the other wheel\'s model (match.a, match.b)')
 
