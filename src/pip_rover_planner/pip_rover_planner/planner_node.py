@@ -623,14 +623,10 @@ class PathPlannerNode(Node):
 
     def _on_pose(self, msg: Odometry) -> None:
         pose = msgs.pose_from_odometry(msg)
-        problem = ''
-        if not np.all(np.isfinite(msg.pose.covariance)):
-            problem = 'pose covariance is not finite'
-        elif msg.header.frame_id and msg.header.frame_id != self.frame_id:
-            problem = f'pose in frame {msg.header.frame_id!r}, expected {self.frame_id!r}'
-        elif not all(math.isfinite(x) for x in (pose.x, pose.y, pose.yaw)):
-            problem = 'pose is not finite'
-        else:
+        # Everything but its age, which counts from the tick that uses it (_pose_for).
+        problem = pose_problem(pose, msg.pose.covariance, msg.header.frame_id, self.frame_id,
+                               0.0, math.inf)
+        if not problem:
             self.odom_pose = pose
         stamp = msgs.stamp_to_ns(msg.header.stamp)
         self._poses.append((stamp, pose, problem))
