@@ -13,7 +13,7 @@ export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 export MPLBACKEND=Agg
 export PYTHONDONTWRITEBYTECODE=1
 
-PIP_ROVER_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PIP_ROVER_ROOT="$(cd -P "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export PIP_ROVER_ROOT
 if [ -z "${ROS_DISTRO:-}" ] && [ -x "$PIP_ROVER_ROOT/.venv/bin/python" ]; then
   # PyPI path (b): the venv holds rclpy, the messages, Fast DDS and colcon.

@@ -1,0 +1,204 @@
+"""The README runs as written: its path (b) command blocks, in order, in a temporary directory.
+
+Every ``bash`` and ``console`` block starts with a marker line that says which path it
+needs (README, *Two environments*). The blocks marked ``# path (b)`` or ``# both paths``
+run here; ``# path (a)`` and ``# U12`` blocks cannot (no apt ROS, no LabJack), but each
+path (a) block must be followed by a path (b) block that has its ``ros2 run`` lines as
+executables run by name. A ``yaml`` block whose first line is ``# <file>.yaml`` is that
+file, written before the blocks after it run. A console block's printed output is checked
+against what the command prints (a line ending in ``...`` is a prefix).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from helpers import ROOT, own_domain_env
+
+README = ROOT / 'README.md'
+MARKERS = ('# path (a)', '# path (b)', '# both paths', '# U12')
+RUNNABLE = ('# path (b)', '# both paths')
+BLOCK_TIMEOUT_S = 300
+
+
+@dataclass(frozen=True)
+class Block:
+    lang: str
+    line: int          # the README line of the opening fence
+    lines: tuple[str, ...]
+
+    @property
+    def marker(self) -> str:
+        first = self.lines[0].strip() if self.lines else ''
+        return next((m for m in MARKERS if first == m or first.startswith(m + ' ')
+                     or first.startswith(m + ':')), '')
+
+    @property
+    def label(self) -> str:
+        return f'README line {self.line} ({self.lang}, {self.marker or "no marker"})'
+
+
+def readme_blocks(text: str) -> list[Block]:
+    """Every fenced block, dedented by its fence's indentation (blocks inside list items)."""
+    blocks, lines = [], text.splitlines()
+    i = 0
+    while i < len(lines):
+        m = re.match(r'^(\s*)```(\w*)\s*$', lines[i])
+        if not m:
+            i += 1
+            continue
+        indent, lang, start = len(m.group(1)), m.group(2), i
+        body = []
+        i += 1
+        while i < len(lines) and lines[i].strip() != '```':
+            body.append(lines[i][indent:] if lines[i][:indent].strip() == '' else lines[i])
+            i += 1
+        blocks.append(Block(lang, start + 1, tuple(body)))
+        i += 1
+    return blocks
+
+
+BLOCKS = readme_blocks(README.read_text())
+COMMAND_BLOCKS = [b for b in BLOCKS if b.lang in ('bash', 'console')]
+
+
+def logical_lines(block: Block) -> list[str]:
+    """The block's commands: continuations joined, trailing comments and blank lines dropped."""
+    out, pending = [], ''
+    for raw in block.lines[1:]:
+        line = re.sub(r'\s{2,}#.*$', '', raw).rstrip()
+        if line.endswith('\\'):
+            pending += line[:-1].strip() + ' '
+            continue
+        line = (pending + line.strip()).strip()
+        pending = ''
+        if line and not line.startswith('#'):
+            out.append(line)
+    return out
+
+
+def test_the_readme_has_runnable_blocks():
+    runnable = [b for b in COMMAND_BLOCKS if b.marker in RUNNABLE]
+    assert len(runnable) >= 6, [b.label for b in runnable]
+
+
+@pytest.mark.parametrize('block', COMMAND_BLOCKS, ids=lambda b: f'line{b.line}')
+def test_every_command_block_says_which_path_it_needs(block):
+    assert block.marker, f'{block.label}: the first line must be one of {MARKERS}'
+
+
+@pytest.mark.parametrize('block', [b for b in COMMAND_BLOCKS if b.marker in RUNNABLE],
+                         ids=lambda b: f'line{b.line}')
+def test_no_ros2_command_on_path_b(block):
+    commands = [c.removeprefix('$ ') for c in logical_lines(block)]
+    assert not [c for c in commands if re.match(r'^(\S+=\S+\s+)*ros2\s', c)], block.label
+
+
+@pytest.mark.parametrize('index', [i for i, b in enumerate(COMMAND_BLOCKS) if b.marker == '# path (a)'],
+                         ids=lambda i: f'line{COMMAND_BLOCKS[i].line}')
+def test_a_path_a_block_is_followed_by_its_path_b_equivalent(index):
+    block = COMMAND_BLOCKS[index]
+    assert index + 1 < len(COMMAND_BLOCKS), f'{block.label}: no block follows it'
+    after = COMMAND_BLOCKS[index + 1]
+    assert after.marker == '# path (b)', f'{block.label}: the next block ({after.label}) is not path (b)'
+    b_lines = set(logical_lines(after))
+    for command in logical_lines(block):
+        m = re.match(r'^ros2 run (\S+) (\S+)(.*)$', command)
+        if m:   # `ros2 run PKG EXE ARGS` is `EXE ARGS` on path (b), after source scripts/env.sh
+            by_name = f'{m.group(2)}{m.group(3)}'
+            assert by_name in b_lines, f'{block.label}: path (b) lacks {by_name!r}'
+
+
+# --- running the blocks --------------------------------------------------------------------
+
+
+@pytest.fixture(scope='module')
+def workdir(tmp_path_factory):
+    """A temporary directory that looks like the repository root to the README's commands."""
+    work = tmp_path_factory.mktemp('readme')
+    for name in ('scripts', 'config', 'examples'):
+        (work / name).symlink_to(ROOT / name)
+    return work
+
+
+def run_shell(script: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``script`` in bash after ``source scripts/env.sh``, in its own process group, which is
+    ended afterwards whatever the script left in the background."""
+    env = own_domain_env(60)
+    proc = subprocess.Popen(['bash', '-c', f'set -eo pipefail\nsource scripts/env.sh\n{script}'],
+                            cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=BLOCK_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        out, err = '', f'timed out after {BLOCK_TIMEOUT_S} s'
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                continue
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def console_commands(block: Block) -> list[tuple[str, list[str]]]:
+    """(command, the output lines the README prints for it) for each ``$ `` line."""
+    pairs: list[tuple[str, list[str]]] = []
+    for line in block.lines[1:]:
+        if line.startswith('$ '):
+            pairs.append((line[2:], []))
+        elif pairs and line.strip():
+            pairs[-1][1].append(line)
+    return pairs
+
+
+def printed_line_found(expected: str, actual: str) -> bool:
+    norm = lambda s: ' '.join(s.split())
+    want = norm(expected)
+    lines = [norm(a) for a in actual.splitlines()]
+    if want.endswith('...'):
+        return any(a.startswith(want[:-3].rstrip(' ,')) for a in lines)
+    return want in lines
+
+
+def runnable_steps() -> list[tuple[Block, str, list[str]]]:
+    """The README's runnable steps in order: a file to write, a shell block, or a console command."""
+    steps = []
+    for b in BLOCKS:
+        if b.lang == 'yaml' and b.lines and re.match(r'^# [\w.-]+\.ya?ml$', b.lines[0]):
+            steps.append((b, 'file', list(b.lines)))
+        elif b.lang == 'bash' and b.marker in RUNNABLE:
+            steps.append((b, '\n'.join(b.lines[1:]), []))
+        elif b.lang == 'console' and b.marker in RUNNABLE:
+            steps.extend((b, cmd, printed) for cmd, printed in console_commands(b))
+    return steps
+
+
+STEPS = runnable_steps()
+
+
+@pytest.mark.ros
+@pytest.mark.processes
+@pytest.mark.parametrize('step', STEPS, ids=lambda s: f'line{s[0].line}-{s[1].split()[0]}')
+def test_the_readme_runs_on_path_b(step, workdir):
+    block, script, printed = step
+    if script == 'file':
+        (workdir / printed[0][2:].strip()).write_text('\n'.join(printed[1:]) + '\n')
+        return
+    done = run_shell(script, workdir)
+    assert done.returncode == 0, (f'{block.label}: `{script}` exited {done.returncode}\n'
+                                  f'{done.stderr[-3000:]}')
+    for line in printed:
+        assert printed_line_found(line, done.stdout), (
+            f'{block.label}: the README prints {line!r}, the command printed:\n{done.stdout}')
