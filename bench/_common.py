@@ -18,3 +18,19 @@ def write_result(name: str, result: dict) -> Path:
     path.write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
     return path
+
+
+def cpu_seconds(pid: int) -> float:
+    """CPU time of a process and its live descendants (an I/O node's device process)."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return 0.0
+    own = (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    children = []
+    for task in Path(f'/proc/{pid}/task').glob('*'):
+        try:
+            children += [int(c) for c in (task / 'children').read_text().split()]
+        except OSError:
+            continue
+    return own + sum(cpu_seconds(c) for c in children)

@@ -39,29 +39,12 @@ import signal
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np  # noqa: E402
-from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
+from _common import ROOT, cpu_seconds, write_result  # noqa: E402  (applies the network rule)
 
 CONFIG = str(ROOT / 'config' / 'rover.yaml')
 HZ = 20.0
-
-
-def cpu_seconds(pid: int) -> float:
-    """CPU time of a process and its live descendants (an I/O node's device process)."""
-    try:
-        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    except OSError:
-        return 0.0
-    own = (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-    children = []
-    for task in Path(f'/proc/{pid}/task').glob('*'):
-        try:
-            children += [int(c) for c in (task / 'children').read_text().split()]
-        except OSError:
-            continue
-    return own + sum(cpu_seconds(c) for c in children)
 
 
 # --- baseline processes (this file re-run with a flag) ---------------------------------
