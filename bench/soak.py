@@ -20,10 +20,13 @@ Every minute it records, into ``results/soak.csv``:
   counted on its own;
 * the bytes of ``/dev/shm`` (Fast DDS's shared-memory transport).
 
-At the end it fits the RSS of each process against time (after the first
-minute, the warm-up) and checks the targets: 0 missed samples, 0 watchdog
-stops, RSS growth below 1 MiB per hour per process, no growth in descriptors,
-threads or shared memory. Writes ``results/bench_soak.json``, ``soak.csv`` and
+At the end it fits the RSS of each process against time (after the warm-up:
+10 minutes for runs of 30 minutes or more, while the nodes' bounded buffers
+fill; else after the first record) and checks the targets: 0 missed samples,
+0 watchdog stops after start-up (the sim's watchdog holds the motors at 0
+until the controllers' first commands), RSS growth below 1 MiB per hour per
+process, no growth in descriptors, threads or shared memory. The host's load
+is recorded beside them. Writes ``results/bench_soak.json``, ``soak.csv`` and
 ``soak.png``; the nodes' logs go to ``results/soak_logs/``.
 """
 
@@ -92,6 +95,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=60.0, help='run length in s (default 60)')
     ap.add_argument('--every', type=float, default=60.0, help='seconds between records (default 60)')
+    ap.add_argument('--warmup', type=float, help='seconds left out of the growth fits (default: 600 '
+                    's, the 12 000-sample windows the nodes keep, for runs of 30 min or more; else '
+                    'the first record)')
     args = ap.parse_args()
 
     import rclpy
@@ -216,7 +222,8 @@ def main() -> int:
                        'latency_p99_ms': float(sim.get('command_latency_p99_ms', 'nan')),
                        'relay_latency_p99_ms': float(rel.get('command_latency_p99_ms', 'nan')),
                        'relay_missed_samples': int(rel.get('missed_samples', 0)),
-                       'dev_shm_mib': round(shm_bytes() / MIB, 3)}
+                       'dev_shm_mib': round(shm_bytes() / MIB, 3),
+                       'host_load_1min': os.getloadavg()[0]}
                 for name, p in procs.items():
                     row[f'{name}_cpu_pct'] = round(100.0 * (cpu_now[name] - cpu_prev[name]) / dt, 2)
                     pids = {name: p.pid} | {f'{name}_device': c for c in children(p.pid)}
@@ -255,7 +262,11 @@ def main() -> int:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
         w.writerows(rows)
-    fit = rows[1:] if len(rows) > 3 else rows                  # the first minute is the warm-up
+    # Bounded buffers fill during the warm-up (odometry's trajectory, the I/O nodes'
+    # 12 000-sample latency windows: 10 min at 20 Hz); growth is fitted after it.
+    warmup = args.warmup if args.warmup is not None else (600.0 if args.duration >= 1800 else 0.0)
+    fit = [r for r in rows if r['t_s'] > warmup][1 if warmup == 0 else 0:]
+    fit = fit if len(fit) >= 2 else rows
     labels = sorted({k[:-len('_rss_mib')] for r in rows for k in r if k.endswith('_rss_mib')})
     for label in labels:
         pts = [(r['t_s'], r[f'{label}_rss_mib'], r[f'{label}_fds'], r[f'{label}_threads'])
@@ -268,26 +279,29 @@ def main() -> int:
             'cpu_pct_mean': round(float(np.mean([r[f'{label}_cpu_pct'] for r in rows
                                                  if f'{label}_cpu_pct' in r])), 2)
             if any(f'{label}_cpu_pct' in r for r in rows) else None}
-    last = rows[-1]
+    last, first = rows[-1], fit[0]
     graph = [lb for lb in labels if not lb.startswith(('relay', 'left_relay', 'right_relay'))]
     targets = {
         'missed_samples_0': last['missed_samples'] == 0,
-        'watchdog_stops_0': last['watchdog_stops'] == 0,
+        'watchdog_stops_0_after_start_up': last['watchdog_stops'] == rows[0]['watchdog_stops'],
         'rss_growth_below_1_mib_per_hour': all(figures_of[lb]['rss_slope_mib_per_hour'] < 1.0
                                                for lb in graph),
         'no_fd_growth': all(figures_of[lb]['fds_first_last'][1] <= figures_of[lb]['fds_first_last'][0]
                             for lb in graph),
         'no_thread_growth': all(figures_of[lb]['threads_first_last'][1]
                                 <= figures_of[lb]['threads_first_last'][0] for lb in graph),
-        'no_shm_growth': fit[-1]['dev_shm_mib'] <= fit[0]['dev_shm_mib'],
+        'no_shm_growth': fit[-1]['dev_shm_mib'] <= first['dev_shm_mib'],
     }
     result = {
         'duration_s': args.duration, 'records': len(rows), 'host_cores': os.cpu_count(),
         'legs': legs, 'samples': last['samples'], 'missed_samples': last['missed_samples'],
         'watchdog_stops': last['watchdog_stops'],
+        'watchdog_stops_at_start_up': rows[0]['watchdog_stops'],
+        'warmup_s': warmup, 'fit_from_s': first['t_s'],
+        'host_load_1min_max': max(r['host_load_1min'] for r in rows),
         'latency_p99_ms': {'pip_controllers': [r['latency_p99_ms'] for r in rows],
                            'rclpy_relay_baseline': [r['relay_latency_p99_ms'] for r in rows]},
-        'dev_shm_mib_first_last': [fit[0]['dev_shm_mib'], fit[-1]['dev_shm_mib']],
+        'dev_shm_mib_first_last': [first['dev_shm_mib'], fit[-1]['dev_shm_mib']],
         'processes': figures_of, 'targets_met': targets,
     }
     plot(rows, labels, out / 'soak.png')
