@@ -310,6 +310,8 @@ def test_command_gate_reports_the_stamp_of_the_sample_it_stopped_at():
     ('match.a', [math.nan], 'a'),
     ('design.q', [-1.0, 1.0], 'design.q must be >= 0'),
     ('design.poles', [math.inf, 0.5], 'design.poles must be finite'),
+    ('design.gains', [0.1, 0.2, 0.3], 'design.gains has 3 entries; the model .* needs n \\+ m = 2'),
+    ('design.q', [1.0, 1.0, 1.0], 'design.q has 3 entries'),
 ])
 def test_dormant_design_parameters_are_validated_too(name, value, words):
     """Issue 15, defect 4: while design.method is lq, the gains, poles and the matched
@@ -321,3 +323,77 @@ def test_dormant_design_parameters_are_validated_too(name, value, words):
     values[name] = value
     with pytest.raises((ValueError, TypeError), match=words):
         config_from_parameters(values)
+
+
+def test_dormant_pole_count_is_checked_against_the_model():
+    with pytest.raises(ValueError, match='design.poles has 3 entries'):
+        ControllerConfig(wheel='left', model=LEFT,
+                         design=DesignSpec('lq', q=(50.0, 1.0), poles=(0.5, 0.5, 0.5)))
+
+
+def _node_values(**changes):
+    from pip_rover_control.controller_node import PARAMETERS
+    values = {p.name: p.default for p in PARAMETERS}
+    values.update(changes)
+    return values
+
+
+@pytest.mark.parametrize('name', ['model.a', 'match.a'])
+def test_an_unstable_model_is_refused_unless_meant(name):
+    """Issue 15, defect 3: model.a [-2.0] (a pole at 2) was accepted and the wheel swung
+    0/100/0/100 %. Refused by default, naming the parameter, the pole and the override."""
+    from pip_rover_control.controller_node import config_from_parameters
+    with pytest.raises(ValueError, match=rf'{name} \[-2.0\] has an open-loop pole at 2 .*'
+                                         r'model.allow_unstable'):
+        config_from_parameters(_node_values(**{name: [-2.0]}))
+
+
+def test_an_unstable_model_that_the_limits_cannot_hold_is_refused_by_the_saturated_check():
+    """With model.allow_unstable the linear LQ design is stable, but with the drive in
+    [0, 100] % nothing can pull the speed down: the clipped loop cannot settle at 0."""
+    from pip_rover_control.controller_node import config_from_parameters
+    from pip_rover_control.wheel import check_design
+    cfg = config_from_parameters(_node_values(**{'model.a': [-2.0], 'model.allow_unstable': True}))
+    assert np.all(np.abs(np.linalg.eigvals(np.diag([1.0]))) <= 1)
+    with pytest.raises(ValueError, match='does not settle'):
+        check_design(cfg)
+
+
+def test_an_unstable_model_with_limits_both_ways_passes_the_saturated_check():
+    """An unstable model is legitimate where the drive can push both ways and the design's
+    linear region covers the motion: pole 1.05, drive +-100 %, a modest LQ design."""
+    from pip_rover_control.controller_node import config_from_parameters
+    from pip_rover_control.wheel import check_design
+    cfg = config_from_parameters(_node_values(**{
+        'model.a': [-1.05], 'model.allow_unstable': True, 'limits.u_min': -100.0}))
+    design = check_design(cfg)
+    assert np.all(np.abs(design.closed_loop_poles) < 1)
+
+
+def test_saturated_check_against_the_closed_forms():
+    """A first-order plant y+ = p y + b u, u clipped to [0, 100] %. Where the drive cannot
+    brake, the clipped loop coasts at the open-loop rate: from y0 it is p^k y0, within 2 %
+    after ln(0.02)/ln(p) samples (7 822 for p = 0.9995, far beyond the linear design's
+    settling): slow, but it settles, so it is accepted. With p = 2 it is 2^k y0: it
+    diverges, so it is refused, whatever the linear design's poles."""
+    from pip_rover_control.tdc import ActuatorLimits, pole_design
+    from pip_rover_control.wheel import saturated_loop_check
+    limits = ActuatorLimits(0.0, 100.0)
+    slow = pole_design(TransferFunction(a=[-0.9995], b=[0.001]), [0.6, 0.6])
+    assert slow.metrics.settling_samples < 50 < math.log(0.02) / math.log(0.9995)
+    saturated_loop_check(slow, limits)
+    unstable = pole_design(TransferFunction(a=[-2.0], b=[1.0]), [0.6, 0.6])
+    assert np.all(np.abs(unstable.closed_loop_poles) < 1)         # linearly stable
+    with pytest.raises(ValueError, match='does not settle .*the speed diverges'):
+        saturated_loop_check(unstable, limits)
+
+
+def test_limits_that_exclude_the_stop_command_are_refused():
+    """Issue 15: limits.u_min 50 was accepted, and the wheel could never be commanded below
+    50 %. Every stop sends 0, so the limits must contain it."""
+    from pip_rover_control.controller_node import config_from_parameters
+    with pytest.raises(ValueError, match=r'limits \[50, 100\] % exclude 0'):
+        config_from_parameters(_node_values(**{'limits.u_min': 50.0}))
+    with pytest.raises(ValueError, match='exclude 0'):
+        config_from_parameters(_node_values(**{'limits.u_max': -10.0, 'limits.u_min': -50.0}))
+    config_from_parameters(_node_values(**{'limits.u_min': -50.0}))     # contains 0: fine

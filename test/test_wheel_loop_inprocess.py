@@ -141,8 +141,12 @@ def test_live_redesign_and_rejections(executor):
     # Invalid changes: rejected with the reason, running gains untouched.
     bad = [
         ([Parameter('design.r', value=-1.0)], ''),
-        ([Parameter('design.q', value=[1.0, 2.0, 3.0])], 'q must have 2 entries'),
-        ([Parameter('model.b', value=[1.0, -1.0])], 'not controllable'),
+        ([Parameter('design.q', value=[1.0, 2.0, 3.0])], 'design.q has 3 entries'),
+        ([Parameter('model.b', value=[1.0, -1.0])], 'design.q has 2 entries; the model (n = 1, m = 2)'),
+        # A model of another order comes with its design parameters, in one atomic set.
+        ([Parameter('model.b', value=[1.0, -1.0]), Parameter('design.q', value=[1.0, 1.0, 1.0]),
+          Parameter('design.poles', value=[0.5] * 3), Parameter('design.poles_imag', value=[0.0] * 3),
+          Parameter('design.gains', value=[0.1] * 3)], 'not controllable'),
         ([Parameter('design.method', value='gains'), Parameter('design.gains', value=[0.2, 3.0])],
          'unstable'),
         ([Parameter('design.method', value='fuzzy')], 'design.method must be one of'),

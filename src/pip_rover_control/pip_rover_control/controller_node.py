@@ -56,6 +56,8 @@ PARAMETERS: list[ru.Param] = [
     P('model.sample_time_s', 0.05, 'sampling interval of the model in s', (0.001, 10.0)),
     P('model.y_unit', 'rpm', 'unit of the model output: rpm or rad/s'),
     P('model.u_unit', 'percent', 'unit of the model input: percent of drive voltage'),
+    P('model.allow_unstable', False, 'accept an open-loop unstable model (these motors are '
+      'stable, so one is refused as a mistake unless this is true)'),
     P('design.method', 'lq', 'lq, poles, gains or matched'),
     P('design.q', [50.0, 1.0], 'LQ: diagonal of Q, n + m entries [q_y.., q_u.., q_z]'),
     P('design.r', 1.0, 'LQ: input weight R > 0', (1e-9, 1e12)),
@@ -111,7 +113,8 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
         stale_timeout_s=values['stale_timeout_s'],
         reference_timeout_s=values['reference_timeout_s'],
         max_reference_rad_s=values['max_reference_rad_s'],
-        standstill_after_s=values['standstill_after_s'])
+        standstill_after_s=values['standstill_after_s'],
+        allow_unstable_model=values['model.allow_unstable'])
 
 
 class PIPControllerNode(Node):

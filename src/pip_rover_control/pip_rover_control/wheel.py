@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import numpy as np
+
 from pip_rover_common import validate as v
 
 from .tdc import (
@@ -35,7 +37,7 @@ from .tdc import (
     matched_design,
     pole_design,
 )
-from .tdc.model import Y_UNITS_TO_RAD_S
+from .tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
 
 METHODS = ('lq', 'poles', 'gains', 'matched')
 WHEELS = ('left', 'right')
@@ -91,10 +93,34 @@ class ControllerConfig:
     #: A reference of exactly 0 held this long puts the wheel in standstill (0: the
     #: design's 2 % settling time; negative: never).
     standstill_after_s: float = 0.0
+    #: These motors are open-loop stable: an unstable model is taken as a mistake
+    #: unless this says it is meant.
+    allow_unstable_model: bool = False
 
     def __post_init__(self) -> None:
         if self.wheel not in WHEELS:
             raise ValueError(f'wheel must be one of {list(WHEELS)}, found {self.wheel!r}')
+        if not self.allow_unstable_model:
+            for name, model in (('model', self.model), ('match', self.design.match_model)):
+                if model is not None and not model.is_stable:
+                    pole = max(model.poles, key=abs)
+                    raise ValueError(
+                        f'{name}.a {model.a.tolist()} has an open-loop pole at {_z(pole)} '
+                        f'(|z| = {abs(pole):.4g} >= 1): a DC motor is open-loop stable, so this is '
+                        f'taken as a mistake; set model.allow_unstable true if it is meant')
+        if not self.limits.u_min <= 0.0 <= self.limits.u_max:
+            # No override: every stop (fault, stale input, shutdown, standstill) commands 0
+            # whatever the limits say, so limits without 0 would not be the limits in force.
+            raise ValueError(f'limits [{self.limits.u_min:g}, {self.limits.u_max:g}] % exclude 0, '
+                             f'the command every stop sends: keep u_min <= 0 <= u_max')
+        size = self.model.n + self.model.m
+        for name, values in (('design.q', self.design.q), ('design.poles', self.design.poles),
+                             ('design.gains', self.design.gains)):
+            if values and len(values) != size:
+                raise ValueError(
+                    f'{name} has {len(values)} entries; the model (n = {self.model.n}, '
+                    f'm = {self.model.m}) needs n + m = {size} (every design parameter is '
+                    f'checked, used or not: change the model and them in one atomic set)')
         v.real_scalar('standstill_after_s', self.standstill_after_s)
         v.real_scalar('stale_timeout_s', self.stale_timeout_s, positive=True)
         v.real_scalar('reference_timeout_s', self.reference_timeout_s, nonnegative=True)
@@ -119,13 +145,67 @@ def build_design(model: TransferFunction, spec: DesignSpec) -> PIPDesign:
 
 
 def check_design(config: ControllerConfig) -> PIPDesign:
-    """Design ``config``'s gains and check that the law takes them; ValueError says why not.
+    """Design ``config``'s gains and check that the law takes them and that the loop, with
+    its drive limits, settles; ValueError says why not.
 
     The one design of a change: :meth:`WheelController.reconfigure` applies it as is.
     """
     design = build_design(config.model, config.design)
     PIPLaw(design.k, config.model.n, limits=config.limits)      # the law's own checks
+    saturated_loop_check(design, config.limits)
     return design
+
+
+def _z(p: complex) -> str:
+    return f'{p.real:.4g}' if abs(p.imag) < 1e-12 else f'{p.real:.4g}{p.imag:+.4g}j'
+
+
+def saturated_loop_check(design: PIPDesign, limits: ActuatorLimits, *, band: float = 0.02) -> None:
+    """Run the law, clipped to ``limits``, on the design's own model: a step to half the
+    steady speed the limits reach, then back to 0. ValueError if either does not settle.
+
+    The linear design's poles say nothing once the drive saturates: an unstable model, or
+    limits that cannot push both ways, can make the clipped loop swing for ever at a
+    reference of 0 (the 0/100/0/100 % seen with model.a [-2.0]). Simulated with the law
+    itself (:class:`PIPLaw`, anti-windup included) and the model as a plant.
+    """
+    model = design.model
+    # Long enough for the linear loop to settle, and for the clipped loop to coast at the
+    # open-loop rate where the drive cannot brake (|p|^k to 2 % for the slowest pole p).
+    slowest = float(np.max(np.abs(model.poles))) if model.n else 0.0
+    coast = math.log(band) / math.log(slowest) if 0.0 < slowest < 1.0 else 0.0
+    n_phase = int(min(max(200, 4 * design.metrics.settling_samples, 2 * coast), 20000))
+    window = max(20, n_phase // 8)
+    reach = model.dc_gain * limits.u_max if math.isfinite(model.dc_gain) else 0.0
+    r_high = 0.5 * reach if reach > 0 else 1.0
+    law = PIPLaw(design.k, model.n, limits=limits)
+    plant = ModelSimulator(model)
+    y_log, u_log = [], []
+    with np.errstate(all='ignore'):
+        for r in (r_high, 0.0):
+            for _ in range(n_phase):
+                y = plant.y
+                u = law.step(y, r).u
+                plant.advance(u)
+                y_log.append(y)
+                u_log.append(u)
+    y_arr, u_arr = np.asarray(y_log), np.asarray(u_log)
+    limits_text = f'with the drive limits [{limits.u_min:g}, {limits.u_max:g}] %'
+    for phase, r in ((0, r_high), (1, 0.0)):
+        tail = y_arr[(phase + 1) * n_phase - window:(phase + 1) * n_phase]
+        u_tail = u_arr[(phase + 1) * n_phase - window:(phase + 1) * n_phase]
+        if not np.all(np.isfinite(tail)) or np.max(np.abs(tail - r)) > band * r_high:
+            what = (f'at a reference of {r:.4g} {model.y_unit}' if r
+                    else 'at rest (a reference of 0)')
+            if np.all(np.isfinite(tail)) and np.max(np.abs(tail)) <= 1e3 * max(r_high, 1.0):
+                swing = (f'the speed swings between {np.min(tail):.4g} and {np.max(tail):.4g} '
+                         f'{model.y_unit} and the command between {np.min(u_tail):.4g} and '
+                         f'{np.max(u_tail):.4g} %')
+            else:
+                swing = 'the speed diverges'
+            raise ValueError(f'{limits_text} this loop does not settle {what}: after '
+                             f'{n_phase} samples {swing} (refused: the clipped loop is not '
+                             f'stable, whatever its linear poles say)')
 
 
 @dataclass
