@@ -125,3 +125,26 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path):
     res = identify(tmp_path / 'nan.csv', '--input', 'u', '--output', 'y', '--orders', '1', 'x', '1',
                    check=False)
     assert res.returncode == 2 and 'NB must be an integer' in res.stderr
+
+
+def test_binary_data_out_of_range_values_and_a_missing_out_directory(tmp_path):
+    """Issue 15, defect 7: a binary input named no file, values near 1e300 gave "Array must
+    not contain infs or NaNs", and --out /nonexistent/dir/x.yaml created the directories."""
+    binary = tmp_path / 'binary.csv'
+    binary.write_bytes(bytes(range(256)) * 4)
+    res = identify(binary, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1', check=False)
+    assert res.returncode == 2 and f'{binary} is not a text file' in res.stderr, res.stderr
+    u = prbs(PRBSSpec(nbits=7))
+    y = scipy.signal.lfilter([0, 0.9572], [1, -0.2507], u)
+    huge = write(tmp_path / 'huge.csv', ['t', 'u', 'y'],
+                 [[0.05 * k, 1e300 * a, b] for k, (a, b) in enumerate(zip(u, y, strict=False))])
+    res = identify(huge, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1', check=False)
+    assert res.returncode == 2 and 'beyond +-1e+150' in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    good = write(tmp_path / 'good.csv', ['t', 'u', 'y'],
+                 [[0.05 * k, a, b] for k, (a, b) in enumerate(zip(u, y, strict=False))])
+    target = tmp_path / 'nonexistent' / 'dir' / 'x.yaml'
+    res = identify(good, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1',
+                   '--out', target, check=False)
+    assert res.returncode == 2 and 'no directory' in res.stderr, res.stderr
+    assert not (tmp_path / 'nonexistent').exists()

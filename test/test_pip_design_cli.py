@@ -53,7 +53,11 @@ def test_model_file(tmp_path):
     (['--a', -0.2507, '--b', 0.9572, '--poles', 1.5, 0.1], 'inside the unit circle'),
     (['--a', -0.2507, '--b', 0.9572, '--gains', 0.258, 2.0], 'unstable'),
     (['--a', -0.2507, '--b', 0.9572], 'exactly one design'),
-    (['--model', '/nonexistent/model.yaml', '--poles', 0.5, 0.5], 'cannot read model file'),
+    (['--model', '/nonexistent/model.yaml', '--poles', 0.5, 0.5], 'cannot read a YAML model file'),
+    # Issue 15, defect 7: six lines of numpy RuntimeWarning came before the error, and
+    # values near 1e300 said "Array must not contain infs or NaNs" or blamed controllability.
+    (['--a', -0.2507, '--b', 0.9572, '--q', 1e308, 1e308, '--r', 1e-308], 'q must be within +-1e+150'),
+    (['--a=-0.25', '--b', 1e300, '--poles', 0.5, 0.5], 'b must be within +-1e+150'),
     (['--a', -0.2507, '--b', 0.9572, '--bogus'], 'unrecognized arguments'),
 ])
 def test_bad_input_is_one_line_exit_2(args, words):
@@ -71,3 +75,20 @@ def test_bad_model_file_layout(tmp_path):
     f.write_text('model: {a: [-0.2], b: [1.0], colour: blue}\n')
     out = pip_design('--model', f, '--poles', 0.5, 0.5, check=False)
     assert out.returncode == 2 and 'unknown keys' in out.stderr
+
+
+def test_a_binary_model_file_is_named_in_one_line(tmp_path):
+    """Issue 15, defect 7: a binary file gave a UTF-8 decode error that did not name it."""
+    f = tmp_path / 'binary.yaml'
+    f.write_bytes(bytes(range(256)) * 4)
+    out = pip_design('--model', f, '--poles', 0.5, 0.5, check=False)
+    assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+    assert f'{f} is not a text file' in out.stderr
+
+
+def test_a_warning_is_one_line_too():
+    """Extreme but valid weights: scipy's DARE cross-check fails, and that is one line."""
+    out = pip_design('--a', -0.25, '--b', 1, '--q', 1e140, 1e140, '--r', 1e-140, check=False)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr == '' or all(line.startswith('pip_design: warning: ')
+                                   for line in out.stderr.strip().splitlines()), out.stderr

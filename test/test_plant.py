@@ -95,3 +95,14 @@ def test_reality_gap_parameters_change_live_and_are_validated(executor):
     assert sim.plant.config.right.slip == 0.05                             # nothing changed
     for p in sim.describe_parameters(['left.slip', 'left.radius_m', 'dead_zone_percent']):
         assert p.description and p.floating_point_range
+
+
+def test_an_unstable_sim_model_is_blamed_on_its_own_parameter():
+    """Issue 15, defect 7: left.a [-3.0] was refused as 'pole_mismatch 1.0 makes the motor
+    unstable', blaming the wrong parameter."""
+    from pip_rover_control.tdc import TransferFunction
+    from pip_rover_sim.plant import MotorConfig
+    with pytest.raises(ValueError, match=r'^left.a \[-3.0\] has an open-loop pole at 3 '):
+        MotorConfig(TransferFunction(a=[-3.0], b=[1.0]), side='left')
+    with pytest.raises(ValueError, match=r'^right.pole_mismatch 5.0 makes the motor unstable'):
+        MotorConfig(TransferFunction(a=[-0.25], b=[1.0]), pole_mismatch=5.0, side='right')

@@ -144,3 +144,30 @@ def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
             out = p.stdout.read() if p.stdout else ''
             print(f'--- {name} (exit {p.returncode}) ---\n{out}')    # shown when the test fails
             assert 'Traceback' not in out, f'{name}:\n{out}'
+
+
+def test_a_group_sigterm_is_a_normal_stop_for_rover_sim():
+    """Issue 15, defect 7: a SIGTERM to rover_sim's process group (which reaches its device
+    process as well) logged '[ERROR] the device process ended (exit code None)'. It is a
+    normal stop: no ERROR, exit code 0."""
+    import os
+
+    from helpers import own_domain_env
+    proc = subprocess.Popen([executable('pip_rover_sim', 'rover_sim'), '--ros-args',
+                             '--params-file', CONFIG], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            env=own_domain_env(50))
+    try:
+        end = time.monotonic() + 30
+        line = ''
+        while 'real time at' not in line and time.monotonic() < end:
+            line = proc.stdout.readline()
+        time.sleep(0.5)
+        os.killpg(proc.pid, signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    out = proc.stdout.read()
+    assert 'ERROR' not in out and 'Traceback' not in out, out

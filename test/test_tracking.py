@@ -427,3 +427,38 @@ def test_planner_survives_replanning_from_a_stop_plan(executor):
     spin_until(executor, lambda: planner.obstacle.vertices[0][0] < -1e29)
     executor.spin_once(timeout_sec=0.2)
     assert planner.plan.status == 'stop'
+
+
+def test_bad_obstacle_messages_are_said_once_per_change_and_counted(executor, capfd):
+    """Issue 15, defect 7: 25 bad obstacle messages gave 25 identical WARN lines. One line
+    per change of state, and the count on diagnostics."""
+    from geometry_msgs.msg import Point32, PolygonStamped
+    from rclpy.node import Node
+
+    from helpers import make_node, spin_until
+    from pip_rover_planner.planner_node import PathPlannerNode
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {})
+    probe = Node('obstacles', context=executor.context)
+    executor.add_node(probe)
+    pub = probe.create_publisher(PolygonStamped, 'obstacle', 10)
+    spin_until(executor, lambda: pub.get_subscription_count() > 0)
+
+    def polygon(frame, points):
+        msg = PolygonStamped()
+        msg.header.frame_id = frame
+        msg.polygon.points = [Point32(x=float(x), y=float(y)) for x, y in points]
+        return msg
+    two_points = polygon('odom', [(0.0, 0.0), (1.0, 0.0)])
+    for _ in range(25):
+        pub.publish(two_points)
+        executor.spin_once(timeout_sec=0.02)
+    spin_until(executor, lambda: planner.obstacles_ignored == 25)
+    for _ in range(5):
+        pub.publish(polygon('map', [(9.0, 0.0), (11.0, 0.0), (11.0, 2.0)]))
+    spin_until(executor, lambda: planner.obstacles_ignored == 30)
+    pub.publish(polygon('odom', [(9.0, -0.7), (11.0, -0.7), (11.0, 1.3), (9.0, 1.3)]))
+    spin_until(executor, lambda: planner._obstacle_problem is None)
+    err = capfd.readouterr().err
+    ignored = [line for line in err.splitlines() if 'obstacle messages ignored' in line]
+    assert len(ignored) == 2, ignored                  # one per kind of problem
+    assert sum('usable again (30 ignored' in line for line in err.splitlines()) == 1

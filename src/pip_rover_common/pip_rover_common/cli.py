@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from typing import Callable, NoReturn, Sequence
 
 
@@ -16,7 +17,9 @@ class OneLineParser(argparse.ArgumentParser):
 
 def run(prog: str, body: Callable[[Sequence[str] | None], int],
         argv: Sequence[str] | None = None) -> int:
-    """Run ``body(argv)``; a user mistake (ValueError, TypeError, OSError) is one line, exit 2."""
+    """Run ``body(argv)``; a user mistake (ValueError, TypeError, OSError) is one line, exit 2.
+    A warning is one line too (``prog: warning: ...``), without file and line."""
+    warnings.formatwarning = lambda msg, *_a, **_k: f'{prog}: warning: {msg}\n'
     try:
         return body(argv)
     except (ValueError, TypeError, OSError) as exc:

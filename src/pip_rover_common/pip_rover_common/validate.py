@@ -13,6 +13,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+#: The largest magnitude taken: the designs, filters and estimates form squares and
+#: products of their inputs, and beyond this they overflow a double (1e308).
+MAX_MAGNITUDE = 1e150
+
+
+def _too_large(name: str, found: Any) -> ValueError:
+    return ValueError(f'{name} must be within +-{MAX_MAGNITUDE:g} (the maths squares it, and '
+                      f'beyond that a double overflows: scale the units), found {found}')
+
 
 def real_scalar(name: str, value: Any, *, positive: bool = False,
                 nonnegative: bool = False) -> float:
@@ -22,6 +31,8 @@ def real_scalar(name: str, value: Any, *, positive: bool = False,
     x = float(value)
     if not np.isfinite(x):
         raise ValueError(f'{name} must be finite, found {x}')
+    if abs(x) > MAX_MAGNITUDE:
+        raise _too_large(name, f'{x:g}')
     if positive and not x > 0.0:
         raise ValueError(f'{name} must be > 0, found {x}')
     if nonnegative and not x >= 0.0:
@@ -61,6 +72,8 @@ def real_vector(name: str, value: Any, *, length: int | None = None,
         raise ValueError(f'{name} must have at least {min_length} entries, found {arr.size}')
     if not np.all(np.isfinite(arr)):
         raise ValueError(f'{name} must be finite, found {arr.tolist()}')
+    if arr.size and float(np.max(np.abs(arr))) > MAX_MAGNITUDE:
+        raise _too_large(name, f'{float(np.max(np.abs(arr))):g} among its entries')
     return arr
 
 
@@ -71,6 +84,8 @@ def square_matrix(name: str, value: Any, size: int) -> NDArray[np.float64]:
         raise ValueError(f'{name} must be {size}x{size}, found shape {arr.shape}')
     if not np.all(np.isfinite(arr)):
         raise ValueError(f'{name} must be finite')
+    if arr.size and float(np.max(np.abs(arr))) > MAX_MAGNITUDE:
+        raise _too_large(name, f'{float(np.max(np.abs(arr))):g} among its entries')
     return arr
 
 

@@ -23,6 +23,7 @@ from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
+from pip_rover_common.fileio import writable_dir
 
 from .ident import PRBSSpec, prbs
 from .ident.data import write_csv_atomic
@@ -40,7 +41,8 @@ PARAMETERS: list[ru.Param] = [
     P('prbs.amplitude', 15.0, 'half the PRBS step in percent', (0.0, 100.0), fixed=True),
     P('prbs.periods', 1, 'PRBS periods per operating point', (1, 1000), fixed=True),
     P('prbs.settle_samples', 40, 'samples held at each operating point first', (0, 100000), fixed=True),
-    P('output_csv', 'results/prbs.csv', 'where the record is written', fixed=True),
+    P('output_csv', 'prbs.csv', 'where the record is written (its directory must exist)',
+      fixed=True),
 ]
 
 
@@ -64,6 +66,8 @@ class PRBSExperimentNode(Node):
         self.inputs = {'left': base, 'right': np.roll(base, shift)}
         self.rate = float(v['sample_rate_hz'])
         self.output_csv = v['output_csv']
+        # Checked now, not when the experiment is over and its record would be lost.
+        writable_dir(self.output_csv)
         self.records: dict[str, list[tuple[float, float]]] = {w: [] for w in self.wheels}
         self.finished = False
         self._pubs = {w: self.create_publisher(JointState, f'wheel/{w}/command', 10)

@@ -17,7 +17,8 @@ the node: a record that does not fit in the pipe is dropped and counted):
 * child -> node: ``('ready', info)`` or ``('fatal', message)`` once at start, then
   ``('sample', Sample)`` at every sampling instant, ``('status', dict)`` once a
   second, ``('error', message)`` on a device error, ``('warn', message)`` (the
-  real-time priority could not be set), ``('stopped',)`` at the end.
+  real-time priority could not be set), ``('stopped', reason)`` at the end (``'SIGTERM'``
+  when a signal stopped it, as a process group's stop does; else ``''``).
 
 A device implements :class:`Device`; :class:`DeviceUnavailable` at open is fatal
 (the node exits with code 1), :class:`DeviceIOError` is retried with backoff.
@@ -304,6 +305,7 @@ class _Child:
         self.cfg, self.tx, self.rx = cfg, tx, rx
         self.loop = DeviceLoop(cfg, device, t0_ns=0)       # t0 is set when the loop starts
         self.running = True
+        self.stop_reason = ''
         self.dropped = 0
 
     def post(self, record: tuple) -> None:
@@ -372,7 +374,7 @@ class _Child:
         why = self.loop.shutdown()
         if why is not None:
             self.post(('error', why))
-        self.post(('stopped',))
+        self.post(('stopped', self.stop_reason))
 
 
 def run_device(cfg: LoopConfig, factory: Callable[[], Device], tx: Connection,
@@ -383,7 +385,7 @@ def run_device(cfg: LoopConfig, factory: Callable[[], Device], tx: Connection,
 
     def on_term(signum, frame):                       # noqa: ARG001 - handler signature
         if child is not None:
-            child.running = False
+            child.running, child.stop_reason = False, 'SIGTERM'
     signal.signal(signal.SIGTERM, on_term)
     try:
         device = factory()

@@ -259,10 +259,18 @@ class WheelIONode(Node):
                     elif kind == 'warn':
                         self.get_logger().warning(record[1])
                     elif kind in ('stopped', 'ended'):
-                        if not self._stopping:
+                        if self._stopping:
+                            return
+                        if kind == 'stopped' and record[1:] == ('SIGTERM',):
+                            # A normal stop (a process group's SIGTERM reaches the child
+                            # too): the motors are at 0, the node follows.
+                            self.get_logger().info('the device process stopped on SIGTERM, '
+                                                   'motors at 0; stopping')
+                            self.exit_code, self.finished = 0, True
+                        else:
                             self.get_logger().error(
-                                f'the device process ended (exit code '
-                                f'{self.device.proc.exitcode}); stopping')
+                                f'the device process ended unexpectedly (exit code '
+                                f'{self.device.proc.exitcode}); motors at 0, stopping')
                             self.exit_code, self.finished = 1, True
                         return
 

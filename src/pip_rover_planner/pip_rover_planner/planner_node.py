@@ -249,6 +249,8 @@ class PathPlannerNode(Node):
         self._pending_ns: int | None = None          # a lock-step tick waiting for its pose
         self._pending_since = 0
         self.pose_wait_timeouts = 0
+        self.obstacles_ignored = 0
+        self._obstacle_problem: str | None = None
         self._replan_pending = False
         self.plan_done = False
         self._refs_over = False                      # references 0 for good
@@ -579,7 +581,10 @@ class PathPlannerNode(Node):
         values = {'mode': st.mode, 'phase': st.phase, 'weight': st.weight,
                   'cross_track_m': st.cross_track_m, 'max_cross_track_m': st.max_cross_track_m,
                   'heading_rad': st.heading_rad, 'goal_reached': st.goal_reached,
-                  'pose_wait_timeouts': self.pose_wait_timeouts}
+                  'pose_wait_timeouts': self.pose_wait_timeouts,
+                  'obstacles_ignored': self.obstacles_ignored}
+        if level == ru.OK and self._obstacle_problem is not None:
+            level, message = ru.WARN, f'obstacle messages ignored: {self._obstacle_problem}'
         self._diag_pub.publish(ru.diagnostic_array(self.get_clock().now().to_msg(),
                                                    f'{self.get_name()}: pose tracking',
                                                    'path_planner', level, message, values))
@@ -634,15 +639,29 @@ class PathPlannerNode(Node):
             self._answer(self._pending_ns)
 
     def _on_obstacle(self, msg: PolygonStamped) -> None:
+        problem, obstacle = None, None
         if msg.header.frame_id and msg.header.frame_id != self.frame_id:
-            self.get_logger().warn(f'obstacle in frame {msg.header.frame_id!r} ignored: '
-                                   f'expected {self.frame_id!r} (no TF here)')
+            problem = f'frame {msg.header.frame_id!r}, expected {self.frame_id!r} (no TF here)'
+        else:
+            try:
+                obstacle = Obstacle(tuple((float(p.x), float(p.y)) for p in msg.polygon.points))
+            except ValueError as exc:
+                problem = str(exc)
+        if problem is not None:
+            # One line per change of state, not one per message; the count is on diagnostics.
+            self.obstacles_ignored += 1
+            if problem != self._obstacle_problem:
+                self.get_logger().warn(f'obstacle messages ignored: {problem} (said once until '
+                                       f'it changes; counted as obstacles_ignored on diagnostics)')
+                self._obstacle_problem = problem
             return
-        try:
-            self.obstacle = Obstacle(tuple((float(p.x), float(p.y)) for p in msg.polygon.points))
-        except ValueError as exc:
-            self.get_logger().warn(f'obstacle message ignored: {exc}')
-            return
+        if self._obstacle_problem is not None:
+            self.get_logger().info(f'obstacle messages usable again ({self.obstacles_ignored} '
+                                   f'ignored so far)')
+            self._obstacle_problem = None
+        if obstacle == self.obstacle:
+            return                      # the same obstacle again: the plan stands
+        self.obstacle = obstacle
         self._request_replan()
 
     # --- parameters ------------------------------------------------------

@@ -52,16 +52,22 @@ class MotorConfig:
     slip: float = 0.0
     tach_gain: float = 1.0
     tach_bias_rad_s: float = 0.0
+    #: The parameter prefix in messages (``'left'``: ``left.a``); '' for none.
+    side: str = ''
+
+    def _name(self, field_name: str) -> str:
+        return f'{self.side}.{field_name}' if self.side else field_name
 
     def __post_init__(self) -> None:
         for name in ('gain_mismatch', 'pole_mismatch', 'tach_gain'):
-            v.real_scalar(name, getattr(self, name), positive=True)
+            v.real_scalar(self._name(name), getattr(self, name), positive=True)
         v.real_scalar('dead_zone_percent', self.dead_zone_percent, nonnegative=True)
-        v.real_scalar('tach_bias_rad_s', self.tach_bias_rad_s)
+        v.real_scalar(self._name('tach_bias_rad_s'), self.tach_bias_rad_s)
         if self.radius_m is not None:
-            v.real_scalar('radius_m', self.radius_m, positive=True)
+            v.real_scalar(self._name('radius_m'), self.radius_m, positive=True)
         if not 0.0 <= self.slip < 1.0:
-            raise ValueError(f'slip must be in [0, 1), found {self.slip}')
+            raise ValueError(f'{self._name("slip")} must be in [0, 1), found {self.slip}')
+        self.true_model()                       # the true motor must be stable
         if not self.u_min < self.u_max:
             raise ValueError(f'u_min must be < u_max, found {self.u_min} and {self.u_max}')
 
@@ -70,8 +76,14 @@ class MotorConfig:
         true = TransferFunction(a=m.a * self.pole_mismatch, b=m.b * self.gain_mismatch,
                                 delay=m.delay, sample_time_s=m.sample_time_s,
                                 y_unit=m.y_unit, u_unit=m.u_unit)
+        if not m.is_stable:
+            pole = max(m.poles, key=abs)
+            raise ValueError(f'{self._name("a")} {m.a.tolist()} has an open-loop pole at '
+                             f'{pole.real:.4g} (|z| = {abs(pole):.4g} >= 1): the simulated motors '
+                             f'are stable DC motors')
         if not true.is_stable:
-            raise ValueError(f'pole_mismatch {self.pole_mismatch} makes the motor unstable')
+            raise ValueError(f'{self._name("pole_mismatch")} {self.pole_mismatch} makes the motor '
+                             f'unstable (its true a = {true.a.tolist()})')
         return true
 
 

@@ -120,8 +120,7 @@ def config_from_parameters(values: dict[str, Any], sample_time_s: float) -> SimC
                                 u_min=values['drive_min'], u_max=values['drive_max'],
                                 radius_m=values[f'{s}.radius_m'] or None, slip=values[f'{s}.slip'],
                                 tach_gain=values[f'{s}.tach_gain'],
-                                tach_bias_rad_s=values[f'{s}.tach_bias_rad_s'])
-        motors[s].true_model()          # stability check
+                                tach_bias_rad_s=values[f'{s}.tach_bias_rad_s'], side=s)
     return SimConfig(left=motors['left'], right=motors['right'],
                      geometry=DriveGeometry(values['wheel_radius_m'], values['track_m']),
                      tach_noise_std_rad_s=values['tach_noise_std_rad_s'],

@@ -21,6 +21,7 @@ from typing import Sequence
 import numpy as np
 
 from pip_rover_common.cli import OneLineParser, run
+from pip_rover_common.fileio import writable_dir
 
 from ..ident import ConvergenceWarning, Estimate, IdentificationError, SearchEntry, search
 from ..ident.data import Experiment, load_csv
@@ -92,7 +93,6 @@ def plot_fit(path: str, exp: Experiment, est: Estimate) -> None:
     ax2.set_ylabel(f'{exp.input_column} [%]')
     ax2.set_xlabel('time [s]')
     fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -104,6 +104,9 @@ def _main(argv: Sequence[str] | None) -> int:
     delays = parse_range(args.orders[2], 'DELAY')
     if ns.start < 1 or nbs.start < 1 or delays.start < 0:
         raise ValueError('orders need NA >= 1, NB >= 1 and DELAY >= 0')
+    for path in (args.out, args.plot):
+        if path:
+            writable_dir(path)               # before the estimation, not after it
     exp = load_csv(args.data, args.input, args.output, time_column=args.time_column,
                    sample_time_s=args.sample_time, y_unit=args.y_unit)
     entries = search(exp.u, exp.y, ns, nbs, delays, tol=args.tol, max_iter=args.max_iter)
@@ -151,7 +154,6 @@ def _main(argv: Sequence[str] | None) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     warnings.simplefilter('always', ConvergenceWarning)
-    warnings.formatwarning = lambda msg, cat, *a, **k: f'identify: warning: {msg}\n'
     return run('identify', _main, argv)
 
 

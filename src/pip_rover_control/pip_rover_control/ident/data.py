@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from dataclasses import dataclass
@@ -12,7 +13,8 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from pip_rover_common.fileio import atomic_open
+from pip_rover_common import validate as v
+from pip_rover_common.fileio import atomic_open, read_text
 
 from .sriv import IdentificationError
 
@@ -59,10 +61,9 @@ def load_csv(path: str | os.PathLike, input_column: str, output_column: str, *,
     """
     p = Path(path)
     try:
-        with p.open(newline='') as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise IdentificationError(f'cannot read {p}: {exc.strerror}') from exc
+        rows = list(csv.reader(io.StringIO(read_text(p, 'a CSV file'), newline='')))
+    except (ValueError, csv.Error) as exc:
+        raise IdentificationError(str(exc)) from exc
     if not rows:
         raise IdentificationError(f'{p} is empty; expected a header row and data')
     header = [h.strip() for h in rows[0]]
@@ -90,6 +91,10 @@ def load_csv(path: str | os.PathLike, input_column: str, output_column: str, *,
             if not math.isfinite(x):
                 raise IdentificationError(f'{p} line {line}, column {c!r} is {text}; remove or '
                                           'repair that row')
+            if abs(x) > v.MAX_MAGNITUDE:
+                raise IdentificationError(f'{p} line {line}, column {c!r}: {text} is beyond '
+                                          f'+-{v.MAX_MAGNITUDE:g}, where the estimation\'s sums '
+                                          f'of squares overflow; scale the column')
             values[c].append(x)
     u = np.array(values[input_column])
     y = np.array(values[output_column])

@@ -15,6 +15,7 @@ rank(g) = 1, so single-input pole assignment uses Ackermann's formula.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Sequence
@@ -227,13 +228,15 @@ def lq_design(model: TransferFunction, q: ArrayLike, r: float, *, tol: float = 1
     F, g = system.F, system.g
     P = Q.copy()
     for it in range(1, v.integer('max_iter', max_iter, minimum=1) + 1):
-        Pg = P @ g
-        k = (g @ P @ F) / (g @ Pg + R)                  # eq. (13), first line
-        P_next = F.T @ P @ (F - np.outer(g, k)) + Q      # eq. (13), second line
-        P_next = 0.5 * (P_next + P_next.T)
+        with np.errstate(all='ignore'):             # an overflow is caught just below
+            Pg = P @ g
+            k = (g @ P @ F) / (g @ Pg + R)                  # eq. (13), first line
+            P_next = F.T @ P @ (F - np.outer(g, k)) + Q      # eq. (13), second line
+            P_next = 0.5 * (P_next + P_next.T)
         if not np.all(np.isfinite(P_next)):
-            raise DesignError('the Riccati recursion diverged; check that the weighting on '
-                              'the integral state q_z is > 0')
+            raise DesignError('the Riccati recursion diverged (P overflowed a double); check '
+                              'that the weighting on the integral state q_z is > 0, and that '
+                              'Q and R are not far apart in scale (only their ratio matters)')
         step = float(np.max(np.abs(P_next - P)))
         P = P_next
         if step <= tol * max(1.0, float(np.max(np.abs(P)))):
@@ -244,9 +247,15 @@ def lq_design(model: TransferFunction, q: ArrayLike, r: float, *, tol: float = 1
     k = (g @ P @ F) / (g @ P @ g + R)
     mismatch = float('nan')
     try:
-        P_dare = scipy.linalg.solve_discrete_are(F, g[:, None], Q, np.array([[R]]))
-        k_dare = (g @ P_dare @ F) / (g @ P_dare @ g + R)
+        # scipy's own warnings on an ill-conditioned pencil are not the user's: the
+        # outcome is reported once, below.
+        with warnings.catch_warnings(), np.errstate(all='ignore'):
+            warnings.simplefilter('ignore', RuntimeWarning)
+            P_dare = scipy.linalg.solve_discrete_are(F, g[:, None], Q, np.array([[R]]))
+            k_dare = (g @ P_dare @ F) / (g @ P_dare @ g + R)
         mismatch = float(np.max(np.abs(k - k_dare)))
+        if not math.isfinite(mismatch):
+            raise ValueError('not finite')
     except (np.linalg.LinAlgError, ValueError):
         warnings.warn('scipy.linalg.solve_discrete_are failed; the recursion result is '
                       'not cross-checked', RuntimeWarning, stacklevel=2)

@@ -22,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from pip_rover_common.fileio import atomic_open
+from pip_rover_common.fileio import atomic_open, read_text
 
 from .model import TransferFunction
 
@@ -30,10 +30,7 @@ from .model import TransferFunction
 def load_model(path: str | os.PathLike) -> TransferFunction:
     """Read the ``model`` block of a model file; errors name the file and what is wrong."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ValueError(f'cannot read model file {p}: {exc.strerror}') from exc
+    text = read_text(p, 'a YAML model file')
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
