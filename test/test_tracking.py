@@ -6,6 +6,7 @@ with the PIP laws (the cascade the check is about).
 """
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -462,3 +463,55 @@ def test_bad_obstacle_messages_are_said_once_per_change_and_counted(executor, ca
     ignored = [line for line in err.splitlines() if 'obstacle messages ignored' in line]
     assert len(ignored) == 2, ignored                  # one per kind of problem
     assert sum('usable again (30 ignored' in line for line in err.splitlines()) == 1
+
+
+def _odometry(x, y, yaw, stamp, frame='odom'):
+    from nav_msgs.msg import Odometry
+
+    from pip_rover_common.msgs import yaw_to_quaternion
+    msg = Odometry()
+    msg.header.frame_id, msg.header.stamp = frame, stamp
+    msg.pose.pose.position.x, msg.pose.pose.position.y = x, y
+    msg.pose.pose.orientation = yaw_to_quaternion(yaw)
+    return msg
+
+
+def test_a_restarted_planner_plans_from_where_the_rover_is(executor):
+    """Issue 15, defect 8: a restarted path_planner planned to (20, 0) from the origin while
+    odometry had the rover at (14.6, -18.3). With a fresh pose that is not at start.*, the
+    plan starts at the pose, along its heading."""
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+
+    from helpers import make_node, spin_until
+    from pip_rover_planner.planner_node import PathPlannerNode
+    odom = Node('odometry', context=executor.context)
+    executor.add_node(odom)
+    pub = odom.create_publisher(Odometry, 'odom', 10)
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'obstacle.enabled': False})
+    spin_until(executor, lambda: pub.get_subscription_count() > 0)
+    x, y, yaw = 14.6, -18.3, 0.5
+
+    def publish_and_started():
+        pub.publish(_odometry(x, y, yaw, odom.get_clock().now().to_msg()))
+        return planner.start_source is not None
+    spin_until(executor, publish_and_started, timeout_s=5)
+    assert planner.start_source == 'pose'
+    np.testing.assert_allclose(planner.plan.poses[0][:3], [x, y, yaw], atol=1e-9)
+    goal = planner.tracker.goal
+    np.testing.assert_allclose([goal.x, goal.y], [x + 20 * np.cos(yaw), y + 20 * np.sin(yaw)],
+                               atol=1e-6)
+
+
+def test_without_a_pose_the_planner_says_it_plans_from_start(executor, capfd):
+    """No pose within start_pose_wait_s: the plan starts at start.*, and the log says so."""
+    from helpers import make_node, spin_until
+    from pip_rover_planner.planner_node import PathPlannerNode
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'start_pose_wait_s': 0.3})
+    t0 = time.monotonic()
+    spin_until(executor, lambda: planner.start_source is not None, timeout_s=5)
+    assert time.monotonic() - t0 >= 0.3
+    assert planner.start_source == 'start.*'
+    np.testing.assert_allclose(planner.plan.poses[0][:2], [0.0, 0.0])
+    err = capfd.readouterr().err
+    assert 'no fresh pose on odom within 0.3 s: planning from start.* (0.00, 0.00, 0.0 deg)' in err

@@ -110,6 +110,10 @@ PARAMETERS: list[ru.Param] = [
     P('start.y', 0.0, 'start y in m', (-1e6, 1e6)),
     P('start.yaw', 0.0, 'start heading (the direction of travel) in rad', (-10.0, 10.0)),
     P('goal_distance_m', 20.0, 'goal distance along the start heading', (0.01, 1e6)),
+    P('start_pose_wait_s', 2.0, 'on start, wall time to wait for a fresh pose on pose_topic: '
+      'one away from start.* becomes the start (a restarted planner plans from where the rover '
+      'is); none by then: plan from start.*, with a warning (lock step: no wait)', (0.0, 60.0),
+      fixed=True),
     P('sample_rate_hz', 20.0, 'reference rate', (1.0, 1000.0), fixed=True),
     P('frame_id', 'odom', 'frame of the planned path', fixed=True),
     P('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
@@ -212,6 +216,9 @@ class PathPlannerNode(Node):
             raise ValueError('lock_step:=true follows the ticks of a lock-step sim: start the '
                              'planner with use_sim_time:=true as well')
         self.pose_wait_ns = int(v['pose_wait_s'] * 1e9)
+        self.start_pose_wait_s = float(v['start_pose_wait_s'])
+        self.start_source: str | None = None          # where the first plan started from
+        self._start_wait_since: float | None = None
         self.asked_cfg, self.origin, self.obstacle = config_from_parameters(v)
         self.reachable: dict[str, float] = {}
         self._set_cfg()
@@ -339,7 +346,9 @@ class PathPlannerNode(Node):
                 'slow_wheel': d.slow, 'bandwidth_rad_s': d.bandwidth_rad_s,
                 'k_x': d.gains.k_x, 'k_y': d.gains.k_y, 'k_theta': d.gains.k_theta,
                 'spectral_radius': d.spectral_radius},
-            'pose_wait_timeouts': self.pose_wait_timeouts})))
+            'pose_wait_timeouts': self.pose_wait_timeouts,
+            'start': [self.origin.x, self.origin.y, self.origin.yaw],
+            'start_source': self.start_source})))
 
     def _expected_clearance(self) -> float | None:
         """The clearance of the path the wheels are expected to drive (None: no obstacle or
@@ -445,7 +454,7 @@ class PathPlannerNode(Node):
         if self._t0_ns is None:
             # Nothing goes out until every listener is matched: a reference published
             # before then could reach one controller and not the other.
-            if not self._listeners_ready():
+            if not self._listeners_ready() or not self._start_pose_decided(now):
                 return
             self._t0_ns = now
             self._started = True
@@ -461,6 +470,44 @@ class PathPlannerNode(Node):
             self._pending_ns, self._pending_since = now, time.monotonic_ns()
             return
         self._answer(now)
+
+    def _start_pose_decided(self, now: int) -> bool:
+        """Where the first plan starts: from a fresh pose that is not at ``start.*`` (a
+        restarted planner in a running graph), else from ``start.*``; real time waits up to
+        ``start_pose_wait_s`` for a pose, and says so when none came."""
+        if self.start_source is not None:
+            return True
+        newest = self._poses[-1] if self._poses else None
+        max_age = int(self.tracking_cfg.max_pose_age_s * 1e9)
+        fresh = newest is not None and not newest[2] and now - newest[0] <= max_age
+        o = self.origin
+        given = f'start.* ({o.x:.2f}, {o.y:.2f}, {math.degrees(o.yaw):.1f} deg)'
+        if fresh:
+            pose = newest[1]
+            far = (math.hypot(pose.x - o.x, pose.y - o.y) > self.tracking_cfg.xy_goal_tolerance_m
+                   or abs(wrap_angle(pose.yaw - o.yaw)) > self.tracking_cfg.yaw_goal_tolerance_rad)
+            if far:
+                self.get_logger().warn(
+                    f'the rover is at ({pose.x:.2f}, {pose.y:.2f}, {math.degrees(pose.yaw):.1f} deg) '
+                    f'by {self.pose_topic}, not at {given}: planning from its pose')
+                self.origin = Pose2D(pose.x, pose.y, pose.yaw)
+                self._start_plan(self.origin, 0.0, 0.0)
+                self._publish_plan()
+            self.start_source = 'pose' if far else 'start.* (the pose agrees)'
+            return True
+        if self._start_wait_since is None:
+            self._start_wait_since = time.monotonic()
+            if not self.lock_step and self.start_pose_wait_s > 0:
+                self.get_logger().info(f'waiting up to {self.start_pose_wait_s:g} s for a pose on '
+                                       f'{self.pose_topic} to start from')
+        if self.lock_step or time.monotonic() - self._start_wait_since >= self.start_pose_wait_s:
+            if not self.lock_step:
+                self.get_logger().warn(f'no fresh pose on {self.pose_topic} within '
+                                       f'{self.start_pose_wait_s:g} s: planning from {given} as '
+                                       f'given, the rover assumed there')
+            self.start_source = 'start.*'
+            return True
+        return False
 
     def _pose_due_ns(self, now: int) -> int:
         return now - int(round(self.tracking_cfg.latency_samples * self.cfg.sample_time_s * 1e9))
