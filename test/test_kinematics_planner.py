@@ -231,3 +231,13 @@ def test_a_stop_plan_without_segments_can_be_replanned_from():
     huge = Obstacle(((-1e30, -1e30), (1e30, -1e30), (1e30, 1e30), (-1e30, 1e30)))
     with pytest.raises(PlanningError):
         plan_path(Pose2D(), huge, cfg)
+
+
+def test_a_plan_too_long_to_sample_is_refused():
+    """Found by test_fuzz: goal_distance_m 1e6 at 0.05 m/s made a plan of 10 million
+    samples ('speed profile does not terminate', raised inside a parameter set). Plans are
+    bounded, and the refusal says what to change."""
+    from pip_rover_planner.planner import PlannerConfig
+    with pytest.raises(ValueError, match='plans are limited to 3600 s .*nearer goal'):
+        PlannerConfig(goal_distance_m=1e6, cruise_speed_m_s=0.05)
+    PlannerConfig(goal_distance_m=500.0)                 # 31 min at 0.4 m/s: fine

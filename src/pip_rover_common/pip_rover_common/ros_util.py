@@ -183,6 +183,9 @@ def validated_parameters(node: Node, spec: Sequence[Param], build: Callable[[dic
 
     node.add_on_set_parameters_callback(on_set)
     node.add_post_set_parameters_callback(post_set)
+    # The configuration the parameters held now make: a held parameter is always valid, so
+    # this never raises, and it equals the state in force (the fuzz tests check both).
+    node.build_held_configuration = lambda: build(parameter_values(node, all_names))
     return guard
 
 

@@ -174,7 +174,7 @@ def saturated_loop_check(design: PIPDesign, limits: ActuatorLimits, *, band: flo
     # open-loop rate where the drive cannot brake (|p|^k to 2 % for the slowest pole p).
     slowest = float(np.max(np.abs(model.poles))) if model.n else 0.0
     coast = math.log(band) / math.log(slowest) if 0.0 < slowest < 1.0 else 0.0
-    n_phase = int(min(max(200, 4 * design.metrics.settling_samples, 2 * coast), 20000))
+    n_phase = int(min(max(200, 4 * design.metrics.settling_samples, 2 * coast), 8000))
     window = max(20, n_phase // 8)
     reach = model.dc_gain * limits.u_max if math.isfinite(model.dc_gain) else 0.0
     r_high = 0.5 * reach if reach > 0 else 1.0

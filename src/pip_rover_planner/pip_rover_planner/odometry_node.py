@@ -29,7 +29,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -127,7 +126,7 @@ class OdometryNode(Node):
             return                           # another robot's joints, or no velocities
         drive = (msg.effort[il], msg.effort[ir]) if len(msg.effort) > max(il, ir) else None
         wl, wr = self.rest(wl, wr, drive)
-        t = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
+        t = msgs.stamp_to_ns(msg.header.stamp) * 1e-9      # any stamp (rclpy refuses negative ones)
         rejected = self.core.rejected
         pose = self.core.update(wl, wr, t)
         good = self.core.rejected == rejected

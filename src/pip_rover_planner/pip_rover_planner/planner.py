@@ -89,6 +89,10 @@ def _inside(P: NDArray, V: NDArray) -> NDArray:
     return inside
 
 
+#: The longest plan, in s (72 000 samples at 20 Hz).
+MAX_PLAN_S = 3600.0
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """Everything the planner needs besides the start and the obstacle."""
@@ -117,6 +121,16 @@ class PlannerConfig:
         if top > self.max_wheel_speed_rad_s:
             raise ValueError(f'cruise speed {self.cruise_speed_m_s} m/s needs {top:.3f} rad/s at '
                              f'the wheels, above max_wheel_speed_rad_s {self.max_wheel_speed_rad_s}')
+        # A plan is sampled (and replanned, and tracked) whole: bound its size. The detour
+        # round an obstacle adds at most half the distance again.
+        duration = (1.5 * self.goal_distance_m / self.cruise_speed_m_s
+                    + self.cruise_speed_m_s / self.max_accel_m_s2)
+        if duration > MAX_PLAN_S:
+            raise ValueError(f'a plan of goal_distance_m {self.goal_distance_m:g} m at '
+                             f'cruise_speed_m_s {self.cruise_speed_m_s:g} m/s could last '
+                             f'{duration:.0f} s; plans are limited to {MAX_PLAN_S:.0f} s '
+                             f'({MAX_PLAN_S / self.sample_time_s:.0f} samples): set a nearer goal '
+                             f'or a higher cruise speed')
 
     @property
     def corridor_m(self) -> float:
