@@ -10,9 +10,12 @@ wrong type, non-finite, of the wrong length, sequences of sets, one at a time as
 * a controller still answers a speed sample at once.
 
 Topics: random messages on each subscribed topic (NaN, inf, extremes, empty and wrong
-lengths, wrong frames and names, any stamp). No crash, nothing non-finite published,
+lengths, wrong frames and names, any stamp) of the controller, odometry, the planner,
+twist_to_wheels and rover_sim (in real time). No crash, nothing non-finite published,
 no wheel reference beyond the planner's or twist node's limit, no command outside the
-controller's drive limits.
+controller's drive limits, no drive applied outside the sim's.
+
+wheel_io is left out: it needs a U12 (its I/O core is the sim's, fuzzed here).
 
 The default profile (``scripts/test``) runs ``FUZZ_EXAMPLES`` examples per property
 (the planner's, which replan on most sets, half as many); ``scripts/bench fuzz``
@@ -375,4 +378,41 @@ def test_twist_topics(executor):
             executor.spin_once(timeout_sec=0.02)
         _limit_check(refs, node.core.limits.max_wheel_speed_rad_s)
         refs.clear()
+    prop()
+
+
+def test_sim_command_topics(executor):
+    """rover_sim in real time (its device process running): random commands, some with the
+    newest sample's stamp (which the gate takes), the rest with any stamp. The drive applied
+    stays within the drive limits, and every speed published is finite."""
+    from sensor_msgs.msg import JointState
+
+    from pip_rover_common.msgs import stamp_to_ns
+    from pip_rover_sim.sim_node import RoverSimNode
+    sim = make_node(executor, RoverSimNode, 'rover_sim', {})
+    probe = make_node(executor, _Probe, 'probe')
+    joints = probe.listen(JointState, 'joint_states')
+    speeds = probe.listen(JointState, 'wheel/left/speed')
+    pubs = {s: probe.create_publisher(JointState, f'wheel/{s}/command', 10) for s in ('left', 'right')}
+    spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()) and speeds)
+    lo, hi = sim.sim_config.left.u_min, sim.sim_config.left.u_max
+
+    @settings(max_examples=max(10, PROFILE.max_examples // 4))
+    @given(st.lists(st.tuples(st.sampled_from(sorted(pubs)), st.booleans(),
+                              joint_states(['left_wheel_joint', 'right_wheel_joint'])),
+                    min_size=1, max_size=4))
+    def prop(msgs_):
+        for side, newest, msg in msgs_:
+            if newest and speeds:
+                msg.header.stamp = speeds[-1].header.stamp
+                msg.name = [f'{side}_wheel_joint']
+            pubs[side].publish(msg)
+        for _ in range(3):
+            executor.spin_once(timeout_sec=0.01)
+        for j in joints:
+            assert finite_msg(j.velocity) and all(lo <= u <= hi for u in j.effort), j
+        assert all(finite_msg(s.velocity) for s in speeds)
+        assert stamp_to_ns(speeds[-1].header.stamp) > 0
+        joints.clear()
+        del speeds[:-1]
     prop()
