@@ -64,6 +64,19 @@ def test_search_json_model_file_plot_and_pip_design(data, tmp_path):
                             capture_output=True, text=True, check=True)
     k = json.loads(design.stdout)['gains']
     np.testing.assert_allclose(k, [0.2580, -0.0384], atol=3e-3)
+    # The model file holds the estimate's covariance, whose diagonal is the standard errors'
+    # squares; pip_design's Monte Carlo draws from it (issue 14, section 3).
+    cov = np.array(meta['covariance'])
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), se, rtol=1e-9)
+    env = tmp_path / 'envelope.png'
+    mc = subprocess.run([executable('pip_rover_control', 'pip_design'), '--model', str(model_file),
+                         '--q', '700', '1', '--r', '10', '--monte-carlo', '200', '--plot', str(env),
+                         '--json'], capture_output=True, text=True, check=True)
+    s = json.loads(mc.stdout)['monte_carlo']
+    assert s['runs'] == 200 and s['stable'] == 200
+    lo, mid, hi = s['settling_samples_p5_p50_p95']
+    assert lo <= mid <= hi and abs(mid - 104) <= 5            # the paper's right design: 104
+    assert env.stat().st_size > 10_000
 
 
 def test_text_table(data):

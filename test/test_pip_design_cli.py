@@ -59,6 +59,12 @@ def test_model_file(tmp_path):
     (['--a', -0.2507, '--b', 0.9572, '--q', 1e308, 1e308, '--r', 1e-308], 'q must be within +-1e+150'),
     (['--a=-0.25', '--b', 1e300, '--poles', 0.5, 0.5], 'b must be within +-1e+150'),
     (['--a', -0.2507, '--b', 0.9572, '--bogus'], 'unrecognized arguments'),
+    (['--a', -0.2507, '--b', 0.9572, '--q', 700, 1, '--r', 10, '--monte-carlo', 50],
+     'needs the model\'s uncertainty'),
+    (['--a', -0.2507, '--b', 0.9572, '--q', 700, 1, '--r', 10, '--monte-carlo', 50,
+      '--model-sd', 0.01], '--model-sd must have 2 entries'),
+    (['--a', -0.2507, '--b', 0.9572, '--q', 700, 1, '--r', 10, '--plot', 'x.png'],
+     'give --monte-carlo N too'),
 ])
 def test_bad_input_is_one_line_exit_2(args, words):
     out = pip_design(*args, check=False)

@@ -190,3 +190,48 @@ def test_closed_loop_tf_first_order_closed_form(model, q, r, k_paper):
     np.testing.assert_allclose(step, d.metrics.y, atol=1e-10)
     np.testing.assert_allclose(np.sort_complex(np.roots(den)), d.closed_loop_poles, atol=1e-9)
     assert np.sum(num) / np.sum(den) == pytest.approx(1.0)
+
+
+def test_monte_carlo_poles_follow_the_closed_form_of_each_drawn_model():
+    """Issue 14, section 3: for a first-order model y+ = -a y + b u with the gains
+    k = [f0, -kI] kept, the closed loop's poles are the roots of
+    z^2 - (1 - a - b (f0 + kI)) z + (-a - b f0) (from F - g k of the NMSS). Every draw's
+    poles, and so the spread reported, must be those of its own (a, b)."""
+    from pip_rover_control.tdc.uncertainty import monte_carlo
+    model = TransferFunction(a=[-0.25], b=[1.2639])
+    d = pole_design(model, [0.6, 0.6])
+    f0, ki = d.k[0], d.k_i
+    cov = np.array([[0.02 ** 2, 0.3 * 0.02 * 0.05], [0.3 * 0.02 * 0.05, 0.05 ** 2]])
+    mc = monte_carlo(d, cov, 2000, seed=3)
+    # The draws follow the covariance (2000 draws: within 10 %).
+    np.testing.assert_allclose(np.cov(mc.draws.T), cov, rtol=0.1, atol=1e-5)
+    closed = []
+    for (a, b), poles in zip(mc.draws, mc.poles, strict=True):
+        roots = np.roots([1.0, -(1.0 - a - b * (f0 + ki)), -a - b * f0])
+        roots = roots[np.argsort(np.abs(roots), kind='stable')]
+        np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(roots), atol=1e-9)
+        closed.append(np.abs(roots))
+    closed = np.array(closed)
+    radius = np.max(closed, axis=1)
+    assert np.array_equal(mc.stable, radius < 1.0)
+    s = mc.summary()
+    np.testing.assert_allclose(s['spectral_radius_p5_p50_p95'],
+                               np.percentile(radius, [5, 50, 95]), rtol=1e-12)
+    # Around the nominal double pole at 0.6 the spread is real: a 0.02 / 0.05 s.d. moves it.
+    lo, mid, hi = s['spectral_radius_p5_p50_p95']
+    assert lo < 0.6 < hi and abs(mid - 0.6) < 0.05
+
+
+def test_monte_carlo_step_responses_agree_with_step_metrics():
+    """The envelope's responses (lfilter on the closed loop's transfer function) are the
+    same responses step_metrics simulates, draw by draw."""
+    from pip_rover_control.tdc import step_metrics
+    from pip_rover_control.tdc.design import closed_loop_matrix  # noqa: F401 - the same loop
+    from pip_rover_control.tdc.nmss import nmss
+    from pip_rover_control.tdc.uncertainty import monte_carlo
+    d = lq_design(TransferFunction(a=[-0.2507], b=[0.9572]), [700, 1], 10)
+    mc = monte_carlo(d, np.diag([0.001, 0.0013]) ** 2, 20, seed=1)
+    for (a, b), y in zip(mc.draws, mc.y, strict=True):
+        ref = step_metrics(nmss(TransferFunction(a=[a], b=[b])), d.k).y
+        n = min(ref.size, y.size)
+        np.testing.assert_allclose(y[:n], ref[:n], atol=1e-9)

@@ -126,6 +126,7 @@ def _main(argv: Sequence[str] | None) -> int:
         save_model(args.out, model, {
             'method': 'SRIV', 'structure': s['structure'], 'rt2': s['rt2'], 'yic': s['yic'],
             'std_errors': s['std_errors'], 'iterations': s['iterations'],
+            'covariance': best.covariance.tolist(),     # of [a.., b..]: pip_design --monte-carlo
             'residual_variance': best.sigma2,
             'source': {'data': str(Path(exp.source).resolve()), 'input': exp.input_column,
                        'output': exp.output_column, 'samples': int(exp.y.size),

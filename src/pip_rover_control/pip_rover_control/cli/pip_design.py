@@ -14,6 +14,11 @@ Analyse explicit gains, or read the model from a file written by ``identify``::
 
     pip_design --a -0.2507 --b 0.9572 --gains 0.2580 -0.0384
     pip_design --model model.yaml --q 700 1 --r 10 --json
+
+Monte Carlo over the identified model's uncertainty (the covariance identify writes),
+with the gains kept, and the step-response envelope::
+
+    pip_design --model model.yaml --q 700 1 --r 10 --monte-carlo 500 --plot envelope.png
 """
 
 from __future__ import annotations
@@ -24,10 +29,14 @@ from typing import Sequence
 
 import numpy as np
 
+from pip_rover_common import validate as v
 from pip_rover_common.cli import OneLineParser, run
+from pip_rover_common.fileio import writable_dir
 
 from ..tdc import PIPDesign, TransferFunction, gains_design, load_model, lq_design, pole_design
+from ..tdc.modelfile import load_covariance
 from ..tdc.nmss import nmss
+from ..tdc.uncertainty import MonteCarlo, monte_carlo
 
 
 def _complex(text: str) -> complex:
@@ -55,8 +64,75 @@ def build_parser() -> OneLineParser:
     how.add_argument('--poles', type=_complex, nargs='+', metavar='P',
                      help='the n + m closed-loop poles, e.g. 0.8 0.8 or 0.7+0.1j 0.7-0.1j')
     how.add_argument('--gains', type=float, nargs='+', metavar='K', help='analyse these gains')
+    mc = p.add_argument_group('Monte Carlo over the model\'s uncertainty (the gains stay the design\'s)')
+    mc.add_argument('--monte-carlo', type=int, metavar='N',
+                    help='draw N models from the model\'s parameter covariance (the one identify '
+                    'writes in the model file, or --model-sd) and report the closed loop\'s spread')
+    mc.add_argument('--model-sd', type=float, nargs='+', metavar='SD',
+                    help='standard deviations of a1 .. an, b_delta .. (independent), in place '
+                    'of the file\'s covariance')
+    mc.add_argument('--seed', type=int, default=0, help='seed of the draws (default 0)')
+    mc.add_argument('--plot', metavar='PNG', help='write the step-response envelope here')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
     return p
+
+
+def _covariance(args, model: TransferFunction) -> np.ndarray:
+    size = model.a.size + model.b.size
+    if args.model_sd is not None:
+        sd = v.real_vector('--model-sd', args.model_sd, length=size)
+        if np.any(sd < 0):
+            raise ValueError(f'--model-sd must be >= 0, found {sd.tolist()}')
+        return np.diag(sd ** 2)
+    cov = load_covariance(args.model) if args.model is not None else None
+    if cov is None:
+        raise ValueError('--monte-carlo needs the model\'s uncertainty: a model file written by '
+                         'identify (it holds the covariance), or --model-sd')
+    return cov
+
+
+def monte_carlo_text(mc: MonteCarlo) -> str:
+    s = mc.summary()
+    ts = mc.design.model.sample_time_s
+
+    def spread(values, scale=1.0, fmt='.4f'):
+        return ' / '.join('-' if x is None else format(x * scale, fmt) for x in values)
+    lines = [f'monte carlo  {mc.runs} models drawn from the parameter covariance (seed {mc.seed}), '
+             f'the gains kept: {s["stable"]}/{mc.runs} closed loops stable']
+    for i, q in enumerate(s['pole_modulus_p5_p50_p95']):
+        lines.append(f'  |pole {i + 1}|     {spread(q)}   (5 / 50 / 95 %; nominal '
+                     f'{s["nominal"]["poles_modulus"][i]:.4f})')
+    st = s['settling_samples_p5_p50_p95']
+    lines.append(f'  settling     {spread(st, fmt=".0f")} samples ({spread(st, ts, ".2f")} s; '
+                 f'nominal {s["nominal"]["settling_samples"]})')
+    lines.append(f'  overshoot    {spread(s["overshoot_p5_p50_p95"], 100.0, ".2f")} % (nominal '
+                 f'{100 * s["nominal"]["overshoot"]:.2f} %)')
+    return '\n'.join(lines)
+
+
+def plot_envelope(mc: MonteCarlo, path: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    ts = mc.design.model.sample_time_s
+    y = mc.y[mc.stable]
+    t = np.arange(mc.y.shape[1]) * ts
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    if y.size:
+        ax.fill_between(t, np.nanmin(y, axis=0), np.nanmax(y, axis=0), color='C0', alpha=0.2,
+                        label=f'all {y.shape[0]} stable draws')
+        ax.fill_between(t, *np.nanpercentile(y, [5, 95], axis=0), color='C0', alpha=0.4,
+                        label='5-95 %')
+    nominal = mc.design.metrics.y[:t.size]
+    ax.plot(t[:nominal.size], nominal, 'k', lw=1.2, label='nominal model')
+    ax.axhspan(0.98, 1.02, color='0.85', zorder=0, label='2 % band')
+    ax.set_xlabel('time [s]')
+    ax.set_ylabel('output per unit step')
+    ax.set_title(f'PIP step response under model uncertainty ({mc.runs} draws)')
+    ax.legend(loc='lower right')
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
 
 
 def _model(args) -> TransferFunction:
@@ -140,12 +216,25 @@ def as_text(d: PIPDesign) -> str:
 
 def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    if args.plot and args.monte_carlo is None:
+        raise ValueError('--plot draws the Monte Carlo envelope: give --monte-carlo N too')
+    if args.plot:
+        writable_dir(args.plot)
     d = design_from_args(args)
+    mc = None
+    if args.monte_carlo is not None:
+        mc = monte_carlo(d, _covariance(args, d.model), args.monte_carlo, seed=args.seed)
+        if args.plot:
+            plot_envelope(mc, args.plot)
     if args.json:
-        json.dump(as_json(d), sys.stdout)
+        json.dump({**as_json(d), **({'monte_carlo': mc.summary()} if mc else {})}, sys.stdout)
         sys.stdout.write('\n')
     else:
         print(as_text(d))
+        if mc is not None:
+            print(monte_carlo_text(mc))
+            if args.plot:
+                print(f'  envelope     written to {args.plot}')
     return 0
 
 

@@ -20,8 +20,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
+from pip_rover_common import validate as v
 from pip_rover_common.fileio import atomic_open, read_text
 
 from .model import TransferFunction
@@ -41,6 +43,22 @@ def load_model(path: str | os.PathLike) -> TransferFunction:
         return TransferFunction.from_dict(data['model'])
     except (TypeError, ValueError) as exc:
         raise ValueError(f'model file {p}: {exc}') from exc
+
+
+def load_covariance(path: str | os.PathLike) -> np.ndarray | None:
+    """The covariance of ``[a.., b..]`` that identify wrote in the model file (None if the
+    file has none); checked against the file's model."""
+    p = Path(path)
+    model = load_model(p)
+    data = yaml.safe_load(read_text(p, 'a YAML model file'))
+    cov = (data.get('identification') or {}).get('covariance') if isinstance(data, dict) else None
+    if cov is None:
+        return None
+    size = model.a.size + model.b.size
+    try:
+        return v.symmetric_psd('covariance', cov, size)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'model file {p}: identification.{exc}') from exc
 
 
 def write_yaml_atomic(path: str | os.PathLike, data: Any) -> None:
