@@ -85,6 +85,16 @@ def advance_wheels(pose: Pose2D, omega_l: tuple[float, float], omega_r: tuple[fl
     return integrate_pose(pose, v, w, dt_s)
 
 
+def frame_between(in_parent: Pose2D, in_child: Pose2D) -> Pose2D:
+    """The planar transform ``T_parent_child`` given one body's pose in both frames:
+    ``T_parent_child = T_parent_body (T_child_body)^-1`` (the map -> odom transform from the
+    fused pose in map and the odometry in odom, as robot_localization publishes it)."""
+    yaw = wrap_angle(in_parent.yaw - in_child.yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    return Pose2D(in_parent.x - (c * in_child.x - s * in_child.y),
+                  in_parent.y - (s * in_child.x + c * in_child.y), yaw)
+
+
 def wrap_angle(a: float) -> float:
     """Angle in (-pi, pi]."""
     return math.atan2(math.sin(a), math.cos(a))

@@ -11,7 +11,7 @@ import math
 from typing import Iterable, Sequence
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Point32, PolygonStamped, PoseStamped, Quaternion
+from geometry_msgs.msg import Point, Point32, PolygonStamped, PoseStamped, Quaternion, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
@@ -34,6 +34,17 @@ def pose_stamped(pose: Pose2D, stamp: Time, frame_id: str) -> PoseStamped:
     msg.pose.position.x = float(pose.x)
     msg.pose.position.y = float(pose.y)
     msg.pose.orientation = yaw_to_quaternion(pose.yaw)
+    return msg
+
+
+def transform(pose: Pose2D, stamp: Time, frame_id: str, child_frame_id: str) -> TransformStamped:
+    """geometry_msgs/TransformStamped: ``child_frame_id`` at ``pose`` in ``frame_id``."""
+    msg = TransformStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    msg.transform.translation.x, msg.transform.translation.y = float(pose.x), float(pose.y)
+    msg.transform.rotation = yaw_to_quaternion(pose.yaw)
     return msg
 
 

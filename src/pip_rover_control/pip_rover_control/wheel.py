@@ -194,7 +194,13 @@ def saturated_loop_check(design: PIPDesign, limits: ActuatorLimits, *, band: flo
     for phase, r in ((0, r_high), (1, 0.0)):
         tail = y_arr[(phase + 1) * n_phase - window:(phase + 1) * n_phase]
         u_tail = u_arr[(phase + 1) * n_phase - window:(phase + 1) * n_phase]
-        if not np.all(np.isfinite(tail)) or np.max(np.abs(tail - r)) > band * r_high:
+        error = np.abs(tail - r)
+        settled = bool(np.all(np.isfinite(tail)) and np.max(error) <= band * r_high)
+        # A drive held at a limit while the error shrinks every sample is a slow plant
+        # coasting to the reference (the open loop's own decay), not a swing: it settles.
+        coasting = bool(np.all(np.isfinite(tail)) and np.ptp(u_tail) == 0.0
+                        and np.all(np.diff(error) < 0.0))
+        if not (settled or coasting):
             what = (f'at a reference of {r:.4g} {model.y_unit}' if r
                     else 'at rest (a reference of 0)')
             if np.all(np.isfinite(tail)) and np.max(np.abs(tail)) <= 1e3 * max(r_high, 1.0):

@@ -7,7 +7,13 @@
 * pub ``trajectory`` (nav_msgs/Path): the pose history (the newest
   ``trajectory_max_poses``), the paper's Figure 11;
 * srv ``~/reset`` (std_srvs/Trigger, ``/odometry/reset``): back to the initial pose,
-  history cleared (the fused pose too).
+  history cleared (the fused pose too);
+* pub ``/tf`` (tf2_msgs/TFMessage): ``odom -> base_link`` each sample
+  (``enable_odom_tf``), and with fixes ``map -> odom`` (``enable_map_tf``), as
+  robot_localization does: switch either off for a node that owns it. This is what
+  tf2_ros's TransformBroadcaster does (a TFMessage publisher on ``/tf``, depth 100), done
+  with a plain publisher because tf2_ros is not on the PyPI path; without tf2_msgs
+  (neither apt's nor the one scripts/setup builds) ``/tf`` is off, said once.
 
 With ``fix_topic`` set (e.g. ``sim/pose_fix``), absolute fixes are fused too
 (:mod:`.fusion`): ``odom`` stays the wheels' alone (continuous, as REP-105 wants
@@ -34,7 +40,12 @@ from std_srvs.srv import Trigger
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
-from pip_rover_common.kinematics import DriveGeometry, Pose2D
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, frame_between
+
+try:                                    # apt's, or the one scripts/setup builds on path (b)
+    from tf2_msgs.msg import TFMessage
+except ImportError:                     # pragma: no cover - only without either
+    TFMessage = None
 
 from .fusion import Fix, FusionConfig, PoseFusion
 from .odometry import OdometryConfig, OdometryIntegrator, RestDetector
@@ -66,6 +77,10 @@ PARAMETERS: list[ru.Param] = [
     P('fix_topic', '', 'absolute pose fixes to fuse (geometry_msgs/PoseWithCovarianceStamped); '
       'empty: none', fixed=True),
     P('map_frame', 'map', 'frame of the fixes and of the fused pose', fixed=True),
+    P('enable_odom_tf', True, 'publish odom -> base_link on /tf (false: another node owns it)',
+      fixed=True),
+    P('enable_map_tf', True, 'with fixes, publish map -> odom on /tf (false: another node, '
+      'e.g. robot_localization, owns it)', fixed=True),
     P('fusion.calibrate', True, 'estimate the wheel radii and the track from the fixes',
       fixed=True),
     P('fusion.gate_probability', 0.999, 'a fix whose innovation lies beyond this chi-square '
@@ -114,6 +129,15 @@ class OdometryNode(Node):
             self._pose_pub = self.create_publisher(Odometry, 'pose', 10)
             self._pose_msg = Odometry()
             self.create_subscription(PoseWithCovarianceStamped, v['fix_topic'], self._on_fix, 50)
+        self.tf_frames = {'odom': bool(v['enable_odom_tf']),
+                          'map': bool(v['enable_map_tf']) and self.fusion is not None}
+        self._tf_pub = None
+        if any(self.tf_frames.values()):
+            if TFMessage is None:
+                self.get_logger().warn('no tf2_msgs here: /tf is off (on the PyPI path '
+                                       'scripts/setup builds it; on apt: ros-jazzy-tf2-msgs)')
+            else:
+                self._tf_pub = self.create_publisher(TFMessage, '/tf', 100)
         self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
         self._rejected_reported = 0
@@ -145,6 +169,14 @@ class OdometryNode(Node):
                 self.fusion.pose, self.core.v, self.core.w, msg.header.stamp, self.map_frame,
                 self.frames[1], pose_covariance=self.fusion.pose_covariance(),
                 twist_covariance=self.core.twist_covariance(), into=self._pose_msg))
+        if self._tf_pub is not None:
+            frames = []
+            if self.tf_frames['odom']:
+                frames.append(msgs.transform(pose, msg.header.stamp, *self.frames))
+            if self.tf_frames['map']:
+                frames.append(msgs.transform(frame_between(self.fusion.pose, pose),
+                                             msg.header.stamp, self.map_frame, self.frames[0]))
+            self._tf_pub.publish(TFMessage(transforms=frames))
         self._n += 1
         if self._n % self.every == 0:
             self._path.header.stamp = msg.header.stamp

@@ -490,10 +490,12 @@ class PoseSample:
 
 def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_frame: str,
                  age_s: float, max_age_s: float) -> str:
-    """Why a pose cannot be tracked ('' if it can): not finite, a covariance that is not
-    finite, another frame, or too old."""
+    """Why a pose cannot be tracked ('' if it can): not finite (or beyond the magnitude
+    the maths can square), a covariance that is not finite, another frame, or too old."""
     if not all(math.isfinite(x) for x in (pose.x, pose.y, pose.yaw)):
         return 'pose is not finite'
+    if max(abs(pose.x), abs(pose.y)) > v.MAX_MAGNITUDE:
+        return f'pose is beyond +-{v.MAX_MAGNITUDE:g} m'
     if covariance is not None and not np.all(np.isfinite(np.asarray(covariance, dtype=float))):
         return 'pose covariance is not finite'
     if frame and frame != want_frame:

@@ -1,0 +1,16 @@
+cmake_minimum_required(VERSION 3.16)
+project(tf2_msgs)
+
+# The message of the real tf2_msgs that pip-rover publishes (/tf), for the PyPI path.
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/TFMessage.msg"
+  DEPENDENCIES builtin_interfaces geometry_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
