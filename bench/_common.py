@@ -27,10 +27,15 @@ def cpu_seconds(pid: int) -> float:
     except OSError:
         return 0.0
     own = (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-    children = []
+    return own + sum(cpu_seconds(c) for c in children(pid))
+
+
+def children(pid: int) -> list[int]:
+    """The live child processes of ``pid`` (/proc)."""
+    out = []
     for task in Path(f'/proc/{pid}/task').glob('*'):
         try:
-            children += [int(c) for c in (task / 'children').read_text().split()]
+            out += [int(c) for c in (task / 'children').read_text().split()]
         except OSError:
             continue
-    return own + sum(cpu_seconds(c) for c in children)
+    return out

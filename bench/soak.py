@@ -36,7 +36,6 @@ import argparse
 import csv
 import math
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -44,7 +43,7 @@ import time
 from pathlib import Path
 
 import numpy as np  # noqa: E402
-from _common import ROOT, cpu_seconds, write_result  # noqa: E402  (applies the network rule)
+from _common import ROOT, children, cpu_seconds, write_result  # noqa: E402  (the network rule)
 
 CONFIG = str(ROOT / 'config' / 'rover.yaml')
 WHEEL_LOOP = str(ROOT / 'bench' / 'wheel_loop.py')     # its --baseline-relay processes
@@ -62,16 +61,6 @@ def proc_figures(pid: int) -> dict[str, float] | None:
     fields = dict(line.split(':', 1) for line in status.splitlines() if ':' in line)
     return {'rss_mib': int(fields['VmRSS'].split()[0]) / 1024.0, 'fds': fds,
             'threads': int(fields['Threads'])}
-
-
-def children(pid: int) -> list[int]:
-    out = []
-    for task in Path(f'/proc/{pid}/task').glob('*'):
-        try:
-            out += [int(c) for c in (task / 'children').read_text().split()]
-        except OSError:
-            continue
-    return out
 
 
 def shm_bytes() -> int:
@@ -109,7 +98,7 @@ def main() -> int:
     from std_msgs.msg import Bool
 
     from pip_rover_common.msgs import pose_from_odometry
-    from pip_rover_common.procs import spawn
+    from pip_rover_common.procs import spawn, stop_all
     from pip_rover_common.ros_util import make_executor
 
     logs = ROOT / 'results' / 'soak_logs'
@@ -243,14 +232,7 @@ def main() -> int:
             time.sleep(0.1)
     finally:
         spinning.clear()
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_all(procs.values())
         rclpy.try_shutdown()
 
     if not rows:

@@ -241,3 +241,19 @@ def test_a_plan_too_long_to_sample_is_refused():
     with pytest.raises(ValueError, match='plans are limited to 3600 s .*nearer goal'):
         PlannerConfig(goal_distance_m=1e6, cruise_speed_m_s=0.05)
     PlannerConfig(goal_distance_m=500.0)                 # 31 min at 0.4 m/s: fine
+
+
+
+def test_a_replan_from_a_far_pose_stops_instead_of_planning_millions_of_samples():
+    """Found by test_fuzz (long profile): an obstacle message after a pose at -3e38 m made
+    a stop plan 3e38 m long, sampled until memory ran out. Beyond what one plan covers
+    (MAX_PLAN_S at the cruise speed), the planner raises with a stop plan of no length."""
+    from pip_rover_common.kinematics import Pose2D
+    from pip_rover_planner.planner import MAX_PLAN_S, Obstacle, PlannerConfig, PlanningError, plan_path
+    cfg = PlannerConfig()
+    with pytest.raises(PlanningError, match='beyond what one plan covers') as info:
+        plan_path(Pose2D(-3e38, 0.0, 0.0), Obstacle.cube(10.0, 0.3, 2.0), cfg,
+                  line_origin=Pose2D(0.0, 0.0, 0.0))
+    assert info.value.stop_plan.length_m == 0.0 and info.value.stop_plan.status == 'stop'
+    plan_path(Pose2D(0.0, 0.0, 0.0), Obstacle.cube(10.0, 0.3, 2.0), cfg)     # the mission: fine
+    assert MAX_PLAN_S * cfg.cruise_speed_m_s > 1.5 * cfg.goal_distance_m

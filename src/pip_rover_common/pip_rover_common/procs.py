@@ -9,9 +9,10 @@ user starts with ``ros2 run``.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Iterable, Mapping, Sequence
 
 
 def executable_path(package: str, executable: str) -> Path:
@@ -52,3 +53,22 @@ def spawn(package: str, executable: str, ros_args: Sequence[str] = (), *,
     finally:
         if log_path is not None:
             out.close()
+
+
+def stop_all(procs: Iterable[subprocess.Popen], timeout_s: float = 10.0) -> bool:
+    """SIGTERM every live process (each stops its motors and its children), then wait for
+    each; one still running after ``timeout_s`` is killed, never left behind. True if all
+    ended by themselves."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    clean = True
+    for p in procs:
+        try:
+            p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            clean = False
+    return clean

@@ -367,6 +367,14 @@ def speed_profile(length: float, v0: float, v_max: float, a_max: float,
 def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: PlannerConfig,
            obstacle: Obstacle | None, status: str, message: str, stop_within: bool = False) -> Plan:
     total = sum(seg.length_m for seg in segments)
+    longest = MAX_PLAN_S * cfg.cruise_speed_m_s
+    if total > longest:
+        # From a pose far off the mission (a replan from a corrupt or distant pose): no
+        # plan of millions of samples; the rover stops where it is.
+        raise PlanningError(f'a plan of {total:.4g} m is beyond what one plan covers ({longest:.0f} m: '
+                            f'{MAX_PLAN_S:.0f} s at the cruise speed); stopping',
+                            _timed(start, (), v0, cfg, obstacle, 'stop', 'the plan would be too long',
+                                   stop_within=True))
     dt = cfg.sample_time_s
     s, v = speed_profile(total, v0, cfg.cruise_speed_m_s, cfg.max_accel_m_s2, dt)
     ends = np.cumsum([seg.length_m for seg in segments]) if segments else np.zeros(0)

@@ -357,7 +357,7 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.context import Context
 
     from pip_rover_common.kinematics import DriveGeometry
-    from pip_rover_common.procs import spawn
+    from pip_rover_common.procs import spawn, stop_all
     from pip_rover_common.ros_util import make_executor
 
     from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, trim_idle_tail, write_outputs
@@ -457,14 +457,7 @@ def run(args: argparse.Namespace) -> int:
             ex.spin_once(timeout_sec=0.02)
         wall_time = time.monotonic() - t_start
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except Exception:  # noqa: BLE001 - a hung child is killed, never left behind
-                p.kill()
+        stop_all(procs.values())
         if tty:
             print()
         ex.shutdown(timeout_sec=1.0)
