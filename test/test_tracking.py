@@ -515,3 +515,11 @@ def test_without_a_pose_the_planner_says_it_plans_from_start(executor, capfd):
     np.testing.assert_allclose(planner.plan.poses[0][:2], [0.0, 0.0])
     err = capfd.readouterr().err
     assert 'no fresh pose on odom within 0.3 s: planning from start.* (0.00, 0.00, 0.0 deg)' in err
+
+
+
+def test_a_closed_loop_that_overflows_when_normalised_is_refused():
+    """Found by the long fuzz profile: den[0] = 1e-300 made num / den[0] overflow (a numpy
+    warning, then infinities); now a TrackingError that says so."""
+    with pytest.raises(TrackingError, match='overflow once divided by the leading'):
+        WheelLoop(np.array([0.0, 1e10]), np.array([1e-300, 0.5]), 0.05)

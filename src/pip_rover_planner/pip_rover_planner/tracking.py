@@ -76,7 +76,11 @@ class WheelLoop:
         if den[0] == 0.0:
             raise TrackingError('closed-loop denominator must start with a non-zero coefficient')
         v.real_scalar('sample_time_s', self.sample_time_s, positive=True)
-        num, den = num / den[0], den / den[0]
+        with np.errstate(over='ignore'):
+            num, den = num / den[0], den / den[0]
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise TrackingError(f'closed-loop coefficients overflow once divided by the leading '
+                                f'denominator coefficient {self.den[0]:g}')
         # Equal lengths (so the arrays read alike in z^-1 and in descending powers of z, as
         # scipy.signal.tf2ss reads them), and rounding residues of ss2tf cleared.
         size = max(num.size, den.size)
