@@ -126,8 +126,8 @@ def test_controller_parameters(executor):
     from pip_rover_common.msgs import wheel_message
     from pip_rover_control.controller_node import PARAMETERS, PIPControllerNode
     node = make_node(executor, PIPControllerNode, 'left_pip', {'wheel': 'left'})
-    probe = make_node(executor, _Probe, 'probe')
-    commands = probe.listen(JointState, 'wheel/left/command')
+    probe = _probe(executor)
+    commands = listen(probe, JointState, 'wheel/left/command')
     speed = probe.create_publisher(JointState, 'wheel/left/speed', 10)
     spin_until(executor, lambda: speed.get_subscription_count() > 0)
     stamp = [10 ** 9]
@@ -206,18 +206,19 @@ def test_planner_parameters(executor):
 # --- topics ------------------------------------------------------------------------------
 
 
-class _Probe:
-    """A node that publishes the fuzzed messages and records what the node under test sends."""
+def _probe(executor):
+    """A plain node on the test's executor that publishes the fuzzed messages."""
+    from rclpy.node import Node
+    node = Node('probe', context=executor.context)
+    executor.add_node(node)
+    return node
 
-    def __new__(cls, name, **kwargs):
-        from rclpy.node import Node
 
-        class Probe(Node):
-            def listen(self, msg_type, topic):
-                got = []
-                self.create_subscription(msg_type, topic, got.append, 100)
-                return got
-        return Probe(name, **kwargs)
+def listen(node, msg_type, topic):
+    """Record every ``msg_type`` on ``topic`` in the returned list."""
+    got = []
+    node.create_subscription(msg_type, topic, got.append, 100)
+    return got
 
 
 def stamps():
@@ -249,8 +250,8 @@ def test_controller_topics(executor):
 
     from pip_rover_control.controller_node import PIPControllerNode
     node = make_node(executor, PIPControllerNode, 'left_pip', {'wheel': 'left'})
-    probe = make_node(executor, _Probe, 'probe')
-    commands = probe.listen(JointState, 'wheel/left/command')
+    probe = _probe(executor)
+    commands = listen(probe, JointState, 'wheel/left/command')
     pubs = {t: probe.create_publisher(JointState, f'wheel/left/{t}', 10) for t in ('speed', 'reference')}
     spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()))
 
@@ -274,8 +275,8 @@ def test_odometry_topics(executor):
 
     from pip_rover_planner.odometry_node import OdometryNode
     make_node(executor, OdometryNode, 'odometry', {})
-    probe = make_node(executor, _Probe, 'probe')
-    odom = probe.listen(Odometry, 'odom')
+    probe = _probe(executor)
+    odom = listen(probe, Odometry, 'odom')
     pub = probe.create_publisher(JointState, 'joint_states', 10)
     spin_until(executor, lambda: pub.get_subscription_count() > 0)
 
@@ -306,8 +307,8 @@ def test_planner_topics(executor):
     from pip_rover_common.ros_util import LATCHED
     from pip_rover_planner.planner_node import PathPlannerNode
     node = make_node(executor, PathPlannerNode, 'path_planner', {'start_pose_wait_s': 0.0})
-    probe = make_node(executor, _Probe, 'probe')
-    refs = probe.listen(JointState, 'plan/wheel_reference')
+    probe = _probe(executor)
+    refs = listen(probe, JointState, 'plan/wheel_reference')
     pubs = {'obstacle': probe.create_publisher(PolygonStamped, 'obstacle', 10),
             'odom': probe.create_publisher(Odometry, 'odom', 10),
             'loop': probe.create_publisher(String, 'wheel/left/closed_loop', LATCHED)}
@@ -361,8 +362,8 @@ def test_twist_topics(executor):
 
     from pip_rover_planner.twist_node import TwistToWheelsNode
     node = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
-    probe = make_node(executor, _Probe, 'probe')
-    refs = probe.listen(JointState, 'wheel/left/reference')
+    probe = _probe(executor)
+    refs = listen(probe, JointState, 'wheel/left/reference')
     pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
     spin_until(executor, lambda: pub.get_subscription_count() > 0)
     vectors = st.builds(Vector3, x=reals(), y=reals(), z=reals())
@@ -390,9 +391,9 @@ def test_sim_command_topics(executor):
     from pip_rover_common.msgs import stamp_to_ns
     from pip_rover_sim.sim_node import RoverSimNode
     sim = make_node(executor, RoverSimNode, 'rover_sim', {})
-    probe = make_node(executor, _Probe, 'probe')
-    joints = probe.listen(JointState, 'joint_states')
-    speeds = probe.listen(JointState, 'wheel/left/speed')
+    probe = _probe(executor)
+    joints = listen(probe, JointState, 'joint_states')
+    speeds = listen(probe, JointState, 'wheel/left/speed')
     pubs = {s: probe.create_publisher(JointState, f'wheel/{s}/command', 10) for s in ('left', 'right')}
     spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()) and speeds)
     lo, hi = sim.sim_config.left.u_min, sim.sim_config.left.u_max

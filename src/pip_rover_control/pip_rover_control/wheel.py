@@ -181,14 +181,13 @@ def saturated_loop_check(design: PIPDesign, limits: ActuatorLimits, *, band: flo
     law = PIPLaw(design.k, model.n, limits=limits)
     plant = ModelSimulator(model)
     y_log, u_log = [], []
-    with np.errstate(all='ignore'):
-        for r in (r_high, 0.0):
-            for _ in range(n_phase):
-                y = plant.y
-                u = law.step(y, r).u
-                plant.advance(u)
-                y_log.append(y)
-                u_log.append(u)
+    for r in (r_high, 0.0):             # plain floats: a divergence runs to inf, never raises
+        for _ in range(n_phase):
+            y = plant.y
+            u = law.step(y, r).u
+            plant.advance(u)
+            y_log.append(y)
+            u_log.append(u)
     y_arr, u_arr = np.asarray(y_log), np.asarray(u_log)
     limits_text = f'with the drive limits [{limits.u_min:g}, {limits.u_max:g}] %'
     for phase, r in ((0, r_high), (1, 0.0)):
