@@ -110,6 +110,22 @@ def test_mission_paper_configuration_reaches_the_goal_with_tracking(tmp_path):
     assert summary['ended'] == 'at rest'
 
 
+def test_in_process_mission_is_the_multi_process_one_to_the_byte(tmp_path):
+    """scripts/mission --in-process: every node in the runner's process, on one executor,
+    gives the same mission.csv to the byte as a process per node (the default job), with
+    the nodes' log in logs/nodes.log."""
+    config = ROOT / 'config' / 'rover.yaml'
+    apart, _ = run_mission(config, tmp_path / 'processes', 55)
+    together, stdout = run_mission(config, tmp_path / 'one', 56, '--in-process')
+    assert 'in process' in stdout.splitlines()[0]
+    a = (tmp_path / 'processes' / 'mission.csv').read_bytes()
+    assert len(a.splitlines()) > 1000
+    assert (tmp_path / 'one' / 'mission.csv').read_bytes() == a
+    assert together['true_final_position_error_m'] == apart['true_final_position_error_m']
+    log = (tmp_path / 'one' / 'logs' / 'nodes.log').read_text()
+    assert '[path_planner]: plan finished' in log and '[rover_sim]: graph matched' in log
+
+
 def test_mission_paper_configuration_open_loop_is_the_paper(tmp_path):
     """tracking.mode open_loop streams the plan alone, as the paper does: the mismatched
     wheel dynamics turn the rover while it speeds up, so it ends far from the goal.  Each
@@ -160,10 +176,11 @@ def test_odometry_trajectory_keeps_the_newest_poses(executor):
 
 
 def test_seeded_noisy_missions_are_byte_identical(tmp_path):
-    """Eight fast-mode missions with a seeded tachometer noise of 0.05 rad/s give the
-    same mission.csv to the byte: the lock step pairs by stamp, tick 0 starts once the
-    graph is matched, the planner pairs each tick with the pose of the sample before,
-    and the noise is drawn by sample index.  Each is cut at 20 s to keep the test short."""
+    """Eight fast-mode missions with a seeded tachometer noise of 0.05 rad/s, a process per
+    node and in one process in turn, give the same mission.csv to the byte: the lock step
+    pairs by stamp, tick 0 starts once the graph is matched, the planner pairs each tick
+    with the pose of the sample before and answers a tick asked twice once, and the noise
+    is drawn by sample index.  Each is cut at 20 s to keep the test short."""
     data = yaml.safe_load(MATCHED.read_text())
     data['/**/rover_sim']['ros__parameters'].update(tach_noise_std_rad_s=0.05, seed=11)
     config = tmp_path / 'noisy.yaml'
@@ -171,7 +188,8 @@ def test_seeded_noisy_missions_are_byte_identical(tmp_path):
     csvs = []
     for i in range(8):
         out = tmp_path / f'run{i}'
-        summary, stdout = run_mission(config, out, 60 + i, '--max-sim-time', '20')
+        summary, stdout = run_mission(config, out, 60 + i, '--max-sim-time', '20',
+                                      *(['--in-process'] if i % 2 else []))
         assert summary['ended'] == 'max sim time' and 'cut short at 20 s' in stdout
         csvs.append((out / 'mission.csv').read_bytes())
     assert len(csvs[0].splitlines()) > 300

@@ -370,6 +370,57 @@ def test_tracking_mode_switches_live_without_a_new_plan(executor):
 
 
 @pytest.mark.ros
+def test_a_lock_step_tick_asked_twice_is_answered_once(executor):
+    """A lock-step sim asks for tick 0's references until they come, and tick 0 then
+    sends /clock t0 again: the planner answers a repeated tick with the same references,
+    its tracker stepped once.  Before, the second tick 0 stepped the equaliser twice and
+    every later reference depended on how often tick 0 was asked (an in-process mission
+    and a multi-process one then differed from sample 1 on)."""
+    import json as _json
+
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    from helpers import make_node, spin_until
+    from pip_rover_common import msgs
+    from pip_rover_planner.planner_node import PathPlannerNode
+    planners, refs = {}, {}
+    for name in ('asked_once', 'asked_thrice'):
+        p = planners[name] = make_node(executor, PathPlannerNode, name,
+                                       {'use_sim_time': True, 'lock_step': True})
+        for side, d in PAPER.items():
+            num, den = closed_loop_tf(d)
+            p._on_closed_loop(side, String(data=_json.dumps(
+                {'num': num.tolist(), 'den': den.tolist(), 'sample_time_s': T,
+                 'max_speed_rad_s': None})))
+        refs[name] = []
+        publish = p._publish_references
+        p._publish_references = lambda stamp, wl, wr, out=refs[name], f=publish: (
+            out.append((stamp, wl, wr)), f(stamp, wl, wr))
+    probe = Node('pose_source', context=executor.context)
+    executor.add_node(probe)
+    odom = probe.create_publisher(Odometry, 'odom', 10)
+    spin_until(executor, lambda: all(p.design is not None and p._pose_sub.get_publisher_count()
+                                     for p in planners.values()))
+    step = int(T * 1e9)
+    t0 = 1_000_000_000
+    for k in range(6):
+        now = t0 + k * step
+        for name, p in planners.items():
+            for _ in range(3 if name == 'asked_thrice' and k == 0 else 1):
+                p._tick(now)
+        odom.publish(msgs.odometry(Pose2D(0.02 * k, 0.0, 0.0), 0.1, 0.0, msgs.ns_to_stamp(now),
+                                   'odom', 'base_link'))
+        spin_until(executor, lambda now=now: all(any(s == now for s, _, _ in p._poses)
+                                                 for p in planners.values()))
+    once, thrice = refs['asked_once'], refs['asked_thrice']
+    assert [r[0] for r in once] == [t0 + k * step for k in range(6)]
+    assert thrice[:3] == [once[0]] * 3                         # the same answer, three times
+    assert thrice[3:] == once[1:]                              # and the same from then on
+
+
+@pytest.mark.ros
 def test_planner_shows_the_obstacle_path_and_goal(executor):
     """obstacle/current and plan/markers are latched: a late subscriber gets the obstacle
     the plan goes round, the box, the path (the expected one) and the goal."""

@@ -255,6 +255,7 @@ class PathPlannerNode(Node):
         self._k = 0
         self._pending_ns: int | None = None          # a lock-step tick waiting for its pose
         self._pending_since = 0
+        self._answered: tuple[int, float, float] | None = None   # the last tick's stamp, refs
         self.pose_wait_timeouts = 0
         self.obstacles_ignored = 0
         self._obstacle_problem: str | None = None
@@ -458,6 +459,13 @@ class PathPlannerNode(Node):
                 return
             self._t0_ns = now
             self._started = True
+        if now == self._pending_ns:
+            return                                      # still waiting for its pose
+        if self._answered is not None and now == self._answered[0]:
+            # The same tick again (a lock-step sim asks for tick 0's references until they
+            # come): the same answer, and the tracker is not stepped twice for one tick.
+            self._publish_references(*self._answered)
+            return
         self._k = int(round((now - self._t0_ns) * 1e-9 / self.cfg.sample_time_s))
         if self._replan_pending:
             _, seg = self.plan.segment_at(float(self.plan.s[min(self._k, len(self.plan.t) - 1)]))
@@ -665,6 +673,7 @@ class PathPlannerNode(Node):
     def _publish_references(self, stamp_ns: int, wl: float, wr: float) -> None:
         """Both wheels' references for the tick stamped ``stamp_ns``, and the two-wheel
         copy for recorders."""
+        self._answered = (stamp_ns, wl, wr)
         for side, w in (('left', wl), ('right', wr)):
             self._ref_pubs[side].publish(self._ref_msgs[side](stamp_ns, w))
         js = JointState()

@@ -13,6 +13,7 @@ velocity.png to ``--out``.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -20,20 +21,26 @@ import signal
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import yaml
 
-NODES = [  # (process name, package, executable, node-name remap)
-    ('rover_sim', 'pip_rover_sim', 'rover_sim', None),
-    ('left_pip', 'pip_rover_control', 'pip_controller', 'left_pip'),
-    ('right_pip', 'pip_rover_control', 'pip_controller', 'right_pip'),
-    ('odometry', 'pip_rover_planner', 'odometry', None),
-    ('path_planner', 'pip_rover_planner', 'path_planner', None),
-]
+from .mission_report import MissionRecord
 
+NODES = [  # (process name, package, executable, node class, node-name remap)
+    ('rover_sim', 'pip_rover_sim', 'rover_sim', 'pip_rover_sim.sim_node:RoverSimNode', None),
+    ('left_pip', 'pip_rover_control', 'pip_controller',
+     'pip_rover_control.controller_node:PIPControllerNode', 'left_pip'),
+    ('right_pip', 'pip_rover_control', 'pip_controller',
+     'pip_rover_control.controller_node:PIPControllerNode', 'right_pip'),
+    ('odometry', 'pip_rover_planner', 'odometry', 'pip_rover_planner.odometry_node:OdometryNode',
+     None),
+    ('path_planner', 'pip_rover_planner', 'path_planner',
+     'pip_rover_planner.planner_node:PathPlannerNode', None),
+]
 
 class MissionError(RuntimeError):
     """The mission could not be run; one line says why and where to look."""
@@ -47,6 +54,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         'the one installed in pip_rover_sim\'s share/)')
     p.add_argument('--out', default='results', help='output folder (default results/)')
     p.add_argument('--realtime', action='store_true', help='run at 20 Hz of wall-clock time')
+    p.add_argument('--in-process', action='store_true',
+                   help='run every node in this process, on one executor (the same nodes and '
+                        'parameters; the same mission.csv, faster)')
     p.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit in s (default 300)')
     p.add_argument('--max-sim-time', type=float, default=None, metavar='S',
                    help='end the run after S s of sim time, reported as cut short')
@@ -225,7 +235,8 @@ class Monitor:
         self.last_message = time.monotonic()
         n = self.node
         self._types = (JointState, Odometry)
-        n.create_subscription(JointState, 'plan/wheel_reference', self._on_ref, self.DEPTH)
+        self._ref_sub = n.create_subscription(JointState, 'plan/wheel_reference', self._on_ref,
+                                              self.DEPTH)
         self._odom_sub = n.create_subscription(Odometry, 'odom', self._on_odom, self.DEPTH)
         self._pose_sub = n.create_subscription(Odometry, 'pose', self._on_fused, self.DEPTH)
         self.recording = False
@@ -236,23 +247,31 @@ class Monitor:
         n.create_subscription(PathMsg, 'planned_path', self._on_path, latched)
         n.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
 
-    def start_recording(self, expect_fused: bool) -> bool:
+    def start_recording(self, expect_fused: bool,
+                        writers_matched: Callable[[Sequence[str]], bool | None]) -> bool:
         """Subscribe to rover_sim's own topics once the odometry's are matched (and its
         fused pose, with fixes).  A lock-step sim waits for this node to subscribe to its
         topics (``fast_wait_nodes``), so tick 0 comes only when every sample will be
-        recorded.  Returns whether recording has begun."""
+        recorded.  ``writers_matched(topics)`` says whether the writers of ``topics`` have
+        matched their readers (None: not known here).  Returns whether recording has begun."""
         if self.recording:
             return True
         if self._odom_sub.get_publisher_count() == 0 or (
                 expect_fused and self._pose_sub.get_publisher_count() == 0):
             self._matched_at = None
             return False
-        # This reader sees the writer before the writer has matched the reader, and a
-        # sample published in between would not reach it: give the other side a moment.
-        now = time.monotonic()
-        self._matched_at = self._matched_at or now
-        if now - self._matched_at < MATCH_SETTLE_S:
+        matched = writers_matched([self._odom_sub.topic_name, self._pose_sub.topic_name,
+                                   self._ref_sub.topic_name])
+        if matched is False:
             return False
+        if matched is None:
+            # This reader sees a writer of another process before that writer has matched
+            # the reader, and a sample published in between would not reach it: give the
+            # other side a moment.
+            now = time.monotonic()
+            self._matched_at = self._matched_at or now
+            if now - self._matched_at < MATCH_SETTLE_S:
+                return False
         JointState, Odometry = self._types
         self.node.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
         self.node.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, self.DEPTH)
@@ -318,6 +337,17 @@ class Monitor:
         have reported standstill since (their state, not a threshold on noisy speeds)."""
         return self.plan_finished
 
+    def complete(self, stamp: int | None, fast: bool) -> bool:
+        """Every recorded signal has come up to the sample ``stamp`` (each topic arrives in
+        order, so the last one means all before it), and each node's report (diagnostics
+        come once a second of wall time: a short in-process run can end before them)."""
+        reports = (self.plan_status is not None and set(self.controllers) == {'left', 'right'}
+                   and (bool(self.sim_status) or not fast))
+        if stamp is None:
+            return reports
+        return (reports and stamp in self.joint_rows and stamp in self.odom_rows
+                and max(self.ref_rows, default=-1) >= stamp)
+
     @property
     def sim_time_s(self) -> float:
         return 0.0 if self.first_stamp is None else (self.last_stamp - self.first_stamp) * 1e-9
@@ -345,135 +375,259 @@ class Monitor:
         return np.array(out)
 
 
-def progress(mon: Monitor, wall: float, tty: bool, travelled: float) -> str:
-    x, y, yaw = mon.truth[:3]
-    line = (f'mission: sim {mon.sim_time_s:6.1f} s, wall {wall:5.1f} s, {travelled:6.2f} m '
-            f'travelled, pose ({x:6.2f}, {y:5.2f}, {math.degrees(yaw):6.1f} deg)')
-    return ('\r' + line) if tty else line
+def node_arguments(name: str, remap: str | None, params_file: Path, fast: bool) -> list[str]:
+    """One mission node's ROS arguments (what follows ``--ros-args``): the same in a
+    process of its own and in this one."""
+    args = ['--params-file', str(params_file)]
+    if remap:
+        args += ['-r', f'__node:={remap}']
+    if name == 'path_planner':
+        args += ['-p', 'wait_for_nodes:=[left_pip, right_pip, mission_monitor]']
+    if fast:
+        args += (['-p', 'fast:=true', '-p', 'fast_timeout_s:=2.0', '-p',
+                  'fast_wait_nodes:=[odometry, path_planner, mission_monitor]']
+                 if name == 'rover_sim' else ['-p', 'use_sim_time:=true'])
+        if remap or name == 'path_planner':      # the controllers and the planner
+            args += ['-p', 'lock_step:=true']
+    return args
 
 
-def run(args: argparse.Namespace) -> int:
+@dataclass
+class Setup:
+    """A mission's configuration, checked: the params file every node gets, and what it
+    says to the user."""
+
+    config: Path
+    data: dict
+    params_file: Path
+    notes: list[str]
+    label: str
+
+
+def prepare(config: Path, overrides: dict[str, dict[str, object]], out: Path,
+            label_extra: str = '') -> Setup:
+    """Check the params file, put ``overrides`` (node -> {name: value}) in the nodes' own
+    sections (which come before ``/**`` and ``/**/<node>``) of one params file for the run,
+    kept in ``out`` with the results, and cross-check the nodes.  ValueError (one line) if
+    the configuration cannot run."""
+    config = Path(config).resolve()
+    data = check_config(config)
+    params_file = config
+    if overrides:
+        for node, values in overrides.items():
+            data.setdefault(node, {}).setdefault('ros__parameters', {}).update(values)
+        out.mkdir(parents=True, exist_ok=True)
+        params_file = (out / 'params.yaml').resolve()
+        params_file.write_text(yaml.safe_dump(data, sort_keys=False))
+    return Setup(config=config, data=data, params_file=params_file, notes=cross_check(data),
+                 label=str(config) + label_extra)
+
+
+class ProcessGraph:
+    """Each node in a process of its own, started as ``ros2 run`` starts it."""
+
+    mode = 'a process per node'
+
+    def __init__(self, setup: Setup, fast: bool, logs: Path) -> None:
+        self.setup, self.fast, self.logs = setup, fast, logs
+        self.procs: dict = {}
+
+    def start(self, ctx, executor) -> None:   # noqa: ARG002 - the nodes have their own
+        from pip_rover_common.procs import spawn
+        for name, pkg, exe, _cls, remap in NODES:
+            self.procs[name] = spawn(pkg, exe, node_arguments(name, remap, self.setup.params_file,
+                                                              self.fast),
+                                     log_path=self.logs / f'{name}.log')
+
+    def check(self) -> None:
+        for name, p in self.procs.items():
+            if p.poll() is not None:
+                raise MissionError(f'{name} exited with code {p.returncode}; see '
+                                   f'{self.logs / (name + ".log")}')
+
+    def writers_matched(self, topics: Sequence[str]) -> bool | None:   # noqa: ARG002
+        """Unknown from here (another process's writers): None."""
+        return None
+
+    def stop(self) -> None:
+        from pip_rover_common.procs import stop_all
+        stop_all(self.procs.values())
+
+
+class InProcessGraph:
+    """Every node in this process, on the mission's executor: the same node classes with
+    the same arguments, so no process start-up and no wake-ups across processes.  The
+    nodes' log goes to ``logs/nodes.log`` (the terminal keeps the mission's progress)."""
+
+    mode = 'in process'
+
+    def __init__(self, setup: Setup, fast: bool, logs: Path) -> None:
+        self.setup, self.fast, self.logs = setup, fast, logs
+        self.nodes: dict = {}
+        self.log_path = logs / 'nodes.log'
+        self._stderr: int | None = None
+        self._executor = None
+
+    def start(self, ctx, executor) -> None:
+        import importlib
+
+        from rclpy.exceptions import ParameterException
+
+        from pip_rover_common.ros_util import NodeExit
+        self._executor = executor
+        sys.stderr.flush()
+        self._stderr = os.dup(2)
+        with open(self.log_path, 'w') as log:
+            os.dup2(log.fileno(), 2)          # rcutils logs to stderr: here, the nodes' log
+        for name, _pkg, _exe, cls, remap in NODES:
+            module, _, attr = cls.partition(':')
+            factory = getattr(importlib.import_module(module), attr)
+            args = ['--ros-args', *node_arguments(name, remap, self.setup.params_file, self.fast)]
+            try:
+                node = factory(context=ctx, cli_args=args)
+            except (NodeExit, ValueError, TypeError, ParameterException) as exc:
+                raise MissionError(f'{name}: {str(exc).splitlines()[0]}') from None
+            self.nodes[name] = node
+            executor.add_node(node)
+        # As run_node does in each node's process: what is built so far lives as long as the
+        # mission, and frozen, the collector does not walk it again (unfrozen at the end).
+        gc.collect()
+        gc.freeze()
+
+    def check(self) -> None:
+        for name, node in self.nodes.items():
+            if getattr(node, 'finished', False):
+                raise MissionError(f'{name} stopped (code {getattr(node, "exit_code", 0)}); see '
+                                   f'{self.log_path}')
+
+    def writers_matched(self, topics: Sequence[str]) -> bool:
+        """Every writer here of ``topics`` has matched every reader discovered on it."""
+        for node in self.nodes.values():
+            for pub in node.publishers:
+                if pub.topic_name in topics and pub.get_subscription_count() < len(
+                        node.get_subscriptions_info_by_topic(pub.topic_name)):
+                    return False
+        return True
+
+    def stop(self) -> None:
+        try:
+            for name, node in reversed(self.nodes.items()):
+                stop = getattr(node, 'safe_stop', None)
+                if callable(stop):
+                    try:
+                        stop()
+                    except Exception as exc:  # noqa: BLE001 - shutting down: report and go on
+                        print(f'mission: warning: {name}: safe stop failed: {exc}', file=sys.stderr)
+                self._executor.remove_node(node)
+                node.destroy_node()
+        finally:
+            self.nodes.clear()
+            gc.unfreeze()
+            if self._stderr is not None:
+                sys.stderr.flush()
+                os.dup2(self._stderr, 2)
+                os.close(self._stderr)
+                self._stderr = None
+
+
+@dataclass
+class Outcome:
+    """What one mission gave: its record and summary, and how it ran."""
+
+    record: MissionRecord
+    summary: dict
+    samples: int
+    start_wall_s: float        # from the start to the first sample
+    plan_status: dict
+
+
+def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
+                out: Path = Path('results'), timeout_s: float = 300.0,
+                max_sim_time: float | None = None, stop: threading.Event | None = None,
+                progress: Callable[[str], None] | None = None, tty: bool = False) -> Outcome:
+    """Run the mission of ``setup`` (the graph in processes or in this one) to its end,
+    and return its record and summary (nothing written).  MissionError if it cannot."""
     import rclpy
     from rclpy.context import Context
 
     from pip_rover_common.kinematics import DriveGeometry
-    from pip_rover_common.procs import spawn, stop_all
     from pip_rover_common.ros_util import make_executor
 
-    from .mission_report import SUMMARY_KEYS, MissionRecord, summarize, table, trim_idle_tail, write_outputs
+    from .mission_report import SUMMARY_KEYS, summarize, trim_idle_tail
 
-    config = Path(args.config).resolve()
-    data = check_config(config)
-    out = Path(args.out)
+    data = setup.data
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
-    params_file = config
-    if args.overrides:
-        # One params file for the run, the overrides in the nodes' own sections (which come
-        # before /** and /**/<node>), kept with the results.
-        specs = node_specs()
-        for node, assignments in args.overrides.items():
-            section = data.setdefault(node, {}).setdefault('ros__parameters', {})
-            for assignment in assignments:
-                key, _, text = assignment.partition('=')
-                section[key] = override_value(node, key, text, specs[node])
-        params_file = (out / 'params.yaml').resolve()
-        params_file.write_text(yaml.safe_dump(data, sort_keys=False))
-    notes = cross_check(data)
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
-    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
-    fast = not args.realtime
+    domain = mission_environment()
+    stop = stop or threading.Event()
     t_start = time.monotonic()
-    procs = {}
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+    rclpy.init(context=ctx, domain_id=domain)
     ex = make_executor(ctx)
     mon = Monitor(ctx)
     ex.add_node(mon.node)
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-    tty = sys.stdout.isatty()
-    mode = 'fast lock-step' if fast else 'real time'
-    print(f'mission: {config.name}' + (f' with {", ".join(args.set)}' if args.set else '')
-          + f', {mode}, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, logs in {logs}/',
-          flush=True)
-    for note in notes:
-        print(f'mission: note: {note}', flush=True)
+    graph = (InProcessGraph if in_process else ProcessGraph)(setup, fast, logs)
+    expect_fused = bool(_param(data, 'odometry', 'fix_topic', ''))
+    T = 1.0 / _param(data, 'rover_sim', 'sample_rate_hz', 20.0)
     try:
-        for name, pkg, exe, remap in NODES:
-            ros_args = ['--params-file', str(params_file)]
-            if remap:
-                ros_args += ['-r', f'__node:={remap}']
-            if name == 'path_planner':
-                ros_args += ['-p', 'wait_for_nodes:=[left_pip, right_pip, mission_monitor]']
-
-            if fast:
-                ros_args += (['-p', 'fast:=true', '-p', 'fast_timeout_s:=2.0', '-p',
-                              'fast_wait_nodes:=[odometry, path_planner, mission_monitor]']
-                             if name == 'rover_sim' else ['-p', 'use_sim_time:=true'])
-                if remap or name == 'path_planner':  # the controllers and the planner
-                    ros_args += ['-p', 'lock_step:=true']
-            procs[name] = spawn(pkg, exe, ros_args, env=env, log_path=logs / f'{name}.log')
+        graph.start(ctx, ex)
         last_print = 0.0
-        stopped_since = None
+        rest_since: int | None = None            # stamp (fast) or wall time the rest began
         end_stamp = None
         ended = 'at rest'
+        first_sample_wall = None
         travelled, last_xy = 0.0, (0.0, 0.0)
-        expect_fused = bool(_param(data, 'odometry', 'fix_topic', ''))
         while not stop.is_set():
-            ex.spin_once(timeout_sec=0.02)
-            mon.start_recording(expect_fused)
+            spin_for(ex, 0.01)
+            mon.start_recording(expect_fused, graph.writers_matched)
             wall = time.monotonic() - t_start
-            for name, p in procs.items():
-                if p.poll() is not None:
-                    raise MissionError(f'{name} exited with code {p.returncode}; see '
-                                       f'{logs / (name + ".log")}')
+            if first_sample_wall is None and mon.first_stamp is not None:
+                first_sample_wall = wall
+            graph.check()
             travelled += math.hypot(mon.truth[0] - last_xy[0], mon.truth[1] - last_xy[1])
             last_xy = mon.truth[:2]
-            if wall - last_print >= (0.5 if tty else 2.0):
-                print(progress(mon, wall, tty, travelled), end='' if tty else '\n', flush=True)
+            if progress is not None and wall - last_print >= (0.5 if tty else 2.0):
+                progress(progress_line(mon, wall, tty, travelled))
                 last_print = wall
-            if wall > args.timeout:
-                raise MissionError(f'not finished after {args.timeout:g} s of wall time')
-            if args.max_sim_time is not None and mon.sim_time_s >= args.max_sim_time:
+            if wall > timeout_s:
+                raise MissionError(f'not finished after {timeout_s:g} s of wall time')
+            if max_sim_time is not None and mon.sim_time_s >= max_sim_time:
                 ended = 'max sim time'
-                end_stamp = mon.first_stamp + int(round(args.max_sim_time * 1e9))
+                end_stamp = mon.first_stamp + int(round(max_sim_time * 1e9))
                 break
             moving = abs(mon.truth[3]) > 1e-4 or abs(mon.truth[4]) > 1e-4
             if mon.at_rest() and not moving:
-                stopped_since = stopped_since or time.monotonic()
-                if time.monotonic() - stopped_since > (0.3 if fast else 1.0):
+                # At rest for REST_S: of sim time in fast mode (the same samples every run),
+                # of wall time in real time.
+                now = mon.last_stamp if fast else time.monotonic_ns()
+                rest_since = rest_since if rest_since is not None else now
+                if now - rest_since >= int(REST_S * 1e9):
                     end_stamp = mon.last_stamp
                     break
             else:
-                stopped_since = None
+                rest_since = None
         if stop.is_set():
             raise MissionError('interrupted')
-        # Let the recorder drain what is still queued for it.
+        # Let the recorder take what is still on its way, up to the last sample.
         t_end = time.monotonic()
-        while time.monotonic() - t_end < 2.0 and time.monotonic() - mon.last_message < 0.1:
-            ex.spin_once(timeout_sec=0.02)
+        while not mon.complete(end_stamp, fast) and time.monotonic() - t_end < 2.0:
+            spin_for(ex, 0.01)
         wall_time = time.monotonic() - t_start
     finally:
-        stop_all(procs.values())
-        if tty:
-            print()
-        ex.shutdown(timeout_sec=1.0)
-        mon.node.destroy_node()
-        ctx.try_shutdown()
-        for s, h in old.items():
-            signal.signal(s, h)
+        try:
+            graph.stop()
+        finally:
+            ex.shutdown(timeout_sec=1.0)
+            mon.node.destroy_node()
+            ctx.try_shutdown()
     rows = trim_idle_tail(mon.rows(until_ns=end_stamp))
+    where = graph.log_path if in_process else f'{logs}/'
     if mon.plan_status is None or len(rows) < 2 or set(mon.controllers) != {'left', 'right'}:
-        raise MissionError(f'the mission recorded too little (see {logs}/)')
+        raise MissionError(f'the mission recorded too little (see {where})')
     geometry = DriveGeometry(_param(data, 'rover_sim', 'wheel_radius_m', 0.1),
                              _param(data, 'rover_sim', 'track_m', 0.5))
-    rec = MissionRecord(rows=rows, plan_status=mon.plan_status,
-                        planned_path=mon.planned_path,
-                        sample_time_s=1.0 / _param(data, 'rover_sim', 'sample_rate_hz', 20.0),
-                        geometry=geometry)
+    rec = MissionRecord(rows=rows, plan_status=mon.plan_status, planned_path=mon.planned_path,
+                        sample_time_s=T, geometry=geometry)
     limits = {s: (_param(data, f'{s}_pip', 'limits.u_min', 0.0),
                   _param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
     # Ticks that went on without a command (rover_sim) or without their pose (the planner).
@@ -481,20 +635,87 @@ def run(args: argparse.Namespace) -> int:
                 + int(mon.plan_status.get('pose_wait_timeouts') or 0)
                 if fast and mon.sim_status else None)
     summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
-                        fused=mon.fused,
-                        config=str(config) + ''.join(f' --set {x}' for x in args.set),
-                        ended=ended, lock_step_timeouts=timeouts)
+                        fused=mon.fused, config=setup.label, ended=ended,
+                        lock_step_timeouts=timeouts)
     assert tuple(summary) == SUMMARY_KEYS
-    files = write_outputs(out, rec, summary)
-    print(f'mission: plan {mon.plan_status["status"]}, {mon.plan_status["length_m"]:.2f} m, '
-          f'{len(rows)} samples' + ('' if ended == 'at rest' else
-                                    f'; cut short at {args.max_sim_time:g} s of sim time'))
+    return Outcome(record=rec, summary=summary, samples=len(rows),
+                   start_wall_s=first_sample_wall or wall_time, plan_status=mon.plan_status)
+
+
+def mission_environment() -> int:
+    """The network rule for this process and the nodes it starts: DDS stays on this host,
+    on ``ROS_DOMAIN_ID`` (one of its own if unset).  Returns the domain."""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+    return int(os.environ['ROS_DOMAIN_ID'])
+
+
+#: How long the rover must have been at rest, with the plan finished, for the mission to end.
+REST_S = 2.0
+
+
+def spin_for(executor, seconds: float) -> None:
+    """Spin ``executor`` for about ``seconds`` (one callback per ``spin_once``)."""
+    end = time.monotonic() + seconds
+    while True:
+        executor.spin_once(timeout_sec=seconds)
+        if time.monotonic() >= end:
+            return
+
+
+def progress_line(mon: Monitor, wall: float, tty: bool, travelled: float) -> str:
+    x, y, yaw = mon.truth[:3]
+    line = (f'mission: sim {mon.sim_time_s:6.1f} s, wall {wall:5.1f} s, {travelled:6.2f} m '
+            f'travelled, pose ({x:6.2f}, {y:5.2f}, {math.degrees(yaw):6.1f} deg)')
+    return ('\r' + line) if tty else line
+
+
+def run(args: argparse.Namespace) -> int:
+    from .mission_report import table, write_outputs
+
+    out = Path(args.out)
+    specs = node_specs()
+    overrides: dict[str, dict[str, object]] = {}
+    for node, assignments in args.overrides.items():
+        for assignment in assignments:
+            key, _, text = assignment.partition('=')
+            overrides.setdefault(node, {})[key] = override_value(node, key, text, specs[node])
+    setup = prepare(Path(args.config), overrides, out, ''.join(f' --set {x}' for x in args.set))
+    fast = not args.realtime
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    tty = sys.stdout.isatty()
+    graph = InProcessGraph if args.in_process else ProcessGraph
+    logs = out / 'logs' / ('nodes.log' if args.in_process else '')
+    print(f'mission: {setup.config.name}' + (f' with {", ".join(args.set)}' if args.set else '')
+          + f', {"fast lock-step" if fast else "real time"}, {graph.mode}, '
+          f'ROS_DOMAIN_ID={mission_environment()}, '
+          f'logs in {logs}', flush=True)
+    for note in setup.notes:
+        print(f'mission: note: {note}', flush=True)
+    try:
+        result = run_mission(setup, in_process=args.in_process, fast=fast, out=out,
+                             timeout_s=args.timeout, max_sim_time=args.max_sim_time, stop=stop,
+                             progress=lambda line: print(line, end='' if tty else '\n', flush=True),
+                             tty=tty)
+    finally:
+        if tty:
+            print()
+        for s, h in old.items():
+            signal.signal(s, h)
+    summary = result.summary
+    files = write_outputs(out, result.record, summary)
+    ended = summary['ended']
+    print(f'mission: plan {result.plan_status["status"]}, {result.plan_status["length_m"]:.2f} m, '
+          f'{result.samples} samples' + ('' if ended == 'at rest' else
+                                         f'; cut short at {args.max_sim_time:g} s of sim time'))
     print(table(summary))
     print('mission: wrote ' + ', '.join(str(f) for f in files))
+    timeouts = summary['lock_step_timeouts']
     if timeouts:
         print(f'mission: warning: the lock step went on without a command or a pose '
               f'{timeouts} time(s) (lock-step timeout), so this run is not reproducible; see '
-              f'{logs / "rover_sim.log"} and {logs / "path_planner.log"}', file=sys.stderr)
+              f'{logs}', file=sys.stderr)
     return 0
 
 
