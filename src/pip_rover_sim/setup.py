@@ -25,6 +25,7 @@ setup(
         'console_scripts': [
             'rover_sim = pip_rover_sim.sim_node:main',
             'mission = pip_rover_sim.mission:main',
+            'robustness = pip_rover_sim.robustness:main',
         ],
     },
 )

@@ -73,9 +73,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     if args.pose_fixes < 0:
         p.error('--pose-fixes must be >= 0')
     if args.pose_fixes:
-        args.set = [f'rover_sim:pose_fix.rate_hz={float(args.pose_fixes)!r}',
-                    'odometry:fix_topic=sim/pose_fix', 'path_planner:pose_topic=pose',
-                    'path_planner:frame_id=map'] + args.set
+        args.set = [f'{node}:{name}={value}' for node, values in
+                    pose_fix_overrides(args.pose_fixes).items()
+                    for name, value in values.items()] + args.set
     args.overrides = {}
     names = [n for n, *_ in NODES]
     for item in args.set:
@@ -84,6 +84,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
             p.error(f'--set {item!r}: expected NODE:NAME=VALUE with NODE one of {names}')
         args.overrides.setdefault(node, []).append(assignment)
     return args
+
+
+def pose_fix_overrides(rate_hz: float) -> dict[str, dict[str, object]]:
+    """Absolute pose fixes at ``rate_hz``, fused by odometry and tracked by the planner."""
+    return {'rover_sim': {'pose_fix.rate_hz': float(rate_hz)},
+            'odometry': {'fix_topic': 'sim/pose_fix'},
+            'path_planner': {'pose_topic': 'pose', 'frame_id': 'map'}}
 
 
 def default_config() -> Path:

@@ -1,0 +1,588 @@
+"""``robustness``: Monte Carlo missions over the true plant, in parallel, with plots.
+
+Each run is the whole mission (:func:`pip_rover_sim.mission.run_mission`, in one
+process, fast lock step) with rover_sim's reality gaps (and, if asked, the
+obstacle's placement and size) drawn from ``--perturb SPEC``
+(:mod:`pip_rover_sim.montecarlo`); the controllers keep their models.  ``--jobs``
+worker processes, each on a ROS domain of its own, run the missions; run ``i``
+draws from seed ``(--seed, i)``, so ``--run i`` repeats it alone, with the
+mission's own outputs.  ``--compare A.yaml B.yaml`` runs the same draws on each
+configuration, with pose tracking on and off, paired.
+
+Writes to ``--out``: runs.csv (one row per run: its seed, draw and every
+summary.json figure), summary.json (pass rates against the tolerances,
+percentiles, the worst runs), errors.png (histogram of the final position
+error), sensitivity.png (final error against each drawn parameter) and
+trajectories.png (every run over the plan and the obstacle, failures in red);
+with ``--compare``, one folder per variant plus compare.md, compare.json and
+compare.png.  Ctrl-C stops the runs cleanly and keeps (and reports) the
+finished ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+from .montecarlo import Allowed, PerturbSpec, Tolerances, flatten, statistics
+
+#: What a study may draw: rover_sim's reality gaps, and the obstacle.
+PLANNER_DRAWS = ('obstacle.x', 'obstacle.y', 'obstacle.size')
+SIM_NOT_DRAWN = ('fast_timeout_s', 'initial_pose.x', 'initial_pose.y', 'initial_pose.yaw')
+FIGURES = ('true_final_position_error_m', 'true_final_heading_error_deg',
+           'min_obstacle_clearance_m', 'cross_track_error_max_m', 'cross_track_error_rms_m',
+           'final_position_error_m', 'final_heading_error_deg', 'wheel_speed_iae.left',
+           'wheel_speed_iae.right', 'peak_command', 'saturation_count', 'wall_time_s')
+TRACKING = ('closed_loop', 'open_loop')
+
+
+def allowed() -> dict[str, dict[str, Allowed]]:
+    from pip_rover_planner import planner_node
+
+    from . import sim_node
+    sim = {p.name: Allowed(p.default, p.range) for p in sim_node.PARAMETERS
+           if isinstance(p.default, (int, float)) and not isinstance(p.default, bool)
+           and p.name not in SIM_NOT_DRAWN}
+    planner = {p.name: Allowed(p.default, p.range) for p in planner_node.PARAMETERS
+               if p.name in PLANNER_DRAWS}
+    return {'rover_sim': sim, 'path_planner': planner}
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    from pip_rover_common.cli import OneLineParser
+    p = OneLineParser(prog='robustness', description=__doc__.splitlines()[0])
+    p.add_argument('--config', default=None, help='the mission\'s params file (default: as mission)')
+    p.add_argument('--compare', nargs='+', metavar='CONFIG', default=None,
+                   help='run the same draws on each of these configurations, tracking on and off')
+    p.add_argument('--perturb', required=True, metavar='SPEC', help='the distributions (YAML)')
+    p.add_argument('--runs', type=int, default=100, help='missions per configuration (default 100)')
+    p.add_argument('--seed', type=int, default=0, help='the study\'s seed (default 0)')
+    p.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
+                   help='missions at a time, each in a process and ROS domain of its own '
+                        '(default: the number of cores)')
+    p.add_argument('--out', default='results/mc', help='output folder (default results/mc)')
+    p.add_argument('--run', type=int, default=None, metavar='I',
+                   help='repeat run I alone, in this process, with the mission\'s own outputs')
+    p.add_argument('--pose-fixes', type=float, default=0.0, metavar='HZ',
+                   help='absolute pose fixes at HZ in every run (as mission --pose-fixes)')
+    p.add_argument('--max-sim-time', type=float, default=300.0, metavar='S',
+                   help='cut a run at S s of sim time (default 300), reported as not finished')
+    p.add_argument('--timeout', type=float, default=120.0, metavar='S',
+                   help='wall-clock limit of one run (default 120)')
+    p.add_argument('--tol-position', type=float, default=0.05, metavar='M')
+    p.add_argument('--tol-heading', type=float, default=0.5, metavar='DEG')
+    p.add_argument('--min-clearance', type=float, default=0.3, metavar='M')
+    p.add_argument('--allow-unstable', action='store_true',
+                   help='a draw that makes a motor unstable is reported as "unstable plant" '
+                        '(not run) instead of refusing the spec')
+    args = p.parse_args(argv)
+    if args.runs < 1 or args.jobs < 1:
+        p.error('--runs and --jobs must be >= 1')
+    if args.run is not None and not 0 <= args.run < args.runs:
+        p.error(f'--run must be in [0, {args.runs - 1}]')
+    if args.pose_fixes < 0 or args.max_sim_time <= 0 or args.timeout <= 0:
+        p.error('--pose-fixes must be >= 0, --max-sim-time and --timeout > 0')
+    return args
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    config: Path
+    tracking: str | None          # None: as the config says
+
+
+def variants(args: argparse.Namespace) -> list[Variant]:
+    from .mission import default_config
+    if args.compare:
+        return [Variant(f'{Path(c).stem}_{t}', Path(c).resolve(), t)
+                for c in args.compare for t in TRACKING]
+    config = Path(args.config).resolve() if args.config else default_config().resolve()
+    return [Variant(config.stem, config, None)]
+
+
+def load_spec(path: str) -> PerturbSpec:
+    from pip_rover_common.fileio import read_text
+    text = read_text(path, 'a perturbation spec (YAML)')
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f'{path} is not valid YAML: {str(exc).splitlines()[0]}') from None
+    return PerturbSpec.from_mapping(data, allowed(), source=path)
+
+
+def overrides_for(args: argparse.Namespace, variant: Variant,
+                  draw: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    from .mission import pose_fix_overrides
+    out: dict[str, dict[str, Any]] = {}
+    extra = pose_fix_overrides(args.pose_fixes) if args.pose_fixes else {}
+    if variant.tracking:
+        extra.setdefault('path_planner', {})['tracking.mode'] = variant.tracking
+    for part in (extra, draw):
+        for node, values in part.items():
+            out.setdefault(node, {}).update(values)
+    return out
+
+
+def check_draws(args: argparse.Namespace, spec: PerturbSpec,
+                configs: Sequence[Path]) -> dict[int, str]:
+    """Every run's draw, built into rover_sim's and the planner's configurations before any
+    run starts.  Returns the runs whose draw makes a motor unstable (with why) if
+    ``--allow-unstable``; ValueError (one line) for any other draw that cannot run, or an
+    unstable one without it."""
+    from pip_rover_common.fileio import node_parameters
+    from pip_rover_planner import planner_node
+
+    from . import sim_node
+    from .mission import check_config, cross_check
+    unstable: dict[int, str] = {}
+    for config in configs:
+        data = check_config(config)
+        cross_check(data)
+        base = {'rover_sim': {p.name: p.default for p in sim_node.PARAMETERS}
+                | {'sample_rate_hz': 20.0},
+                'path_planner': {p.name: p.default for p in planner_node.PARAMETERS}}
+        for node in base:
+            base[node].update(node_parameters(data, node))
+        for i in range(args.runs):
+            draw = spec.draw(args.seed, i)
+            sim = base['rover_sim'] | draw.get('rover_sim', {})
+            planner = base['path_planner'] | draw.get('path_planner', {})
+            try:
+                sim_node.config_from_parameters(sim, 1.0 / float(sim['sample_rate_hz']))
+            except ValueError as exc:
+                why = str(exc).splitlines()[0]
+                if 'unstable' not in why:
+                    raise ValueError(f'run {i} (seed {args.seed}:{i}) of {config.name} cannot run: '
+                                     f'{why}') from None
+                if not args.allow_unstable:
+                    raise ValueError(f'run {i} (seed {args.seed}:{i}) draws an unstable plant: '
+                                     f'{why}; narrow the spec, or --allow-unstable to report such '
+                                     'draws as "unstable plant"') from None
+                unstable[i] = why
+            try:
+                planner_node.config_from_parameters(planner)
+            except ValueError as exc:
+                raise ValueError(f'run {i} (seed {args.seed}:{i}) of {config.name} cannot plan: '
+                                 f'{str(exc).splitlines()[0]}') from None
+    return unstable
+
+
+# --- one run ------------------------------------------------------------------------
+
+def run_one(task: dict, stop: threading.Event, out: Path | None = None) -> dict:
+    """One mission of a study, in this process; a row of runs.csv (plus its trajectory)."""
+    from .mission import MissionError, prepare, run_mission
+    row: dict[str, Any] = {'variant': task['variant'], 'run': task['run'],
+                           'seed': f'{task["seed"]}:{task["run"]}'}
+    row.update({f'{n}:{k}': v for n, vals in task['draw'].items() for k, v in vals.items()})
+    if task.get('unstable'):
+        return row | {'outcome': 'unstable plant', 'error': task['unstable']}
+    t = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix='pip_rover_mc_') as tmp:
+        where = out or Path(tmp)
+        try:
+            setup = prepare(Path(task['config']), task['overrides'], where,
+                            f' (robustness run {row["seed"]})')
+            o = run_mission(setup, in_process=True, out=where, timeout_s=task['timeout'],
+                            max_sim_time=task['max_sim_time'], stop=stop)
+        except (MissionError, ValueError) as exc:
+            outcome = 'interrupted' if stop.is_set() else 'error'
+            return row | {'outcome': outcome, 'error': str(exc).splitlines()[0],
+                          'wall_s': time.monotonic() - t}
+        if out is not None:
+            from .mission_report import write_outputs
+            write_outputs(out, o.record, o.summary)
+    tol = Tolerances(**task['tolerances'])
+    ok = tol.judge(o.summary)
+    row.update({f'ok_{k}': v for k, v in ok.items()})
+    row['outcome'] = 'pass' if all(ok.values()) else 'fail'
+    row.update(flatten(o.summary))
+    row['wall_s'] = time.monotonic() - t
+    rec = o.record
+    step = max(1, rec.rows.shape[0] // 400)
+    row['_trajectory'] = np.column_stack([rec.col('true_x'), rec.col('true_y')])[::step].tolist()
+    row['_plan'] = rec.planned_path[::max(1, rec.planned_path.shape[0] // 400), :2].tolist()
+    row['_obstacle'] = rec.plan_status.get('obstacle')
+    return row
+
+
+def _worker(domain: int, tasks, results) -> None:
+    """A worker process: its own ROS domain; Ctrl-C is the parent's (it sends SIGTERM)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    while not stop.is_set():
+        try:
+            task = tasks.get(timeout=0.2)
+        except queue.Empty:
+            continue
+        if task is None:
+            break
+        results.put(run_one(task, stop))
+
+
+# --- the study ------------------------------------------------------------------------
+
+CSV_HEAD = ('variant', 'run', 'seed', 'outcome', 'ok_position', 'ok_heading', 'ok_clearance',
+            'ok_finished')
+
+
+def csv_columns(spec: PerturbSpec) -> list[str]:
+    from .mission_report import SUMMARY_KEYS
+    figures = []
+    for k in SUMMARY_KEYS:
+        figures += ([f'{k}.left', f'{k}.right'] if k in ('settling_samples', 'wheel_speed_iae')
+                    else [k])
+    return [*CSV_HEAD, *spec.keys, *figures, 'wall_s', 'error']
+
+
+def write_runs(path: Path, rows: list[dict], columns: list[str]) -> None:
+    from pip_rover_common.fileio import atomic_open
+    with atomic_open(path) as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction='ignore')
+        w.writeheader()
+        for r in sorted(rows, key=lambda r: r['run']):
+            w.writerow({k: ('' if r.get(k) is None else r.get(k)) for k in columns})
+
+
+def progress_bar(done: int, total: int, passed: int, ran: int, elapsed: float, tty: bool) -> str:
+    width = 30
+    fill = int(width * done / total)
+    left = elapsed / done * (total - done) if done else math.nan
+    rate = f'{100 * passed / ran:.0f} %' if ran else '-'
+    eta = '-' if math.isnan(left) else f'{int(left // 60)}m{int(left % 60):02d}s'
+    line = (f'robustness: [{"#" * fill}{"." * (width - fill)}] {done}/{total} runs, pass {rate}, '
+            f'{elapsed:.0f} s, {eta} left')
+    return ('\r' + line) if tty else line
+
+
+def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
+              unstable: dict[int, str], out: Path) -> tuple[dict[str, list[dict]], bool]:
+    """Every run of every variant on ``--jobs`` workers; (rows by variant, interrupted)."""
+    tol = {'position_m': args.tol_position, 'heading_deg': args.tol_heading,
+           'clearance_m': args.min_clearance}
+    tasks_list = []
+    for i in range(args.runs):
+        draw = spec.draw(args.seed, i)
+        for v in vs:
+            tasks_list.append({'variant': v.name, 'config': str(v.config), 'run': i,
+                               'seed': args.seed, 'draw': draw,
+                               'overrides': overrides_for(args, v, draw),
+                               'unstable': unstable.get(i), 'timeout': args.timeout,
+                               'max_sim_time': args.max_sim_time, 'tolerances': tol})
+    ctx = mp.get_context('spawn')
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for t in tasks_list:
+        tasks.put(t)
+    jobs = min(args.jobs, len(tasks_list))
+    for _ in range(jobs):
+        tasks.put(None)
+    base = int(os.environ.get('ROS_DOMAIN_ID') or os.getpid() % 100 + 1)
+    # Ctrl-C is the parent's: blocked while the workers start (they inherit the mask, and
+    # ignore it once running), so a worker's imports are never interrupted.
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        workers = [ctx.Process(target=_worker, args=((base + 1 + j) % 100 + 1, tasks, results),
+                               daemon=True) for j in range(jobs)]
+        for w in workers:
+            w.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    columns = csv_columns(spec)
+    rows: dict[str, list[dict]] = {v.name: [] for v in vs}
+    tty = sys.stdout.isatty()
+    t0 = time.monotonic()
+    interrupted = False
+    done = passed = ran = 0
+    try:
+        while done < len(tasks_list):
+            try:
+                row = results.get(timeout=0.5)
+            except queue.Empty:
+                if not any(w.is_alive() for w in workers):
+                    raise RuntimeError('the worker processes ended before the study did') from None
+                continue
+            rows[row['variant']].append(row)
+            done += 1
+            if row['outcome'] in ('pass', 'fail'):
+                ran += 1
+                passed += row['outcome'] == 'pass'
+            elif row['outcome'] == 'error':
+                print(('\n' if tty else '') + f'robustness: run {row["seed"]} '
+                      f'({row["variant"]}) failed: {row["error"]}', file=sys.stderr, flush=True)
+            # A terminal: one bar, redrawn; a log: one line a run, with its outcome.
+            line = progress_bar(done, len(tasks_list), passed, ran, time.monotonic() - t0, tty)
+            if not tty:
+                line += f'; run {row["seed"]} {row["variant"]}: {row["outcome"]}' + (
+                    f', {row["true_final_position_error_m"]:.3g} m'
+                    if row['outcome'] in ('pass', 'fail') else '')
+            print(line, end='' if tty else '\n', flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
+        print(('\n' if tty else '') + 'robustness: interrupted: stopping the runs, keeping the '
+              'finished ones', file=sys.stderr, flush=True)
+    finally:
+        for w in workers:
+            if w.is_alive():
+                os.kill(w.pid, signal.SIGTERM)
+        end = time.monotonic() + 15.0
+        for w in workers:
+            w.join(timeout=max(0.1, end - time.monotonic()))
+            if w.is_alive():
+                w.kill()
+                w.join()
+        while True:                         # what finished while stopping
+            try:
+                row = results.get(timeout=0.1)
+            except queue.Empty:
+                break
+            if row['outcome'] != 'interrupted':
+                rows[row['variant']].append(row)
+        if tty:
+            print()
+    for v in vs:
+        (out / v.name if len(vs) > 1 else out).mkdir(parents=True, exist_ok=True)
+        write_runs((out / v.name if len(vs) > 1 else out) / 'runs.csv', rows[v.name], columns)
+    return rows, interrupted
+
+
+def report(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Path, title: str,
+           meta: dict) -> dict:
+    stats = statistics(rows, tol, FIGURES) | meta
+    from pip_rover_common.fileio import atomic_open
+    with atomic_open(folder / 'summary.json') as fh:
+        json.dump(stats, fh, indent=2)
+    plot_study(rows, spec, tol, folder, title)
+    return stats
+
+
+def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Path,
+               title: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Polygon
+    ran = [r for r in rows if r['outcome'] in ('pass', 'fail')]
+    if not ran:
+        return
+    err = np.array([max(r['true_final_position_error_m'], 1e-6) for r in ran])
+    fig, ax = plt.subplots(figsize=(8, 4))
+    bins = np.logspace(np.log10(err.min()) - 0.1, np.log10(max(err.max(), tol.position_m)) + 0.1, 30)
+    ax.hist(err, bins=bins, color='C0', edgecolor='k', lw=0.5)
+    ax.axvline(tol.position_m, color='r', ls='--', label=f'tolerance {tol.position_m:g} m')
+    ax.set_xscale('log')
+    ax.set_xlabel('true final position error [m]')
+    ax.set_ylabel('runs')
+    ax.set_title(f'{title}: final position error, {len(ran)} runs')
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(folder / 'errors.png', dpi=100)
+    plt.close(fig)
+
+    keys = spec.keys
+    cols = min(3, len(keys))
+    nrow = math.ceil(len(keys) / cols)
+    fig, axes = plt.subplots(nrow, cols, figsize=(4.5 * cols, 3.2 * nrow), squeeze=False)
+    ok = np.array([r['outcome'] == 'pass' for r in ran])
+    for ax, key in zip(axes.flat, keys, strict=False):
+        x = np.array([float(r[key]) for r in ran])
+        ax.scatter(x[ok], err[ok], s=10, c='C0', label='pass')
+        ax.scatter(x[~ok], err[~ok], s=12, c='r', label='fail')
+        ax.axhline(tol.position_m, color='k', ls='--', lw=0.8)
+        ax.set_yscale('log')
+        ax.set_xlabel(key)
+        ax.set_ylabel('final position error [m]')
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(keys):]:
+        ax.axis('off')
+    axes.flat[0].legend(fontsize=8)
+    fig.suptitle(f'{title}: which gap matters')
+    fig.tight_layout()
+    fig.savefig(folder / 'sensitivity.png', dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    drawn = set()
+    for r in sorted(ran, key=lambda r: r['outcome'] == 'fail'):
+        xy = np.asarray(r['_trajectory'])
+        failed = r['outcome'] == 'fail'
+        ax.plot(xy[:, 0], xy[:, 1], color='r' if failed else 'C0', lw=0.8 if failed else 0.5,
+                alpha=0.9 if failed else 0.35)
+        if r.get('_obstacle') and tuple(map(tuple, r['_obstacle'])) not in drawn:
+            drawn.add(tuple(map(tuple, r['_obstacle'])))
+            ax.add_patch(Polygon(np.asarray(r['_obstacle']), closed=True, fill=len(drawn) == 1,
+                                 color='0.6', alpha=0.5 if len(drawn) == 1 else 0.3))
+    plan = np.asarray(ran[0]['_plan'])
+    ax.plot(plan[:, 0], plan[:, 1], 'k--', lw=1.2, label='plan (run 0)')
+    ax.plot([], [], 'C0', label='pass')
+    ax.plot([], [], 'r', label='fail')
+    ax.set_aspect('equal', adjustable='datalim')
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_title(f'{title}: {len(ran)} true trajectories, failures in red')
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(folder / 'trajectories.png', dpi=100)
+    plt.close(fig)
+
+
+def compare(rows: dict[str, list[dict]], stats: dict[str, dict], out: Path,
+            tol: Tolerances) -> None:
+    """The variants side by side, paired by run: one table and one figure."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    names = list(rows)
+    by_run = {n: {r['run']: r for r in rows[n] if r['outcome'] in ('pass', 'fail')} for n in names}
+    first = names[0]
+    lines = ['| variant | runs | pass rate | position error p50 / p95 / max (m) | heading error '
+             'p95 (deg) | clearance min (m) | finished | better than ' + first + ' (paired) |',
+             '|---|---|---|---|---|---|---|---|']
+    table = {}
+    for n in names:
+        s = stats[n]
+        p, h, c = (s['percentiles'][k] for k in ('true_final_position_error_m',
+                                                  'true_final_heading_error_deg',
+                                                  'min_obstacle_clearance_m'))
+        common = sorted(set(by_run[n]) & set(by_run[first]))
+        better = (sum(by_run[n][i]['true_final_position_error_m']
+                      < by_run[first][i]['true_final_position_error_m'] for i in common)
+                  / len(common)) if common and n != first else None
+        table[n] = {'runs': s['ran'], 'pass_rate': s['pass_rate'], 'position': p, 'heading': h,
+                    'clearance': c, 'finished': s['pass_rate_by_criterion']['finished'],
+                    'better_than_first_paired': better}
+        if p is None:
+            lines.append(f'| {n} | 0 | - | - | - | - | - | - |')
+            continue
+        lines.append(
+            f'| {n} | {s["ran"]} | {100 * s["pass_rate"]:.0f} % | {p["p50"]:.3f} / {p["p95"]:.3f} / '
+            f'{p["max"]:.3f} | {h["p95"]:.2f} | {"-" if c is None else format(c["min"], ".3f")} | '
+            f'{100 * table[n]["finished"]:.0f} % | '
+            f'{"-" if better is None else format(100 * better, ".0f") + " %"} |')
+    (out / 'compare.md').write_text('\n'.join(lines) + '\n')
+    (out / 'compare.json').write_text(json.dumps(table, indent=2))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.5))
+    data = [[max(r['true_final_position_error_m'], 1e-6) for r in by_run[n].values()] for n in names]
+    a1.boxplot(data, vert=False, whis=(0, 100))
+    a1.set_yticks(range(1, len(names) + 1), names)
+    a1.set_xscale('log')
+    a1.axvline(tol.position_m, color='r', ls='--', lw=1)
+    a1.set_xlabel('true final position error [m] (whiskers: min and max)')
+    a1.invert_yaxis()
+    rates = [100 * (stats[n]['pass_rate'] or 0) for n in names]
+    a2.barh(range(len(names)), rates, color='C2')
+    a2.set_yticks(range(len(names)), names)
+    a2.invert_yaxis()
+    a2.set_xlim(0, 100)
+    a2.set_xlabel('pass rate [%]')
+    for i, v in enumerate(rates):
+        a2.text(v + 1, i, f'{v:.0f} %', va='center')
+    fig.suptitle('The same draws on each variant')
+    fig.tight_layout()
+    fig.savefig(out / 'compare.png', dpi=100)
+    plt.close(fig)
+
+
+def replay(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
+           unstable: dict[int, str], out: Path) -> int:
+    """``--run I``: run I of each variant again, alone, with the mission's outputs."""
+    draw = spec.draw(args.seed, args.run)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for v in vs:
+            folder = out / (f'{v.name}_run_{args.run}' if len(vs) > 1 else f'run_{args.run}')
+            task = {'variant': v.name, 'config': str(v.config), 'run': args.run, 'seed': args.seed,
+                    'draw': draw, 'overrides': overrides_for(args, v, draw),
+                    'unstable': unstable.get(args.run), 'timeout': args.timeout,
+                    'max_sim_time': args.max_sim_time,
+                    'tolerances': {'position_m': args.tol_position, 'heading_deg': args.tol_heading,
+                                   'clearance_m': args.min_clearance}}
+            row = run_one(task, stop, out=folder)
+            if row['outcome'] == 'interrupted':
+                raise KeyboardInterrupt
+            what = row.get('error') or (f'{row["true_final_position_error_m"]:.4g} m, '
+                                        f'{row["true_final_heading_error_deg"]:.4g} deg')
+            print(f'robustness: run {row["seed"]} ({v.name}): {row["outcome"]}, {what}; draw '
+                  + ', '.join(f'{k}={row[k]:.6g}' for k in spec.keys)
+                  + (f'; wrote {folder}/' if row['outcome'] in ('pass', 'fail') else ''))
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    spec = load_spec(args.perturb)
+    vs = variants(args)
+    unstable = check_draws(args, spec, sorted({v.config for v in vs}))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.run is not None:
+        return replay(args, spec, vs, unstable, out)
+    total = args.runs * len(vs)
+    print(f'robustness: {total} missions ({args.runs} draws x {len(vs)} variant'
+          f'{"s" if len(vs) > 1 else ""}: {", ".join(v.name for v in vs)}), seed {args.seed}, '
+          f'{args.jobs} at a time, in {out}/' + (f'; {len(unstable)} draws with an unstable plant '
+                                                  'are not run' if unstable else ''), flush=True)
+    t0 = time.monotonic()
+    rows, interrupted = run_study(args, spec, vs, unstable, out)
+    wall = time.monotonic() - t0
+    tol = Tolerances(args.tol_position, args.tol_heading, args.min_clearance)
+    stats = {}
+    for v in vs:
+        folder = out / v.name if len(vs) > 1 else out
+        meta = {'variant': v.name, 'config': str(v.config), 'tracking': v.tracking or 'as configured',
+                'seed': args.seed, 'runs_asked': args.runs, 'spec': args.perturb,
+                'pose_fixes_hz': args.pose_fixes, 'wall_s': wall, 'jobs': args.jobs,
+                'interrupted': interrupted}
+        stats[v.name] = report(rows[v.name], spec, tol, folder, v.name, meta)
+        s = stats[v.name]
+        rate = '-' if s['pass_rate'] is None else f'{100 * s["pass_rate"]:.0f} %'
+        p = s['percentiles']['true_final_position_error_m']
+        print(f'robustness: {v.name}: {s["ran"]} runs, pass {rate}'
+              + (f', final position error p50 {p["p50"]:.3g} m, p95 {p["p95"]:.3g} m, max '
+                 f'{p["max"]:.3g} m' if p else '')
+              + (f'; {s["errors"]} failed to run' if s['errors'] else '')
+              + (f'; {s["unstable_plant"]} unstable plants' if s['unstable_plant'] else ''))
+    if len(vs) > 1:
+        compare(rows, stats, out, tol)
+        print((out / 'compare.md').read_text(), end='')
+    done = sum(len(r) for r in rows.values())
+    print(f'robustness: {done} of {total} runs in {wall:.0f} s ({wall / max(1, done):.2f} s a run '
+          f'with {args.jobs} at a time); wrote {out}/')
+    if interrupted:
+        print(f'robustness: interrupted: the {done} finished runs are kept in {out}/',
+              file=sys.stderr)
+        return 130
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from pip_rover_common.cli import run as run_cli
+    return run_cli('robustness', lambda a: run(parse_args(a)), argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
