@@ -233,6 +233,8 @@ def main() -> int:
             'in_process_cli_wall_s_median': med('in_process_cli', 'wall_s'),
             'in_process_cli_rtf_median': med('in_process_cli', 'rtf'),
             'in_process_start_s_median': med('in_process', 'start_s'),
+            'in_process_wall_s_median': med('in_process', 'wall_s'),
+            'in_process_rtf_with_start_median': sim / med('in_process', 'wall_s'),
             'in_process_ms_per_tick_median': med('in_process', 'ms_per_tick'),
             'in_process_steady_rtf_median': med('in_process', 'steady_rtf'),
             'floor_ms_per_tick_median': med('floor'),

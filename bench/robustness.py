@@ -3,7 +3,8 @@
 
 Runs the fast-mode mission over the reality gaps of the reach-the-goal issue,
 for both configurations, with pose fixes off and on (1 Hz, 0.05 m), plus the
-paper's open loop for reference (two jobs at a time: about 15 minutes here), and
+paper's open loop for reference (each mission in one process, ``mission
+--in-process``, which gives the same figures as a process per node; two at a time), and
 judges each run in ground truth against
 the targets: within 5 cm and 0.5 deg of the goal, clearance >= 0.3 m, finished
 by the mission's own rule.  Fixes off, the targets hold for the plant-side
@@ -65,7 +66,7 @@ def run_one(job: dict, timeout_s: float) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(job['domain']), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     with tempfile.TemporaryDirectory() as out:
         cmd = [exe, '--config', str(ROOT / 'config' / job['config']), '--out', out,
-               '--timeout', str(timeout_s), '--max-sim-time', '400']
+               '--timeout', str(timeout_s), '--max-sim-time', '400', '--in-process']
         if job['fixes']:
             cmd += ['--pose-fixes', '1']
         for s in job['set']:
@@ -79,7 +80,9 @@ def run_one(job: dict, timeout_s: float) -> dict:
             return row
         s = json.loads((Path(out) / 'summary.json').read_text())
         status = {}
-        for line in (Path(out) / 'logs' / 'path_planner.log').read_text().splitlines():
+        for line in (Path(out) / 'logs' / 'nodes.log').read_text().splitlines():
+            if '[path_planner]' not in line:
+                continue
             if 'stopping the rover' in line or 'replanning' in line or 'plan: stop' in line:
                 status.setdefault('events', []).append(line.split(']: ', 1)[-1][:120])
     row.update({k: s[k] for k in ('true_final_position_error_m', 'true_final_heading_error_deg',

@@ -113,6 +113,7 @@ def robustness(*args, offset=70, timeout=300):
     ('rover_sim:\n  drive_min: {uniform: [50.0, 60.0]}\n  drive_max: {uniform: [10.0, 20.0]}\n',
      'cannot run'),
     ('rover_sim: [', 'not valid YAML'),
+    ('rover_sim:\n  pose_fix.noise_std_m: {uniform: [0.01, 0.1]}\n', 'add --pose-fixes'),
 ])
 def test_a_bad_spec_file_is_one_line_before_any_run(tmp_path, text, words):
     bad = tmp_path / 'bad.yaml'

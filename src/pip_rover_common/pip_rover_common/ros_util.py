@@ -238,6 +238,20 @@ def _runner_pid() -> int | None:
     return int(text) if text.isdigit() else None
 
 
+def stop_node(node: Node, executor, prog: str) -> None:
+    """The one way a node ends: its ``safe_stop()`` (if it has one) while the context is
+    still up, so that a last zero command can go out; then off the executor and destroyed.
+    A failing safe stop is reported as ``prog: warning:`` and the node is destroyed anyway."""
+    stop_fn = getattr(node, 'safe_stop', None)
+    if callable(stop_fn):
+        try:
+            stop_fn()
+        except Exception as exc:  # noqa: BLE001 - shutting down: report and go on
+            print(f'{prog}: warning: safe stop failed: {exc}', file=sys.stderr)
+    executor.remove_node(node)
+    node.destroy_node()
+
+
 def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
              prog: str) -> int:
     """Create the node, spin it until SIGINT/SIGTERM, then ``safe_stop()`` and shut down.
@@ -290,14 +304,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
         pass
     finally:
         if node is not None:
-            stop_fn = getattr(node, 'safe_stop', None)
-            if callable(stop_fn):
-                try:
-                    stop_fn()
-                except Exception as exc:  # noqa: BLE001 - shutting down: report and go on
-                    print(f'{prog}: warning: safe stop failed: {exc}', file=sys.stderr)
-            executor.remove_node(node)
-            node.destroy_node()
+            stop_node(node, executor, prog)
         executor.shutdown(timeout_sec=0.5)
         rclpy.try_shutdown()
         for s, h in previous.items():

@@ -518,15 +518,9 @@ class InProcessGraph:
 
     def stop(self) -> None:
         try:
+            from pip_rover_common.ros_util import stop_node
             for name, node in reversed(self.nodes.items()):
-                stop = getattr(node, 'safe_stop', None)
-                if callable(stop):
-                    try:
-                        stop()
-                    except Exception as exc:  # noqa: BLE001 - shutting down: report and go on
-                        print(f'mission: warning: {name}: safe stop failed: {exc}', file=sys.stderr)
-                self._executor.remove_node(node)
-                node.destroy_node()
+                stop_node(node, self._executor, f'mission: {name}')
         finally:
             self.nodes.clear()
             gc.unfreeze()

@@ -320,7 +320,12 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
                 row = results.get(timeout=0.5)
             except queue.Empty:
                 if not any(w.is_alive() for w in workers):
-                    raise RuntimeError('the worker processes ended before the study did') from None
+                    codes = sorted({w.exitcode for w in workers})
+                    print(('\n' if tty else '') + f'robustness: error: every worker process ended '
+                          f'(exit codes {codes}) with {len(tasks_list) - done} runs left; the '
+                          'finished ones are kept', file=sys.stderr, flush=True)
+                    interrupted = True
+                    break
                 continue
             rows[row['variant']].append(row)
             done += 1
@@ -535,6 +540,11 @@ def replay(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
 
 def run(args: argparse.Namespace) -> int:
     spec = load_spec(args.perturb)
+    fixes = [k for k in spec.keys if k.startswith('rover_sim:pose_fix.')]
+    if fixes and not args.pose_fixes:
+        raise ValueError(f'{args.perturb} draws {", ".join(fixes)}, but nothing uses the fixes: '
+                         'add --pose-fixes HZ (odometry fuses them, the planner tracks the fused '
+                         'pose)')
     vs = variants(args)
     unstable = check_draws(args, spec, sorted({v.config for v in vs}))
     out = Path(args.out)
