@@ -198,7 +198,11 @@ def test_odometry_node_fuses_fixes_and_reports_the_calibration(executor):
             fix_pub.publish(fix(45, 9.0))           # an outlier
             fix_pub.publish(fix(45, 0.225, frame='odom'))   # another frame
         spin_until(executor, lambda: len(fused) > k, timeout_s=5)
-    spin_until(executor, lambda: diags and diags[-1].status[0].values, timeout_s=5)
+    # Every sample's odometry, and a report that has seen both bad fixes (a change of state
+    # is reported at once; the counters come with the next summary at the latest).
+    spin_until(executor, lambda: len(odom) == 60 and diags and {
+        kv.key: kv.value for kv in diags[-1].status[0].values}.get('rejected') == '1',
+        timeout_s=5)
     assert fused[-1].header.frame_id == 'map' and odom[-1].header.frame_id == 'odom'
     assert odom[-1].pose.pose.position.x == pytest.approx(59 * T * 0.1, abs=1e-9)  # wheels alone
     # Pulled forward by the late fix, exactly as the core does with the same inputs.

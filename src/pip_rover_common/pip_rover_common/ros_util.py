@@ -8,13 +8,14 @@
   spec (name, default and so type, description, range, fixed); fixed ones are
   declared read-only, so ``ros2 param describe`` says so and rclpy refuses a set.
 * :func:`validated_parameters`: the one way a node takes a parameter change.
-* :func:`diagnostic_array`: the one way a node reports on ``diagnostics``.
+* :class:`DiagnosticReporter`: the one way a node reports on ``diagnostics``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import os
 import signal
 import sys
@@ -195,6 +196,39 @@ def rejected(reason: str) -> SetParametersResult:
 
 def accepted() -> SetParametersResult:
     return SetParametersResult(successful=True)
+
+
+class DiagnosticReporter:
+    """How a node reports on ``diagnostics``, in diagnostic_updater's rhythm: at once when
+    its state (level and message) changes, and as a summary once a ``period_s`` otherwise.
+    A watchdog that fires is news within its sample; a parked rover costs one message a
+    second, not one a cycle.  Keep numbers out of the message (they go in the values), or
+    every new number is a change of state."""
+
+    def __init__(self, node: Node, name: str, hardware_id: str, period_s: float = 1.0) -> None:
+        self.name, self.hardware_id = name, hardware_id
+        self.period_ns = int(period_s * 1e9)
+        self._pub = node.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self.state: tuple[int, str] | None = None
+        self._last_ns: int | None = None
+
+    def changed(self, level: int, message: str) -> bool:
+        return (level, message) != self.state
+
+    def since_ns(self) -> float:
+        """Steady time since the last report (inf before the first)."""
+        return math.inf if self._last_ns is None else time.monotonic_ns() - self._last_ns
+
+    def due(self) -> bool:
+        """A summary is due: a period has passed since the last report."""
+        return self.since_ns() >= self.period_ns
+
+    def publish(self, stamp, level: int, message: str, values: dict[str, Any],
+                hardware_id: str | None = None) -> None:
+        self.state = (level, message)
+        self._last_ns = time.monotonic_ns()
+        self._pub.publish(diagnostic_array(stamp, self.name, hardware_id or self.hardware_id,
+                                           level, message, values))
 
 
 def diagnostic_array(stamp, name: str, hardware_id: str, level: int, message: str,

@@ -26,10 +26,8 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from typing import Any, Sequence
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -135,16 +133,15 @@ class PIPControllerNode(Node):
         side = config.wheel
         self._pub = self.create_publisher(JointState, f'wheel/{side}/command', 10)
         self._command = msgs.WheelMessage(f'{side}_wheel_joint', 'effort')   # renamed by samples
-        self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: PIP wheel controller',
+                                           f'wheel/{side}', DIAG_PERIOD_S)
         self._loop_pub = self.create_publisher(String, f'wheel/{side}/closed_loop', ru.LATCHED)
         self._publish_closed_loop()
         self.create_subscription(JointState, f'wheel/{side}/reference', self._on_reference, 10)
         self.create_subscription(JointState, f'wheel/{side}/speed', self._on_speed, 10)
         self.create_timer(config.stale_timeout_s / 3.0, self._check_stale)
         # Diagnostics go by wall time (CLOCK_MONOTONIC, rcl's steady clock), whatever the
-        # node's clock: time.monotonic_ns is read on every command, so it must be cheap.
-        self._diag_last_ns = time.monotonic_ns()
-        self._reported_standstill = self.core.status.standstill
+        # node's clock: the reporter reads time.monotonic_ns on every command.
         self.create_timer(DIAG_PERIOD_S / 2, self._diagnostics_without_samples,
                           clock=ru.steady_clock())
         self.get_logger().info(self._describe())
@@ -182,14 +179,13 @@ class PIPControllerNode(Node):
     def _publish(self, commands) -> None:
         for c in commands:
             self._pub.publish(self._command(c.stamp_ns, c.u))
-        # Once a second, and at once when the wheel enters or leaves standstill (a change
-        # of state is news: the mission's at-rest rule waits for it).
-        if commands and (time.monotonic_ns() - self._diag_last_ns >= DIAG_PERIOD_S * 1e9
-                         or self.core.status.standstill != self._reported_standstill):
+        # Once a second, and at once on a change of state: entering or leaving standstill
+        # (the mission's at-rest rule waits for it), saturation, a stale reference.
+        if commands and (self._diag.due() or self._diag.changed(*self._state())):
             self._publish_diagnostics()
 
     def _diagnostics_without_samples(self) -> None:
-        if time.monotonic_ns() - self._diag_last_ns >= 1.5 * DIAG_PERIOD_S * 1e9:
+        if self._diag.since_ns() >= 1.5 * DIAG_PERIOD_S * 1e9:
             self._publish_diagnostics()
 
     def _check_stale(self) -> None:
@@ -198,12 +194,10 @@ class PIPControllerNode(Node):
                                    f'{self.core.config.stale_timeout_s:g} s: stopped publishing')
             self._publish_diagnostics()
 
-    def _publish_diagnostics(self) -> None:
-        self._diag_last_ns = time.monotonic_ns()
-        self._reported_standstill = self.core.status.standstill
+    def _state(self) -> tuple[int, str]:
+        """The level and message of the controller's state (no numbers: those are values)."""
         st = self.core.status
-        level = ru.OK
-        message = 'running'
+        level, message = ru.OK, 'at standstill' if st.standstill else 'running'
         if st.sample_period_mismatch_s is not None:
             level, message = ru.ERROR, (f'samples {st.sample_period_mismatch_s:g} s apart, model '
                                         f'sample time {self.core.config.model.sample_time_s:g} s')
@@ -211,9 +205,14 @@ class PIPControllerNode(Node):
             level, message = ru.WARN, 'no speed samples (stale input)'
         elif st.reference_stale:
             level, message = ru.WARN, 'reference timed out: holding 0'
-        elif st.saturated_samples and self.core.law.last_u in (self.core.config.limits.u_min,
-                                                              self.core.config.limits.u_max):
+        elif (not st.standstill and st.saturated_samples
+              and self.core.law.last_u in (self.core.config.limits.u_min,
+                                           self.core.config.limits.u_max)):
             level, message = ru.WARN, 'actuator saturated'
+        return level, message
+
+    def _publish_diagnostics(self) -> None:
+        st = self.core.status
         values = {'samples': st.samples, 'invalid_samples': st.invalid_samples,
                   'old_samples': st.old_samples, 'standstill': st.standstill,
                   'standstill_events': st.standstill_events,
@@ -222,9 +221,7 @@ class PIPControllerNode(Node):
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,
                   'command': st.last_u, 'gains': list(self.core.design.k.round(6)),
                   'settling_samples': self.core.design.metrics.settling_samples}
-        self._diag.publish(ru.diagnostic_array(
-            self.get_clock().now().to_msg(), f'{self.get_name()}: PIP wheel controller',
-            f'wheel/{self.core.config.wheel}', level, message, values))
+        self._diag.publish(self.get_clock().now().to_msg(), *self._state(), values)
 
     # --- parameters ------------------------------------------------------
     @staticmethod

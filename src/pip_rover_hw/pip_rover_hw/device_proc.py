@@ -307,6 +307,7 @@ class _Child:
         self.running = True
         self.stop_reason = ''
         self.dropped = 0
+        self._stale: tuple[bool, ...] | None = None
 
     def post(self, record: tuple) -> None:
         try:
@@ -367,7 +368,11 @@ class _Child:
             for message in self.loop.errors:
                 self.post(('error', message))
             self.loop.errors.clear()
-            if tick.k % every == 0:
+            # Once a second, and at once when a motor's watchdog holds it at 0 or lets it go
+            # (a change of state is news: diagnostic_updater's rhythm).
+            stale = tuple(g.stale for g in self.loop.gates.values())
+            if tick.k % every == 0 or stale != self._stale:
+                self._stale = stale
                 self.post(('status', self.status()))
 
     def shutdown(self) -> None:

@@ -30,7 +30,6 @@ import time
 from collections import deque
 from typing import Any, Callable
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -99,7 +98,7 @@ class WheelIONode(Node):
         self._joint_msg = JointState(name=list(self.joint_names), position=[0.0, 0.0],
                                      velocity=[0.0, 0.0], effort=[0.0, 0.0])
         self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
-        self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: wheel I/O', node_name)
         self._rising = RisingCounters(SIDES)
         for s in SIDES:
             self.create_subscription(JointState, f'wheel/{s}/command',
@@ -215,9 +214,7 @@ class WheelIONode(Node):
             level, message = ru.WARN, 'no commands: motor(s) held at 0 by the watchdog'
         elif level == ru.OK and rising:
             level, message = ru.WARN, 'rising since the last report: ' + ', '.join(rising)
-        self._diag_pub.publish(ru.diagnostic_array(msgs.ns_to_stamp(stamp_ns),
-                                                   f'{self.get_name()}: wheel I/O', hardware_id,
-                                                   level, message, base))
+        self._diag.publish(msgs.ns_to_stamp(stamp_ns), level, message, base, hardware_id)
 
     # --- real time: the device process ------------------------------------
     def start_device(self, factory: Callable[[], Device],

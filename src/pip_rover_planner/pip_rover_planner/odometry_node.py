@@ -29,9 +29,9 @@ of the odom frame), and
 
 from __future__ import annotations
 
+import time
 from typing import Any, Sequence
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
@@ -138,9 +138,12 @@ class OdometryNode(Node):
                                        'scripts/setup builds it; on apt: ros-jazzy-tf2-msgs)')
             else:
                 self._tf_pub = self.create_publisher(TFMessage, '/tf', 100)
-        self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: odometry', 'odometry',
+                                           DIAG_PERIOD_S)
         self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
-        self._rejected_reported = 0
+        self._rejected_seen = 0
+        self._last_reject_ns = -(1 << 62)
+        self._rejecting = False
 
     def _on_joints(self, msg: JointState) -> None:
         try:
@@ -179,6 +182,7 @@ class OdometryNode(Node):
                 frames.append(msgs.transform(frame_between(self.fusion.pose, pose),
                                              msg.header.stamp, self.map_frame, self.frames[0]))
             self._tf_pub.publish(TFMessage(transforms=frames))
+        self._report_change()
         self._n += 1
         if self._n % self.every == 0:
             self._path.header.stamp = msg.header.stamp
@@ -203,18 +207,43 @@ class OdometryNode(Node):
             return
         self.fusion.add_fix(fix)
 
+    def _state(self) -> tuple[int, str]:
+        """The level and message of the odometry's state (no numbers: those are values).
+        Rejecting wheel samples is a state from the first rejection until a report period
+        has gone without one."""
+        if self.core.rejected != self._rejected_seen:
+            self._rejected_seen, self._last_reject_ns = self.core.rejected, time.monotonic_ns()
+        if time.monotonic_ns() - self._last_reject_ns < DIAG_PERIOD_S * 1e9:
+            return ru.WARN, ('wheel samples rejected (not finite or beyond '
+                             'max_wheel_speed_rad_s)')
+        if self.fusion is None:
+            return ru.OK, 'integrating wheel speeds'
+        st = self.fusion.stats
+        if st.fixes == 0:
+            return ru.WARN, 'no fixes yet'
+        return ru.OK, 'fusing fixes' + (' (outliers gated)' if st.outliers else '')
+
+    def _report_change(self) -> None:
+        """On every sample: report at once if the state changed, with one log line when
+        wheel samples start or stop being rejected (the 1 Hz timer sends the summary)."""
+        if self._diag.changed(*self._state()):
+            self._publish_diagnostics()
+
     def _publish_diagnostics(self) -> None:
-        """Once a second: the wheel samples left out, and the fusion's state with fixes."""
+        """At once on a change of state, and once a second: the wheel samples left out,
+        and the fusion's state with fixes."""
         core = self.core
+        level, message = self._state()
         values = {'rejected_samples': core.rejected, 'skipped_samples': core.skipped,
                   'rest_samples': self.rest.rest_samples}
-        level, message = ru.OK, 'integrating wheel speeds'
-        if core.rejected > self._rejected_reported:
-            level, message = ru.WARN, (f'{core.rejected - self._rejected_reported} wheel '
-                                       'sample(s) rejected (not finite or beyond '
-                                       'max_wheel_speed_rad_s)')
-            self.get_logger().warn(message)
-        self._rejected_reported = core.rejected
+        rejecting = level == ru.WARN and message.startswith('wheel samples rejected')
+        if rejecting != self._rejecting:
+            if rejecting:
+                self.get_logger().warn(f'{message} (said once until they stop; counted as '
+                                       'rejected_samples on diagnostics)')
+            else:
+                self.get_logger().info(f'wheel samples usable again ({core.rejected} rejected)')
+            self._rejecting = rejecting
         if self.fusion is not None:
             st = self.fusion.stats
             values.update({'fixes': st.fixes, 'applied': st.applied, 'outliers': st.outliers,
@@ -223,15 +252,7 @@ class OdometryNode(Node):
             for name, (est, std) in (self.fusion.calibration() or {}).items():
                 values[name] = est
                 values[f'{name}_std'] = std
-            if level == ru.OK:
-                message = 'fusing fixes'
-                if st.fixes == 0:
-                    level, message = ru.WARN, 'no fixes yet'
-                elif st.outliers:
-                    message = f'fusing fixes ({st.outliers} outliers gated)'
-        self._diag.publish(ru.diagnostic_array(self.get_clock().now().to_msg(),
-                                               f'{self.get_name()}: odometry', 'odometry',
-                                               level, message, values))
+        self._diag.publish(self.get_clock().now().to_msg(), level, message, values)
 
     def safe_stop(self) -> None:
         """On shutdown, with fixes: one line of what the filter made of them."""

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from collections import deque
 from dataclasses import replace
@@ -235,7 +236,7 @@ class PathPlannerNode(Node):
         self._status_pub = self.create_publisher(String, 'plan/status', ru.LATCHED)
         self._done_pub = self.create_publisher(Bool, 'plan/finished', ru.LATCHED)
         self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference', 10)
-        self._diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: pose tracking', 'path_planner')
         self.create_subscription(PolygonStamped, 'obstacle', self._on_obstacle, 10)
         self.pose_topic = v['pose_topic']
         self._pose_sub = self.create_subscription(Odometry, self.pose_topic, self._on_pose, 50)
@@ -584,13 +585,16 @@ class PathPlannerNode(Node):
                 return
         wanted = st.pose_problem if self.tracking_cfg.mode == 'closed_loop' and st.phase in (
             'plan', 'approach') else ''
-        if wanted != (self._reported_problem or ''):
+        # One line per change of the kind of problem, not per tick: a pose that is too old
+        # says how old in its text, a new number every tick.
+        kind_changed = problem_kind(wanted) != problem_kind(self._reported_problem or '')
+        if kind_changed:
             if wanted:
                 self.get_logger().warn(f'tracking falls back to open loop: {wanted}')
             elif self._reported_problem:
                 self.get_logger().info('tracking: pose usable again, closing the loop')
-            self._reported_problem = wanted
-            self._publish_diagnostics()
+        self._reported_problem = wanted
+        self._report_change()
         if st.phase != self._phase:
             if st.phase == 'stopped':
                 self.get_logger().error(f'stopping the rover: {st.stop_reason}')
@@ -626,23 +630,33 @@ class PathPlannerNode(Node):
                     self._standstill_seen.discard(side)
         self._check_finished()
 
-    def _publish_diagnostics(self) -> None:
+    def _state(self) -> tuple[int, str]:
+        """The level and message of the planner's state (no numbers: those are values)."""
         st = self.tracker.status
         level, message = ru.OK, f'tracking {st.mode}, {st.phase}'
         if self._reported_problem:
-            level, message = ru.WARN, f'open loop: {self._reported_problem}'
+            level, message = ru.WARN, f'open loop: {problem_kind(self._reported_problem)}'
         elif st.phase == 'stopped':
             level, message = ru.ERROR, f'stopped: {st.stop_reason}'
-        values = {'mode': st.mode, 'phase': st.phase, 'weight': st.weight,
+        if level == ru.OK and self._obstacle_problem is not None:
+            level, message = ru.WARN, 'obstacle messages ignored'
+        return level, message
+
+    def _report_change(self) -> None:
+        """Report at once if the state changed (the 1 Hz timer sends the summary)."""
+        if self._diag.changed(*self._state()):
+            self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        st = self.tracker.status
+        values = {'pose_problem': self._reported_problem or '',
+                  'obstacle_problem': self._obstacle_problem or '',
+                  'mode': st.mode, 'phase': st.phase, 'weight': st.weight,
                   'cross_track_m': st.cross_track_m, 'max_cross_track_m': st.max_cross_track_m,
                   'heading_rad': st.heading_rad, 'goal_reached': st.goal_reached,
                   'pose_wait_timeouts': self.pose_wait_timeouts,
                   'obstacles_ignored': self.obstacles_ignored}
-        if level == ru.OK and self._obstacle_problem is not None:
-            level, message = ru.WARN, f'obstacle messages ignored: {self._obstacle_problem}'
-        self._diag_pub.publish(ru.diagnostic_array(self.get_clock().now().to_msg(),
-                                                   f'{self.get_name()}: pose tracking',
-                                                   'path_planner', level, message, values))
+        self._diag.publish(self.get_clock().now().to_msg(), *self._state(), values)
 
     def _listeners_ready(self) -> bool:
         """Every node of ``wait_for_nodes`` subscribes to one of the reference topics, and
@@ -710,11 +724,13 @@ class PathPlannerNode(Node):
                 self.get_logger().warn(f'obstacle messages ignored: {problem} (said once until '
                                        f'it changes; counted as obstacles_ignored on diagnostics)')
                 self._obstacle_problem = problem
+                self._report_change()
             return
         if self._obstacle_problem is not None:
             self.get_logger().info(f'obstacle messages usable again ({self.obstacles_ignored} '
                                    f'ignored so far)')
             self._obstacle_problem = None
+            self._report_change()
         if obstacle == self.obstacle:
             return                      # the same obstacle again: the plan stands
         self.obstacle = obstacle
@@ -757,6 +773,11 @@ class PathPlannerNode(Node):
     def safe_stop(self) -> None:
         """References of 0 from now on (stamped 0)."""
         self._publish_references(0, 0.0, 0.0)
+
+
+def problem_kind(problem: str) -> str:
+    """A pose problem without its numbers (``pose is # s old ...``): what changes state."""
+    return re.sub(r'[-+]?\d+(\.\d*)?(e[-+]?\d+)?', '#', problem)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -82,7 +81,7 @@ class TwistToWheelsNode(Node):
         self._pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
                       for s in joints}
         self._msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in joints.items()}
-        self._diag = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: twist to wheels', 'cmd_vel')
         if v['use_stamped']:
             self.create_subscription(TwistStamped, 'cmd_vel',
                                      lambda m: self._on_twist(m.twist), 10)
@@ -113,20 +112,23 @@ class TwistToWheelsNode(Node):
         wl, wr = self.core.step(now_ns * 1e-9, min(dt, 10 * self.period_s))
         for side, w in (('left', wl), ('right', wr)):
             self._pubs[side].publish(self._msgs[side](now_ns, w))
+        if self._diag.changed(*self._state()):
+            self._check()
+
+    def _state(self) -> tuple[int, str]:
+        if not self.enabled:
+            return ru.OK, 'disabled'
+        if self.core.timed_out:
+            return ru.WARN, 'cmd_vel timed out: at rest'
+        return ru.OK, 'driving from cmd_vel'
 
     def _check(self) -> None:
-        """Diagnostics, once a second."""
-        level, message = ru.OK, 'driving from cmd_vel'
-        if not self.enabled:
-            message = 'disabled'
-        elif self.core.timed_out:
-            level, message = ru.WARN, 'cmd_vel timed out: at rest'
-        self._diag.publish(ru.diagnostic_array(
-            self.get_clock().now().to_msg(), f'{self.get_name()}: twist to wheels', 'cmd_vel',
-            level, message,
+        """Diagnostics: once a second, and at once on a change of state (each tick)."""
+        self._diag.publish(
+            self.get_clock().now().to_msg(), *self._state(),
             {'enabled': self.enabled, 'timed_out': self.core.timed_out,
              'rejected': self.core.rejected, 'linear_m_s': self.core.twist[0],
-             'angular_rad_s': self.core.twist[1]}))
+             'angular_rad_s': self.core.twist[1]})
 
     def _apply(self, limits: TwistLimits, params) -> None:
         self.core.limits = limits

@@ -142,6 +142,7 @@ class RoverSimNode(WheelIONode):
         self.fast = bool(values['fast'])
         self.frames = (values['odom_frame'], values['base_frame'])
         self._last_stamp: int | None = None
+        self._stale: tuple[bool, ...] | None = None     # the watchdogs, as last reported
         self._sim_k = 0
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
         self._truth_msg = Odometry()                  # filled in place every sample
@@ -248,6 +249,11 @@ class RoverSimNode(WheelIONode):
         """Lock step: ``/clock`` moves to the sample's instant, then the sample goes out."""
         self._clock_pub.publish(Clock(clock=msgs.ns_to_stamp(sample.stamp_ns)))
         self._publish_sample(sample, wait=False)
+        # A motor's watchdog holding it at 0, or letting it go, is reported at once.
+        stale = tuple(g.stale for g in self.lock_step.loop.gates.values())
+        if stale != self._stale:
+            self._stale = stale
+            self._diagnose(sample.stamp_ns)
 
     # --- fast lock-step: the start and the timeout ---------------------------
     def _graph_ready(self) -> bool:
