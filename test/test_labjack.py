@@ -166,6 +166,84 @@ def test_wheel_io_node_loop_with_fake_device(executor, tmp_path):
     assert node.device.proc.exitcode == 0
 
 
+def test_wheel_io_is_a_lifecycle_node(executor, tmp_path):
+    """As ros2_control's hardware: configure opens the U12 (sampling, motors at 0),
+    activate lets the commands through, deactivate drives 0 at once, cleanup closes the
+    U12; each transition asked through the lifecycle services, as ``ros2 lifecycle set``
+    asks them, against the fake U12."""
+    from lifecycle_msgs.msg import State, Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+    from rclpy.node import Node
+
+    from pip_rover_common.msgs import stamp_to_ns, wheel_message
+    node = make_node(executor, WheelIONodeU12, 'wheel_io', {'autostart': False},
+                     device_factory=partial(FileFakeU12, str(tmp_path), {0: 2.5, 1: 1.0}))
+    probe = Node('lifecycle_client', context=executor.context)
+    executor.add_node(probe)
+    change = probe.create_client(ChangeState, '/wheel_io/change_state')
+    get = probe.create_client(GetState, '/wheel_io/get_state')
+    pubs = {s: probe.create_publisher(JointState, f'wheel/{s}/command', 10) for s in ('left', 'right')}
+    speeds = []
+
+    def answer(msg):                              # a controller asking for 40 % and 80 %
+        speeds.append(msg.velocity[0])
+        for side, u in (('left', 40.0), ('right', 80.0)):
+            pubs[side].publish(wheel_message(f'{side}_wheel_joint', stamp_to_ns(msg.header.stamp),
+                                             effort=u))
+    probe.create_subscription(JointState, 'wheel/left/speed', answer, 10)
+
+    def call(client, request):
+        assert client.wait_for_service(timeout_sec=5)
+        future = client.call_async(request)
+        spin_until(executor, future.done, timeout_s=10)
+        return future.result()
+
+    def state():
+        return call(get, GetState.Request()).current_state.id
+
+    def transition(tid):
+        assert call(change, ChangeState.Request(transition=Transition(id=tid))).success
+
+    def last_ao():
+        path = tmp_path / 'ao.txt'
+        lines = path.read_text().splitlines() if path.exists() else []
+        return tuple(map(float, lines[-1].split())) if lines else None
+
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED and node.device is None
+    time.sleep(0.3)
+    assert speeds == [] and last_ao() is None                   # nothing opened
+    transition(Transition.TRANSITION_CONFIGURE)
+    assert state() == State.PRIMARY_STATE_INACTIVE
+    spin_until(executor, lambda: len(speeds) >= 10, timeout_s=10)   # sampling, answered ...
+    assert last_ao() == (0.0, 0.0)                              # ... and the motors at 0
+    transition(Transition.TRANSITION_ACTIVATE)
+    assert state() == State.PRIMARY_STATE_ACTIVE
+    spin_until(executor, lambda: last_ao() == pytest.approx((2.0, 4.0)), timeout_s=5)
+    t = time.monotonic()
+    transition(Transition.TRANSITION_DEACTIVATE)                # the commands keep coming
+    spin_until(executor, lambda: last_ao() == (0.0, 0.0), timeout_s=2)
+    assert time.monotonic() - t < 0.3
+    n = len(speeds)
+    spin_until(executor, lambda: len(speeds) >= n + 10, timeout_s=5)
+    assert last_ao() == (0.0, 0.0)                              # held while inactive
+    transition(Transition.TRANSITION_CLEANUP)
+    assert state() == State.PRIMARY_STATE_UNCONFIGURED
+    assert (tmp_path / 'closed').exists() and node.device.proc.exitcode == 0
+    (tmp_path / 'closed').unlink()
+    transition(Transition.TRANSITION_CONFIGURE)                 # opens it again
+    spin_until(executor, lambda: len(speeds) >= n + 20, timeout_s=10)
+    transition(Transition.TRANSITION_INACTIVE_SHUTDOWN)
+    assert state() == State.PRIMARY_STATE_FINALIZED
+    assert (tmp_path / 'closed').exists() and last_ao() == (0.0, 0.0)
+
+
+def test_wheel_io_starts_active_in_one_command_by_default(executor, tmp_path):
+    node = make_node(executor, WheelIONodeU12, 'wheel_io', {},
+                     device_factory=partial(FileFakeU12, str(tmp_path), {0: 2.5, 1: 1.0}))
+    assert node.active and node.device is not None
+    assert node._state_machine.current_state[1] == 'active'
+
+
 def test_wheel_io_without_device_exits_with_one_line():
     out = subprocess.run([executable('pip_rover_hw', 'wheel_io')], capture_output=True,
                          text=True, timeout=60)

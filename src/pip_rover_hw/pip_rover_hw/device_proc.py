@@ -13,12 +13,14 @@ Protocol (``multiprocessing`` pipes, pickled tuples; the child never blocks on
 the node: a record that does not fit in the pipe is dropped and counted):
 
 * node -> child: ``('cmd', side, value, stamp_ns)`` (the stamp of the sample the
-  command answers, as the controller sent it), ``('config', obj)``, ``('stop',)``;
+  command answers, as the controller sent it), ``('config', obj)``, ``('enable', bool)``
+  (motors on, or held at 0: a lifecycle node's activate and deactivate), ``('stop',)``;
 * child -> node: ``('ready', info)`` or ``('fatal', message)`` once at start, then
   ``('sample', Sample)`` at every sampling instant, ``('status', dict)`` once a
-  second, ``('error', message)`` on a device error, ``('warn', message)`` (the
-  real-time priority could not be set), ``('stopped', reason)`` at the end (``'SIGTERM'``
-  when a signal stopped it, as a process group's stop does; else ``''``).
+  second and at once when a watchdog holds or lets go a motor, ``('error', message)`` on
+  a device error, ``('warn', message)`` (the real-time priority could not be set),
+  ``('stopped', reason)`` at the end (``'SIGTERM'`` when a signal stopped it, as a
+  process group's stop does; else ``''``).
 
 A device implements :class:`Device`; :class:`DeviceUnavailable` at open is fatal
 (the node exits with code 1), :class:`DeviceIOError` is retried with backoff.
@@ -75,6 +77,9 @@ class LoopConfig:
     #: checked here: the kernel's range is the authority (1..99 on Linux), and a
     #: priority it refuses is a warning, not an error (:func:`set_realtime_priority`).
     thread_priority: int = 0
+    #: Whether the motors take commands from the start (a lifecycle node starts held at 0
+    #: and enables them on ``activate``: the ``('enable', bool)`` record).
+    start_enabled: bool = True
 
     def __post_init__(self) -> None:
         # Checked here, in the node, so that a bad value is a one-line error before
@@ -154,6 +159,9 @@ class DeviceLoop:
         self.errors: list[str] = []          # for the driver to report, then clear
         self.io_ms = {'read': 0.0, 'write': 0.0}
         self.applied = (0.0, 0.0)
+        #: False: both motors are written 0 whatever the commands (a lifecycle node that is
+        #: not active); the gates and their watchdog run on.
+        self.enabled = cfg.start_enabled
 
     def stamp_ns(self, k: int) -> int:
         """The stamp of sample ``k``: its sampling instant ``t0 + k T``."""
@@ -199,8 +207,11 @@ class DeviceLoop:
         return tuple(self.gates[s].take(k) for s in SIDES)  # type: ignore[return-value]
 
     def actuate(self, k: int) -> None:
-        """Write the drive for sample ``k``: each motor's command, or 0 by the watchdog."""
+        """Write the drive for sample ``k``: each motor's command, or 0 by the watchdog
+        (or while the motors are not enabled)."""
         u = self.take(k)
+        if not self.enabled:
+            u = (0.0, 0.0)
         try:
             t2 = time.perf_counter()
             self.device.write(*u)
@@ -322,6 +333,8 @@ class _Child:
             self.loop.offer(side, value, stamp_ns)
         elif kind == 'config':
             self.loop.device.configure(record[1])
+        elif kind == 'enable':
+            self.loop.enabled = bool(record[1])
         elif kind == 'stop':
             self.running = False
 
