@@ -112,3 +112,50 @@ def test_tf_can_be_left_to_another_node(executor):
     odom = make_node(executor, OdometryNode, 'odometry', {'enable_odom_tf': False})
     assert odom._tf_pub is None
     assert not odom.get_publishers_info_by_topic('/tf')
+
+
+#: What each rviz2 display class subscribes to.
+RVIZ_TYPES = {'rviz_default_plugins/Path': 'nav_msgs/msg/Path',
+              'rviz_default_plugins/MarkerArray': 'visualization_msgs/msg/MarkerArray',
+              'rviz_default_plugins/Polygon': 'geometry_msgs/msg/PolygonStamped',
+              'rviz_default_plugins/Odometry': 'nav_msgs/msg/Odometry'}
+
+
+def test_the_rviz2_config_shows_topics_the_graph_publishes(executor):
+    """config/pip_rover.rviz (rviz2 cannot run here): every display's topic is published
+    by the graph with the display's type, with a QoS the display's subscription can match
+    (a transient-local display needs a transient-local publisher, a reliable one a
+    reliable publisher), the fixed frame is odometry's, and the TF display has /tf."""
+    import yaml
+    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+    from helpers import ROOT, load_params
+    from pip_rover_planner.odometry_node import OdometryNode
+    from pip_rover_planner.planner_node import PathPlannerNode
+    from pip_rover_sim.sim_node import RoverSimNode
+    config = ROOT / 'config' / 'rover.yaml'
+    make_node(executor, RoverSimNode, 'rover_sim', load_params(config, 'rover_sim') | {'fast': True})
+    odo = make_node(executor, OdometryNode, 'odometry', {})
+    make_node(executor, PathPlannerNode, 'path_planner', {})
+    rviz = yaml.safe_load((ROOT / 'config' / 'pip_rover.rviz').read_text())
+    manager = rviz['Visualization Manager']
+    assert manager['Global Options']['Fixed Frame'] == odo.frames[0] == 'odom'
+    displays = manager['Displays']
+    assert {d['Class'] for d in displays} >= set(RVIZ_TYPES) | {'rviz_default_plugins/TF'}
+    checked = 0
+    for d in displays:
+        topic = d.get('Topic', {}).get('Value') or ('/tf' if d['Class'].endswith('/TF') else None)
+        if topic is None:
+            continue
+        spin_until(executor, lambda t=topic: odo.get_publishers_info_by_topic(t), timeout_s=5)
+        infos = odo.get_publishers_info_by_topic(topic)
+        want = RVIZ_TYPES.get(d['Class'], 'tf2_msgs/msg/TFMessage')
+        assert {i.topic_type for i in infos} == {want}, (d['Name'], topic)
+        qos = d.get('Topic', {})
+        for info in infos:
+            if qos.get('Durability Policy') == 'Transient Local':
+                assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL, d['Name']
+            if qos.get('Reliability Policy', 'Reliable') == 'Reliable' and 'Topic' in d:
+                assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE, d['Name']
+        checked += 1
+    assert checked == 7                    # TF, markers, obstacle, two paths, two odometries

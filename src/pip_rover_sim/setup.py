@@ -13,7 +13,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         # The repository's params files, so that a run outside the source tree finds them:
         # --params-file $(ros2 pkg prefix pip_rover_sim)/share/pip_rover_sim/config/rover.yaml
-        ('share/' + package_name + '/config', sorted(glob('../../config/*.yaml'))),
+        ('share/' + package_name + '/config', sorted(glob('../../config/*.yaml'))
+         + sorted(glob('../../config/*.rviz'))),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
