@@ -99,6 +99,7 @@ class WheelIONodeU12(WheelIONode, LifecycleNode):
         """Open the U12: the device process starts sampling, the motors held at 0."""
         cal = calibration_from_parameters(ru.parameter_values(self, ru.names(PARAMETERS)))
         self._stopping = False
+        self._stamp, self._missed_reported = None, 0       # a new device process counts anew
         try:
             info = self.start_device(partial(U12Backend, cal, self._device_factory),
                                      self._on_sample, self._diagnose)
