@@ -256,7 +256,6 @@ def test_wheel_io_without_device_exits_with_one_line():
 
 def test_killed_node_leaves_the_motors_at_zero(tmp_path):
     """kill -9 of the process that owns a device loop: the loop writes 0 and exits."""
-    import os
     import sys
     script = f'''
 import sys
@@ -296,12 +295,12 @@ if __name__ == '__main__':
     assert wait(lambda: (tmp_path / 'closed').exists(), 2)
     assert last_ao() == (0.0, 0.0)
 
-    def gone():
+    def gone():                     # exited: no such process, or a zombie not yet reaped
         try:
-            os.kill(child, 0)
-        except ProcessLookupError:
+            stat = Path(f'/proc/{child}/stat').read_text()
+        except FileNotFoundError:
             return True
-        return False
+        return stat.rsplit(')', 1)[1].split()[0] == 'Z'
     assert wait(gone, 2)
 
 
