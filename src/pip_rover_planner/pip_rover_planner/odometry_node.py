@@ -172,8 +172,8 @@ class OdometryNode(Node):
                 self.fusion.pose, self.core.v, self.core.w, msg.header.stamp, self.map_frame,
                 self.frames[1], pose_covariance=self.fusion.pose_covariance(),
                 twist_covariance=self.core.twist_covariance(), into=self._pose_msg))
-        # /tf only while something listens (a tf2 buffer, rviz2, a recorder): building and
-        # serialising it for nobody was a tenth of an in-process mission's tick.
+        # /tf only while something listens (a tf2 buffer, rviz2, a recorder): no message
+        # built and serialised for nobody in every sample.
         if self._tf_pub is not None and self._tf_pub.get_subscription_count():
             frames = []
             if self.tf_frames['odom']:
