@@ -247,12 +247,12 @@ CSV_HEAD = ('variant', 'run', 'seed', 'outcome', 'ok_position', 'ok_heading', 'o
             'ok_finished')
 
 
-def csv_columns(spec: PerturbSpec) -> list[str]:
-    from .mission_report import SUMMARY_KEYS
-    figures = []
-    for k in SUMMARY_KEYS:
-        figures += ([f'{k}.left', f'{k}.right'] if k in ('settling_samples', 'wheel_speed_iae')
-                    else [k])
+def csv_columns(spec: PerturbSpec, rows: list[dict]) -> list[str]:
+    """runs.csv's columns: the run, its draw, then every summary figure the finished runs
+    carry (flattened, in their order), its wall time and any error."""
+    known = {*CSV_HEAD, *spec.keys, 'wall_s', 'error'}
+    figures = dict.fromkeys(k for r in rows for k in r
+                            if k not in known and not k.startswith('_'))
     return [*CSV_HEAD, *spec.keys, *figures, 'wall_s', 'error']
 
 
@@ -308,7 +308,6 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
             w.start()
     finally:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    columns = csv_columns(spec)
     rows: dict[str, list[dict]] = {v.name: [] for v in vs}
     tty = sys.stdout.isatty()
     t0 = time.monotonic()
@@ -365,6 +364,7 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
                 rows[row['variant']].append(row)
         if tty:
             print()
+    columns = csv_columns(spec, [r for v in vs for r in rows[v.name]])
     for v in vs:
         (out / v.name if len(vs) > 1 else out).mkdir(parents=True, exist_ok=True)
         write_runs((out / v.name if len(vs) > 1 else out) / 'runs.csv', rows[v.name], columns)
