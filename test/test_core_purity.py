@@ -30,6 +30,8 @@ CORE_MODULES = [
     'pip_rover_hw.labjack',
     'pip_rover_sim.plant',
     'pip_rover_sim.device',
+    'pip_rover_sim.bag',
+    'pip_rover_sim.mission_report',
     'pip_rover_common.kinematics',
 ]
 

@@ -6,6 +6,7 @@ left, and its package.xml names exactly the ones it imports.
 """
 
 import ast
+import re
 import shutil
 import subprocess
 import sys
@@ -46,9 +47,15 @@ def test_ament_index_resolves_installed_package(pkg):
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / pkg).exists()
 
 
+#: A message type named in a string (``'nav_msgs/msg/Odometry'``: the mission's recorder
+#: subscribes to its topics by type name and imports the type then).
+TYPE_NAME = re.compile(r'^([a-z][a-z0-9_]*)/msg/[A-Z][A-Za-z0-9]*$')
+
+
 def imported_modules(pkg: str) -> set[str]:
     """The top-level modules that any module of ``pkg`` imports (absolute imports, the
-    standard library and the package itself left out)."""
+    standard library and the package itself left out), with the packages of the message
+    types it names by string."""
     found: set[str] = set()
     for path in (ROOT / 'src' / pkg / pkg).rglob('*.py'):
         for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
@@ -56,6 +63,9 @@ def imported_modules(pkg: str) -> set[str]:
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 names = [node.module]
+            elif (isinstance(node, ast.Constant) and isinstance(node.value, str)
+                  and TYPE_NAME.match(node.value)):
+                names = [TYPE_NAME.match(node.value).group(1)]
             else:
                 continue
             found |= {n.split('.')[0] for n in names}
@@ -71,7 +81,8 @@ def imported_packages(pkg: str) -> set[str]:
 ROSDEP_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
                'matplotlib': 'python3-matplotlib'}
 #: Imported, but with no rosdep key: installed otherwise, as the README says.
-NOT_IN_ROSDEP = {'u12'}          # LabJackPython, from PyPI
+NOT_IN_ROSDEP = {'u12',          # LabJackPython, from PyPI
+                 'mcap'}         # mcap (the bag writer and reader), from PyPI
 
 
 @pytest.mark.parametrize('pkg', ORDER)

@@ -27,6 +27,8 @@ setup(
             'rover_sim = pip_rover_sim.sim_node:main',
             'mission = pip_rover_sim.mission:main',
             'robustness = pip_rover_sim.robustness:main',
+            'record = pip_rover_sim.record:main',
+            'mission_report = pip_rover_sim.mission_report:main',
         ],
     },
 )

@@ -98,3 +98,16 @@ def frame_between(in_parent: Pose2D, in_child: Pose2D) -> Pose2D:
 def wrap_angle(a: float) -> float:
     """Angle in (-pi, pi]."""
     return math.atan2(math.sin(a), math.cos(a))
+
+
+def quaternion_to_yaw(q) -> float:
+    """The yaw of a unit quaternion ``q`` (anything with ``x``, ``y``, ``z``, ``w``: a
+    geometry_msgs Quaternion, live or decoded from a bag).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace
+    >>> round(quaternion_to_yaw(SimpleNamespace(x=0.0, y=0.0, z=math.sin(0.5), w=math.cos(0.5))), 12)
+    1.0
+    """
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))

@@ -16,15 +16,11 @@ from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import Marker, MarkerArray
 
-from .kinematics import Pose2D
+from .kinematics import Pose2D, quaternion_to_yaw  # noqa: F401 - re-exported with the helpers
 
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
-
-
-def quaternion_to_yaw(q: Quaternion) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def pose_stamped(pose: Pose2D, stamp: Time, frame_id: str) -> PoseStamped:

@@ -4,17 +4,18 @@ Starts rover_sim, left_pip, right_pip, path_planner and odometry, each as its
 own process exactly as ``ros2 run`` would (no launch files), all with the
 same ``--params-file``.  Fast lock-step mode by default (the other nodes then
 use sim time); ``--realtime`` runs at 20 Hz of wall-clock time.  It records
-every sample, runs until the plan has finished and both controllers report standstill (or
-until ``--max-sim-time``, reported as cut short), stops every process cleanly
-and writes summary.json, mission.csv, trajectory.png, wheels.png and
-velocity.png to ``--out``.
+every topic of the graph to ``mission.mcap`` (rosbag2's MCAP layout), runs until the
+plan has finished and both controllers report standstill (or until
+``--max-sim-time``, reported as cut short), stops every process cleanly and
+writes summary.json, mission.csv, trajectory.png, wheels.png and velocity.png
+to ``--out``, built from the messages the bag holds (``mission_report
+mission.mcap`` builds them again from the bag).
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
-import json
 import math
 import os
 import signal
@@ -25,10 +26,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
 
-import numpy as np
 import yaml
 
 from .mission_report import MissionRecord
+from .mission_report import param as _param
 
 NODES = [  # (process name, package, executable, node class, node-name remap)
     ('rover_sim', 'pip_rover_sim', 'rover_sim', 'pip_rover_sim.sim_node:RoverSimNode', None),
@@ -120,10 +121,6 @@ def check_config(path: Path) -> dict:
     return data
 
 
-def _param(data: dict, node: str, name: str, default):
-    """A node's parameter from a params file, else ``default``."""
-    from pip_rover_common.fileio import node_parameters
-    return node_parameters(data, node).get(name, default)
 
 
 def _spec_default(spec, name: str):
@@ -202,60 +199,86 @@ def cross_check(data: dict) -> list[str]:
 #: lock step start (the writers' side of the match completes a moment later).
 MATCH_SETTLE_S = 1.0
 
+#: Every topic of the mission's graph, as the bag records it: (topic, type, latched).
+#: ``pose`` (with fixes) and ``/clock`` (fast mode) are added when the graph has them; the
+#: mission warns of any topic the graph carries that is left out, and a test checks it.
+GRAPH_TOPICS = [
+    ('/wheel/left/reference', 'sensor_msgs/msg/JointState', False),
+    ('/wheel/right/reference', 'sensor_msgs/msg/JointState', False),
+    ('/wheel/left/command', 'sensor_msgs/msg/JointState', False),
+    ('/wheel/right/command', 'sensor_msgs/msg/JointState', False),
+    ('/wheel/left/closed_loop', 'std_msgs/msg/String', True),
+    ('/wheel/right/closed_loop', 'std_msgs/msg/String', True),
+    ('/odom', 'nav_msgs/msg/Odometry', False),
+    ('/trajectory', 'nav_msgs/msg/Path', False),
+    ('/tf', 'tf2_msgs/msg/TFMessage', False),
+    ('/obstacle', 'geometry_msgs/msg/PolygonStamped', False),
+    ('/obstacle/current', 'geometry_msgs/msg/PolygonStamped', True),
+    ('/planned_path', 'nav_msgs/msg/Path', True),
+    ('/plan/markers', 'visualization_msgs/msg/MarkerArray', True),
+    ('/plan/status', 'std_msgs/msg/String', True),
+    ('/plan/finished', 'std_msgs/msg/Bool', True),
+    ('/plan/wheel_reference', 'sensor_msgs/msg/JointState', False),
+    ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', False),
+    ('/rosout', 'rcl_interfaces/msg/Log', False),
+    ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', False),
+]
+#: rover_sim's own topics, subscribed last (see :meth:`Monitor.start_recording`).
+SIM_TOPICS = [
+    ('/joint_states', 'sensor_msgs/msg/JointState', False),
+    ('/sim/ground_truth', 'nav_msgs/msg/Odometry', False),
+    ('/wheel/left/speed', 'sensor_msgs/msg/JointState', False),
+    ('/wheel/right/speed', 'sensor_msgs/msg/JointState', False),
+    ('/sim/pose_fix', 'geometry_msgs/msg/PoseWithCovarianceStamped', False),   # rate 0: none
+]
+
 
 class Monitor:
-    """An rclpy node in this process that records every sample (like ``ros2 topic echo``).
-
-    Everything it records is stamped (ground truth, joint states with the applied
-    drive as effort, odometry, the planner's stamped references), so it is joined
-    by stamp afterwards however far behind the recorder runs; its queues are deep
-    enough that nothing is dropped.
+    """An rclpy node in this process that records every topic of the graph to the bag
+    (``bag``; None: nothing written) and builds the mission's record from the same
+    messages (:class:`~.mission_report.MissionLog`): what the bag holds is what the
+    mission reports, and ``mission_report`` rebuilds it.  Its queues are deep enough
+    that nothing is dropped.  Receive times are sim time in fast mode (the newest
+    ``/clock``), wall-clock time in real time.
     """
 
     DEPTH = 100_000
 
-    def __init__(self, context) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from nav_msgs.msg import Odometry
-        from nav_msgs.msg import Path as PathMsg
+    def __init__(self, context, *, bag: Path | None, fast: bool, fused: bool) -> None:
         from rclpy.node import Node
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Bool, String
 
-        from pip_rover_common.msgs import quaternion_to_yaw
-        from pip_rover_common.ros_util import LATCHED
-        self._yaw = quaternion_to_yaw
+        from .bag import BagWriter, QoS
+        from .mission_report import LOG_TOPICS, MissionLog
+        from .record import Recorder
         self.node = Node('mission_monitor', context=context)
-        latched = LATCHED
-        self.truth_rows: dict[int, tuple] = {}
-        self.joint_rows: dict[int, tuple] = {}
-        self.odom_rows: dict[int, tuple] = {}
-        self.ref_rows: dict[int, tuple] = {}
-        self.truth = (0.0, 0.0, 0.0, 0.0, 0.0)
-        self.last_stamp = 0
-        self.first_stamp: int | None = None
-        self.plan_status: dict | None = None
-        self.planned_path = np.zeros((0, 3))
-        self.plan_finished = False
-        self.controllers: dict[str, dict[str, str]] = {}
-        self.sim_status: dict[str, str] = {}
-        self.last_message = time.monotonic()
-        n = self.node
-        self._types = (JointState, Odometry)
-        self._ref_sub = n.create_subscription(JointState, 'plan/wheel_reference', self._on_ref,
-                                              self.DEPTH)
-        self._odom_sub = n.create_subscription(Odometry, 'odom', self._on_odom, self.DEPTH)
-        self._pose_sub = n.create_subscription(Odometry, 'pose', self._on_fused, self.DEPTH)
+        self.log = MissionLog()
+        self.sim_now_ns = 0
+        self.fused = fused
+        taps = dict(self.log.handlers)
+        taps['/clock'] = self._on_clock
+        self.recorder = Recorder(self.node, BagWriter(bag) if bag is not None else None,
+                                 clock=(lambda: self.sim_now_ns) if fast else time.time_ns,
+                                 taps=taps)
+        self._qos = {False: QoS(depth=self.DEPTH),
+                     True: QoS(durability='transient_local', depth=self.DEPTH)}
+        sim = SIM_TOPICS + ([('/clock', 'rosgraph_msgs/msg/Clock', False)] if fast else [])
+        graph = GRAPH_TOPICS + ([('/pose', 'nav_msgs/msg/Odometry', False)] if fused else [])
+        assert set(LOG_TOPICS) - {'/pose'} <= {t for t, *_ in graph + sim}
+        if bag is None:
+            # Nothing is written: only what the record is built from is listened to (a topic
+            # heard for nothing costs a callback a message, and /tf is built only if heard).
+            graph = [t for t in graph if t[0] in LOG_TOPICS]
+            sim = [t for t in sim if t[0] in LOG_TOPICS]
+        self._sim_topics = sim
+        for topic, type_name, latched in graph:
+            self.recorder.record(topic, type_name, self._qos[latched])
         self.recording = False
         self._matched_at: float | None = None
-        self.fused: tuple[float, float, float] | None = None
-        n.create_subscription(String, 'plan/status', self._on_status, latched)
-        n.create_subscription(Bool, 'plan/finished', self._on_finished, latched)
-        n.create_subscription(PathMsg, 'planned_path', self._on_path, latched)
-        n.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
 
-    def start_recording(self, expect_fused: bool,
-                        writers_matched: Callable[[Sequence[str]], bool | None]) -> bool:
+    def _on_clock(self, msg) -> None:
+        self.sim_now_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def start_recording(self, writers_matched: Callable[[Sequence[str]], bool | None]) -> bool:
         """Subscribe to rover_sim's own topics once the odometry's are matched (and its
         fused pose, with fixes).  A lock-step sim waits for this node to subscribe to its
         topics (``fast_wait_nodes``), so tick 0 comes only when every sample will be
@@ -263,12 +286,12 @@ class Monitor:
         matched their readers (None: not known here).  Returns whether recording has begun."""
         if self.recording:
             return True
-        if self._odom_sub.get_publisher_count() == 0 or (
-                expect_fused and self._pose_sub.get_publisher_count() == 0):
+        needed = ['/odom'] + (['/pose'] if self.fused else [])
+        if any(self.recorder.subscription(t).get_publisher_count() == 0 for t in needed):
             self._matched_at = None
             return False
-        matched = writers_matched([self._odom_sub.topic_name, self._pose_sub.topic_name,
-                                   self._ref_sub.topic_name])
+        # Every topic recorded so far, so that the bag has the first messages too.
+        matched = writers_matched(list(self.recorder.types))
         if matched is False:
             return False
         if matched is None:
@@ -279,107 +302,22 @@ class Monitor:
             self._matched_at = self._matched_at or now
             if now - self._matched_at < MATCH_SETTLE_S:
                 return False
-        JointState, Odometry = self._types
-        self.node.create_subscription(JointState, 'joint_states', self._on_joints, self.DEPTH)
-        self.node.create_subscription(Odometry, 'sim/ground_truth', self._on_truth, self.DEPTH)
+        for topic, type_name, latched in self._sim_topics:
+            self.recorder.record(topic, type_name, self._qos[latched])
         self.recording = True
         return True
 
-    @staticmethod
-    def _ns(stamp) -> int:
-        return stamp.sec * 1_000_000_000 + stamp.nanosec
+    def graph_topics(self) -> set[str]:
+        """The topics the graph carries now (this node's own aside)."""
+        return {name for name, _types in self.node.get_topic_names_and_types()}
 
-    def _on_joints(self, msg) -> None:
-        self.last_message = time.monotonic()
-        if len(msg.velocity) >= 2:
-            eff = tuple(msg.effort[:2]) if len(msg.effort) >= 2 else (math.nan, math.nan)
-            self.joint_rows[self._ns(msg.header.stamp)] = (msg.velocity[0], msg.velocity[1], *eff)
-
-    def _on_ref(self, msg) -> None:
-        self.last_message = time.monotonic()
-        self.ref_rows[self._ns(msg.header.stamp)] = (msg.velocity[0], msg.velocity[1])
-
-    def _on_odom(self, msg) -> None:
-        self.last_message = time.monotonic()
-        p = msg.pose.pose
-        self.odom_rows[self._ns(msg.header.stamp)] = (p.position.x, p.position.y,
-                                                      self._yaw(p.orientation))
-
-    def _on_fused(self, msg) -> None:
-        self.last_message = time.monotonic()
-        p = msg.pose.pose
-        self.fused = (p.position.x, p.position.y, self._yaw(p.orientation))
-
-    def _on_truth(self, msg) -> None:
-        self.last_message = time.monotonic()
-        p = msg.pose.pose
-        self.truth = (p.position.x, p.position.y, self._yaw(p.orientation),
-                      msg.twist.twist.linear.x, msg.twist.twist.angular.z)
-        ns = self._ns(msg.header.stamp)
-        self.truth_rows[ns] = self.truth
-        self.last_stamp = max(self.last_stamp, ns)
-        if self.first_stamp is None:
-            self.first_stamp = ns
-
-    def _on_status(self, msg) -> None:
-        self.plan_status = json.loads(msg.data)
-
-    def _on_finished(self, msg) -> None:
-        self.plan_finished = bool(msg.data)
-
-    def _on_path(self, msg) -> None:
-        self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
-                                       self._yaw(p.pose.orientation)] for p in msg.poses])
-
-    def _on_diag(self, msg) -> None:
-        for st in msg.status:
-            name = st.name.split(':')[0]
-            if name in ('left_pip', 'right_pip'):
-                self.controllers[name[:-4]] = {kv.key: kv.value for kv in st.values}
-            elif name == 'rover_sim':
-                self.sim_status = {kv.key: kv.value for kv in st.values}
-
-    def at_rest(self) -> bool:
-        """The planner says finished: its references are 0 for good and both controllers
-        have reported standstill since (their state, not a threshold on noisy speeds)."""
-        return self.plan_finished
-
-    def complete(self, stamp: int | None, fast: bool) -> bool:
-        """Every recorded signal has come up to the sample ``stamp`` (each topic arrives in
-        order, so the last one means all before it), and each node's report (diagnostics
-        come once a second of wall time: a short in-process run can end before them)."""
-        reports = (self.plan_status is not None and set(self.controllers) == {'left', 'right'}
-                   and (bool(self.sim_status) or not fast))
-        if stamp is None:
-            return reports
-        return (reports and stamp in self.joint_rows and stamp in self.odom_rows
-                and max(self.ref_rows, default=-1) >= stamp)
-
-    @property
-    def sim_time_s(self) -> float:
-        return 0.0 if self.first_stamp is None else (self.last_stamp - self.first_stamp) * 1e-9
-
-    def rows(self, until_ns: int | None = None) -> np.ndarray:
-        """One row per ground-truth sample, the other signals joined by stamp.
-
-        Odometry and joint states share the sample's stamp; the command of sample k
-        is the effort reported with sample k + 1; the reference is the latest one
-        stamped at or before the sample (in fast mode: the one of the same tick).
-        """
-        stamps = sorted(t for t in self.truth_rows if until_ns is None or t <= until_ns)
-        ref_t = np.array(sorted(self.ref_rows), dtype=np.int64)
-        ref_v = np.array([self.ref_rows[t] for t in ref_t]) if ref_t.size else np.zeros((0, 2))
-        out = []
-        nan3 = (math.nan,) * 3
-        for i, ns in enumerate(stamps):
-            j = int(np.searchsorted(ref_t, ns + 1_000_000, side='right')) - 1   # 1 ms slack
-            ref = tuple(ref_v[j]) if j >= 0 else (0.0, 0.0)
-            js = self.joint_rows.get(ns, (math.nan,) * 4)
-            nxt = self.joint_rows.get(stamps[i + 1]) if i + 1 < len(stamps) else None
-            cmd = nxt[2:4] if nxt else (math.nan, math.nan)
-            out.append([(ns - stamps[0]) * 1e-9, *self.truth_rows[ns], *self.odom_rows.get(ns, nan3),
-                        *ref, js[0], js[1], *cmd])
-        return np.array(out)
+    def close(self, metadata: dict[str, str] | None) -> None:
+        """Stop recording; with ``metadata``, add the mission's record to the bag first."""
+        from .mission_report import MISSION_METADATA
+        w = self.recorder.writer
+        if w is not None and metadata is not None and not w.closed:
+            w.add_metadata(MISSION_METADATA, metadata)
+        self.recorder.close()
 
 
 def node_arguments(name: str, remap: str | None, params_file: Path, fast: bool) -> list[str]:
@@ -540,21 +478,23 @@ class Outcome:
     samples: int
     start_wall_s: float        # from the start to the first sample
     plan_status: dict
+    graph_topics: set[str]     # what the graph carried at the end
+    recorded_topics: set[str]  # what the bag records
 
 
 def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
-                out: Path = Path('results'), timeout_s: float = 300.0,
+                out: Path = Path('results'), bag: Path | None = None, timeout_s: float = 300.0,
                 max_sim_time: float | None = None, stop: threading.Event | None = None,
                 progress: Callable[[str], None] | None = None, tty: bool = False) -> Outcome:
     """Run the mission of ``setup`` (the graph in processes or in this one) to its end,
-    and return its record and summary (nothing written).  MissionError if it cannot."""
+    recording every topic to ``bag`` (None: no bag), and return its record and summary,
+    built from the same messages (nothing else written).  MissionError if it cannot."""
     import rclpy
     from rclpy.context import Context
 
-    from pip_rover_common.kinematics import DriveGeometry
     from pip_rover_common.ros_util import make_executor
 
-    from .mission_report import SUMMARY_KEYS, summarize, trim_idle_tail
+    from .mission_report import mission_metadata, report
 
     data = setup.data
     logs = out / 'logs'
@@ -565,11 +505,11 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     ex = make_executor(ctx)
-    mon = Monitor(ctx)
+    mon = Monitor(ctx, bag=bag, fast=fast, fused=bool(_param(data, 'odometry', 'fix_topic', '')))
+    log = mon.log
     ex.add_node(mon.node)
     graph = (InProcessGraph if in_process else ProcessGraph)(setup, fast, logs)
-    expect_fused = bool(_param(data, 'odometry', 'fix_topic', ''))
-    T = 1.0 / _param(data, 'rover_sim', 'sample_rate_hz', 20.0)
+    metadata = None
     try:
         graph.start(ctx, ex)
         last_print = 0.0
@@ -580,30 +520,30 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
         travelled, last_xy = 0.0, (0.0, 0.0)
         while not stop.is_set():
             spin_for(ex, 0.01)
-            mon.start_recording(expect_fused, graph.writers_matched)
+            mon.start_recording(graph.writers_matched)
             wall = time.monotonic() - t_start
-            if first_sample_wall is None and mon.first_stamp is not None:
+            if first_sample_wall is None and log.first_stamp is not None:
                 first_sample_wall = wall
             graph.check()
-            travelled += math.hypot(mon.truth[0] - last_xy[0], mon.truth[1] - last_xy[1])
-            last_xy = mon.truth[:2]
+            travelled += math.hypot(log.truth[0] - last_xy[0], log.truth[1] - last_xy[1])
+            last_xy = log.truth[:2]
             if progress is not None and wall - last_print >= (0.5 if tty else 2.0):
-                progress(progress_line(mon, wall, tty, travelled))
+                progress(progress_line(log, wall, tty, travelled))
                 last_print = wall
             if wall > timeout_s:
                 raise MissionError(f'not finished after {timeout_s:g} s of wall time')
-            if max_sim_time is not None and mon.sim_time_s >= max_sim_time:
+            if max_sim_time is not None and log.sim_time_s >= max_sim_time:
                 ended = 'max sim time'
-                end_stamp = mon.first_stamp + int(round(max_sim_time * 1e9))
+                end_stamp = log.first_stamp + int(round(max_sim_time * 1e9))
                 break
-            moving = abs(mon.truth[3]) > 1e-4 or abs(mon.truth[4]) > 1e-4
-            if mon.at_rest() and not moving:
+            moving = abs(log.truth[3]) > 1e-4 or abs(log.truth[4]) > 1e-4
+            if log.at_rest() and not moving:
                 # At rest for REST_S: of sim time in fast mode (the same samples every run),
                 # of wall time in real time.
-                now = mon.last_stamp if fast else time.monotonic_ns()
+                now = log.last_stamp if fast else time.monotonic_ns()
                 rest_since = rest_since if rest_since is not None else now
                 if now - rest_since >= int(REST_S * 1e9):
-                    end_stamp = mon.last_stamp
+                    end_stamp = log.last_stamp
                     break
             else:
                 rest_since = None
@@ -611,36 +551,30 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
             raise MissionError('interrupted')
         # Let the recorder take what is still on its way, up to the last sample.
         t_end = time.monotonic()
-        while not mon.complete(end_stamp, fast) and time.monotonic() - t_end < 2.0:
+        while not log.complete(end_stamp, fast) and time.monotonic() - t_end < 2.0:
             spin_for(ex, 0.01)
         wall_time = time.monotonic() - t_start
+        graph_topics = mon.graph_topics()
+        metadata = mission_metadata(params=data, config=setup.label, ended=ended,
+                                    end_stamp_ns=end_stamp, wall_time_s=wall_time, fast=fast)
     finally:
         try:
-            graph.stop()
+            mon.close(metadata)          # the bag is complete, with or without the record
         finally:
-            ex.shutdown(timeout_sec=1.0)
-            mon.node.destroy_node()
-            ctx.try_shutdown()
-    rows = trim_idle_tail(mon.rows(until_ns=end_stamp))
-    where = graph.log_path if in_process else f'{logs}/'
-    if mon.plan_status is None or len(rows) < 2 or set(mon.controllers) != {'left', 'right'}:
-        raise MissionError(f'the mission recorded too little (see {where})')
-    geometry = DriveGeometry(_param(data, 'rover_sim', 'wheel_radius_m', 0.1),
-                             _param(data, 'rover_sim', 'track_m', 0.5))
-    rec = MissionRecord(rows=rows, plan_status=mon.plan_status, planned_path=mon.planned_path,
-                        sample_time_s=T, geometry=geometry)
-    limits = {s: (_param(data, f'{s}_pip', 'limits.u_min', 0.0),
-                  _param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
-    # Ticks that went on without a command (rover_sim) or without their pose (the planner).
-    timeouts = (int(mon.sim_status['lock_step_timeouts'])
-                + int(mon.plan_status.get('pose_wait_timeouts') or 0)
-                if fast and mon.sim_status else None)
-    summary = summarize(rec, controllers=mon.controllers, limits=limits, wall_time_s=wall_time,
-                        fused=mon.fused, config=setup.label, ended=ended,
-                        lock_step_timeouts=timeouts)
-    assert tuple(summary) == SUMMARY_KEYS
-    return Outcome(record=rec, summary=summary, samples=len(rows),
-                   start_wall_s=first_sample_wall or wall_time, plan_status=mon.plan_status)
+            try:
+                graph.stop()
+            finally:
+                ex.shutdown(timeout_sec=1.0)
+                mon.node.destroy_node()
+                ctx.try_shutdown()
+    try:
+        rec, summary = report(log, metadata)
+    except ValueError as exc:
+        where = graph.log_path if in_process else f'{logs}/'
+        raise MissionError(f'{exc} (see {where})') from None
+    return Outcome(record=rec, summary=summary, samples=rec.rows.shape[0],
+                   start_wall_s=first_sample_wall or wall_time, plan_status=log.plan_status,
+                   graph_topics=graph_topics, recorded_topics=set(mon.recorder.types))
 
 
 def mission_environment() -> int:
@@ -664,9 +598,9 @@ def spin_for(executor, seconds: float) -> None:
             return
 
 
-def progress_line(mon: Monitor, wall: float, tty: bool, travelled: float) -> str:
-    x, y, yaw = mon.truth[:3]
-    line = (f'mission: sim {mon.sim_time_s:6.1f} s, wall {wall:5.1f} s, {travelled:6.2f} m '
+def progress_line(log, wall: float, tty: bool, travelled: float) -> str:
+    x, y, yaw = log.truth[:3]
+    line = (f'mission: sim {log.sim_time_s:6.1f} s, wall {wall:5.1f} s, {travelled:6.2f} m '
             f'travelled, pose ({x:6.2f}, {y:5.2f}, {math.degrees(yaw):6.1f} deg)')
     return ('\r' + line) if tty else line
 
@@ -696,7 +630,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'mission: note: {note}', flush=True)
     try:
         result = run_mission(setup, in_process=args.in_process, fast=fast, out=out,
-                             timeout_s=args.timeout, max_sim_time=args.max_sim_time, stop=stop,
+                             bag=out / 'mission.mcap', timeout_s=args.timeout,
+                             max_sim_time=args.max_sim_time, stop=stop,
                              progress=lambda line: print(line, end='' if tty else '\n', flush=True),
                              tty=tty)
     finally:
@@ -711,7 +646,11 @@ def run(args: argparse.Namespace) -> int:
           f'{result.samples} samples' + ('' if ended == 'at rest' else
                                          f'; cut short at {args.max_sim_time:g} s of sim time'))
     print(table(summary))
-    print('mission: wrote ' + ', '.join(str(f) for f in files))
+    print('mission: wrote ' + ', '.join(str(f) for f in [out / 'mission.mcap', *files]))
+    missing = sorted(result.graph_topics - result.recorded_topics)
+    if missing:
+        print(f'mission: warning: the graph carried topics the bag does not record: {missing}',
+              file=sys.stderr)
     timeouts = summary['lock_step_timeouts']
     if timeouts:
         print(f'mission: warning: the lock step went on without a command or a pose '

@@ -1,21 +1,26 @@
 """The mission's record, summary and figures (numpy and matplotlib, no rclpy).
 
 One row per sample k holds the values in force at that sample: true pose and
-twist, odometry pose, both references, speeds and commands.
+twist, odometry pose, both references, speeds and commands.  The record is
+built by :class:`MissionLog` from the graph's messages, live in the mission or
+read back from its bag; ``mission_report BAG.mcap`` does the second and writes
+the same summary.json, mission.csv and figures as the mission did.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
+import yaml
 
-from pip_rover_common.fileio import atomic_open
-from pip_rover_common.kinematics import DriveGeometry, body_velocity, wrap_angle
+from pip_rover_common.fileio import atomic_open, node_parameters
+from pip_rover_common.kinematics import DriveGeometry, body_velocity, quaternion_to_yaw, wrap_angle
 from pip_rover_planner.planner import Obstacle
 
 COLUMNS = ('t', 'true_x', 'true_y', 'true_yaw', 'true_v', 'true_w', 'odom_x', 'odom_y',
@@ -39,6 +44,196 @@ class MissionRecord:
 
     def col(self, name: str) -> np.ndarray:
         return self.rows[:, COLUMNS.index(name)]
+
+
+#: The topics a mission's record is built from (as recorded: full names), with their types.
+LOG_TOPICS = {
+    '/sim/ground_truth': 'nav_msgs/msg/Odometry',
+    '/joint_states': 'sensor_msgs/msg/JointState',
+    '/odom': 'nav_msgs/msg/Odometry',
+    '/pose': 'nav_msgs/msg/Odometry',
+    '/plan/wheel_reference': 'sensor_msgs/msg/JointState',
+    '/plan/status': 'std_msgs/msg/String',
+    '/plan/finished': 'std_msgs/msg/Bool',
+    '/planned_path': 'nav_msgs/msg/Path',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+}
+#: The bag's metadata record of the mission: what its summary needs beyond the messages.
+MISSION_METADATA = 'pip_rover_mission'
+
+
+def _ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+class MissionLog:
+    """What the mission's messages say, gathered by stamp (like ``ros2 topic echo``).
+
+    Everything it takes is stamped (ground truth, joint states with the applied drive
+    as effort, odometry, the fused pose, the planner's stamped references), so it is
+    joined by stamp afterwards, whatever order the messages came in; the latched plan
+    and the nodes' diagnostics are kept as last heard.  Fed message by message
+    (:meth:`feed`), live or from a bag, with the messages of :data:`LOG_TOPICS`.
+    """
+
+    def __init__(self) -> None:
+        self.truth_rows: dict[int, tuple] = {}
+        self.joint_rows: dict[int, tuple] = {}
+        self.odom_rows: dict[int, tuple] = {}
+        self.ref_rows: dict[int, tuple] = {}
+        self.fused_rows: dict[int, tuple[float, float, float]] = {}
+        self.truth = (0.0, 0.0, 0.0, 0.0, 0.0)
+        self.last_stamp = 0
+        self.first_stamp: int | None = None
+        self.plan_status: dict | None = None
+        self.planned_path = np.zeros((0, 3))
+        self.plan_finished = False
+        self.controllers: dict[str, dict[str, str]] = {}
+        self.sim_status: dict[str, str] = {}
+        self.handlers: dict[str, Callable[[Any], None]] = {
+            '/sim/ground_truth': self._on_truth, '/joint_states': self._on_joints,
+            '/odom': self._on_odom, '/pose': self._on_fused,
+            '/plan/wheel_reference': self._on_ref, '/plan/status': self._on_status,
+            '/plan/finished': self._on_finished, '/planned_path': self._on_path,
+            '/diagnostics': self._on_diag}
+        assert set(self.handlers) == set(LOG_TOPICS)
+
+    def feed(self, topic: str, msg: Any) -> None:
+        self.handlers[topic](msg)
+
+    def _on_joints(self, msg) -> None:
+        if len(msg.velocity) >= 2:
+            eff = tuple(msg.effort[:2]) if len(msg.effort) >= 2 else (math.nan, math.nan)
+            self.joint_rows[_ns(msg.header.stamp)] = (msg.velocity[0], msg.velocity[1], *eff)
+
+    def _on_ref(self, msg) -> None:
+        self.ref_rows[_ns(msg.header.stamp)] = (msg.velocity[0], msg.velocity[1])
+
+    def _on_odom(self, msg) -> None:
+        p = msg.pose.pose
+        self.odom_rows[_ns(msg.header.stamp)] = (p.position.x, p.position.y,
+                                                 quaternion_to_yaw(p.orientation))
+
+    def _on_fused(self, msg) -> None:
+        p = msg.pose.pose
+        self.fused_rows[_ns(msg.header.stamp)] = (p.position.x, p.position.y,
+                                                 quaternion_to_yaw(p.orientation))
+
+    def _on_truth(self, msg) -> None:
+        p = msg.pose.pose
+        self.truth = (p.position.x, p.position.y, quaternion_to_yaw(p.orientation),
+                      msg.twist.twist.linear.x, msg.twist.twist.angular.z)
+        ns = _ns(msg.header.stamp)
+        self.truth_rows[ns] = self.truth
+        self.last_stamp = max(self.last_stamp, ns)
+        if self.first_stamp is None:
+            self.first_stamp = ns
+
+    def _on_status(self, msg) -> None:
+        self.plan_status = json.loads(msg.data)
+
+    def _on_finished(self, msg) -> None:
+        self.plan_finished = bool(msg.data)
+
+    def _on_path(self, msg) -> None:
+        self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
+                                       quaternion_to_yaw(p.pose.orientation)] for p in msg.poses])
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            name = st.name.split(':')[0]
+            if name in ('left_pip', 'right_pip'):
+                self.controllers[name[:-4]] = {kv.key: kv.value for kv in st.values}
+            elif name == 'rover_sim':
+                self.sim_status = {kv.key: kv.value for kv in st.values}
+
+    def at_rest(self) -> bool:
+        """The planner says finished: its references are 0 for good and both controllers
+        have reported standstill since (their state, not a threshold on noisy speeds)."""
+        return self.plan_finished
+
+    def complete(self, stamp: int | None, fast: bool) -> bool:
+        """Every recorded signal has come up to the sample ``stamp`` (each topic arrives in
+        order, so the last one means all before it), and each node's report (diagnostics
+        come once a second of wall time: a short in-process run can end before them)."""
+        reports = (self.plan_status is not None and set(self.controllers) == {'left', 'right'}
+                   and (bool(self.sim_status) or not fast))
+        if stamp is None:
+            return reports
+        return (reports and stamp in self.joint_rows and stamp in self.odom_rows
+                and max(self.ref_rows, default=-1) >= stamp)
+
+    @property
+    def sim_time_s(self) -> float:
+        return 0.0 if self.first_stamp is None else (self.last_stamp - self.first_stamp) * 1e-9
+
+    def fused(self, until_ns: int | None = None) -> tuple[float, float, float] | None:
+        """The newest fused pose stamped at or before ``until_ns`` (None without fixes)."""
+        stamps = [t for t in self.fused_rows if until_ns is None or t <= until_ns]
+        return self.fused_rows[max(stamps)] if stamps else None
+
+    def rows(self, until_ns: int | None = None) -> np.ndarray:
+        """One row per ground-truth sample, the other signals joined by stamp.
+
+        Odometry and joint states share the sample's stamp; the command of sample k
+        is the effort reported with sample k + 1; the reference is the latest one
+        stamped at or before the sample (in fast mode: the one of the same tick).
+        """
+        stamps = sorted(t for t in self.truth_rows if until_ns is None or t <= until_ns)
+        ref_t = np.array(sorted(self.ref_rows), dtype=np.int64)
+        ref_v = np.array([self.ref_rows[t] for t in ref_t]) if ref_t.size else np.zeros((0, 2))
+        out = []
+        nan3 = (math.nan,) * 3
+        for i, ns in enumerate(stamps):
+            j = int(np.searchsorted(ref_t, ns + 1_000_000, side='right')) - 1   # 1 ms slack
+            ref = tuple(ref_v[j]) if j >= 0 else (0.0, 0.0)
+            js = self.joint_rows.get(ns, (math.nan,) * 4)
+            nxt = self.joint_rows.get(stamps[i + 1]) if i + 1 < len(stamps) else None
+            cmd = nxt[2:4] if nxt else (math.nan, math.nan)
+            out.append([(ns - stamps[0]) * 1e-9, *self.truth_rows[ns], *self.odom_rows.get(ns, nan3),
+                        *ref, js[0], js[1], *cmd])
+        return np.array(out)
+
+
+def param(data: dict, node: str, name: str, default):
+    """A node's parameter from a params file's contents, else ``default``."""
+    return node_parameters(data, node).get(name, default)
+
+
+def mission_metadata(*, params: dict, config: str, ended: str, end_stamp_ns: int | None,
+                     wall_time_s: float, fast: bool) -> dict[str, str]:
+    """The bag's :data:`MISSION_METADATA` record: the params every node had, and how the
+    run went (what :func:`report` needs beyond the messages)."""
+    return {'params': yaml.safe_dump(params, sort_keys=False), 'config': config, 'ended': ended,
+            'end_stamp_ns': '' if end_stamp_ns is None else str(end_stamp_ns),
+            'wall_time_s': repr(float(wall_time_s)), 'fast': 'true' if fast else 'false'}
+
+
+def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[str, Any]]:
+    """The mission's record and summary from its messages and its metadata record (the
+    one way, live and from a bag).  ValueError if the messages are too few to say."""
+    data = yaml.safe_load(meta['params'])
+    fast = meta['fast'] == 'true'
+    end_stamp = int(meta['end_stamp_ns']) if meta['end_stamp_ns'] else None
+    rows = trim_idle_tail(log.rows(until_ns=end_stamp))
+    if log.plan_status is None or len(rows) < 2 or set(log.controllers) != {'left', 'right'}:
+        raise ValueError('the mission recorded too little')
+    geometry = DriveGeometry(param(data, 'rover_sim', 'wheel_radius_m', 0.1),
+                             param(data, 'rover_sim', 'track_m', 0.5))
+    rec = MissionRecord(rows=rows, plan_status=log.plan_status, planned_path=log.planned_path,
+                        sample_time_s=1.0 / param(data, 'rover_sim', 'sample_rate_hz', 20.0),
+                        geometry=geometry)
+    limits = {s: (param(data, f'{s}_pip', 'limits.u_min', 0.0),
+                  param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
+    # Ticks that went on without a command (rover_sim) or without their pose (the planner).
+    timeouts = (int(log.sim_status['lock_step_timeouts'])
+                + int(log.plan_status.get('pose_wait_timeouts') or 0)
+                if fast and log.sim_status else None)
+    summary = summarize(rec, controllers=log.controllers, limits=limits,
+                        wall_time_s=float(meta['wall_time_s']), fused=log.fused(end_stamp),
+                        config=meta['config'], ended=meta['ended'], lock_step_timeouts=timeouts)
+    assert tuple(summary) == SUMMARY_KEYS
+    return rec, summary
 
 
 def trim_idle_tail(rows: np.ndarray, *, keep: int = 20, eps: float = 1e-4) -> np.ndarray:
@@ -236,3 +431,57 @@ def plot_all(out: Path, rec: MissionRecord) -> list[Path]:
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
     return paths
+
+
+def read_bag(path: Path) -> tuple[MissionLog, dict[str, str]]:
+    """A mission bag's messages, fed to a :class:`MissionLog` in the order they were
+    written (so in the order the mission heard them), and its mission metadata.
+    ValueError (one line) if it is not a complete mission bag."""
+    from rclpy.serialization import deserialize_message
+
+    from .bag import read_messages, read_metadata, read_topics
+    from .record import message_class
+    meta = read_metadata(path).get(MISSION_METADATA)
+    if meta is None:
+        raise ValueError(f'{path} has no {MISSION_METADATA} record: it is not a mission\'s bag '
+                         '(scripts/mission writes one)')
+    for topic in read_topics(path):
+        want = LOG_TOPICS.get(topic.name)
+        if want is not None and topic.type_name != want:
+            raise ValueError(f'{path}: {topic.name} is {topic.type_name}, expected {want}')
+    log = MissionLog()
+    classes: dict[str, Any] = {}
+    for topic, type_name, data, _log_time in read_messages(path, topics=list(LOG_TOPICS)):
+        cls = classes.get(type_name) or classes.setdefault(type_name, message_class(type_name))
+        log.feed(topic, deserialize_message(data, cls))
+    return log, meta
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``mission_report BAG.mcap``: the mission's summary.json, mission.csv and figures,
+    redrawn from its bag."""
+    from pip_rover_common.cli import OneLineParser
+    from pip_rover_common.cli import run as run_cli
+
+    def body(a: Sequence[str] | None) -> int:
+        p = OneLineParser(prog='mission_report', description='redraw a mission\'s summary.json, '
+                          'mission.csv and figures from its bag')
+        p.add_argument('bag', type=Path, help="a mission's bag (results/mission.mcap)")
+        p.add_argument('--out', type=Path, default=None,
+                       help='where to write (default: the bag\'s folder)')
+        args = p.parse_args(a)
+        if not args.bag.is_file():
+            p.error(f'{args.bag}: no such file')
+        log, meta = read_bag(args.bag)
+        rec, summary = report(log, meta)
+        files = write_outputs(args.out or args.bag.parent, rec, summary)
+        print(f'mission_report: {args.bag}, {rec.rows.shape[0]} samples, ended {summary["ended"]}')
+        print(table(summary))
+        print('mission_report: wrote ' + ', '.join(str(f) for f in files))
+        return 0
+
+    return run_cli('mission_report', body, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -200,7 +200,9 @@ def run_one(task: dict, stop: threading.Event, out: Path | None = None) -> dict:
         try:
             setup = prepare(Path(task['config']), task['overrides'], where,
                             f' (robustness run {row["seed"]})')
+            # A replayed run (--run I) writes the mission's outputs, its bag with them.
             o = run_mission(setup, in_process=True, out=where, timeout_s=task['timeout'],
+                            bag=None if out is None else out / 'mission.mcap',
                             max_sim_time=task['max_sim_time'], stop=stop)
         except (MissionError, ValueError) as exc:
             outcome = 'interrupted' if stop.is_set() else 'error'

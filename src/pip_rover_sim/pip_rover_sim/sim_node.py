@@ -267,6 +267,7 @@ class RoverSimNode(WheelIONode):
         writers = {self.resolve_topic_name(f'wheel/{s}/speed'): self._speed_pubs[s] for s in SIDES}
         writers[self.resolve_topic_name('joint_states')] = self._joint_pub
         writers[self.resolve_topic_name('sim/ground_truth')] = self._truth_pub
+        writers[self.resolve_topic_name('sim/pose_fix')] = self._fix_pub
         writers['/clock'] = self._clock_pub
         subs: set[str] = set()
         for topic, pub in writers.items():

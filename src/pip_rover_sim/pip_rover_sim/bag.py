@@ -1,0 +1,322 @@
+"""Bags in rosbag2's MCAP layout, written and read with ``mcap`` (no rclpy).
+
+A bag is one ``.mcap`` file laid out as rosbag2's MCAP storage plugin (Jazzy)
+writes it, so that ``ros2 bag info``/``ros2 bag play`` and Foxglove open it:
+
+* the ``ros2`` profile; one schema per message type, named ``pkg/msg/Name``,
+  encoding ``ros2msg``: the type's ``.msg`` text followed by every type it uses,
+  each after a line of 80 ``=`` and ``MSG: pkg/msg/Name`` (rosbag2's
+  ``docs/message_definition_encoding.md``);
+* one channel per topic, message encoding ``cdr``, with the metadata
+  ``offered_qos_profiles`` (the publishers' QoS as rosbag2's YAML, version 9:
+  policies by name) and ``topic_type_hash`` (RIHS01);
+* messages as the CDR bytes the middleware delivered, log and publish time
+  the receive time on the recorder's clock;
+* a metadata record ``rosbag2`` with ``ROS_DISTRO``, and any others the
+  writer adds (the mission's own, ``pip_rover_mission``).
+
+Why the schema text is assembled here: rosbag2 does it in C++
+(``LocalMessageDefinitionSource``), which is not on the PyPI path, and the
+Python libraries that write MCAP either take the text as given (``mcap``) or
+generate ROS 1 text (rosbags' ``generate_msgdef`` without ``ros_version=2``).
+The ``.msg`` files and the type hashes are the installed ones
+(``share/<pkg>/msg/<Name>.msg`` and ``.json``), found through the ament index.
+The messages themselves are never decoded or encoded here.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import IO, Any, Iterator, Mapping, Sequence
+
+import yaml
+
+#: rosbag2's delimiter between the definitions of a ``ros2msg`` schema.
+DELIMITER = '=' * 80
+#: The metadata record rosbag2 writes, and the distribution it names.
+ROSBAG2_METADATA = 'rosbag2'
+ROS_DISTRO = 'jazzy'
+PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
+                        'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'})
+#: rmw's "infinite" duration, as rosbag2 writes it ({sec, nsec}).
+INFINITE_NS = 9_223_372_036_854_775_807
+
+
+def split_type_name(type_name: str) -> tuple[str, str, str]:
+    """``'nav_msgs/msg/Odometry'`` (or ``'nav_msgs/Odometry'``) as (package, kind, name).
+
+    Examples
+    --------
+    >>> split_type_name('nav_msgs/msg/Odometry')
+    ('nav_msgs', 'msg', 'Odometry')
+    >>> split_type_name('std_msgs/Header')
+    ('std_msgs', 'msg', 'Header')
+    """
+    parts = type_name.split('/')
+    if len(parts) == 2:
+        parts = [parts[0], 'msg', parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f'expected a message type as pkg/msg/Name, found {type_name!r}')
+    return parts[0], parts[1], parts[2]
+
+
+def _interface_file(type_name: str, suffix: str) -> Path:
+    from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+    pkg, kind, name = split_type_name(type_name)
+    try:
+        share = Path(get_package_share_directory(pkg))
+    except PackageNotFoundError:
+        raise ValueError(f'message type {type_name}: package {pkg} is not installed '
+                         '(source its workspace)') from None
+    path = share / kind / f'{name}.{suffix}'
+    if not path.is_file():
+        raise ValueError(f'message type {type_name}: {path} not found')
+    return path
+
+
+def field_types(text: str, package: str) -> list[str]:
+    """The message types a ``.msg`` text uses, as ``pkg/msg/Name``, in order, once each
+    (primitive types, constants and bounds left out; an unqualified type is of
+    ``package``, and ``Header`` is ``std_msgs``'s, as rosidl reads it).
+
+    Examples
+    --------
+    >>> field_types('std_msgs/Header header\\nfloat64[] position\\nint8 A=1\\n'
+    ...             'Point[<=3] points  # a comment\\n', 'geometry_msgs')
+    ['std_msgs/msg/Header', 'geometry_msgs/msg/Point']
+    """
+    out: list[str] = []
+    for line in text.splitlines():
+        line = line.strip()
+        if not line or line.startswith('#'):
+            continue
+        base = re.sub(r'\[.*\]$', '', line.split()[0]).split('<=')[0]
+        if base in PRIMITIVES:
+            continue
+        if '/' in base:
+            pkg, _kind, name = split_type_name(base)
+        else:
+            pkg, name = ('std_msgs' if base == 'Header' else package), base
+        full = f'{pkg}/msg/{name}'
+        if full not in out:
+            out.append(full)
+    return out
+
+
+@lru_cache(maxsize=None)
+def message_definition(type_name: str) -> str:
+    """The ``ros2msg`` schema of ``type_name``: its ``.msg`` text, then each type it uses
+    (depth first, each once) after the delimiter and ``MSG: pkg/msg/Name``."""
+    pkg, kind, name = split_type_name(type_name)
+    top = f'{pkg}/{kind}/{name}'
+    texts: dict[str, str] = {}
+
+    def visit(t: str) -> None:
+        if t in texts:
+            return
+        texts[t] = _interface_file(t, 'msg').read_text()
+        for dep in field_types(texts[t], split_type_name(t)[0]):
+            visit(dep)
+
+    visit(top)
+    parts = [texts.pop(top).rstrip('\n')]
+    parts += [f'{DELIMITER}\nMSG: {t}\n{text.rstrip(chr(10))}' for t, text in texts.items()]
+    return '\n'.join(parts) + '\n'
+
+
+@lru_cache(maxsize=None)
+def type_hash(type_name: str) -> str:
+    """The type's RIHS01 hash, as rosidl generated it into ``share/<pkg>/msg/<Name>.json``."""
+    pkg, kind, name = split_type_name(type_name)
+    description = json.loads(_interface_file(type_name, 'json').read_text())
+    full = f'{pkg}/{kind}/{name}'
+    for entry in description.get('type_hashes', []):
+        if entry.get('type_name') == full:
+            return str(entry['hash_string'])
+    raise ValueError(f'message type {type_name}: no type hash in its type description')
+
+
+@dataclass(frozen=True)
+class QoS:
+    """One endpoint's QoS, as plain values (rmw's policy names, durations in ns)."""
+
+    reliability: str = 'reliable'            # 'reliable' | 'best_effort'
+    durability: str = 'volatile'             # 'volatile' | 'transient_local'
+    history: str = 'keep_last'               # 'keep_last' | 'keep_all'
+    depth: int = 10
+    deadline_ns: int = INFINITE_NS
+    lifespan_ns: int = INFINITE_NS
+    liveliness: str = 'automatic'
+    liveliness_lease_duration_ns: int = INFINITE_NS
+    avoid_ros_namespace_conventions: bool = False
+
+    def to_rosbag2(self) -> dict[str, Any]:
+        def duration(ns: int) -> dict[str, int]:
+            return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
+        return {'history': self.history, 'depth': self.depth, 'reliability': self.reliability,
+                'durability': self.durability, 'deadline': duration(self.deadline_ns),
+                'lifespan': duration(self.lifespan_ns), 'liveliness': self.liveliness,
+                'liveliness_lease_duration': duration(self.liveliness_lease_duration_ns),
+                'avoid_ros_namespace_conventions': self.avoid_ros_namespace_conventions}
+
+
+def offered_qos_profiles(offers: Sequence[QoS]) -> str:
+    """The ``offered_qos_profiles`` of a channel: the publishers' QoS, rosbag2's YAML.
+
+    Examples
+    --------
+    >>> yaml.safe_load(offered_qos_profiles([QoS(durability='transient_local', depth=1)]))[0][
+    ...     'durability']
+    'transient_local'
+    """
+    return yaml.safe_dump([q.to_rosbag2() for q in offers], sort_keys=False) if offers else ''
+
+
+def adapt_request(offers: Sequence[QoS], depth: int = 1000) -> QoS:
+    """What a recorder asks for to hear every publisher of a topic, as rosbag2 adapts it:
+    reliable only if every publisher is, transient local (and so the latched messages)
+    only if every publisher is.
+
+    Examples
+    --------
+    >>> adapt_request([QoS(durability='transient_local'), QoS()]).durability
+    'volatile'
+    >>> adapt_request([QoS(durability='transient_local', depth=1)]).durability
+    'transient_local'
+    """
+    reliable = bool(offers) and all(q.reliability == 'reliable' for q in offers)
+    latched = bool(offers) and all(q.durability == 'transient_local' for q in offers)
+    return QoS(reliability='reliable' if reliable else 'best_effort',
+               durability='transient_local' if latched else 'volatile', depth=depth)
+
+
+class BagWriter:
+    """An MCAP file in rosbag2's layout, written as messages come (zstd chunks).
+
+    ``add_topic`` once per topic (its schema is written with the first topic of its
+    type), then ``write`` the raw CDR bytes; ``close`` writes the summary that makes the
+    file complete (indexes, statistics).  A closed writer refuses more messages.
+    """
+
+    def __init__(self, path: str | Path, *, metadata: Mapping[str, Mapping[str, str]] = {},
+                 chunk_size: int = 1 << 20) -> None:
+        from mcap.writer import CompressionType, Writer
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[bytes] | None = open(self.path, 'wb')
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile='ros2', library='pip_rover_sim.bag (mcap-python)')
+        self._writer.add_metadata(ROSBAG2_METADATA, {'ROS_DISTRO': ROS_DISTRO})
+        for name, data in metadata.items():
+            self._writer.add_metadata(name, dict(data))
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.types: dict[str, str] = {}
+
+    def has_topic(self, topic: str) -> bool:
+        return topic in self._channels
+
+    def add_topic(self, topic: str, type_name: str, offers: Sequence[QoS] = ()) -> None:
+        """A channel for ``topic`` of ``type_name``, with its publishers' QoS ``offers``."""
+        self._open()
+        if topic in self._channels:
+            raise ValueError(f'topic {topic} is in the bag already')
+        pkg, kind, name = split_type_name(type_name)
+        full = f'{pkg}/{kind}/{name}'
+        if full not in self._schemas:
+            self._schemas[full] = self._writer.register_schema(
+                full, 'ros2msg', message_definition(full).encode())
+        self._channels[topic] = self._writer.register_channel(
+            topic, 'cdr', self._schemas[full],
+            {'offered_qos_profiles': offered_qos_profiles(offers),
+             'topic_type_hash': type_hash(full)})
+        self.counts[topic] = 0
+        self.types[topic] = full
+
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        self._open()
+        self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=data,
+                                 publish_time=log_time_ns)
+        self.counts[topic] += 1
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._open()
+        self._writer.add_metadata(name, dict(data))
+
+    @property
+    def closed(self) -> bool:
+        return self._file is None
+
+    def close(self) -> None:
+        """Write the summary and close the file (once; later calls do nothing)."""
+        if self._file is None:
+            return
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+            self._file = None
+
+    def _open(self) -> None:
+        if self._file is None:
+            raise ValueError(f'bag {self.path} is closed')
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class BagTopic:
+    name: str
+    type_name: str
+    count: int
+    offers: str                 # offered_qos_profiles, as written
+
+
+def _reader(fh: IO[bytes]):
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    try:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+    except (McapError, EOFError, ValueError) as exc:
+        raise ValueError(f'{getattr(fh, "name", "bag")} is not a complete MCAP file ({exc})') \
+            from None
+    if summary is None:
+        raise ValueError(f'{getattr(fh, "name", "bag")} has no summary: it was not closed '
+                         '(the recorder was killed?)')
+    return reader, summary
+
+
+def read_topics(path: str | Path) -> list[BagTopic]:
+    """The bag's topics, with their types and message counts (from its summary)."""
+    with open(path, 'rb') as fh:
+        _, summary = _reader(fh)
+        counts = summary.statistics.channel_message_counts if summary.statistics else {}
+        return sorted((BagTopic(ch.topic, summary.schemas[ch.schema_id].name,
+                                int(counts.get(cid, 0)), ch.metadata.get('offered_qos_profiles', ''))
+                       for cid, ch in summary.channels.items()), key=lambda t: t.name)
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """The bag's metadata records, by name."""
+    with open(path, 'rb') as fh:
+        reader, _summary = _reader(fh)
+        return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+
+
+def read_messages(path: str | Path, topics: Sequence[str] | None = None
+                  ) -> Iterator[tuple[str, str, bytes, int]]:
+    """Every message as (topic, type, CDR bytes, log time in ns), in the order written."""
+    with open(path, 'rb') as fh:
+        reader, _summary = _reader(fh)
+        for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
+            yield channel.topic, schema.name, message.data, message.log_time

@@ -1,0 +1,309 @@
+"""Bags: rosbag2's MCAP layout, the ``record`` command, and a mission's bag round trip.
+
+The oracles are independent of the code under test: rclpy's own serialization
+(the bytes and the decoded messages), mcap-ros2-support, which decodes a bag
+from nothing but the schemas in it (as Foxglove does), and the type hash the
+middleware advertises for a live publisher.
+"""
+
+import json
+import math
+import signal
+import subprocess
+import time
+
+import pytest
+import yaml
+
+from helpers import ROOT, executable, own_domain_env, spin_until
+
+pytestmark = pytest.mark.ros
+
+
+def same(decoded, msg) -> bool:
+    """A message decoded by mcap-ros2-support equals the rclpy message, field by field."""
+    if hasattr(msg, 'get_fields_and_field_types'):
+        return all(same(getattr(decoded, f), getattr(msg, f))
+                   for f in msg.get_fields_and_field_types())
+    if isinstance(msg, bytes) and isinstance(decoded, int):    # a ROS byte: rclpy's b'\x01'
+        return msg == bytes([decoded])
+    if isinstance(msg, (str, bytes, bool, int, float)):
+        return decoded == msg or (isinstance(msg, float) and math.isnan(msg) and math.isnan(decoded))
+    msg, decoded = list(msg), list(decoded)
+    return len(msg) == len(decoded) and all(same(d, m) for d, m in zip(decoded, msg, strict=True))
+
+
+def sample_messages():
+    """One message of each type the mission records, with values in every kind of field."""
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from geometry_msgs.msg import Point, Point32, PolygonStamped, TransformStamped
+    from nav_msgs.msg import Odometry, Path
+    from rcl_interfaces.msg import Log, Parameter, ParameterEvent, ParameterValue
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool, String
+    from tf2_msgs.msg import TFMessage
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from pip_rover_common.kinematics import Pose2D
+    from pip_rover_common.msgs import pose_stamped
+    stamp = Time(sec=12, nanosec=345_000_000)
+    odom = Odometry(child_frame_id='base_link')
+    odom.header.stamp, odom.header.frame_id = stamp, 'odom'
+    odom.pose.pose.position.x, odom.pose.covariance[7] = 1.5, 0.25
+    odom.twist.twist.angular.z = -0.3
+    tf = TransformStamped(child_frame_id='base_link')
+    tf.header.frame_id, tf.transform.rotation.w = 'odom', 1.0
+    marker = Marker(ns='plan', id=3, type=Marker.CUBE, text='obstacle')
+    marker.points = [Point(x=1.0, y=2.0), Point(x=-1.0, y=0.5, z=0.1)]
+    marker.scale.x = 0.5
+    obstacle = PolygonStamped()
+    obstacle.polygon.points = [Point32(x=9.0, y=-0.5), Point32(x=11.0, y=0.5)]
+    path = Path(poses=[pose_stamped(Pose2D(0.1 * i, 0.0, 0.2), stamp, 'odom') for i in range(3)])
+    path.header.frame_id = 'odom'
+    diag = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.WARN, name='left_pip',
+                                                    message='saturating', hardware_id='x',
+                                                    values=[KeyValue(key='k', value='1')])])
+    event = ParameterEvent(node='/left_pip', new_parameters=[Parameter(
+        name='design.q', value=ParameterValue(type=8, double_array_value=[700.0, 1.0]))])
+    return {
+        '/odom': odom,
+        '/joint_states': JointState(name=['left_wheel_joint', 'right_wheel_joint'],
+                                    position=[0.5, 0.6], velocity=[3.0, 3.1], effort=[40.0, 41.0]),
+        '/tf': TFMessage(transforms=[tf]),
+        '/plan/markers': MarkerArray(markers=[marker]),
+        '/obstacle/current': obstacle,
+        '/trajectory': path,
+        '/diagnostics': diag,
+        '/rosout': Log(level=Log.INFO, name='planner', msg='plan: avoid', file='p.py', line=7),
+        '/parameter_events': event,
+        '/clock': Clock(clock=stamp),
+        '/plan/status': String(data=json.dumps({'status': 'avoid'})),
+        '/plan/finished': Bool(data=True),
+    }
+
+
+def test_a_bag_decodes_from_its_own_schemas_as_rclpy_decodes_it(tmp_path):
+    """mcap-ros2-support, knowing nothing but the bag, decodes every message to the values
+    rclpy serialized: the schemas (every nested type, in rosbag2's ros2msg form) are right.
+    Also the layout rosbag2 reads: profile, encodings, the QoS and the type hash of each
+    channel, the rosbag2 metadata record."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import serialize_message
+
+    from pip_rover_sim.bag import BagWriter, QoS, read_metadata, read_topics
+    msgs = sample_messages()
+    path = tmp_path / 'b.mcap'
+    with BagWriter(path) as w:
+        for i, (topic, msg) in enumerate(msgs.items()):
+            type_name = type(msg).__module__.split('.')[0] + '/msg/' + type(msg).__name__
+            w.add_topic(topic, type_name, [QoS(durability='transient_local', depth=1)])
+            w.write(topic, serialize_message(msg), 1000 + i)
+    with open(path, 'rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == 'ros2'
+        seen = {}
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            assert (schema.encoding, channel.message_encoding) == ('ros2msg', 'cdr')
+            assert same(decoded, msgs[channel.topic]), channel.topic
+            assert message.log_time == message.publish_time
+            assert yaml.safe_load(channel.metadata['offered_qos_profiles'])[0]['durability'] \
+                == 'transient_local'
+            assert channel.metadata['topic_type_hash'].startswith('RIHS01_')
+            seen[channel.topic] = decoded
+    assert set(seen) == set(msgs)
+    assert {t.name: t.count for t in read_topics(path)} == {t: 1 for t in msgs}
+    assert read_metadata(path)['rosbag2'] == {'ROS_DISTRO': 'jazzy'}
+    with pytest.raises(ValueError, match='closed'):
+        w.write('/odom', b'', 0)
+
+
+def test_type_hash_is_the_one_the_middleware_advertises(ros_context):
+    """The hash written in a channel is the RIHS01 hash rmw reports for a live publisher."""
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+
+    from pip_rover_sim.bag import type_hash
+    node = Node('hash_probe', context=ros_context)
+    try:
+        node.create_publisher(Odometry, 'hash_probe_odom', 1)
+        info = node.get_publishers_info_by_topic('/hash_probe_odom')
+        assert str(info[0].topic_type_hash) == type_hash('nav_msgs/msg/Odometry')
+    finally:
+        node.destroy_node()
+
+
+def test_an_unclosed_bag_is_refused_in_one_line(tmp_path):
+    from pip_rover_sim.bag import BagWriter, read_topics
+    w = BagWriter(tmp_path / 'cut.mcap')
+    w.add_topic('/odom', 'nav_msgs/msg/Odometry')
+    w.write('/odom', b'\x00\x01\x00\x00', 1)
+    w._file.flush()                              # as if the recorder were killed here
+    with pytest.raises(ValueError, match='not a complete MCAP file|no summary'):
+        read_topics(tmp_path / 'cut.mcap')
+    w.close()
+    (tmp_path / 'junk.mcap').write_bytes(b'not a bag')
+    with pytest.raises(ValueError, match='not a complete MCAP file'):
+        read_topics(tmp_path / 'junk.mcap')
+    with pytest.raises(ValueError, match='package no_such_msgs is not installed'):
+        BagWriter(tmp_path / 'x.mcap').add_topic('/x', 'no_such_msgs/msg/X')
+
+
+def start_record(where, env, *args):
+    where.mkdir(exist_ok=True)
+    log = open(where / 'record.log', 'w')
+    try:
+        return subprocess.Popen([executable('pip_rover_sim', 'record'), *map(str, args)],
+                                stdout=log, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)
+    finally:
+        log.close()
+
+
+@pytest.mark.processes
+def test_record_keeps_every_message_and_closes_the_bag_on_sigint(tmp_path):
+    """``record`` in its own process: a latched message published before it started, then
+    200 messages at 1 kHz; SIGINT; the bag is complete (summary, counts) and holds every
+    message sent, in order.  A second recorder with ``--all`` has them too, and no hidden
+    topic."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from pip_rover_common.ros_util import LATCHED
+    from pip_rover_sim.bag import read_messages, read_topics
+    env = own_domain_env(86)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+    from rclpy.executors import SingleThreadedExecutor
+    ex = SingleThreadedExecutor(context=ctx)
+    node = Node('record_probe', context=ctx)
+    ex.add_node(node)
+    bag, every = tmp_path / 'run.mcap', tmp_path / 'all.mcap'
+    proc = proc_all = None
+    try:
+        latched = node.create_publisher(String, 'status_probe', LATCHED)
+        pub = node.create_publisher(JointState, 'speed_probe', 1000)
+        node.create_publisher(String, '_hidden_probe', 10).publish(String(data='hidden'))
+        latched.publish(String(data='before the recorder'))
+        proc = start_record(tmp_path, env, '-o', bag, '/speed_probe', 'status_probe')
+        proc_all = start_record(tmp_path / 'all', env, '-o', every, '--all')
+        spin_until(ex, lambda: pub.get_subscription_count() == 2
+                   and latched.get_subscription_count() == 2, timeout_s=20)
+        sent = []
+        for k in range(200):
+            msg = JointState(name=['w'], velocity=[0.01 * k])
+            msg.header.stamp.nanosec = k
+            pub.publish(msg)
+            sent.append(msg)
+            time.sleep(0.001)
+        time.sleep(1.0)                      # the last messages reach the recorders
+        for p, where in ((proc, tmp_path), (proc_all, tmp_path / 'all')):
+            p.send_signal(signal.SIGINT)
+            assert p.wait(timeout=20) == 0, (where / 'record.log').read_text()
+    finally:
+        for p in (proc, proc_all):
+            if p is not None and p.poll() is None:
+                p.kill()
+        node.destroy_node()
+        ex.shutdown(timeout_sec=1.0)
+        ctx.try_shutdown()
+    log = (tmp_path / 'record.log').read_text()
+    assert f'record: 201 messages on 2 topics in {bag}' in log, log
+    topics = {t.name: t for t in read_topics(bag)}
+    assert {n: (t.type_name, t.count) for n, t in topics.items()} == {
+        '/speed_probe': ('sensor_msgs/msg/JointState', 200),
+        '/status_probe': ('std_msgs/msg/String', 1)}
+    assert yaml.safe_load(topics['/status_probe'].offers)[0]['durability'] == 'transient_local'
+    # (The bytes themselves are not compared: CDR leaves its alignment padding unset.)
+    got = [deserialize_message(data, JointState) for topic, _t, data, _lt in read_messages(bag)
+           if topic == '/speed_probe']
+    assert got == sent
+    everything = {t.name: t.count for t in read_topics(every)}
+    assert everything['/speed_probe'] == 200 and everything['/status_probe'] == 1
+    assert '/rosout' in everything and not [t for t in everything if '_hidden' in t]
+
+
+@pytest.mark.processes
+def test_record_refuses_bad_arguments_in_one_line(tmp_path):
+    (tmp_path / 'there.mcap').write_bytes(b'')
+    for args, says in ((['-o', tmp_path / 'there.mcap', '/odom'], 'it exists'),
+                       (['-o', tmp_path / 'x.mcap'], 'give the topics to record, or --all'),
+                       (['-o', tmp_path / 'x.bag', '/odom'], 'one .mcap file'),
+                       (['-o', tmp_path / 'no' / 'x.mcap', '/odom'], 'no folder')):
+        out = subprocess.run([executable('pip_rover_sim', 'record'), *map(str, args)],
+                             capture_output=True, text=True, env=own_domain_env(87), timeout=60)
+        assert out.returncode == 2 and says in out.stderr, out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1 and 'Traceback' not in out.stderr
+    assert (tmp_path / 'there.mcap').read_bytes() == b''
+
+
+def mission(out, offset, *extra):
+    res = subprocess.run([executable('pip_rover_sim', 'mission'), '--out', str(out),
+                          '--timeout', '240', *extra], env=own_domain_env(offset), cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert 'does not record' not in res.stderr, res.stderr
+    return res
+
+
+def report_matches(bag, mission_out, out):
+    res = subprocess.run([executable('pip_rover_sim', 'mission_report'), str(bag), '--out',
+                          str(out)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / 'summary.json').read_text()) == \
+        json.loads((mission_out / 'summary.json').read_text())
+    assert (out / 'mission.csv').read_bytes() == (mission_out / 'mission.csv').read_bytes()
+    for png in ('trajectory.png', 'wheels.png', 'velocity.png'):
+        assert (out / png).stat().st_size > 10_000
+
+
+@pytest.mark.processes
+def test_a_mission_bag_holds_every_topic_and_rebuilds_the_same_report(tmp_path):
+    """The default mission, a process per node: its bag has every topic of the graph, and
+    ``mission_report`` on it writes the same summary.json and mission.csv."""
+    from pip_rover_sim.bag import read_topics
+    from pip_rover_sim.mission import GRAPH_TOPICS, SIM_TOPICS
+    out = tmp_path / 'mission'
+    mission(out, 88)
+    topics = {t.name: t for t in read_topics(out / 'mission.mcap')}
+    assert set(topics) == {t for t, *_ in GRAPH_TOPICS + SIM_TOPICS} | {'/clock'}
+    samples = sum(1 for _ in open(out / 'mission.csv')) - 1
+    for name in ('/joint_states', '/sim/ground_truth', '/odom', '/tf', '/wheel/left/speed',
+                 '/wheel/right/command'):
+        assert topics[name].count >= samples, name
+    report_matches(out / 'mission.mcap', out, tmp_path / 'report')
+
+
+@pytest.mark.processes
+def test_a_cut_short_mission_with_fixes_round_trips_in_process(tmp_path):
+    """With fixes (two more topics) and cut short by --max-sim-time, in process."""
+    from pip_rover_sim.bag import read_metadata, read_topics
+    out = tmp_path / 'mission'
+    mission(out, 89, '--in-process', '--pose-fixes', '1', '--max-sim-time', '8')
+    names = {t.name for t in read_topics(out / 'mission.mcap')}
+    assert {'/pose', '/sim/pose_fix', '/clock'} <= names
+    meta = read_metadata(out / 'mission.mcap')['pip_rover_mission']
+    assert meta['ended'] == 'max sim time'
+    assert yaml.safe_load(meta['params'])['odometry']['ros__parameters']['fix_topic'] \
+        == 'sim/pose_fix'
+    report_matches(out / 'mission.mcap', out, tmp_path / 'report')
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['fused_final_position_error_m'] is not None
+
+
+def test_mission_report_refuses_what_is_not_a_mission_bag(tmp_path):
+    from pip_rover_sim.bag import BagWriter
+    with BagWriter(tmp_path / 'other.mcap'):
+        pass
+    for path, says in ((tmp_path / 'other.mcap', 'not a mission'),
+                       (tmp_path / 'none.mcap', 'no such file')):
+        out = subprocess.run([executable('pip_rover_sim', 'mission_report'), str(path)],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and says in out.stderr, out.stderr
+        assert 'Traceback' not in out.stderr
