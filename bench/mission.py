@@ -175,8 +175,8 @@ def profile_groups(prof: cProfile.Profile) -> dict[str, float]:
             g = 'message classes (Python construction, field checks)'
         elif '/rclpy/' in path:
             g = 'rclpy Python (publisher, clock, time source, executor)'
-        elif path.endswith('mission.py'):
-            g = 'the recorder (mission monitor)'
+        elif path.endswith(('mission.py', 'mission_report.py', 'record.py', 'bag.py')):
+            g = 'the recorder (mission monitor and its log)'
         elif any(f'/{m}/' in path for m in ('tdc', 'ident')) or path.endswith(
                 ('wheel.py', 'odometry.py', 'tracking.py', 'planner.py', 'plant.py', 'fusion.py',
                  'kinematics.py', 'io_core.py', 'device_proc.py', 'device.py')):
