@@ -121,8 +121,6 @@ def check_config(path: Path) -> dict:
     return data
 
 
-
-
 def _spec_default(spec, name: str):
     return next(p.default for p in spec if p.name == name)
 
@@ -244,7 +242,7 @@ class Monitor:
 
     DEPTH = 100_000
 
-    def __init__(self, context, *, bag: Path | None, fast: bool, fused: bool) -> None:
+    def __init__(self, context, *, bag: Path | None, fast: bool, with_fixes: bool) -> None:
         from rclpy.node import Node
 
         from .bag import BagWriter, QoS
@@ -253,7 +251,7 @@ class Monitor:
         self.node = Node('mission_monitor', context=context)
         self.log = MissionLog()
         self.sim_now_ns = 0
-        self.fused = fused
+        self.with_fixes = with_fixes
         taps = dict(self.log.handlers)
         taps['/clock'] = self._on_clock
         self.recorder = Recorder(self.node, BagWriter(bag) if bag is not None else None,
@@ -262,7 +260,7 @@ class Monitor:
         self._qos = {False: QoS(depth=self.DEPTH),
                      True: QoS(durability='transient_local', depth=self.DEPTH)}
         sim = SIM_TOPICS + ([('/clock', 'rosgraph_msgs/msg/Clock', False)] if fast else [])
-        graph = GRAPH_TOPICS + ([('/pose', 'nav_msgs/msg/Odometry', False)] if fused else [])
+        graph = GRAPH_TOPICS + ([('/pose', 'nav_msgs/msg/Odometry', False)] if with_fixes else [])
         assert set(LOG_TOPICS) - {'/pose'} <= {t for t, *_ in graph + sim}
         if bag is None:
             # Nothing is written: only what the record is built from is listened to (a topic
@@ -286,7 +284,7 @@ class Monitor:
         matched their readers (None: not known here).  Returns whether recording has begun."""
         if self.recording:
             return True
-        needed = ['/odom'] + (['/pose'] if self.fused else [])
+        needed = ['/odom'] + (['/pose'] if self.with_fixes else [])
         if any(self.recorder.subscription(t).get_publisher_count() == 0 for t in needed):
             self._matched_at = None
             return False
@@ -308,7 +306,7 @@ class Monitor:
         return True
 
     def graph_topics(self) -> set[str]:
-        """The topics the graph carries now (this node's own aside)."""
+        """The topics the graph carries now, as this node sees them."""
         return {name for name, _types in self.node.get_topic_names_and_types()}
 
     def close(self, metadata: dict[str, str] | None) -> None:
@@ -505,7 +503,8 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)
     ex = make_executor(ctx)
-    mon = Monitor(ctx, bag=bag, fast=fast, fused=bool(_param(data, 'odometry', 'fix_topic', '')))
+    mon = Monitor(ctx, bag=bag, fast=fast,
+                  with_fixes=bool(_param(data, 'odometry', 'fix_topic', '')))
     log = mon.log
     ex.add_node(mon.node)
     graph = (InProcessGraph if in_process else ProcessGraph)(setup, fast, logs)

@@ -178,6 +178,9 @@ class RecordNode(Node):
               flush=True)
         for topic in sorted(counts):
             print(f'  {topic}  {self.writer.types[topic]}  {counts[topic]}', flush=True)
+        unseen = [t for t in self.wanted if t not in counts]
+        if unseen:
+            print(f'record: not recorded, no publisher seen: {" ".join(unseen)}', flush=True)
 
 
 def parse_args(argv: Sequence[str]):
