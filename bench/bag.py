@@ -17,11 +17,16 @@ In one run:
   back byte for byte.  And decoding: mcap-ros2-support (pure Python, from the
   schemas in the bag) against rclpy's ``deserialize_message``, on the same
   2000 messages (``test/test_bag.py`` checks that the two agree field by field).
+* **Where recording's time goes.** Messages a tick recorded, against those the
+  mission hears without a bag; and a profile of one recording mission (own
+  time: mcap's writer, the recorder and its log, the rest).
 
 Writes results/bench_bag.json.
 """
 
 import argparse
+import cProfile
+import pstats
 import sys
 import tempfile
 import time
@@ -58,29 +63,19 @@ def recorded(path: Path) -> list[tuple[str, str, bytes, int]]:
     return list(read_messages(path))
 
 
-def write_mcap(msgs, path: Path, compressed: bool) -> None:
-    from mcap.writer import CompressionType, Writer
-
-    from pip_rover_sim.bag import message_definition
-    with open(path, 'wb') as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD if compressed else CompressionType.NONE)
-        w.start(profile='ros2', library='bench')
-        schemas, channels = {}, {}
+def write_bag(msgs, path: Path, compressed: bool) -> None:
+    """The project's own writer (``bag.BagWriter``), with or without zstd chunks."""
+    from pip_rover_sim.bag import BagWriter
+    with BagWriter(path, compressed=compressed) as w:
         for topic, type_name, data, t in msgs:
-            if topic not in channels:
-                if type_name not in schemas:
-                    schemas[type_name] = w.register_schema(type_name, 'ros2msg',
-                                                           message_definition(type_name).encode())
-                channels[topic] = w.register_channel(topic, 'cdr', schemas[type_name],
-                                                     {'offered_qos_profiles': ''})
-            w.add_message(channels[topic], log_time=t, data=data, publish_time=t)
-        w.finish()
+            if not w.has_topic(topic):
+                w.add_topic(topic, type_name)
+            w.write(topic, data, t)
 
 
-def read_mcap(path: Path) -> list[bytes]:
-    from mcap.reader import make_reader
-    with open(path, 'rb') as fh:
-        return [m.data for _s, _c, m in make_reader(fh).iter_messages(log_time_order=False)]
+def read_bag_bytes(path: Path) -> list[bytes]:
+    from pip_rover_sim.bag import read_messages
+    return [data for _topic, _type, data, _t in read_messages(path)]
 
 
 def write_rosbags(msgs, folder: Path) -> None:
@@ -113,8 +108,9 @@ def size(path: Path) -> float:
 
 def libraries(msgs, repeats: int) -> dict:
     want = [d for _topic, _type, d, _t in msgs]
-    ways = {'mcap, zstd chunks (the mission\'s)': (lambda p: write_mcap(msgs, p, True), read_mcap),
-            'mcap, uncompressed': (lambda p: write_mcap(msgs, p, False), read_mcap)}
+    ways = {'mcap, zstd chunks (the mission\'s)': (lambda p: write_bag(msgs, p, True),
+                                                read_bag_bytes),
+            'mcap, uncompressed': (lambda p: write_bag(msgs, p, False), read_bag_bytes)}
     try:
         import rosbags  # noqa: F401
         ways['rosbags (rosbag2 folder, uncompressed mcap)'] = (lambda p: write_rosbags(msgs, p),
@@ -166,6 +162,30 @@ def decoders(bag: Path, count: int) -> dict:
     return {'messages': len(items), 'mcap_ros2_support_s': mcap_s, 'rclpy_s': rclpy_s}
 
 
+def profile_recording() -> dict:
+    """Where a recording mission's time goes (cProfile, own time): mcap's writer, the
+    recorder and its log, the rest."""
+    from pip_rover_sim.mission import prepare, run_mission
+    prof = cProfile.Profile()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        setup = prepare(ROOT / 'config' / 'rover.yaml', {}, out)
+        prof.enable()
+        run_mission(setup, in_process=True, out=out, bag=out / 'mission.mcap')
+        prof.disable()
+    groups: dict[str, float] = {}
+    for (path, _line, func), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(prof).stats.items():
+        if '/mcap/' in path or 'zstandard' in path or 'zstd' in func:
+            g = 'mcap writer (records, chunks, zstd)'
+        elif path.endswith(('record.py', 'bag.py', 'mission_report.py')):
+            g = 'the recorder and its log'
+        else:
+            g = 'the rest (the graph, rclpy, DDS)'
+        groups[g] = groups.get(g, 0.0) + tt
+    total = sum(groups.values())
+    return {g: round(v / total, 3) for g, v in sorted(groups.items(), key=lambda kv: -kv[1])}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--runs', type=int, default=3)
@@ -193,11 +213,18 @@ def main() -> int:
         msgs = recorded(out / 'mission.mcap')
         result['messages'] = len(msgs)
         result['topics'] = len({m[0] for m in msgs})
+        from pip_rover_sim.mission_report import LOG_TOPICS
+        ticks = sum(1 for m in msgs if m[0] == '/clock')
+        result['messages_per_tick'] = {
+            'recorded': len(msgs) / ticks,
+            'heard without a bag': sum(1 for m in msgs if m[0] in LOG_TOPICS) / ticks}
         result['libraries'] = libraries(msgs, args.runs)
         result['decoding'] = decoders(out / 'mission.mcap', 2000)
     d = result['decoding']
     print(f'bench: decoding {d["messages"]} messages: mcap-ros2-support {d["mcap_ros2_support_s"]:.3f} s, '
           f'rclpy {d["rclpy_s"]:.3f} s', flush=True)
+    result['profile_recording'] = profile_recording()
+    print(f'bench: a recording mission\'s profile: {result["profile_recording"]}', flush=True)
     write_result('bag', result)
     return 0
 

@@ -195,24 +195,25 @@ def adapt_request(offers: Sequence[QoS], depth: int = 1000) -> QoS:
 
 
 class BagWriter:
-    """An MCAP file in rosbag2's layout, written as messages come (zstd chunks).
+    """An MCAP file in rosbag2's layout, written as messages come (zstd chunks, unless
+    ``compressed`` is false: rosbag2's own default, 9 times larger here).
 
     ``add_topic`` once per topic (its schema is written with the first topic of its
     type), then ``write`` the raw CDR bytes; ``close`` writes the summary that makes the
     file complete (indexes, statistics).  A closed writer refuses more messages.
     """
 
-    def __init__(self, path: str | Path, *, metadata: Mapping[str, Mapping[str, str]] = {},
+    def __init__(self, path: str | Path, *, compressed: bool = True,
                  chunk_size: int = 1 << 20) -> None:
         from mcap.writer import CompressionType, Writer
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] | None = open(self.path, 'wb')
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = Writer(self._file, chunk_size=chunk_size,
+                              compression=CompressionType.ZSTD if compressed
+                              else CompressionType.NONE)
         self._writer.start(profile='ros2', library='pip_rover_sim.bag (mcap-python)')
         self._writer.add_metadata(ROSBAG2_METADATA, {'ROS_DISTRO': ROS_DISTRO})
-        for name, data in metadata.items():
-            self._writer.add_metadata(name, dict(data))
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}
