@@ -39,3 +39,14 @@ def children(pid: int) -> list[int]:
         except OSError:
             continue
     return out
+
+
+def profile_shares(prof, group_of) -> dict[str, float]:
+    """A cProfile's own time by ``group_of(path, func)``, as fractions, largest first."""
+    import pstats
+    groups: dict[str, float] = {}
+    for (path, _line, func), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(prof).stats.items():
+        g = group_of(path, func)
+        groups[g] = groups.get(g, 0.0) + tt
+    total = sum(groups.values())
+    return {g: round(v / total, 3) for g, v in sorted(groups.items(), key=lambda kv: -kv[1])}

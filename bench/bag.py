@@ -26,14 +26,13 @@ Writes results/bench_bag.json.
 
 import argparse
 import cProfile
-import pstats
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np  # noqa: E402
-from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
+from _common import ROOT, profile_shares, write_result  # noqa: E402  (the network rule)
 
 
 def mission(bag: bool) -> dict:
@@ -173,17 +172,14 @@ def profile_recording() -> dict:
         prof.enable()
         run_mission(setup, in_process=True, out=out, bag=out / 'mission.mcap')
         prof.disable()
-    groups: dict[str, float] = {}
-    for (path, _line, func), (_cc, _nc, tt, _ct, _callers) in pstats.Stats(prof).stats.items():
+
+    def group_of(path: str, func: str) -> str:
         if '/mcap/' in path or 'zstandard' in path or 'zstd' in func:
-            g = 'mcap writer (records, chunks, zstd)'
-        elif path.endswith(('record.py', 'bag.py', 'mission_report.py')):
-            g = 'the recorder and its log'
-        else:
-            g = 'the rest (the graph, rclpy, DDS)'
-        groups[g] = groups.get(g, 0.0) + tt
-    total = sum(groups.values())
-    return {g: round(v / total, 3) for g, v in sorted(groups.items(), key=lambda kv: -kv[1])}
+            return 'mcap writer (records, chunks, zstd)'
+        if path.endswith(('record.py', 'bag.py', 'mission_report.py')):
+            return 'the recorder and its log'
+        return 'the rest (the graph, rclpy, DDS)'
+    return profile_shares(prof, group_of)
 
 
 def main() -> int:

@@ -24,7 +24,6 @@ import argparse
 import cProfile
 import filecmp
 import json
-import pstats
 import subprocess
 import sys
 import tempfile
@@ -33,7 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np  # noqa: E402
-from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
+from _common import ROOT, profile_shares, write_result  # noqa: E402  (the network rule)
 
 from pip_rover_common.procs import executable_path  # noqa: E402
 
@@ -166,9 +165,7 @@ def relay_floor(ticks: int) -> float:
 
 def profile_groups(prof: cProfile.Profile) -> dict[str, float]:
     """A profile's own time by where it is spent, as fractions."""
-    stats = pstats.Stats(prof).stats
-    groups: dict[str, float] = {}
-    for (path, _line, func), (_cc, _nc, tt, _ct, _callers) in stats.items():
+    def group_of(path: str, func: str) -> str:
         if 'rclpy._rclpy_pybind11' in func or func.startswith('<built-in method rclpy'):
             g = 'rclpy C++ (DDS publish and take, executor, conversion)'
         elif '/msg/_' in path:
@@ -187,9 +184,8 @@ def profile_groups(prof: cProfile.Profile) -> dict[str, float]:
             g = 'node adapters (callbacks, message filling)'
         else:
             g = 'other (Python built-ins, imports, logging)'
-        groups[g] = groups.get(g, 0.0) + tt
-    total = sum(groups.values())
-    return {g: round(v / total, 3) for g, v in sorted(groups.items(), key=lambda kv: -kv[1])}
+        return g
+    return profile_shares(prof, group_of)
 
 
 def main() -> int:
