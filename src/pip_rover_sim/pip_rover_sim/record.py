@@ -62,7 +62,8 @@ def rclpy_qos(qos: QoS) -> QoSProfile:
 
 
 class Recorder:
-    """Raw subscriptions of ``node`` written to ``writer`` (None: nothing written).
+    """Raw subscriptions of ``node`` written to ``writer`` (None: nothing written, and the
+    taps take the messages as rclpy decodes them).
 
     ``taps`` maps a topic to a callback that gets each of its messages decoded, after the
     message is written: the mission builds its record from exactly what the bag holds.
@@ -106,11 +107,11 @@ class Recorder:
         return self._subs[topic]
 
     def _on_message(self, topic: str, data: bytes) -> None:
+        """A raw message (only with a writer): written, then decoded for its tap."""
         w = self.writer
-        if w is not None:
-            if not w.has_topic(topic):
-                w.add_topic(topic, self.types[topic], self.offers(topic))
-            w.write(topic, data, self.clock())
+        if not w.has_topic(topic):
+            w.add_topic(topic, self.types[topic], self.offers(topic))
+        w.write(topic, data, self.clock())
         tap = self.taps.get(topic)
         if tap is not None:
             tap(deserialize_message(data, self._classes[topic]))
