@@ -307,3 +307,33 @@ def test_mission_report_refuses_what_is_not_a_mission_bag(tmp_path):
                              capture_output=True, text=True, timeout=60)
         assert out.returncode == 2 and says in out.stderr, out.stderr
         assert 'Traceback' not in out.stderr
+
+
+def test_a_fast_mode_record_with_lost_samples_is_refused():
+    """A recorder that fell behind the lock step misses whole samples; the report says so
+    instead of joining what is left into rows with gaps."""
+    from types import SimpleNamespace as NS
+
+    from pip_rover_sim.mission_report import MissionLog, mission_metadata, report
+
+    def stamp(k):
+        ns = 3_000_000_000 + k * 50_000_000
+        return NS(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    log = MissionLog()
+    pose = NS(position=NS(x=0.0, y=0.0), orientation=NS(x=0.0, y=0.0, z=0.0, w=1.0))
+    for k in (0, 1, 2, 5, 6):                      # ticks 3 and 4 lost, and 6's joint states
+        log.feed('/sim/ground_truth', NS(header=NS(stamp=stamp(k)), pose=NS(pose=pose),
+                                         twist=NS(twist=NS(linear=NS(x=0.1), angular=NS(z=0.0)))))
+        log.feed('/odom', NS(header=NS(stamp=stamp(k)), pose=NS(pose=pose)))
+        if k != 6:
+            log.feed('/joint_states', NS(header=NS(stamp=stamp(k)), velocity=[1.0, 1.0],
+                                         effort=[5.0, 5.0]))
+    assert log.lost_samples(None, 50_000_000) == 3
+    log.plan_status = {'end_pose': [1.0, 0.0, 0.0]}
+    log.controllers = {'left': {'settling_samples': '28'}, 'right': {'settling_samples': '104'}}
+    meta = mission_metadata(params={}, config='x', ended='at rest', end_stamp_ns=None,
+                            wall_time_s=1.0, fast=True)
+    with pytest.raises(ValueError, match='lost the messages of 3 samples'):
+        report(log, meta)
+    report(log, meta | {'fast': 'false'})          # in real time a missed sample can be real

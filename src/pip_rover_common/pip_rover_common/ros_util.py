@@ -39,6 +39,12 @@ OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
 STALE = DiagnosticStatus.STALE
+#: History depth of every per-sample publisher (speeds, joint states, commands, references,
+#: odometry, ground truth, the fast-mode clock).  A reliable KEEP_LAST writer drops what its
+#: history cannot hold, whatever the reader's own depth: with 10, a recorder descheduled for
+#: 10 ticks of a fast-mode mission lost samples of every topic.  1000 samples is 50 s at
+#: 20 Hz, and costs only memory (the history of a reader that keeps up stays short).
+SAMPLE_DEPTH = 1000
 #: Latched topics (the last message reaches a late subscriber): plans, status, designs.
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

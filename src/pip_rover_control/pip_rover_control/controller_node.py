@@ -131,7 +131,7 @@ class PIPControllerNode(Node):
         self._publish_gains()
 
         side = config.wheel
-        self._pub = self.create_publisher(JointState, f'wheel/{side}/command', 10)
+        self._pub = self.create_publisher(JointState, f'wheel/{side}/command', ru.SAMPLE_DEPTH)
         self._command = msgs.WheelMessage(f'{side}_wheel_joint', 'effort')   # renamed by samples
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: PIP wheel controller',
                                            f'wheel/{side}', DIAG_PERIOD_S)

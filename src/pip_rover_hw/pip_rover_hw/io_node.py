@@ -92,12 +92,12 @@ class WheelIONode(Node):
         self._angles = {s: 0.0 for s in SIDES}
         self._last_speeds: dict[str, float] | None = None
         self.joint = dict(zip(SIDES, self.joint_names, strict=True))
-        self._speed_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/speed', 10)
+        self._speed_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/speed', ru.SAMPLE_DEPTH)
                             for s in SIDES}
         self._speed_msgs = {s: msgs.WheelMessage(self.joint[s], 'velocity') for s in SIDES}
         self._joint_msg = JointState(name=list(self.joint_names), position=[0.0, 0.0],
                                      velocity=[0.0, 0.0], effort=[0.0, 0.0])
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self._joint_pub = self.create_publisher(JointState, 'joint_states', ru.SAMPLE_DEPTH)
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: wheel I/O', node_name)
         self._rising = RisingCounters(SIDES)
         for s in SIDES:

@@ -112,7 +112,7 @@ class OdometryNode(Node):
         self._path = Path()
         self._path.header.frame_id = self.frames[0]
         self._n = 0
-        self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', ru.SAMPLE_DEPTH)
         self._path_pub = self.create_publisher(Path, 'trajectory', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joints, JOINT_STATES_DEPTH)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -126,7 +126,7 @@ class OdometryNode(Node):
                 wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
                 calibrate=v['fusion.calibrate'], gate_probability=v['fusion.gate_probability'],
                 history_s=v['fusion.history_s']), self.initial)
-            self._pose_pub = self.create_publisher(Odometry, 'pose', 10)
+            self._pose_pub = self.create_publisher(Odometry, 'pose', ru.SAMPLE_DEPTH)
             self._pose_msg = Odometry()
             self.create_subscription(PoseWithCovarianceStamped, v['fix_topic'], self._on_fix, 50)
         self.tf_frames = {'odom': bool(v['enable_odom_tf']),

@@ -227,7 +227,8 @@ class PathPlannerNode(Node):
         if len(v['joint_names']) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
         self.joints = dict(zip(('left', 'right'), v['joint_names'], strict=True))
-        self._ref_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
+        self._ref_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference',
+                                                         ru.SAMPLE_DEPTH)
                           for s in ('left', 'right')}
         self._ref_msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in self.joints.items()}
         self._path_pub = self.create_publisher(Path, 'planned_path', ru.LATCHED)
@@ -235,7 +236,8 @@ class PathPlannerNode(Node):
         self._markers_pub = self.create_publisher(MarkerArray, 'plan/markers', ru.LATCHED)
         self._status_pub = self.create_publisher(String, 'plan/status', ru.LATCHED)
         self._done_pub = self.create_publisher(Bool, 'plan/finished', ru.LATCHED)
-        self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference', 10)
+        self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference',
+                                                   ru.SAMPLE_DEPTH)
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: pose tracking', 'path_planner')
         self.create_subscription(PolygonStamped, 'obstacle', self._on_obstacle, 10)
         self.pose_topic = v['pose_topic']

@@ -78,7 +78,8 @@ class TwistToWheelsNode(Node):
         if len(v['joint_names']) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
         joints = dict(zip(('left', 'right'), v['joint_names'], strict=True))
-        self._pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference', 10)
+        self._pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference',
+                                                     ru.SAMPLE_DEPTH)
                       for s in joints}
         self._msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in joints.items()}
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: twist to wheels', 'cmd_vel')

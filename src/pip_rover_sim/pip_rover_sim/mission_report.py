@@ -167,6 +167,16 @@ class MissionLog:
     def sim_time_s(self) -> float:
         return 0.0 if self.first_stamp is None else (self.last_stamp - self.first_stamp) * 1e-9
 
+    def lost_samples(self, until_ns: int | None, period_ns: int) -> int:
+        """Samples up to ``until_ns`` the record lacks: ticks missing from the ground truth
+        between its first and its last, and ticks whose joint states did not come (in fast
+        mode the sim publishes both every tick, so any is a message the recorder lost)."""
+        stamps = sorted(t for t in self.truth_rows if until_ns is None or t <= until_ns)
+        if len(stamps) < 2:
+            return 0
+        ticks = round((stamps[-1] - stamps[0]) / period_ns) + 1
+        return ticks - len(stamps) + sum(1 for t in stamps if t not in self.joint_rows)
+
     def fused(self, until_ns: int | None = None) -> tuple[float, float, float] | None:
         """The newest fused pose stamped at or before ``until_ns`` (None without fixes)."""
         stamps = [t for t in self.fused_rows if until_ns is None or t <= until_ns]
@@ -218,10 +228,15 @@ def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[s
     rows = trim_idle_tail(log.rows(until_ns=end_stamp))
     if log.plan_status is None or len(rows) < 2 or set(log.controllers) != {'left', 'right'}:
         raise ValueError('the mission recorded too little')
+    rate_hz = param(data, 'rover_sim', 'sample_rate_hz', 20.0)
+    lost = log.lost_samples(end_stamp, round(1e9 / rate_hz)) if fast else 0
+    if lost:
+        raise ValueError(f'the recorder lost the messages of {lost} samples (it fell behind the '
+                         'lock step), so the record would have gaps')
     geometry = DriveGeometry(param(data, 'rover_sim', 'wheel_radius_m', 0.1),
                              param(data, 'rover_sim', 'track_m', 0.5))
     rec = MissionRecord(rows=rows, plan_status=log.plan_status, planned_path=log.planned_path,
-                        sample_time_s=1.0 / param(data, 'rover_sim', 'sample_rate_hz', 20.0),
+                        sample_time_s=1.0 / rate_hz,
                         geometry=geometry)
     limits = {s: (param(data, f'{s}_pip', 'limits.u_min', 0.0),
                   param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}

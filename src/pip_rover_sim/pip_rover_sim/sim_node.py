@@ -144,18 +144,19 @@ class RoverSimNode(WheelIONode):
         self._last_stamp: int | None = None
         self._stale: tuple[bool, ...] | None = None     # the watchdogs, as last reported
         self._sim_k = 0
-        self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', 10)
+        self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', ru.SAMPLE_DEPTH)
         self._truth_msg = Odometry()                  # filled in place every sample
         self.fix_config = fix_config_from_parameters(values)
         self.fix_frame = values['pose_fix.frame_id']
-        self._fix_pub = self.create_publisher(PoseWithCovarianceStamped, 'sim/pose_fix', 10)
+        self._fix_pub = self.create_publisher(PoseWithCovarianceStamped, 'sim/pose_fix',
+                                             ru.SAMPLE_DEPTH)
         self._fixes: deque[tuple[int, PoseWithCovarianceStamped]] = deque()
         ru.validated_parameters(self, self.spec,
                                 lambda values: (config_from_parameters(values, self.period_s),
                                                 fix_config_from_parameters(values)),
                                 self._reconfigure)
         if self.fast:
-            clock_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+            clock_qos = QoSProfile(depth=ru.SAMPLE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
                                    durability=DurabilityPolicy.VOLATILE,
                                    history=HistoryPolicy.KEEP_LAST)
             self._clock_pub = self.create_publisher(Clock, '/clock', clock_qos)
