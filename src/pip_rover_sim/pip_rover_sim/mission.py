@@ -245,12 +245,15 @@ class Monitor:
     def __init__(self, context, *, bag: Path | None, fast: bool, with_fixes: bool) -> None:
         from rclpy.node import Node
 
+        from pip_rover_common.msgs import stamp_to_ns
+
         from .bag import BagWriter, QoS
         from .mission_report import LOG_TOPICS, MissionLog
         from .record import Recorder
         self.node = Node('mission_monitor', context=context)
         self.log = MissionLog()
         self.sim_now_ns = 0
+        self._stamp_to_ns = stamp_to_ns
         self.with_fixes = with_fixes
         taps = dict(self.log.handlers)
         taps['/clock'] = self._on_clock
@@ -274,7 +277,7 @@ class Monitor:
         self._matched_at: float | None = None
 
     def _on_clock(self, msg) -> None:
-        self.sim_now_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        self.sim_now_ns = self._stamp_to_ns(msg.clock)
 
     def start_recording(self, writers_matched: Callable[[Sequence[str]], bool | None]) -> bool:
         """Subscribe to rover_sim's own topics once the odometry's are matched (and its

@@ -63,6 +63,8 @@ MISSION_METADATA = 'pip_rover_mission'
 
 
 def _ns(stamp) -> int:
+    # pip_rover_common.msgs.stamp_to_ns, which this module cannot import and stay free of
+    # rclpy (msgs loads the message packages, and they load rclpy).
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
