@@ -46,8 +46,10 @@ def sample_messages():
     from tf2_msgs.msg import TFMessage
     from visualization_msgs.msg import Marker, MarkerArray
 
+    from pip_rover_interfaces.msg import LockStep, PlanStatus
+
     from pip_rover_common.kinematics import Pose2D
-    from pip_rover_common.msgs import pose_stamped
+    from pip_rover_common.msgs import closed_loop, pose, pose_stamped
     stamp = Time(sec=12, nanosec=345_000_000)
     odom = Odometry(child_frame_id='base_link')
     odom.header.stamp, odom.header.frame_id = stamp, 'odom'
@@ -65,6 +67,11 @@ def sample_messages():
     diag = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.WARN, name='left_pip',
                                                     message='saturating', hardware_id='x',
                                                     values=[KeyValue(key='k', value='1')])])
+    status = PlanStatus(plan_id=2, kind=PlanStatus.KIND_AVOID, start=pose(Pose2D(1.0, -0.2, 0.1)),
+                        start_source=PlanStatus.START_REPLAN, length_m=20.7,
+                        goal_reached=PlanStatus.GOAL_REACHED, min_clearance_m=math.nan,
+                        stop_reason='', slow_wheel='right', k_y=0.04)
+    status.obstacle.points = [Point32(x=9.0, y=-1.0), Point32(x=11.0, y=1.0)]
     event = ParameterEvent(node='/left_pip', new_parameters=[Parameter(
         name='design.q', value=ParameterValue(type=8, double_array_value=[700.0, 1.0]))])
     return {
@@ -79,8 +86,14 @@ def sample_messages():
         '/rosout': Log(level=Log.INFO, name='planner', msg='plan: avoid', file='p.py', line=7),
         '/parameter_events': event,
         '/clock': Clock(clock=stamp),
-        '/plan/status': String(data=json.dumps({'status': 'avoid'})),
+        '/plan/status': status,
         '/plan/finished': Bool(data=True),
+        '/wheel/right/closed_loop': closed_loop('right', [0.0, 0.04], [1.0, -1.2, 0.36], 0.05,
+                                                settling_samples=104, gains=[0.2, -0.1],
+                                                max_speed_rad_s=math.inf, standstill=True,
+                                                stamp_ns=1_050_000_000),
+        '/sim/lock_step': LockStep(tick=1234, timeouts=2),
+        '/rosout_string': String(data='plain text'),
     }
 
 
@@ -115,9 +128,106 @@ def test_a_bag_decodes_from_its_own_schemas_as_rclpy_decodes_it(tmp_path):
             seen[channel.topic] = decoded
     assert set(seen) == set(msgs)
     assert {t.name: t.count for t in read_topics(path)} == {t: 1 for t in msgs}
-    assert read_metadata(path)['rosbag2'] == {'ROS_DISTRO': 'jazzy'}
+    assert set(read_metadata(path)['rosbag2']) == {'serialized_metadata'}
     with pytest.raises(ValueError, match='closed'):
         w.write('/odom', b'', 0)
+
+
+def jazzy_bag_metadata(text: str) -> dict:
+    """What Jazzy's MCAP reader takes from ``serialized_metadata``: rosbag2_storage's
+    ``convert<BagMetadata>::decode`` (yaml.hpp, qos.cpp), field by field, with the types
+    yaml-cpp's ``as<T>`` would demand.  KeyError or AssertionError where it would throw."""
+    node = yaml.safe_load(text)
+
+    def uint(x):
+        assert isinstance(x, int) and not isinstance(x, bool) and x >= 0, x
+        return x
+
+    def string(x):
+        assert isinstance(x, str), x
+        return x
+
+    def duration(x):                 # rmw_time_t: {sec, nsec}
+        return uint(x['sec']), uint(x['nsec'])
+
+    def qos(q):                      # version 9: the policies by name
+        assert q['history'] in ('keep_last', 'keep_all', 'system_default', 'unknown')
+        assert q['reliability'] in ('reliable', 'best_effort', 'system_default', 'unknown')
+        assert q['durability'] in ('volatile', 'transient_local', 'system_default', 'unknown')
+        assert q['liveliness'] in ('automatic', 'manual_by_topic', 'system_default', 'unknown')
+        assert isinstance(q['avoid_ros_namespace_conventions'], bool)
+        return dict(q, depth=uint(q['depth']), deadline=duration(q['deadline']),
+                    lifespan=duration(q['lifespan']),
+                    liveliness_lease_duration=duration(q['liveliness_lease_duration']))
+
+    version = node['version']
+    assert version == 9
+    out = {'version': version, 'storage_identifier': string(node['storage_identifier']),
+           'duration_ns': uint(node['duration']['nanoseconds']),
+           'starting_time_ns': uint(node['starting_time']['nanoseconds_since_epoch']),
+           'message_count': uint(node['message_count']),
+           'relative_file_paths': [string(p) for p in node['relative_file_paths']],
+           'compression_format': string(node['compression_format']),
+           'compression_mode': string(node['compression_mode']),
+           'files': [(string(f['path']), uint(f['starting_time']['nanoseconds_since_epoch']),
+                      uint(f['duration']['nanoseconds']), uint(f['message_count']))
+                     for f in node['files']],
+           'custom_data': {string(k): string(v) for k, v in node['custom_data'].items()},
+           'ros_distro': string(node['ros_distro'])}
+    assert isinstance(node['topics_with_message_count'], list)
+    out['topics'] = {string(t['topic_metadata']['name']): {
+        'type': string(t['topic_metadata']['type']),
+        'serialization_format': string(t['topic_metadata']['serialization_format']),
+        'qos': [qos(q) for q in t['topic_metadata']['offered_qos_profiles']],
+        'hash': string(t['topic_metadata']['type_description_hash']),
+        'count': uint(t['message_count'])} for t in node['topics_with_message_count']}
+    return out
+
+
+def test_the_rosbag2_record_is_jazzys_serialized_metadata(tmp_path):
+    """As Jazzy's sequential writer: a ``rosbag2`` record with only ``serialized_metadata``
+    when the bag opens (no messages) and again when it closes, with the counts, times and
+    topics the file's own summary has; a topic that never had a message is left out."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Bool, String
+
+    from pip_rover_sim.bag import INFINITE_NS, BagWriter, QoS
+    path = tmp_path / 'm.mcap'
+    with BagWriter(path) as w:
+        w.add_topic('/a', 'std_msgs/msg/String', [QoS(durability='transient_local', depth=1)])
+        w.add_topic('/b', 'std_msgs/msg/Bool', [QoS(), QoS(reliability='best_effort')])
+        w.add_topic('/never', 'std_msgs/msg/Bool', [QoS()])
+        for i in range(5):
+            w.write('/a', serialize_message(String(data=f'm{i}')), 2_000 + 10 * i)
+        w.write('/b', serialize_message(Bool(data=True)), 1_500)
+    with open(path, 'rb') as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        records = [m for m in reader.iter_metadata() if m.name == 'rosbag2']
+    assert [set(r.metadata) for r in records] == [{'serialized_metadata'}] * 2
+    first, last = (jazzy_bag_metadata(r.metadata['serialized_metadata']) for r in records)
+    assert (first['message_count'], first['topics'], first['starting_time_ns']) == \
+        (0, {}, INFINITE_NS)
+    stats = summary.statistics
+    assert last['storage_identifier'] == 'mcap' and last['ros_distro'] == 'jazzy'
+    assert last['message_count'] == stats.message_count == 6
+    assert last['starting_time_ns'] == stats.message_start_time == 1_500
+    assert last['duration_ns'] == stats.message_end_time - stats.message_start_time == 540
+    assert last['relative_file_paths'] == ['m.mcap']
+    assert last['files'] == [('m.mcap', 1_500, 540, 6)]
+    assert (last['compression_format'], last['compression_mode'], last['custom_data']) == \
+        ('', '', {})
+    channels = {ch.topic: (ch, summary.schemas[ch.schema_id].name, stats.channel_message_counts[cid])
+                for cid, ch in summary.channels.items()}
+    assert set(channels) == set(last['topics']) == {'/a', '/b'}       # /never is left out
+    for topic, (ch, type_name, count) in channels.items():
+        t = last['topics'][topic]
+        assert (t['type'], t['serialization_format'], t['count']) == (type_name, 'cdr', count)
+        assert t['hash'] == ch.metadata['topic_type_hash']
+        assert [q['reliability'] for q in t['qos']] == [
+            q['reliability'] for q in yaml.safe_load(ch.metadata['offered_qos_profiles'])]
+    assert [q['reliability'] for q in last['topics']['/b']['qos']] == ['reliable', 'best_effort']
 
 
 def test_type_hash_is_the_one_the_middleware_advertises(ros_context):
@@ -252,6 +362,38 @@ def mission(out, offset, *extra):
     return res
 
 
+def decodes_as_rclpy_does(bag, prefix: str) -> None:
+    """Every message of the types named ``prefix...`` decodes with mcap-ros2-support, from
+    the bag's own schemas, to what rclpy decodes from the same bytes."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import deserialize_message
+
+    from pip_rover_sim.record import message_class
+    types = set()
+    with open(bag, 'rb') as fh:
+        for schema, channel, message, decoded in make_reader(
+                fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if schema.name.startswith(prefix):
+                assert same(decoded, deserialize_message(message.data, message_class(schema.name))), \
+                    channel.topic
+                types.add(schema.name)
+    assert types == {'pip_rover_interfaces/msg/ClosedLoop', 'pip_rover_interfaces/msg/PlanStatus',
+                     'pip_rover_interfaces/msg/LockStep'}
+
+
+def latched_stamps(bag) -> int:
+    """The smallest header stamp (ns) of the planner's latched path and obstacle."""
+    from rclpy.serialization import deserialize_message
+
+    from pip_rover_sim.bag import read_messages
+    from pip_rover_sim.record import message_class
+    stamps = [deserialize_message(data, message_class(type_name)).header.stamp
+              for _t, type_name, data, _lt in read_messages(bag, ['/planned_path', '/obstacle/current'])]
+    assert stamps
+    return min(s.sec * 1_000_000_000 + s.nanosec for s in stamps)
+
+
 def report_matches(bag, mission_out, out):
     res = subprocess.run([executable('pip_rover_sim', 'mission_report'), str(bag), '--out',
                           str(out)], capture_output=True, text=True, timeout=120)
@@ -268,11 +410,19 @@ def test_a_mission_bag_holds_every_topic_and_rebuilds_the_same_report(tmp_path):
     """The default mission, a process per node: its bag has every topic of the graph, and
     ``mission_report`` on it writes the same summary.json and mission.csv."""
     from pip_rover_sim.bag import read_topics
-    from pip_rover_sim.mission import GRAPH_TOPICS, SIM_TOPICS
+    from pip_rover_sim.mission import FAST_TOPICS, GRAPH_TOPICS, SIM_TOPICS
     out = tmp_path / 'mission'
     mission(out, 88)
     topics = {t.name: t for t in read_topics(out / 'mission.mcap')}
-    assert set(topics) == {t for t, *_ in GRAPH_TOPICS + SIM_TOPICS} | {'/clock'}
+    # Every topic of the graph that had a message (as ros2 bag record, a topic without one
+    # is left out): nobody sends an obstacle, the sim sends no fixes at rate 0, and the
+    # nodes' parameter events come before the recorder hears them.
+    graph = {t for t, *_ in GRAPH_TOPICS + SIM_TOPICS + FAST_TOPICS}
+    silent = {'/obstacle', '/sim/pose_fix', '/parameter_events'}
+    assert graph - silent <= set(topics) <= graph
+    assert '/obstacle' not in topics and '/sim/pose_fix' not in topics
+    decodes_as_rclpy_does(out / 'mission.mcap', 'pip_rover_interfaces/')
+    assert latched_stamps(out / 'mission.mcap') > 0
     samples = sum(1 for _ in open(out / 'mission.csv')) - 1
     for name in ('/joint_states', '/sim/ground_truth', '/odom', '/tf', '/wheel/left/speed',
                  '/wheel/right/command'):
@@ -331,7 +481,7 @@ def test_a_fast_mode_record_with_lost_samples_is_refused():
                                          effort=[5.0, 5.0]))
     assert log.lost_samples(None, 50_000_000) == 3
     log.plan_status = {'end_pose': [1.0, 0.0, 0.0]}
-    log.controllers = {'left': {'settling_samples': '28'}, 'right': {'settling_samples': '104'}}
+    log.settling_samples = {'left': 28, 'right': 104}
     meta = mission_metadata(params={}, config='x', ended='at rest', end_stamp_ns=None,
                             wall_time_s=1.0, fast=True)
     with pytest.raises(ValueError, match='lost the messages of 3 samples'):

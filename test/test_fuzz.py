@@ -24,7 +24,6 @@ runs the ``long`` profile (HYPOTHESIS_PROFILE=long, 20 times as many).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 
@@ -301,8 +300,8 @@ def _limit_check(refs, limit):
 def test_planner_topics(executor):
     from geometry_msgs.msg import Point32, PolygonStamped
     from nav_msgs.msg import Odometry
+    from pip_rover_interfaces.msg import ClosedLoop
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import String
 
     from pip_rover_common.ros_util import LATCHED
     from pip_rover_planner.planner_node import PathPlannerNode
@@ -311,7 +310,7 @@ def test_planner_topics(executor):
     refs = listen(probe, JointState, 'plan/wheel_reference')
     pubs = {'obstacle': probe.create_publisher(PolygonStamped, 'obstacle', 10),
             'odom': probe.create_publisher(Odometry, 'odom', 10),
-            'loop': probe.create_publisher(String, 'wheel/left/closed_loop', LATCHED)}
+            'loop': probe.create_publisher(ClosedLoop, 'wheel/left/closed_loop', LATCHED)}
     spin_until(executor, lambda: all(p.get_subscription_count() for p in pubs.values()))
     polygons = st.builds(
         lambda frame, pts: _polygon(PolygonStamped, Point32, frame, pts),
@@ -320,12 +319,13 @@ def test_planner_topics(executor):
                            st.floats(width=32, allow_nan=True, allow_infinity=True)), max_size=6))
     poses = st.builds(lambda frame, x, y, qz, stamp: _odom(Odometry, frame, x, y, qz, stamp),
                       st.sampled_from(['odom', 'map']), reals(), reals(), reals(), stamps())
-    loops = st.one_of(st.sampled_from(['', '{}', 'null', '[1, 2]', '{"num": [1], "den": [0]}']),
-                      st.builds(lambda n, d, t: json.dumps({'num': n, 'den': d, 'sample_time_s': t}),
-                                st.lists(reals(), max_size=3), st.lists(reals(), max_size=3), reals()),
-                      st.text(max_size=20))
+    loops = st.builds(lambda n, d, t, top, rest: ClosedLoop(
+                          wheel='left', num=n, den=d, sample_time_s=t, max_speed_rad_s=top,
+                          standstill=rest),
+                      st.lists(reals(), max_size=3), st.lists(reals(), max_size=3), reals(),
+                      reals(), st.booleans())
     messages = st.one_of(polygons.map(lambda m: ('obstacle', m)), poses.map(lambda m: ('odom', m)),
-                         loops.map(lambda s: ('loop', String(data=s))))
+                         loops.map(lambda m: ('loop', m)))
 
     @settings(max_examples=max(10, PROFILE.max_examples // 2))
     @given(st.lists(messages, min_size=1, max_size=4))

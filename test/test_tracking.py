@@ -339,24 +339,27 @@ def test_plans_stay_within_the_wheels_reach():
     assert max(plan.omega_left.max(), plan.omega_right.max()) <= lim.max_wheel_speed_rad_s + 1e-9
 
 
+def loop_message(side, design):
+    """A controller's ClosedLoop for ``design``, as pip_controller publishes it."""
+    from pip_rover_common import msgs
+    num, den = closed_loop_tf(design)
+    return msgs.closed_loop(side, num, den, T, settling_samples=design.metrics.settling_samples,
+                            gains=design.k, max_speed_rad_s=math.inf, standstill=False,
+                            stamp_ns=0)
+
+
 @pytest.mark.ros
 def test_tracking_mode_switches_live_without_a_new_plan(executor):
     """ros2 param set /path_planner tracking.mode open_loop: accepted, in force at once, the
     plan kept (no replan for a tracking parameter); a bad mode or an unstable bandwidth is
     refused and changes nothing."""
-    import json as _json
-
     from rclpy.parameter import Parameter
-    from std_msgs.msg import String
 
     from helpers import make_node, spin_until
     from pip_rover_planner.planner_node import PathPlannerNode
     planner = make_node(executor, PathPlannerNode, 'path_planner', {})
     for side, d in PAPER.items():              # the controllers' closed loops, as they publish them
-        num, den = closed_loop_tf(d)
-        planner._on_closed_loop(side, String(data=_json.dumps(
-            {'num': num.tolist(), 'den': den.tolist(), 'sample_time_s': T,
-             'max_speed_rad_s': None})))
+        planner._on_closed_loop(side, loop_message(side, d))
     spin_until(executor, lambda: planner.design is not None)
     plan = planner.plan
     ok = planner.set_parameters([Parameter('tracking.mode', value='open_loop')])
@@ -376,11 +379,8 @@ def test_a_lock_step_tick_asked_twice_is_answered_once(executor):
     its tracker stepped once.  Before, the second tick 0 stepped the equaliser twice and
     every later reference depended on how often tick 0 was asked (an in-process mission
     and a multi-process one then differed from sample 1 on)."""
-    import json as _json
-
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
-    from std_msgs.msg import String
 
     from helpers import make_node, spin_until
     from pip_rover_common import msgs
@@ -390,10 +390,7 @@ def test_a_lock_step_tick_asked_twice_is_answered_once(executor):
         p = planners[name] = make_node(executor, PathPlannerNode, name,
                                        {'use_sim_time': True, 'lock_step': True})
         for side, d in PAPER.items():
-            num, den = closed_loop_tf(d)
-            p._on_closed_loop(side, String(data=_json.dumps(
-                {'num': num.tolist(), 'den': den.tolist(), 'sample_time_s': T,
-                 'max_speed_rad_s': None})))
+            p._on_closed_loop(side, loop_message(side, d))
         refs[name] = []
         publish = p._publish_references
         p._publish_references = lambda stamp, wl, wr, out=refs[name], f=publish: (
@@ -562,7 +559,7 @@ def test_without_a_pose_the_planner_says_it_plans_from_start(executor, capfd):
     t0 = time.monotonic()
     spin_until(executor, lambda: planner.start_source is not None, timeout_s=5)
     assert time.monotonic() - t0 >= 0.3
-    assert planner.start_source == 'start.*'
+    assert planner.start_source == 'parameters'
     np.testing.assert_allclose(planner.plan.poses[0][:2], [0.0, 0.0])
     err = capfd.readouterr().err
     assert 'no fresh pose on odom within 0.3 s: planning from start.* (0.00, 0.00, 0.0 deg)' in err

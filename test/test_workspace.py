@@ -1,8 +1,9 @@
-"""The workspace: five ament_python packages that ``ros2 run`` can find, in one dependency order.
+"""The workspace: an interface package and five ament_python packages that ``ros2 run``
+can find, in one dependency order.
 
-The README's order, ``pip_rover_common -> pip_rover_control -> pip_rover_hw ->
-pip_rover_planner -> pip_rover_sim``: each package imports only packages to its
-left, and its package.xml names exactly the ones it imports.
+The README's order, ``pip_rover_interfaces -> pip_rover_common -> pip_rover_control ->
+pip_rover_hw -> pip_rover_planner -> pip_rover_sim``: each package imports only packages
+to its left, and its package.xml names exactly the ones it imports.
 """
 
 import ast
@@ -16,16 +17,31 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The dependency order (README, *Layout*): each package may import only those before it.
-ORDER = ['pip_rover_common', 'pip_rover_control', 'pip_rover_hw', 'pip_rover_planner', 'pip_rover_sim']
-PACKAGES = sorted(ORDER)
+ORDER = ['pip_rover_interfaces', 'pip_rover_common', 'pip_rover_control', 'pip_rover_hw',
+         'pip_rover_planner', 'pip_rover_sim']
+#: The messages (ament_cmake, rosidl); the rest are Python.
+INTERFACES = 'pip_rover_interfaces'
+PACKAGES = sorted(set(ORDER) - {INTERFACES})
+PYTHON_ORDER = [p for p in ORDER if p != INTERFACES]
 
 
-def test_colcon_lists_the_five_ament_python_packages():
+def test_colcon_lists_the_interfaces_and_the_five_ament_python_packages():
     colcon = shutil.which('colcon')
     assert colcon, 'colcon is not on PATH'
     out = subprocess.run([colcon, 'list'], cwd=ROOT, capture_output=True, text=True, check=True)
     lines = sorted(line.split('\t') for line in out.stdout.strip().splitlines())
-    assert [(n, t) for n, _, t in lines] == [(p, '(ros.ament_python)') for p in PACKAGES]
+    assert [(n, t) for n, _, t in lines] == sorted(
+        [(p, '(ros.ament_python)') for p in PACKAGES] + [(INTERFACES, '(ros.ament_cmake)')])
+
+
+def test_the_interface_package_is_a_rosidl_package():
+    from catkin_pkg.package import parse_package
+    p = parse_package(ROOT / 'src' / INTERFACES / 'package.xml')
+    assert p.package_format == 3 and p.get_build_type() == 'ament_cmake'
+    assert 'rosidl_interface_packages' in {g.name for g in p.member_of_groups}
+    msgs = sorted(f.name for f in (ROOT / 'src' / INTERFACES / 'msg').glob('*.msg'))
+    cmake = (ROOT / 'src' / INTERFACES / 'CMakeLists.txt').read_text()
+    assert msgs and all(f'"msg/{m}"' in cmake for m in msgs)
 
 
 @pytest.mark.parametrize('pkg', PACKAGES)
@@ -85,7 +101,7 @@ NOT_IN_ROSDEP = {'u12',          # LabJackPython, from PyPI
                  'mcap'}         # mcap (the bag writer and reader), from PyPI
 
 
-@pytest.mark.parametrize('pkg', ORDER)
+@pytest.mark.parametrize('pkg', PYTHON_ORDER)
 def test_package_xml_declares_exactly_what_the_package_imports(pkg):
     """What rosdep installs for a package is what its code imports: every imported module
     has its key among the exec_depends, and no exec_depend is left that nothing imports."""
@@ -96,7 +112,7 @@ def test_package_xml_declares_exactly_what_the_package_imports(pkg):
                               f'not imported {sorted(declared - want)}')
 
 
-@pytest.mark.parametrize('pkg', ORDER)
+@pytest.mark.parametrize('pkg', PYTHON_ORDER)
 def test_dependencies_point_one_way_and_package_xml_says_so(pkg):
     from catkin_pkg.package import parse_package
     used = imported_packages(pkg)

@@ -10,6 +10,7 @@
   <exec_depend>pip_rover_common</exec_depend>
   <exec_depend>pip_rover_control</exec_depend>
   <exec_depend>pip_rover_hw</exec_depend>
+  <exec_depend>pip_rover_interfaces</exec_depend>
   <exec_depend>pip_rover_planner</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

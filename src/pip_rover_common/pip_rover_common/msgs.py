@@ -1,19 +1,23 @@
 """Message conversion: the one place it happens.
 
 Poses, odometry and paths (odometry, planner, rover_sim's ground truth), the
-planner's obstacle and markers for rviz2 or Foxglove, and the wheel loop's stamped
-one-joint JointState messages (speeds, references, commands).
+planner's obstacle and markers for rviz2 or Foxglove, the wheel loop's stamped
+one-joint JointState messages (speeds, references, commands), and a wheel's
+closed loop (``pip_rover_interfaces/ClosedLoop``).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from typing import Iterable, NamedTuple, Sequence
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Point32, PolygonStamped, PoseStamped, Quaternion, TransformStamped
+from geometry_msgs.msg import (Point, Point32, PolygonStamped, Pose, PoseStamped, Quaternion,
+                               TransformStamped)
 from nav_msgs.msg import Odometry, Path
+from pip_rover_interfaces.msg import ClosedLoop
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from .kinematics import Pose2D, quaternion_to_yaw  # noqa: F401 - re-exported with the helpers
@@ -21,6 +25,19 @@ from .kinematics import Pose2D, quaternion_to_yaw  # noqa: F401 - re-exported wi
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:
     return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+def pose(p: Pose2D) -> Pose:
+    """A planar pose as geometry_msgs/Pose (z = 0, yaw about z)."""
+    msg = Pose()
+    msg.position.x, msg.position.y = float(p.x), float(p.y)
+    msg.orientation = yaw_to_quaternion(p.yaw)
+    return msg
+
+
+def pose2d(msg: Pose) -> Pose2D:
+    """geometry_msgs/Pose as a planar pose (its yaw)."""
+    return Pose2D(msg.position.x, msg.position.y, quaternion_to_yaw(msg.orientation))
 
 
 def pose_stamped(pose: Pose2D, stamp: Time, frame_id: str) -> PoseStamped:
@@ -194,3 +211,34 @@ def wheel_value(msg: JointState, field: str) -> tuple[str, int, float] | None:
     if len(values) < 1:
         return None
     return (msg.name[0] if msg.name else '', stamp_to_ns(msg.header.stamp), float(values[0]))
+
+
+# --- a wheel's closed loop ---------------------------------------------------------------
+
+
+class WheelLoopData(NamedTuple):
+    """What a ``ClosedLoop`` message says, as plain values."""
+
+    wheel: str
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+    sample_time_s: float
+    settling_samples: int
+    max_speed_rad_s: float            # inf: no finite limit
+    standstill: bool
+
+
+def closed_loop(wheel: str, num: Sequence[float], den: Sequence[float], sample_time_s: float, *,
+                settling_samples: int, gains: Sequence[float], max_speed_rad_s: float,
+                standstill: bool, stamp_ns: int) -> ClosedLoop:
+    """A wheel's closed loop, reference to speed (``num``/``den`` in powers of z^-1)."""
+    return ClosedLoop(header=Header(stamp=ns_to_stamp(stamp_ns)), wheel=wheel,
+                      num=[float(x) for x in num], den=[float(x) for x in den],
+                      sample_time_s=float(sample_time_s), settling_samples=int(settling_samples),
+                      gains=[float(x) for x in gains], max_speed_rad_s=float(max_speed_rad_s),
+                      standstill=bool(standstill))
+
+
+def closed_loop_data(msg: ClosedLoop) -> WheelLoopData:
+    return WheelLoopData(msg.wheel, tuple(msg.num), tuple(msg.den), float(msg.sample_time_s),
+                         int(msg.settling_samples), float(msg.max_speed_rad_s), bool(msg.standstill))

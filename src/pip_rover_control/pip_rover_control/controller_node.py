@@ -11,11 +11,13 @@ Topics (relative, so ``__ns`` moves a whole rover; sensor_msgs/JointState, one j
   the sample it answers);
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): right after a
   command, so that it never delays one; without samples, from a timer;
-* pub ``wheel/<wheel>/closed_loop`` (std_msgs/String, JSON, transient local): the
-  loop in force from reference to speed, ``num``/``den`` in powers of z^-1
-  (:func:`~pip_rover_control.tdc.closed_loop_tf`), its sample time, settling
-  samples and the highest steady speed the drive limits allow; again after
-  every redesign or limit change.  The planner designs its pose loop on it.
+* pub ``wheel/<wheel>/closed_loop`` (pip_rover_interfaces/ClosedLoop, transient
+  local): the loop in force from reference to speed, ``num``/``den`` in powers of
+  z^-1 (:func:`~pip_rover_control.tdc.closed_loop_tf`), its sample time, settling
+  samples, gains, the highest steady speed the drive limits allow, and whether the
+  wheel is at standstill; again after every redesign or limit change, and whenever
+  the wheel enters or leaves standstill (stamped with that sample).  The planner
+  designs its pose loop on it and learns the wheels' standstill from it.
 
 Changing the model or design parameters redesigns the gains in flight,
 bumplessly; an invalid change is rejected with the reason and the running
@@ -24,14 +26,13 @@ gains stay.  The gains in force are the read-only parameter ``gains``.
 
 from __future__ import annotations
 
-import json
 import math
 from typing import Any, Sequence
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from pip_rover_interfaces.msg import ClosedLoop
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
@@ -135,8 +136,9 @@ class PIPControllerNode(Node):
         self._command = msgs.WheelMessage(f'{side}_wheel_joint', 'effort')   # renamed by samples
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: PIP wheel controller',
                                            f'wheel/{side}', DIAG_PERIOD_S)
-        self._loop_pub = self.create_publisher(String, f'wheel/{side}/closed_loop', ru.LATCHED)
-        self._publish_closed_loop()
+        self._loop_pub = self.create_publisher(ClosedLoop, f'wheel/{side}/closed_loop', ru.LATCHED)
+        self._loop_standstill: bool | None = None     # as last published
+        self._publish_closed_loop(self._now_ns())
         self.create_subscription(JointState, f'wheel/{side}/reference', self._on_reference, 10)
         self.create_subscription(JointState, f'wheel/{side}/speed', self._on_speed, 10)
         self.create_timer(config.stale_timeout_s / 3.0, self._check_stale)
@@ -179,6 +181,8 @@ class PIPControllerNode(Node):
     def _publish(self, commands) -> None:
         for c in commands:
             self._pub.publish(self._command(c.stamp_ns, c.u))
+        if commands and self.core.status.standstill != self._loop_standstill:
+            self._publish_closed_loop(commands[-1].stamp_ns)
         # Once a second, and at once on a change of state: entering or leaving standstill
         # (the mission's at-rest rule waits for it), saturation, a stale reference.
         if commands and (self._diag.due() or self._diag.changed(*self._state())):
@@ -237,20 +241,21 @@ class PIPControllerNode(Node):
         if tuple(old) != tuple(self.core.design.k):
             self._publish_gains()
             self.get_logger().info('redesigned: ' + self._describe())
-        self._publish_closed_loop()
+        self._publish_closed_loop(self._now_ns())
 
     def _publish_gains(self) -> None:
         self._owned.set([Parameter('gains', Parameter.Type.DOUBLE_ARRAY,
                                    list(map(float, self.core.design.k)))])
 
-    def _publish_closed_loop(self) -> None:
+    def _publish_closed_loop(self, stamp_ns: int) -> None:
         d = self.core.design
         num, den = closed_loop_tf(d)
-        self._loop_pub.publish(String(data=json.dumps({
-            'wheel': self.core.config.wheel, 'num': num.tolist(), 'den': den.tolist(),
-            'sample_time_s': d.model.sample_time_s,
-            'settling_samples': d.metrics.settling_samples, 'gains': d.k.tolist(),
-            'max_speed_rad_s': top if math.isfinite(top := self.core.reachable_speed_rad_s()) else None})))
+        self._loop_standstill = self.core.status.standstill
+        self._loop_pub.publish(msgs.closed_loop(
+            self.core.config.wheel, num, den, d.model.sample_time_s,
+            settling_samples=d.metrics.settling_samples, gains=d.k,
+            max_speed_rad_s=self.core.reachable_speed_rad_s(),
+            standstill=self._loop_standstill, stamp_ns=stamp_ns))
 
     def _describe(self) -> str:
         d = self.core.design

@@ -14,11 +14,12 @@
 * pub ``plan/markers`` (visualization_msgs/MarkerArray, transient local): the
   obstacle as a box and its outline, the planned path and the goal, for rviz2 or
   Foxglove;
-* pub ``plan/status`` (std_msgs/String, JSON, transient local): status, end
-  pose, length, minimum clearance, message, and ``tracking``: the along-track,
-  cross-track and heading errors, their maxima so far, the phase and whether the
-  goal was reached within tolerance; on a new plan, once a second of ticks and
-  at every change of phase;
+* pub ``plan/status`` (pip_rover_interfaces/PlanStatus, transient local): the plan
+  (its id, kind, start and where it came from, goal, length, clearance), the
+  tracking (mode, phase, the along-track, cross-track and heading errors and their
+  maxima, replans, whether the goal was reached within tolerance, why it stopped),
+  whether the plan is finished, and the pose loop's design; on a new plan, once a
+  second of ticks and at every change of phase;
 * pub ``plan/finished`` (std_msgs/Bool, transient local): true once the
   references are 0 for good (the plan and its approach are over) *and* both
   wheel controllers have reported standstill since;
@@ -29,9 +30,9 @@
 * sub ``obstacle`` (geometry_msgs/PolygonStamped, the footprint): replan;
 * sub ``pose_topic`` (nav_msgs/Odometry, ``odom`` by default): the pose tracked,
   and the state to replan from;
-* sub ``wheel/<side>/closed_loop`` (std_msgs/String, from the controllers): the
-  wheel loops the pose loop is designed on (:mod:`.tracking`);
-* sub ``diagnostics``: the controllers' standstill, for ``plan/finished``.
+* sub ``wheel/<side>/closed_loop`` (pip_rover_interfaces/ClosedLoop, from the
+  controllers): the wheel loops the pose loop is designed on (:mod:`.tracking`),
+  and the wheels' standstill, for ``plan/finished``.
 
 Tracking (``tracking.mode``): ``closed_loop`` (default) equalises the wheels,
 tracks the pose the equalised wheels are expected to reach with Kanayama's law
@@ -52,7 +53,6 @@ the plan is on its next straight segment.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import time
@@ -61,20 +61,21 @@ from dataclasses import replace
 from typing import Any, Sequence
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
 from nav_msgs.msg import Odometry, Path
+from pip_rover_interfaces.msg import ClosedLoop, PlanStatus
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, String
+from std_msgs.msg import Bool
 from visualization_msgs.msg import MarkerArray
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, wrap_angle
 
+from .messages import plan_status
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
 from .tracking import (
     SIDES,
@@ -234,7 +235,7 @@ class PathPlannerNode(Node):
         self._path_pub = self.create_publisher(Path, 'planned_path', ru.LATCHED)
         self._obstacle_pub = self.create_publisher(PolygonStamped, 'obstacle/current', ru.LATCHED)
         self._markers_pub = self.create_publisher(MarkerArray, 'plan/markers', ru.LATCHED)
-        self._status_pub = self.create_publisher(String, 'plan/status', ru.LATCHED)
+        self._status_pub = self.create_publisher(PlanStatus, 'plan/status', ru.LATCHED)
         self._done_pub = self.create_publisher(Bool, 'plan/finished', ru.LATCHED)
         self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference',
                                                    ru.SAMPLE_DEPTH)
@@ -243,11 +244,12 @@ class PathPlannerNode(Node):
         self.pose_topic = v['pose_topic']
         self._pose_sub = self.create_subscription(Odometry, self.pose_topic, self._on_pose, 50)
         for side in SIDES:
-            self.create_subscription(String, f'wheel/{side}/closed_loop',
+            self.create_subscription(ClosedLoop, f'wheel/{side}/closed_loop',
                                      lambda m, side=side: self._on_closed_loop(side, m), ru.LATCHED)
-        self.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics, 50)
         self.loops: dict[str, WheelLoop] = {}
-        self._loop_msgs: dict[str, str] = {}
+        self._loop_msgs: dict[str, tuple] = {}
+        self._standstill: dict[str, bool] = {}
+        self.plan_id = 0
         self.design: TrackingDesign | None = None
         self.tracker = PlanTracker(None, self.tracking_cfg, self.cfg.geometry,
                                    self.cfg.sample_time_s, self.cfg.max_wheel_speed_rad_s,
@@ -255,6 +257,7 @@ class PathPlannerNode(Node):
         self._poses: deque[tuple[int, Pose2D, str]] = deque(maxlen=64)   # stamp, pose, problem
         self.odom_pose: Pose2D | None = None
         self._t0_ns: int | None = None
+        self._tick_ns = 0                            # the newest tick's stamp
         self._k = 0
         self._pending_ns: int | None = None          # a lock-step tick waiting for its pose
         self._pending_since = 0
@@ -265,7 +268,6 @@ class PathPlannerNode(Node):
         self._replan_pending = False
         self.plan_done = False
         self._refs_over = False                      # references 0 for good
-        self._standstill_seen: set[str] = set()
         self._reported_problem: str | None = None
         self._phase = ''
         self._started = False
@@ -287,7 +289,7 @@ class PathPlannerNode(Node):
 
     # --- planning --------------------------------------------------------
     def _start_plan(self, start: Pose2D, offset: float, v0: float,
-                    initial: tuple[float, float] = (0.0, 0.0)) -> None:
+                    initial: tuple[float, float] = (0.0, 0.0), *, replan: bool = False) -> None:
         """Plan from ``start`` and hand it to the tracker; with the wheel loops known, the
         final straight is trimmed so that the expected path ends at the goal."""
         def make(trim: float) -> Plan:
@@ -305,6 +307,8 @@ class PathPlannerNode(Node):
             plan, expected = lag_trimmed_plan(make, goal, self.design.loops[self.design.slow],
                                               self.cfg.geometry, initial)
         self.plan = plan
+        self.plan_id += 1
+        self._replanned = replan
         self.tracker.set_plan(plan, initial, goal, expected)
         end = plan.end_pose
         self.get_logger().info(
@@ -316,7 +320,14 @@ class PathPlannerNode(Node):
             + (f'; {plan.message}' if plan.message else ''))
 
     def _publish_plan(self) -> None:
-        stamp = self.get_clock().now().to_msg()
+        self.plan_done = False
+        self._refs_over = False
+        # Stamped with the sample it is made at (before the first: the node's clock, which
+        # under a lock-step sim reads 0 until then; the plan goes out again at its start).
+        ns = self._tick_ns or self.get_clock().now().nanoseconds
+        if ns == 0:
+            return
+        stamp = msgs.ns_to_stamp(ns)
         # The path the rover is meant to drive: with the wheel loops known, the one they are
         # expected to drive (the plan's lines and arcs rounded by their lag), else the plan's.
         e = self.tracker.expected
@@ -328,31 +339,19 @@ class PathPlannerNode(Node):
         self._markers_pub.publish(msgs.plan_markers(vertices, poses, self.tracker.goal, stamp,
                                                     self.frame_id))
         self._publish_status()
-        self.plan_done = False
-        self._refs_over = False
         self._done_pub.publish(Bool(data=False))
 
     def _publish_status(self) -> None:
-        p = self.plan
-        end = p.end_pose
-        d = self.design
-        self._status_pub.publish(String(data=json.dumps({
-            'status': p.status, 'message': p.message, 'length_m': p.length_m,
-            'duration_s': float(p.t[-1]), 'end_pose': [end.x, end.y, end.yaw],
-            'goal': [self.tracker.goal.x, self.tracker.goal.y, self.tracker.goal.yaw],
-            'expected_min_clearance_m': self._expected_clearance(),
-            'min_clearance_m': p.min_clearance_m if math.isfinite(p.min_clearance_m) else None,
-            'rover_half_width_m': self.cfg.rover_half_width_m,
-            'clearance_m': self.cfg.clearance_m,
-            'obstacle': [list(v) for v in self.obstacle.vertices] if self.obstacle else None,
-            'tracking': self.tracker.status.to_dict(),
-            'tracking_design': None if d is None else {
-                'slow_wheel': d.slow, 'bandwidth_rad_s': d.bandwidth_rad_s,
-                'k_x': d.gains.k_x, 'k_y': d.gains.k_y, 'k_theta': d.gains.k_theta,
-                'spectral_radius': d.spectral_radius},
-            'pose_wait_timeouts': self.pose_wait_timeouts,
-            'start': [self.origin.x, self.origin.y, self.origin.yaw],
-            'start_source': self.start_source})))
+        stamp = self._tick_ns or self.get_clock().now().nanoseconds
+        self._status_pub.publish(plan_status(
+            stamp_ns=stamp, frame_id=self.frame_id, plan_id=self.plan_id, plan=self.plan,
+            start=self.plan.start,
+            start_source=PlanStatus.START_REPLAN if self._replanned else self.start_source or '', goal=self.tracker.goal,
+            obstacle=self.obstacle.vertices if self.obstacle else (),
+            rover_half_width_m=self.cfg.rover_half_width_m, clearance_m=self.cfg.clearance_m,
+            expected_min_clearance_m=self._expected_clearance(), tracking=self.tracker.status,
+            finished=self.plan_done, design=self.design,
+            pose_wait_timeouts=self.pose_wait_timeouts))
 
     def _expected_clearance(self) -> float | None:
         """The clearance of the path the wheels are expected to drive (None: no obstacle or
@@ -375,7 +374,7 @@ class PathPlannerNode(Node):
         c, s = math.cos(self.origin.yaw), math.sin(self.origin.yaw)
         offset = -(pose.x - self.origin.x) * s + (pose.y - self.origin.y) * c
         start = Pose2D(pose.x, pose.y, self.origin.yaw)
-        self._start_plan(start, offset, v0, initial)
+        self._start_plan(start, offset, v0, initial, replan=True)
         self._t0_ns = None
         self._k = 0
         self._publish_plan()
@@ -403,22 +402,24 @@ class PathPlannerNode(Node):
                 f'{self.asked_cfg.cruise_speed_m_s:g} m/s)')
         self.cfg = cfg
 
-    def _on_closed_loop(self, side: str, msg: String) -> None:
-        if self._loop_msgs.get(side) == msg.data:
-            return              # the same loop again (a controller parameter that is not its design)
-        self._loop_msgs[side] = msg.data
+    def _on_closed_loop(self, side: str, msg: ClosedLoop) -> None:
+        data = msgs.closed_loop_data(msg)
+        self._standstill[side] = data.standstill
+        self._check_finished()
+        loop = (data.num, data.den, data.sample_time_s, data.max_speed_rad_s)
+        if self._loop_msgs.get(side) == loop:
+            return          # the same loop again (standstill, or a parameter that is not its design)
+        self._loop_msgs[side] = loop
         try:
-            data = json.loads(msg.data)
-            self.loops[side] = WheelLoop(np.asarray(data['num'], float), np.asarray(data['den'], float),
-                                         float(data['sample_time_s']))
-            top = data.get('max_speed_rad_s')
-            if top is None:
-                self.reachable.pop(side, None)
-            else:
-                self.reachable[side] = float(top)
-        except (ValueError, KeyError, TypeError) as exc:
+            self.loops[side] = WheelLoop(np.asarray(data.num, float), np.asarray(data.den, float),
+                                         data.sample_time_s)
+        except ValueError as exc:
             self.get_logger().warn(f'wheel/{side}/closed_loop ignored: {exc}')
             return
+        if math.isfinite(data.max_speed_rad_s):
+            self.reachable[side] = data.max_speed_rad_s
+        else:
+            self.reachable.pop(side, None)
         self._set_cfg()
         self.tracker.hi = self.cfg.max_wheel_speed_rad_s
         if set(self.loops) == set(SIDES):
@@ -455,6 +456,7 @@ class PathPlannerNode(Node):
     def _tick(self, now: int) -> None:
         if not self.enabled:
             return
+        self._tick_ns = now
         if self._t0_ns is None:
             # Nothing goes out until every listener is matched: a reference published
             # before then could reach one controller and not the other.
@@ -462,6 +464,7 @@ class PathPlannerNode(Node):
                 return
             self._t0_ns = now
             self._started = True
+            self._publish_plan()      # again, stamped with the sample it starts at
         if now == self._pending_ns:
             return                                      # still waiting for its pose
         if self._answered is not None and now == self._answered[0]:
@@ -504,7 +507,7 @@ class PathPlannerNode(Node):
                 self.origin = Pose2D(pose.x, pose.y, pose.yaw)
                 self._start_plan(self.origin, 0.0, 0.0)
                 self._publish_plan()
-            self.start_source = 'pose' if far else 'start.* (the pose agrees)'
+            self.start_source = PlanStatus.START_POSE if far else PlanStatus.START_PARAMETERS
             return True
         if self._start_wait_since is None:
             self._start_wait_since = time.monotonic()
@@ -516,7 +519,7 @@ class PathPlannerNode(Node):
                 self.get_logger().warn(f'no fresh pose on {self.pose_topic} within '
                                        f'{self.start_pose_wait_s:g} s: planning from {given} as '
                                        f'given, the rover assumed there')
-            self.start_source = 'start.*'
+            self.start_source = PlanStatus.START_PARAMETERS
             return True
         return False
 
@@ -611,26 +614,15 @@ class PathPlannerNode(Node):
             self._publish_status()
         if out.finished and not self._refs_over:
             self._refs_over = True
-            self._standstill_seen.clear()
         self._check_finished()
 
     def _check_finished(self) -> None:
-        if self._refs_over and not self.plan_done and self._standstill_seen >= set(SIDES):
+        if (self._refs_over and not self.plan_done
+                and all(self._standstill.get(side, False) for side in SIDES)):
             self.plan_done = True
             self._publish_status()
             self._done_pub.publish(Bool(data=True))
             self.get_logger().info('plan finished: references 0 and both wheels at standstill')
-
-    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        for status in msg.status:
-            side = status.hardware_id.removeprefix('wheel/')
-            if side in SIDES and status.hardware_id.startswith('wheel/'):
-                values = {kv.key: kv.value for kv in status.values}
-                if values.get('standstill') == 'True' and self._refs_over:
-                    self._standstill_seen.add(side)
-                elif values.get('standstill') == 'False':
-                    self._standstill_seen.discard(side)
-        self._check_finished()
 
     def _state(self) -> tuple[int, str]:
         """The level and message of the planner's state (no numbers: those are values)."""

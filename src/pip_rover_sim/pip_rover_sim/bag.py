@@ -7,13 +7,17 @@ writes it, so that ``ros2 bag info``/``ros2 bag play`` and Foxglove open it:
   encoding ``ros2msg``: the type's ``.msg`` text followed by every type it uses,
   each after a line of 80 ``=`` and ``MSG: pkg/msg/Name`` (rosbag2's
   ``docs/message_definition_encoding.md``);
-* one channel per topic, message encoding ``cdr``, with the metadata
+* one channel per topic that had a message (as ``ros2 bag record`` leaves out
+  topics that never had one), message encoding ``cdr``, with the metadata
   ``offered_qos_profiles`` (the publishers' QoS as rosbag2's YAML, version 9:
   policies by name) and ``topic_type_hash`` (RIHS01);
 * messages as the CDR bytes the middleware delivered, log and publish time
   the receive time on the recorder's clock;
-* a metadata record ``rosbag2`` with ``ROS_DISTRO``, and any others the
-  writer adds (the mission's own, ``pip_rover_mission``).
+* a metadata record ``rosbag2`` with ``serialized_metadata``, the bag's metadata
+  YAML (rosbag2_storage's ``BagMetadata``, version 9), written as Jazzy's
+  sequential writer does: once when the bag is opened, with no messages yet, and
+  again with the final counts when it is closed (the reader takes the last); and
+  any other records the writer adds (the mission's own, ``pip_rover_mission``).
 
 Why the schema text is assembled here: rosbag2 does it in C++
 (``LocalMessageDefinitionSource``), which is not on the PyPI path, and the
@@ -40,6 +44,8 @@ DELIMITER = '=' * 80
 #: The metadata record rosbag2 writes, and the distribution it names.
 ROSBAG2_METADATA = 'rosbag2'
 ROS_DISTRO = 'jazzy'
+#: The version of rosbag2_storage's BagMetadata that Jazzy writes.
+BAG_METADATA_VERSION = 9
 PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
                         'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'})
 #: rmw's "infinite" duration, as rosbag2 writes it ({sec, nsec}).
@@ -198,9 +204,11 @@ class BagWriter:
     """An MCAP file in rosbag2's layout, written as messages come (zstd chunks, unless
     ``compressed`` is false: rosbag2's own default, 9 times larger here).
 
-    ``add_topic`` once per topic (its schema is written with the first topic of its
-    type), then ``write`` the raw CDR bytes; ``close`` writes the summary that makes the
-    file complete (indexes, statistics).  A closed writer refuses more messages.
+    ``add_topic`` once per topic, then ``write`` the raw CDR bytes; a topic's schema
+    and channel are written with its first message, so a topic that never had one
+    is not in the bag.  ``close`` writes the final ``rosbag2`` record and the
+    summary that makes the file complete (indexes, statistics).  A closed writer
+    refuses more messages.
     """
 
     def __init__(self, path: str | Path, *, compressed: bool = True,
@@ -213,51 +221,96 @@ class BagWriter:
                               compression=CompressionType.ZSTD if compressed
                               else CompressionType.NONE)
         self._writer.start(profile='ros2', library='pip_rover_sim.bag (mcap-python)')
-        self._writer.add_metadata(ROSBAG2_METADATA, {'ROS_DISTRO': ROS_DISTRO})
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._offers: dict[str, str] = {}
         self.counts: dict[str, int] = {}
         self.types: dict[str, str] = {}
+        self._first_ns: int | None = None
+        self._last_ns: int | None = None
+        self._write_rosbag2_metadata()
 
     def has_topic(self, topic: str) -> bool:
-        return topic in self._channels
+        return topic in self.types
 
     def add_topic(self, topic: str, type_name: str, offers: Sequence[QoS] = ()) -> None:
-        """A channel for ``topic`` of ``type_name``, with its publishers' QoS ``offers``."""
+        """Topic ``topic`` of ``type_name``, with its publishers' QoS ``offers`` (its
+        channel is written with its first message)."""
         self._open()
-        if topic in self._channels:
+        if topic in self.types:
             raise ValueError(f'topic {topic} is in the bag already')
         pkg, kind, name = split_type_name(type_name)
         full = f'{pkg}/{kind}/{name}'
-        if full not in self._schemas:
-            self._schemas[full] = self._writer.register_schema(
-                full, 'ros2msg', message_definition(full).encode())
-        self._channels[topic] = self._writer.register_channel(
-            topic, 'cdr', self._schemas[full],
-            {'offered_qos_profiles': offered_qos_profiles(offers),
-             'topic_type_hash': type_hash(full)})
+        message_definition(full)                  # an uninstalled type is refused now
+        self._offers[topic] = offered_qos_profiles(offers)
         self.counts[topic] = 0
         self.types[topic] = full
 
+    def _channel(self, topic: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            full = self.types[topic]
+            if full not in self._schemas:
+                self._schemas[full] = self._writer.register_schema(
+                    full, 'ros2msg', message_definition(full).encode())
+            channel = self._channels[topic] = self._writer.register_channel(
+                topic, 'cdr', self._schemas[full],
+                {'offered_qos_profiles': self._offers[topic], 'topic_type_hash': type_hash(full)})
+        return channel
+
     def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
         self._open()
-        self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=data,
+        self._writer.add_message(self._channel(topic), log_time=log_time_ns, data=data,
                                  publish_time=log_time_ns)
         self.counts[topic] += 1
+        if self._first_ns is None or log_time_ns < self._first_ns:
+            self._first_ns = log_time_ns
+        if self._last_ns is None or log_time_ns > self._last_ns:
+            self._last_ns = log_time_ns
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._open()
         self._writer.add_metadata(name, dict(data))
+
+    def bag_metadata(self) -> dict[str, Any]:
+        """The bag's metadata as rosbag2_storage's ``BagMetadata`` (version 9) encodes it:
+        what Jazzy's writer puts in ``serialized_metadata``.  Before the first message the
+        starting time is the largest one (as rosbag2's ``init_metadata`` sets it)."""
+        start = INFINITE_NS if self._first_ns is None else self._first_ns
+        duration = 0 if self._first_ns is None else self._last_ns - self._first_ns
+        count = sum(self.counts[t] for t in self._channels)
+        name = self.path.name
+        topics = [{'topic_metadata': {
+                       'name': t, 'type': self.types[t], 'serialization_format': 'cdr',
+                       'offered_qos_profiles': yaml.safe_load(self._offers[t]) or [],
+                       'type_description_hash': type_hash(self.types[t])},
+                   'message_count': self.counts[t]} for t in self._channels]
+        return {'version': BAG_METADATA_VERSION, 'storage_identifier': 'mcap',
+                'duration': {'nanoseconds': duration},
+                'starting_time': {'nanoseconds_since_epoch': start},
+                'message_count': count, 'topics_with_message_count': topics,
+                # rosbag2_compression's fields: MCAP's own chunk compression is not it.
+                'compression_format': '', 'compression_mode': '',
+                'relative_file_paths': [name],
+                'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
+                           'duration': {'nanoseconds': duration}, 'message_count': count}],
+                'custom_data': {}, 'ros_distro': ROS_DISTRO}
+
+    def _write_rosbag2_metadata(self) -> None:
+        self._writer.add_metadata(ROSBAG2_METADATA, {'serialized_metadata': yaml.safe_dump(
+            self.bag_metadata(), sort_keys=False)})
 
     @property
     def closed(self) -> bool:
         return self._file is None
 
     def close(self) -> None:
-        """Write the summary and close the file (once; later calls do nothing)."""
+        """Write the final ``rosbag2`` record and the summary, and close the file (once;
+        later calls do nothing)."""
         if self._file is None:
             return
         try:
+            self._write_rosbag2_metadata()
             self._writer.finish()
         finally:
             self._file.close()

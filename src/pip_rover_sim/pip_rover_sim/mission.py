@@ -205,8 +205,8 @@ GRAPH_TOPICS = [
     ('/wheel/right/reference', 'sensor_msgs/msg/JointState', False),
     ('/wheel/left/command', 'sensor_msgs/msg/JointState', False),
     ('/wheel/right/command', 'sensor_msgs/msg/JointState', False),
-    ('/wheel/left/closed_loop', 'std_msgs/msg/String', True),
-    ('/wheel/right/closed_loop', 'std_msgs/msg/String', True),
+    ('/wheel/left/closed_loop', 'pip_rover_interfaces/msg/ClosedLoop', True),
+    ('/wheel/right/closed_loop', 'pip_rover_interfaces/msg/ClosedLoop', True),
     ('/odom', 'nav_msgs/msg/Odometry', False),
     ('/trajectory', 'nav_msgs/msg/Path', False),
     ('/tf', 'tf2_msgs/msg/TFMessage', False),
@@ -214,7 +214,7 @@ GRAPH_TOPICS = [
     ('/obstacle/current', 'geometry_msgs/msg/PolygonStamped', True),
     ('/planned_path', 'nav_msgs/msg/Path', True),
     ('/plan/markers', 'visualization_msgs/msg/MarkerArray', True),
-    ('/plan/status', 'std_msgs/msg/String', True),
+    ('/plan/status', 'pip_rover_interfaces/msg/PlanStatus', True),
     ('/plan/finished', 'std_msgs/msg/Bool', True),
     ('/plan/wheel_reference', 'sensor_msgs/msg/JointState', False),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', False),
@@ -228,6 +228,11 @@ SIM_TOPICS = [
     ('/wheel/left/speed', 'sensor_msgs/msg/JointState', False),
     ('/wheel/right/speed', 'sensor_msgs/msg/JointState', False),
     ('/sim/pose_fix', 'geometry_msgs/msg/PoseWithCovarianceStamped', False),   # rate 0: none
+]
+#: rover_sim's topics in fast mode only.
+FAST_TOPICS = [
+    ('/clock', 'rosgraph_msgs/msg/Clock', False),
+    ('/sim/lock_step', 'pip_rover_interfaces/msg/LockStep', True),
 ]
 
 
@@ -262,9 +267,9 @@ class Monitor:
                                  taps=taps)
         self._qos = {False: QoS(depth=self.DEPTH),
                      True: QoS(durability='transient_local', depth=self.DEPTH)}
-        sim = SIM_TOPICS + ([('/clock', 'rosgraph_msgs/msg/Clock', False)] if fast else [])
+        sim = SIM_TOPICS + (FAST_TOPICS if fast else [])
         graph = GRAPH_TOPICS + ([('/pose', 'nav_msgs/msg/Odometry', False)] if with_fixes else [])
-        assert set(LOG_TOPICS) - {'/pose'} <= {t for t, *_ in graph + sim}
+        assert set(LOG_TOPICS) - {'/pose', '/sim/lock_step'} <= {t for t, *_ in graph + sim}
         if bag is None:
             # Nothing is written: only what the record is built from is listened to (a topic
             # heard for nothing costs a callback a message, and /tf is built only if heard).

@@ -23,6 +23,8 @@ from pip_rover_common.fileio import atomic_open, node_parameters
 from pip_rover_common.kinematics import DriveGeometry, body_velocity, quaternion_to_yaw, wrap_angle
 from pip_rover_planner.planner import Obstacle
 
+SIDES = ('left', 'right')
+
 COLUMNS = ('t', 'true_x', 'true_y', 'true_yaw', 'true_v', 'true_w', 'odom_x', 'odom_y',
            'odom_yaw', 'ref_left', 'ref_right', 'speed_left', 'speed_right', 'cmd_left',
            'cmd_right')
@@ -53,10 +55,12 @@ LOG_TOPICS = {
     '/odom': 'nav_msgs/msg/Odometry',
     '/pose': 'nav_msgs/msg/Odometry',
     '/plan/wheel_reference': 'sensor_msgs/msg/JointState',
-    '/plan/status': 'std_msgs/msg/String',
+    '/plan/status': 'pip_rover_interfaces/msg/PlanStatus',
     '/plan/finished': 'std_msgs/msg/Bool',
     '/planned_path': 'nav_msgs/msg/Path',
-    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    '/wheel/left/closed_loop': 'pip_rover_interfaces/msg/ClosedLoop',
+    '/wheel/right/closed_loop': 'pip_rover_interfaces/msg/ClosedLoop',
+    '/sim/lock_step': 'pip_rover_interfaces/msg/LockStep',
 }
 #: The bag's metadata record of the mission: what its summary needs beyond the messages.
 MISSION_METADATA = 'pip_rover_mission'
@@ -74,7 +78,8 @@ class MissionLog:
     Everything it takes is stamped (ground truth, joint states with the applied drive
     as effort, odometry, the fused pose, the planner's stamped references), so it is
     joined by stamp afterwards, whatever order the messages came in; the latched plan
-    and the nodes' diagnostics are kept as last heard.  Fed message by message
+    and the status messages (the plan's, the wheel loops', the lock step's) are kept
+    as last heard.  Fed message by message
     (:meth:`feed`), live or from a bag, with the messages of :data:`LOG_TOPICS`.
     """
 
@@ -90,14 +95,15 @@ class MissionLog:
         self.plan_status: dict | None = None
         self.planned_path = np.zeros((0, 3))
         self.plan_finished = False
-        self.controllers: dict[str, dict[str, str]] = {}
-        self.sim_status: dict[str, str] = {}
+        self.settling_samples: dict[str, int] = {}
+        self.lock_step_timeouts: int | None = None
         self.handlers: dict[str, Callable[[Any], None]] = {
             '/sim/ground_truth': self._on_truth, '/joint_states': self._on_joints,
             '/odom': self._on_odom, '/pose': self._on_fused,
             '/plan/wheel_reference': self._on_ref, '/plan/status': self._on_status,
             '/plan/finished': self._on_finished, '/planned_path': self._on_path,
-            '/diagnostics': self._on_diag}
+            '/wheel/left/closed_loop': self._on_loop, '/wheel/right/closed_loop': self._on_loop,
+            '/sim/lock_step': self._on_lock_step}
         assert set(self.handlers) == set(LOG_TOPICS)
 
     def feed(self, topic: str, msg: Any) -> None:
@@ -132,7 +138,7 @@ class MissionLog:
             self.first_stamp = ns
 
     def _on_status(self, msg) -> None:
-        self.plan_status = json.loads(msg.data)
+        self.plan_status = plan_status_dict(msg)
 
     def _on_finished(self, msg) -> None:
         self.plan_finished = bool(msg.data)
@@ -141,13 +147,11 @@ class MissionLog:
         self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
                                        quaternion_to_yaw(p.pose.orientation)] for p in msg.poses])
 
-    def _on_diag(self, msg) -> None:
-        for st in msg.status:
-            name = st.name.split(':')[0]
-            if name in ('left_pip', 'right_pip'):
-                self.controllers[name[:-4]] = {kv.key: kv.value for kv in st.values}
-            elif name == 'rover_sim':
-                self.sim_status = {kv.key: kv.value for kv in st.values}
+    def _on_loop(self, msg) -> None:
+        self.settling_samples[msg.wheel] = int(msg.settling_samples)
+
+    def _on_lock_step(self, msg) -> None:
+        self.lock_step_timeouts = int(msg.timeouts)
 
     def at_rest(self) -> bool:
         """The planner says finished: its references are 0 for good and both controllers
@@ -156,10 +160,10 @@ class MissionLog:
 
     def complete(self, stamp: int | None, fast: bool) -> bool:
         """Every recorded signal has come up to the sample ``stamp`` (each topic arrives in
-        order, so the last one means all before it), and each node's report (diagnostics
-        come once a second of wall time: a short in-process run can end before them)."""
-        reports = (self.plan_status is not None and set(self.controllers) == {'left', 'right'}
-                   and (bool(self.sim_status) or not fast))
+        order, so the last one means all before it), and each node's status (the plan's,
+        both wheel loops' and, in fast mode, the lock step's)."""
+        reports = (self.plan_status is not None and set(self.settling_samples) == set(SIDES)
+                   and (self.lock_step_timeouts is not None or not fast))
         if stamp is None:
             return reports
         return (reports and stamp in self.joint_rows and stamp in self.odom_rows
@@ -207,6 +211,38 @@ class MissionLog:
         return np.array(out)
 
 
+def _pose(p) -> list[float]:
+    return [p.position.x, p.position.y, quaternion_to_yaw(p.orientation)]
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def plan_status_dict(msg) -> dict[str, Any]:
+    """A ``pip_rover_interfaces/PlanStatus`` as the plain values the report uses (None
+    where the message says NaN, or unknown)."""
+    goal = {-1: None, 0: False, 1: True}[int(msg.goal_reached)]
+    return {
+        'plan_id': int(msg.plan_id), 'status': msg.kind, 'message': msg.message,
+        'start': _pose(msg.start), 'start_source': msg.start_source,
+        'goal': _pose(msg.goal), 'end_pose': _pose(msg.end), 'length_m': float(msg.length_m),
+        'duration_s': float(msg.duration_s), 'samples': int(msg.samples),
+        'obstacle': [[p.x, p.y] for p in msg.obstacle.points] or None,
+        'rover_half_width_m': float(msg.rover_half_width_m),
+        'clearance_m': float(msg.clearance_m), 'min_clearance_m': _num(msg.min_clearance_m),
+        'expected_min_clearance_m': _num(msg.expected_min_clearance_m),
+        'tracking': {'mode': msg.tracking_mode, 'phase': msg.phase, 'weight': float(msg.weight),
+                     'pose_problem': msg.pose_problem,
+                     'cross_track_m': _num(msg.cross_track_m),
+                     'max_cross_track_m': float(msg.max_cross_track_m),
+                     'replans': int(msg.replans), 'goal_reached': goal,
+                     'stop_reason': msg.stop_reason},
+        'finished': bool(msg.finished),
+        'pose_wait_timeouts': int(msg.pose_wait_timeouts),
+    }
+
+
 def param(data: dict, node: str, name: str, default):
     """A node's parameter from a params file's contents, else ``default``."""
     return node_parameters(data, node).get(name, default)
@@ -228,7 +264,7 @@ def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[s
     fast = meta['fast'] == 'true'
     end_stamp = int(meta['end_stamp_ns']) if meta['end_stamp_ns'] else None
     rows = trim_idle_tail(log.rows(until_ns=end_stamp))
-    if log.plan_status is None or len(rows) < 2 or set(log.controllers) != {'left', 'right'}:
+    if log.plan_status is None or len(rows) < 2 or set(log.settling_samples) != set(SIDES):
         raise ValueError('the mission recorded too little')
     rate_hz = param(data, 'rover_sim', 'sample_rate_hz', 20.0)
     lost = log.lost_samples(end_stamp, round(1e9 / rate_hz)) if fast else 0
@@ -243,10 +279,9 @@ def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[s
     limits = {s: (param(data, f'{s}_pip', 'limits.u_min', 0.0),
                   param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
     # Ticks that went on without a command (rover_sim) or without their pose (the planner).
-    timeouts = (int(log.sim_status['lock_step_timeouts'])
-                + int(log.plan_status.get('pose_wait_timeouts') or 0)
-                if fast and log.sim_status else None)
-    summary = summarize(rec, controllers=log.controllers, limits=limits,
+    timeouts = (log.lock_step_timeouts + log.plan_status['pose_wait_timeouts']
+                if fast and log.lock_step_timeouts is not None else None)
+    summary = summarize(rec, settling_samples=log.settling_samples, limits=limits,
                         wall_time_s=float(meta['wall_time_s']), fused=log.fused(end_stamp),
                         config=meta['config'], ended=meta['ended'], lock_step_timeouts=timeouts)
     assert tuple(summary) == SUMMARY_KEYS
@@ -263,7 +298,7 @@ def trim_idle_tail(rows: np.ndarray, *, keep: int = 20, eps: float = 1e-4) -> np
     return rows[: min(rows.shape[0], last + 1 + keep)]
 
 
-def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
+def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
               limits: dict[str, tuple[float, float]], wall_time_s: float,
               config: str, ended: str = 'at rest', lock_step_timeouts: int | None = None,
               fused: tuple[float, float, float] | None = None) -> dict[str, Any]:
@@ -318,7 +353,7 @@ def summarize(rec: MissionRecord, *, controllers: dict[str, dict[str, str]],
         'true_final_position_error_m': tpos,
         'true_final_heading_error_deg': thead,
         'min_obstacle_clearance_m': clearance,
-        'settling_samples': {s: int(controllers[s]['settling_samples']) for s in ('left', 'right')},
+        'settling_samples': {s: settling_samples[s] for s in SIDES},
         'wheel_speed_iae': iae,
         'peak_command': float(np.nanmax(np.r_[rec.col('cmd_left'), rec.col('cmd_right')])),
         'saturation_count': saturated,

@@ -121,12 +121,8 @@ class Recorder:
         for sub in self._subs.values():
             self.node.destroy_subscription(sub)
         self._subs.clear()
-        w = self.writer
-        if w is not None and not w.closed:
-            for topic, type_name in self.types.items():
-                if not w.has_topic(topic):
-                    w.add_topic(topic, type_name, self.offers(topic))
-            w.close()
+        if self.writer is not None:
+            self.writer.close()       # a topic that never had a message is not in the bag
 
 
 def hidden(topic: str) -> bool:
@@ -174,14 +170,14 @@ class RecordNode(Node):
 
     def safe_stop(self) -> None:
         self.recorder.close()
-        counts = self.writer.counts
+        counts = {t: n for t, n in self.writer.counts.items() if n}
         print(f'record: {sum(counts.values())} messages on {len(counts)} topics in {self.out}',
               flush=True)
         for topic in sorted(counts):
             print(f'  {topic}  {self.writer.types[topic]}  {counts[topic]}', flush=True)
         unseen = [t for t in self.wanted if t not in counts]
         if unseen:
-            print(f'record: not recorded, no publisher seen: {" ".join(unseen)}', flush=True)
+            print(f'record: not in the bag, no message heard: {" ".join(unseen)}', flush=True)
 
 
 def parse_args(argv: Sequence[str]):

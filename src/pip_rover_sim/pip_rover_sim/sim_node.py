@@ -5,7 +5,8 @@ Besides the wheel-I/O topics (see :mod:`pip_rover_hw.io_node`) it publishes
 ``sim/pose_fix`` (geometry_msgs/PoseWithCovarianceStamped, frame ``map``: the true
 pose plus noise at ``pose_fix.rate_hz``, stamped with its sample and out
 ``pose_fix.latency_s`` later, like a GNSS receiver; off by default) and, in fast
-mode, ``/clock``.  The plant (:class:`~pip_rover_sim.device.SimDevice`)
+mode, ``/clock`` and ``sim/lock_step`` (pip_rover_interfaces/LockStep, transient
+local: the ticks stepped and how many went on without their commands).  The plant (:class:`~pip_rover_sim.device.SimDevice`)
 is the device of the same loop as wheel_io's U12: the same gates, watchdog and
 statistics, under one of two clocks.
 
@@ -34,6 +35,7 @@ from typing import Any, Sequence
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
+from pip_rover_interfaces.msg import LockStep
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -160,6 +162,7 @@ class RoverSimNode(WheelIONode):
                                    durability=DurabilityPolicy.VOLATILE,
                                    history=HistoryPolicy.KEEP_LAST)
             self._clock_pub = self.create_publisher(Clock, '/clock', clock_qos)
+            self._lock_step_pub = self.create_publisher(LockStep, 'sim/lock_step', ru.LATCHED)
             self.start_lock_step(SimDevice(self.sim_config), float(values['fast_timeout_s']),
                                  self._on_fast_sample)
             # Tick 0 waits for the references of tick 0 where a node publishes them.  Before
@@ -250,6 +253,8 @@ class RoverSimNode(WheelIONode):
         """Lock step: ``/clock`` moves to the sample's instant, then the sample goes out."""
         self._clock_pub.publish(Clock(clock=msgs.ns_to_stamp(sample.stamp_ns)))
         self._publish_sample(sample, wait=False)
+        if self._sim_k == 0:
+            self._publish_lock_step()
         # A motor's watchdog holding it at 0, or letting it go, is reported at once.
         stale = tuple(g.stale for g in self.lock_step.loop.gates.values())
         if stale != self._stale:
@@ -306,6 +311,13 @@ class RoverSimNode(WheelIONode):
             self.get_logger().warn(f'sample {k}: no command from {late} after '
                                    f'{ls.timeout_s:g} s; stepping without')
             self._diagnose(self._last_stamp)          # the count is news: report it now
+            self._publish_lock_step()
+
+    def _publish_lock_step(self) -> None:
+        ls = self.lock_step
+        msg = LockStep(tick=ls.k, timeouts=ls.timeouts)
+        msg.header.stamp = msgs.ns_to_stamp(self._last_stamp or 0)
+        self._lock_step_pub.publish(msg)
 
     def safe_stop(self) -> None:
         """Leave both motors at 0 (real time: the device loop writes 0 and exits)."""

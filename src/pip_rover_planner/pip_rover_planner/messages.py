@@ -1,0 +1,78 @@
+"""The planner's own messages: its status (``pip_rover_interfaces/PlanStatus``).
+
+Shared conversions (poses, paths, polygons, the wheel loop's JointStates) are in
+:mod:`pip_rover_common.msgs`; what only the planner publishes is built here.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+from geometry_msgs.msg import Point32
+from pip_rover_interfaces.msg import PlanStatus
+
+from pip_rover_common import msgs
+from pip_rover_common.kinematics import Pose2D
+
+from .planner import Plan
+from .tracking import TrackingDesign, TrackingStatus
+
+#: The plan's start as PlanStatus says it: start.*, the pose topic at start, or a replan.
+START_SOURCES = (PlanStatus.START_PARAMETERS, PlanStatus.START_POSE, PlanStatus.START_REPLAN)
+_GOAL = {None: PlanStatus.GOAL_UNKNOWN, False: PlanStatus.GOAL_MISSED, True: PlanStatus.GOAL_REACHED}
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def plan_status(*, stamp_ns: int, frame_id: str, plan_id: int, plan: Plan, start: Pose2D,
+                start_source: str, goal: Pose2D, obstacle: Sequence[Sequence[float]],
+                rover_half_width_m: float, clearance_m: float,
+                expected_min_clearance_m: float | None, tracking: TrackingStatus,
+                finished: bool, design: TrackingDesign | None,
+                pose_wait_timeouts: int) -> PlanStatus:
+    """The planner's PlanStatus (see the message for the fields' meaning)."""
+    if start_source not in START_SOURCES + ('',):
+        raise ValueError(f'start_source must be one of {START_SOURCES}, found {start_source!r}')
+    m = PlanStatus()
+    m.header.stamp = msgs.ns_to_stamp(max(0, stamp_ns))
+    m.header.frame_id = frame_id
+    m.plan_id = int(plan_id)
+    m.kind = plan.status
+    m.message = plan.message
+    m.start = msgs.pose(start)
+    m.start_source = start_source
+    m.goal = msgs.pose(goal)
+    m.end = msgs.pose(plan.end_pose)
+    m.length_m = plan.length_m
+    m.duration_s = float(plan.t[-1])
+    m.samples = len(plan.t)
+    m.obstacle.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in obstacle]
+    m.rover_half_width_m = float(rover_half_width_m)
+    m.clearance_m = float(clearance_m)
+    m.min_clearance_m = float(plan.min_clearance_m)
+    m.expected_min_clearance_m = _nan(expected_min_clearance_m)
+    t = tracking
+    m.tracking_mode, m.phase, m.weight = t.mode, t.phase, float(t.weight)
+    m.pose_problem = t.pose_problem
+    m.along_track_m, m.cross_track_m, m.heading_rad = (float(t.along_track_m),
+                                                       float(t.cross_track_m), float(t.heading_rad))
+    m.max_along_track_m, m.max_cross_track_m, m.max_heading_rad = (
+        float(t.max_along_track_m), float(t.max_cross_track_m), float(t.max_heading_rad))
+    m.limited_samples, m.replans = int(t.limited_ticks), int(t.replans)
+    m.goal_reached = _GOAL[t.goal_reached]
+    m.goal_error_m, m.goal_heading_error_rad = (float(t.goal_error_m),
+                                                float(t.goal_heading_error_rad))
+    m.stop_reason = t.stop_reason
+    m.finished = bool(finished)
+    if design is not None:
+        g = design.gains
+        m.slow_wheel, m.bandwidth_rad_s = design.slow, float(design.bandwidth_rad_s)
+        m.k_x, m.k_y, m.k_theta = float(g.k_x), float(g.k_y), float(g.k_theta)
+        m.spectral_radius = float(design.spectral_radius)
+    else:
+        m.bandwidth_rad_s = m.k_x = m.k_y = m.k_theta = m.spectral_radius = math.nan
+    m.pose_wait_timeouts = int(pose_wait_timeouts)
+    return m
