@@ -1,4 +1,4 @@
-"""Pose tracking (pip_rover_planner.tracking) against closed forms and the wheel loops' own model.
+"""Pose tracking (pip_rover_planner: wheel_loops, cascade, expected_path, tracking) against closed forms and the wheel loops' own model.
 
 Oracles: the linearised error dynamics' closed-form solution, the closed-loop
 transfer functions (scipy.signal), eqs. (3)-(4), and the plant of rover_sim run
@@ -16,24 +16,16 @@ from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, in
 from pip_rover_control.tdc import ActuatorLimits, PIPLaw, closed_loop_tf, lq_design
 from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S
 from pip_rover_planner.planner import Obstacle, PlannerConfig, plan_path
-from pip_rover_planner.tracking import (
-    SIDES,
-    ExpectedPath,
-    PlanTracker,
-    PoseSample,
+from pip_rover_planner.cascade import (
     TrackingConfig,
-    TrackingError,
     TrackingGains,
-    WheelLoop,
     cascade_check,
     design_tracking,
-    equaliser,
     gains_from_spec,
-    lag_trimmed_plan,
-    limit_twist,
-    pose_error,
-    pose_problem,
 )
+from pip_rover_planner.expected_path import ExpectedPath, lag_trimmed_plan
+from pip_rover_planner.tracking import PlanTracker, PoseSample, limit_twist, pose_error, pose_problem
+from pip_rover_planner.wheel_loops import SIDES, TrackingError, WheelLoop, equaliser
 from pip_rover_sim.plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig
 
 G = DriveGeometry(0.1, 0.5)

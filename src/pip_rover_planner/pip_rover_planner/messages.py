@@ -15,8 +15,9 @@ from pip_rover_interfaces.msg import PlanStatus
 from pip_rover_common import msgs
 from pip_rover_common.kinematics import Pose2D
 
+from .cascade import TrackingDesign
 from .planner import Plan
-from .tracking import TrackingDesign, TrackingStatus
+from .tracking import TrackingStatus
 
 #: The plan's start as PlanStatus says it: start.*, the pose topic at start, or a replan.
 START_SOURCES = (PlanStatus.START_PARAMETERS, PlanStatus.START_POSE, PlanStatus.START_REPLAN)

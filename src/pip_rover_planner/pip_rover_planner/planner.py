@@ -269,7 +269,7 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
         Replanning: the original line's start pose (its heading is the line's);
         default ``start``.
     end_trim_m : float
-        Shorten the final straight by this much (:func:`.tracking.lag_trimmed_plan`:
+        Shorten the final straight by this much (:func:`.expected_path.lag_trimmed_plan`:
         the wheel loops' lag, which rounds the S-curves, carries the rover that
         much further along the line).  Ignored if the plan ends on an arc.
 

@@ -75,20 +75,12 @@ from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, wrap_angle
 
+from .cascade import TrackingConfig, TrackingDesign, design_tracking
+from .expected_path import lag_trimmed_plan
 from .messages import plan_status
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
-from .tracking import (
-    SIDES,
-    PlanTracker,
-    PoseSample,
-    TrackingConfig,
-    TrackingDesign,
-    TrackingError,
-    WheelLoop,
-    design_tracking,
-    lag_trimmed_plan,
-    pose_problem,
-)
+from .tracking import PlanTracker, PoseSample, pose_problem
+from .wheel_loops import SIDES, TrackingError, WheelLoop
 
 P = ru.Param
 #: The node's one parameter spec.
@@ -346,7 +338,8 @@ class PathPlannerNode(Node):
         self._status_pub.publish(plan_status(
             stamp_ns=stamp, frame_id=self.frame_id, plan_id=self.plan_id, plan=self.plan,
             start=self.plan.start,
-            start_source=PlanStatus.START_REPLAN if self._replanned else self.start_source or '', goal=self.tracker.goal,
+            start_source=PlanStatus.START_REPLAN if self._replanned else self.start_source or '',
+            goal=self.tracker.goal,
             obstacle=self.obstacle.vertices if self.obstacle else (),
             rover_half_width_m=self.cfg.rover_half_width_m, clearance_m=self.cfg.clearance_m,
             expected_min_clearance_m=self._expected_clearance(), tracking=self.tracker.status,
@@ -421,7 +414,7 @@ class PathPlannerNode(Node):
         else:
             self.reachable.pop(side, None)
         self._set_cfg()
-        self.tracker.hi = self.cfg.max_wheel_speed_rad_s
+        self.tracker.set_limits(self.cfg.max_wheel_speed_rad_s)
         if set(self.loops) == set(SIDES):
             try:
                 self._set_design(self._design_for(self.tracking_cfg, self.loops))
@@ -744,9 +737,8 @@ class PathPlannerNode(Node):
         self._set_cfg()
         if any(p.name.startswith('start.') for p in params):
             self.origin = origin
-        self.tracker.hi = self.cfg.max_wheel_speed_rad_s
-        self.tracker.max_accel = self.cfg.max_accel_m_s2
-        self.tracker.geometry = self.cfg.geometry
+        self.tracker.set_limits(self.cfg.max_wheel_speed_rad_s, self.cfg.max_accel_m_s2,
+                                self.cfg.geometry)
         self.design = design
         self.tracker.reconfigure(design, self.tracking_cfg)
         was = self.enabled

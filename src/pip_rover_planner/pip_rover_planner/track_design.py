@@ -51,10 +51,11 @@ def _main(argv: Sequence[str] | None) -> int:
     from pip_rover_control.tdc import closed_loop_tf
     from pip_rover_control.wheel import check_design
 
+    from .cascade import design_tracking
     from .planner_node import PARAMETERS as PLANNER
     from .planner_node import config_from_parameters as planner_config
     from .planner_node import tracking_from_parameters
-    from .tracking import WheelLoop, design_tracking
+    from .wheel_loops import WheelLoop
 
     args = build_parser().parse_args(argv)
     path = Path(args.config)

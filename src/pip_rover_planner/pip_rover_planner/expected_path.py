@@ -1,0 +1,108 @@
+"""The path the equalised wheels are expected to drive, and the plan trimmed for their lag.
+
+Pure numpy/scipy (no rclpy).  The error is taken against the pose the equalised
+wheels are expected to produce: the plan's wheel speeds through ``G_slow``, then
+the exact arcs (:class:`ExpectedPath`).  So the feedback acts only on what the
+model does not predict, and not on the loops' known lag.  That lag carries the
+rover further along the line at every S-curve; :func:`lag_trimmed_plan` shortens
+the final straight so that the expected path ends at the goal.
+
+Why hand-written: no library predicts a differential drive over identified wheel
+loops; the filtering is ``scipy.signal.lfilter``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import scipy.signal
+from numpy.typing import NDArray
+
+from pip_rover_common.kinematics import (
+    DriveGeometry,
+    Pose2D,
+    advance_wheels,
+    body_velocity,
+    wrap_angle,
+)
+
+from .planner import Plan
+from .wheel_loops import WheelLoop
+
+
+# --- the expected motion of a plan ------------------------------------------------------------
+@dataclass(frozen=True)
+class ExpectedPath:
+    """The plan as the equalised wheels are expected to drive it, per sample from the plan's
+    tick 0: wheel speeds (``target`` loop applied to the plan's references, started in the
+    steady state of the first one), body speed and poses (exact arcs of the trapezoid, as
+    the plant and the odometry integrate)."""
+
+    omega_left: NDArray[np.float64]
+    omega_right: NDArray[np.float64]
+    v: NDArray[np.float64]
+    poses: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, plan: Plan, target: WheelLoop, geometry: DriveGeometry,
+           initial: tuple[float, float] = (0.0, 0.0)) -> 'ExpectedPath':
+        settle = target.settling_samples(band=1e-4)
+        refs = {}
+        for side, r, r0 in (('left', plan.omega_left, initial[0]),
+                            ('right', plan.omega_right, initial[1])):
+            x = np.concatenate([r, np.full(settle + 1, r[-1])])
+            zi = scipy.signal.lfilter_zi(target.num, target.den) * r0
+            refs[side], _ = scipy.signal.lfilter(target.num, target.den, x, zi=zi)
+        wl, wr = refs['left'], refs['right']
+        poses = np.empty((wl.size, 3))
+        pose = plan.start
+        poses[0] = (pose.x, pose.y, pose.yaw)
+        T = plan.t[1] - plan.t[0] if plan.t.size > 1 else target.sample_time_s
+        for k in range(wl.size - 1):
+            pose = advance_wheels(pose, (wl[k], wl[k + 1]), (wr[k], wr[k + 1]), T, geometry)
+            poses[k + 1] = (pose.x, pose.y, pose.yaw)
+        speed = np.array([body_velocity(a, b, geometry)[0] for a, b in zip(wl, wr, strict=True)])
+        return cls(omega_left=wl, omega_right=wr, v=speed, poses=poses)
+
+    @property
+    def samples(self) -> int:
+        return int(self.v.size)
+
+    def at(self, j: float) -> tuple[Pose2D, float]:
+        """Pose and speed at the (fractional) sample ``j``, linear between samples."""
+        j = min(max(j, 0.0), self.samples - 1.0)
+        i = min(int(math.floor(j)), self.samples - 2) if self.samples > 1 else 0
+        f = j - i if self.samples > 1 else 0.0
+        p0 = self.poses[i]
+        p1 = self.poses[min(i + 1, self.samples - 1)]
+        yaw = p0[2] + f * wrap_angle(p1[2] - p0[2])
+        return (Pose2D(p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1]), yaw),
+                float(self.v[i] + f * (self.v[min(i + 1, self.samples - 1)] - self.v[i])))
+
+
+def lag_trimmed_plan(make_plan: Callable[[float], Plan], goal: Pose2D, target: WheelLoop,
+                     geometry: DriveGeometry, initial: tuple[float, float] = (0.0, 0.0),
+                     iterations: int = 4) -> tuple[Plan, ExpectedPath]:
+    """The plan whose *expected* path ends at ``goal``, and that path.
+
+    The wheel loops' lag acts on V and Omega alike, so it rounds the heading of every
+    S-curve: the lateral offset is kept (the lag keeps the integral of the heading)
+    but less of the path goes sideways, and the rover ends further along the line
+    (10 cm for the paper's default mission and right wheel).  ``make_plan(trim)``
+    plans with the final straight shortened by ``trim``; a few fixed-point steps on
+    the along-line miss make it vanish.
+    """
+    trim = 0.0
+    c, s = math.cos(goal.yaw), math.sin(goal.yaw)
+    for _ in range(iterations):
+        plan = make_plan(trim)
+        expected = ExpectedPath.of(plan, target, geometry, initial)
+        x, y, _ = expected.poses[-1]
+        miss = c * (x - goal.x) + s * (y - goal.y)
+        if abs(miss) < 1e-5:
+            break
+        trim += miss
+    return plan, expected

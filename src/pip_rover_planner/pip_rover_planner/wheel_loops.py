@@ -1,0 +1,131 @@
+"""The wheel loops as the pose loop sees them, and the equaliser that makes them alike.
+
+Pure numpy/scipy (no rclpy).  Each controller publishes its closed loop, reference
+to speed (:func:`pip_rover_control.tdc.closed_loop_tf`); :class:`WheelLoop` holds
+one and checks it.  The two PIP loops answer differently (the paper's right wheel
+settles in 104 samples, the left in 28), which turns the rover at every change of
+speed, so the faster wheel's reference goes through ``G_slow / G_fast``
+(:func:`equaliser`) and both wheels answer like the slower one.
+
+Why hand-written: no library equalises identified discrete loops; the filtering
+is ``scipy.signal.lfilter``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal
+from numpy.typing import ArrayLike, NDArray
+
+from pip_rover_common import validate as v
+
+
+SIDES = ('left', 'right')
+
+
+class TrackingError(ValueError):
+    """A tracking design that cannot be made or would not be stable; the message says why."""
+
+
+
+# --- the wheel loops ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class WheelLoop:
+    """A wheel's closed loop, reference to speed: ``num(z^-1) / den(z^-1)``, ``den[0] = 1``."""
+
+    num: NDArray[np.float64]
+    den: NDArray[np.float64]
+    sample_time_s: float
+
+    def __post_init__(self) -> None:
+        num = v.real_vector('closed-loop numerator', self.num, min_length=1)
+        den = v.real_vector('closed-loop denominator', self.den, min_length=1)
+        if den[0] == 0.0:
+            raise TrackingError('closed-loop denominator must start with a non-zero coefficient')
+        v.real_scalar('sample_time_s', self.sample_time_s, positive=True)
+        with np.errstate(over='ignore'):
+            num, den = num / den[0], den / den[0]
+        if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+            raise TrackingError(f'closed-loop coefficients overflow once divided by the leading '
+                                f'denominator coefficient {self.den[0]:g}')
+        # Equal lengths (so the arrays read alike in z^-1 and in descending powers of z, as
+        # scipy.signal.tf2ss reads them), and rounding residues of ss2tf cleared.
+        size = max(num.size, den.size)
+        num, den = np.pad(num, (0, size - num.size)), np.pad(den, (0, size - den.size))
+        num[np.abs(num) < 1e-12 * np.abs(num).max()] = 0.0
+        if np.any(np.abs(np.roots(den)) >= 1.0):
+            raise TrackingError('a wheel\'s closed loop is unstable: tracking needs stable loops')
+        if not np.any(num):
+            raise TrackingError('a wheel\'s closed loop has a zero numerator')
+        object.__setattr__(self, 'num', num)
+        object.__setattr__(self, 'den', den)
+
+    @property
+    def delay(self) -> int:
+        """Leading zero coefficients of the numerator (samples of pure delay)."""
+        return int(np.argmax(np.abs(self.num) > 0.0))
+
+    @property
+    def dc_gain(self) -> float:
+        return float(np.sum(self.num) / np.sum(self.den))
+
+    def step(self, samples: int) -> NDArray[np.float64]:
+        return scipy.signal.lfilter(self.num, self.den, np.ones(samples))
+
+    def settling_samples(self, band: float = 0.02) -> int:
+        y = self.step(4000)
+        outside = np.nonzero(np.abs(y - self.dc_gain) > band * abs(self.dc_gain))[0]
+        return int(outside[-1] + 1) if outside.size else 0
+
+    def bandwidth_rad_s(self) -> float:
+        """The -3 dB frequency of ``|G(e^{j w T})|`` against its DC gain (``scipy.signal.freqz``)."""
+        nyquist = math.pi / self.sample_time_s
+        w, h = scipy.signal.freqz(self.num, self.den, worN=np.linspace(1e-4, nyquist, 20000),
+                                  fs=2 * math.pi / self.sample_time_s)
+        below = np.nonzero(np.abs(h) < abs(self.dc_gain) / math.sqrt(2.0))[0]
+        return float(w[below[0]]) if below.size else nyquist
+
+
+def equaliser(slow: WheelLoop, fast: WheelLoop) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``G_slow / G_fast`` as ``(num, den)`` in z^-1: the fast wheel's reference prefilter.
+
+    Needs the fast loop's zeros inside the unit circle (it is inverted) and the slow
+    loop's delay at least the fast one's (the ratio must be causal).
+    """
+    d = slow.delay - fast.delay
+    if d < 0:
+        raise TrackingError(f'the slower wheel loop has less delay ({slow.delay}) than the faster '
+                            f'({fast.delay}): it cannot be matched by a causal prefilter')
+    fast_b = np.trim_zeros(fast.num, 'f')
+    zeros = np.roots(fast_b) if fast_b.size > 1 else np.zeros(0)
+    if np.any(np.abs(zeros) >= 1.0):
+        raise TrackingError('the faster wheel loop has a zero on or outside the unit circle, so '
+                            'it cannot be inverted to equalise the wheels: track without '
+                            'equalising (tracking.equalise false)')
+    num = np.convolve(np.concatenate([np.zeros(d), np.trim_zeros(slow.num, 'f')]), fast.den)
+    den = np.convolve(slow.den, fast_b)
+    return num / den[0], den / den[0]
+
+
+class StreamFilter:
+    """``scipy.signal.lfilter`` one sample at a time, its state carried between calls."""
+
+    def __init__(self, num: ArrayLike, den: ArrayLike, initial: float = 0.0) -> None:
+        self.num = np.asarray(num, dtype=float)
+        self.den = np.asarray(den, dtype=float)
+        self.reset(initial)
+
+    def reset(self, value: float = 0.0) -> None:
+        """Start at rest at the steady state of a constant input ``value``."""
+        n = max(self.num.size, self.den.size) - 1
+        self._zi = (scipy.signal.lfilter_zi(self.num, self.den) * value if n > 0
+                    else np.zeros(0))
+
+    def __call__(self, x: float) -> float:
+        if self._zi.size == 0:
+            return float(self.num[0] / self.den[0] * x)
+        y, self._zi = scipy.signal.lfilter(self.num, self.den, [x], zi=self._zi)
+        return float(y[0])
