@@ -22,7 +22,7 @@
   second of ticks and at every change of phase;
 * pub ``plan/finished`` (std_msgs/Bool, transient local): true once the
   references are 0 for good (the plan and its approach are over) *and* both
-  wheel controllers have reported standstill since;
+  wheels' ``closed_loop`` say standstill;
 * pub ``plan/wheel_reference`` (sensor_msgs/JointState): the same references,
   stamped (velocity = [left, right]), for recorders;
 * pub ``diagnostics``: the tracking state, WARN while a closed loop has no usable
