@@ -10,7 +10,7 @@ the targets: within 5 cm and 0.5 deg of the goal, clearance >= 0.3 m, finished
 by the mission's own rule.  Fixes off, the targets hold for the plant-side
 cases (gains, poles, dead zone, obstacle placements, drive limit); fixes on,
 for every case.  Writes results/bench_robustness.json, results/robustness.md
-(the table of the README) and results/robustness.png.
+(the table of docs/figures.md) and results/robustness.png.
 """
 
 import argparse

@@ -1,4 +1,5 @@
-"""The README runs as written: its path (b) command blocks, in order, in a temporary directory.
+"""The README and docs/ run as written: their path (b) command blocks, in order, in a
+temporary directory.
 
 Every ``bash`` and ``console`` block starts with a marker line that says which path it
 needs (README, *Two environments*). The blocks marked ``# path (b)`` or ``# both paths``
@@ -23,6 +24,10 @@ import pytest
 from helpers import ROOT, own_domain_env
 
 README = ROOT / 'README.md'
+#: The documents whose blocks run, in the order they run (each doc's files, such as a
+#: model file a later block reads, are written before its later blocks).
+DOCUMENTS = [README] + [ROOT / 'docs' / f'{name}.md' for name in (
+    'nodes', 'bags', 'tracking', 'tdc', 'robustness', 'figures', 'labjack', 'limits')]
 MARKERS = ('# path (a)', '# path (b)', '# both paths', '# U12')
 RUNNABLE = ('# path (b)', '# both paths')
 BLOCK_TIMEOUT_S = 300
@@ -31,8 +36,9 @@ BLOCK_TIMEOUT_S = 300
 @dataclass(frozen=True)
 class Block:
     lang: str
-    line: int          # the README line of the opening fence
+    line: int          # the document's line of the opening fence
     lines: tuple[str, ...]
+    doc: str = 'README.md'
 
     @property
     def marker(self) -> str:
@@ -42,10 +48,10 @@ class Block:
 
     @property
     def label(self) -> str:
-        return f'README line {self.line} ({self.lang}, {self.marker or "no marker"})'
+        return f'{self.doc} line {self.line} ({self.lang}, {self.marker or "no marker"})'
 
 
-def readme_blocks(text: str) -> list[Block]:
+def readme_blocks(text: str, doc: str = 'README.md') -> list[Block]:
     """Every fenced block, dedented by its fence's indentation (blocks inside list items)."""
     blocks, lines = [], text.splitlines()
     i = 0
@@ -60,13 +66,17 @@ def readme_blocks(text: str) -> list[Block]:
         while i < len(lines) and lines[i].strip() != '```':
             body.append(lines[i][indent:] if lines[i][:indent].strip() == '' else lines[i])
             i += 1
-        blocks.append(Block(lang, start + 1, tuple(body)))
+        blocks.append(Block(lang, start + 1, tuple(body), doc))
         i += 1
     return blocks
 
 
-BLOCKS = readme_blocks(README.read_text())
+BLOCKS = [b for d in DOCUMENTS for b in readme_blocks(d.read_text(), str(d.relative_to(ROOT)))]
 COMMAND_BLOCKS = [b for b in BLOCKS if b.lang in ('bash', 'console')]
+
+
+def test_every_document_of_docs_is_run():
+    assert sorted(DOCUMENTS[1:]) == sorted((ROOT / 'docs').glob('*.md'))
 
 
 def logical_lines(block: Block) -> list[str]:
@@ -89,23 +99,28 @@ def test_the_readme_has_runnable_blocks():
     assert len(runnable) >= 6, [b.label for b in runnable]
 
 
-@pytest.mark.parametrize('block', COMMAND_BLOCKS, ids=lambda b: f'line{b.line}')
+def block_id(b: Block) -> str:
+    return f'{Path(b.doc).stem}-line{b.line}'
+
+
+@pytest.mark.parametrize('block', COMMAND_BLOCKS, ids=block_id)
 def test_every_command_block_says_which_path_it_needs(block):
     assert block.marker, f'{block.label}: the first line must be one of {MARKERS}'
 
 
 @pytest.mark.parametrize('block', [b for b in COMMAND_BLOCKS if b.marker in RUNNABLE],
-                         ids=lambda b: f'line{b.line}')
+                         ids=block_id)
 def test_no_ros2_command_on_path_b(block):
     commands = [c.removeprefix('$ ') for c in logical_lines(block)]
     assert not [c for c in commands if re.match(r'^(\S+=\S+\s+)*ros2\s', c)], block.label
 
 
 @pytest.mark.parametrize('index', [i for i, b in enumerate(COMMAND_BLOCKS) if b.marker == '# path (a)'],
-                         ids=lambda i: f'line{COMMAND_BLOCKS[i].line}')
+                         ids=lambda i: block_id(COMMAND_BLOCKS[i]))
 def test_a_path_a_block_is_followed_by_its_path_b_equivalent(index):
     block = COMMAND_BLOCKS[index]
-    assert index + 1 < len(COMMAND_BLOCKS), f'{block.label}: no block follows it'
+    assert index + 1 < len(COMMAND_BLOCKS) and COMMAND_BLOCKS[index + 1].doc == block.doc, \
+        f'{block.label}: no block follows it in its document'
     after = COMMAND_BLOCKS[index + 1]
     assert after.marker == '# path (b)', f'{block.label}: the next block ({after.label}) is not path (b)'
     b_lines = set(logical_lines(after))
@@ -190,7 +205,7 @@ STEPS = runnable_steps()
 
 @pytest.mark.ros
 @pytest.mark.processes
-@pytest.mark.parametrize('step', STEPS, ids=lambda s: f'line{s[0].line}-{s[1].split()[0]}')
+@pytest.mark.parametrize('step', STEPS, ids=lambda s: f'{block_id(s[0])}-{s[1].split()[0]}')
 def test_the_readme_runs_on_path_b(step, workdir):
     block, script, printed = step
     if script == 'file':

@@ -107,7 +107,7 @@ def set_realtime_priority(priority: int) -> str | None:
     except (OSError, AttributeError) as exc:
         reason = getattr(exc, 'strerror', None) or str(exc)
         return (f'could not run the device loop at real-time priority {priority} '
-                f'({reason}): grant an rtprio limit (see README) or set thread_priority:=0; '
+                f'({reason}): grant an rtprio limit (see docs/nodes.md, Timing) or set thread_priority:=0; '
                 f'continuing under the default scheduler')
     return None
 

@@ -83,11 +83,11 @@ def load_u12() -> Any:
             import u12  # type: ignore[import-not-found]
     except ImportError as exc:
         raise LabJackUnavailable('LabJackPython is not installed; run: pip install '
-                                 'LabJackPython (see README, "LabJack U12")') from exc
+                                 'LabJackPython (see docs/labjack.md)') from exc
     if getattr(u12, 'staticLib', None) is None:
         raise LabJackUnavailable('the LabJack Exodriver (liblabjackusb) is not installed; '
                                  'build it from LabJack\'s exodriver with libusb-1.0 and add '
-                                 'the udev rule (see README, "LabJack U12")')
+                                 'the udev rule (see docs/labjack.md)')
     return u12
 
 
@@ -114,7 +114,7 @@ class U12Backend:
             return u12.U12()
         except Exception as exc:  # noqa: BLE001 - u12 raises bare Exceptions too
             raise LabJackUnavailable(f'no LabJack U12 found on USB ({exc}); check the cable '
-                                     'and the udev rule (see README, "LabJack U12")') from exc
+                                     'and the udev rule (see docs/labjack.md)') from exc
 
     @property
     def is_open(self) -> bool:

@@ -223,7 +223,7 @@ class BagWriter:
         self._writer.start(profile='ros2', library='pip_rover_sim.bag (mcap-python)')
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._offers: dict[str, str] = {}
+        self._offers: dict[str, tuple[QoS, ...]] = {}
         self.counts: dict[str, int] = {}
         self.types: dict[str, str] = {}
         self._first_ns: int | None = None
@@ -242,7 +242,7 @@ class BagWriter:
         pkg, kind, name = split_type_name(type_name)
         full = f'{pkg}/{kind}/{name}'
         message_definition(full)                  # an uninstalled type is refused now
-        self._offers[topic] = offered_qos_profiles(offers)
+        self._offers[topic] = tuple(offers)
         self.counts[topic] = 0
         self.types[topic] = full
 
@@ -255,7 +255,8 @@ class BagWriter:
                     full, 'ros2msg', message_definition(full).encode())
             channel = self._channels[topic] = self._writer.register_channel(
                 topic, 'cdr', self._schemas[full],
-                {'offered_qos_profiles': self._offers[topic], 'topic_type_hash': type_hash(full)})
+                {'offered_qos_profiles': offered_qos_profiles(self._offers[topic]),
+                 'topic_type_hash': type_hash(full)})
         return channel
 
     def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
@@ -282,7 +283,7 @@ class BagWriter:
         name = self.path.name
         topics = [{'topic_metadata': {
                        'name': t, 'type': self.types[t], 'serialization_format': 'cdr',
-                       'offered_qos_profiles': yaml.safe_load(self._offers[t]) or [],
+                       'offered_qos_profiles': [q.to_rosbag2() for q in self._offers[t]],
                        'type_description_hash': type_hash(self.types[t])},
                    'message_count': self.counts[t]} for t in self._channels]
         return {'version': BAG_METADATA_VERSION, 'storage_identifier': 'mcap',
