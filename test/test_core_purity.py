@@ -39,6 +39,7 @@ CORE_MODULES = [
     'pip_rover_planner.odometry',
     'pip_rover_planner.fusion',
     'pip_rover_planner.twist',
+    'pip_rover_planner.session',
     'pip_rover_sim.plant',
     'pip_rover_sim.device',
     'pip_rover_sim.bag',
@@ -50,6 +51,7 @@ CORE_MODULES = [
 NOT_CORE = {
     'pip_rover_common.msgs': 'message conversion',
     'pip_rover_common.ros_util': 'node helpers',
+    'pip_rover_common.readiness': 'node helpers (the graph\'s matching)',
     'pip_rover_control.controller_node': 'node',
     'pip_rover_control.prbs_node': 'node',
     'pip_rover_hw.io_node': 'node base',

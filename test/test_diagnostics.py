@@ -49,7 +49,7 @@ def test_a_reporter_publishes_on_a_change_and_once_a_period(executor):
 
 
 def test_a_pose_problem_is_one_state_whatever_its_numbers():
-    from pip_rover_planner.planner_node import problem_kind
+    from pip_rover_planner.session import problem_kind
     a = 'pose is 0.35 s old (more than tracking.max_pose_age_s 0.25)'
     b = 'pose is 1.2e+01 s old (more than tracking.max_pose_age_s 0.25)'
     assert problem_kind(a) == problem_kind(b) != problem_kind('no pose yet')

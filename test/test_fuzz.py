@@ -189,16 +189,15 @@ def test_planner_parameters(executor):
 
     def running(built):
         if built is None:
-            return (node.asked_cfg, node.obstacle, node.tracking_cfg)
-        (asked, _origin, obstacle), tracking, _design = built
-        return (asked, obstacle, tracking)
+            return (node.session.asked, node.session.obstacle, node.session.tracking)
+        return (built.planning, built.obstacle, built.tracking)
 
     @settings(max_examples=max(10, PROFILE.max_examples // 2))
     @given(parameter_sets(PARAMETERS))
     def prop(steps):
         apply_sets(node, steps)
         held_is_valid_and_in_force(node, running)
-        assert np.all(np.isfinite(node.plan.poses))
+        assert np.all(np.isfinite(node.session.plan.poses))
     prop()
 
 
@@ -305,7 +304,8 @@ def test_planner_topics(executor):
 
     from pip_rover_common.ros_util import LATCHED
     from pip_rover_planner.planner_node import PathPlannerNode
-    node = make_node(executor, PathPlannerNode, 'path_planner', {'start_pose_wait_s': 0.0})
+    # Open loop: ready without the wheel loops, so every pose fuzzed is a sample answered.
+    node = make_node(executor, PathPlannerNode, 'path_planner', {'tracking.mode': 'open_loop'})
     probe = _probe(executor)
     refs = listen(probe, JointState, 'plan/wheel_reference')
     pubs = {'obstacle': probe.create_publisher(PolygonStamped, 'obstacle', 10),
@@ -334,10 +334,13 @@ def test_planner_topics(executor):
             pubs[topic].publish(msg)
         for _ in range(3):
             executor.spin_once(timeout_sec=0.005)
-        _limit_check(refs, node.cfg.max_wheel_speed_rad_s)
+        _limit_check(refs, node.session.cfg.max_wheel_speed_rad_s)
+        answered[0] += len(refs)
         refs.clear()
-        assert np.all(np.isfinite(node.plan.poses))
+        assert np.all(np.isfinite(node.session.plan.poses))
+    answered = [0]
     prop()
+    assert answered[0] > 0          # the poses were samples, answered
 
 
 def _polygon(cls, point, frame, pts):

@@ -42,18 +42,18 @@ def test_full_graph_in_process_reaches_the_goal(executor):
                         params(MATCHED, 'path_planner', use_sim_time=True))
     sim = make_node(executor, RoverSimNode, 'rover_sim',
                     params(MATCHED, 'rover_sim', fast=True, fast_timeout_s=0.5,
-                           fast_wait_nodes=['odometry', 'path_planner']))
-    spin_until(executor, lambda: planner.plan_done and sim.plant.k > 0
+                           wait_for_nodes=['odometry', 'path_planner']))
+    spin_until(executor, lambda: planner.session.finished and sim.plant.k > 0
                and abs(sim.plant.true_speed_rad_s('left')) < 1e-4
                and abs(sim.plant.true_speed_rad_s('right')) < 1e-4, timeout_s=180)
-    end = planner.tracker.goal
+    end = planner.session.tracker.goal
     truth = sim.plant.pose
     assert math.hypot(truth.x - end.x, truth.y - end.y) <= 0.05
     assert abs(math.degrees(truth.yaw - end.yaw)) <= 0.1
     est = odo.core.pose
     assert math.hypot(est.x - truth.x, est.y - truth.y) <= 1e-6     # noise-free: odometry = truth
-    assert planner.plan.status == 'avoid' and planner.plan.min_clearance_m >= 0.3 - 1e-9
-    assert planner.tracker.status.goal_reached and planner.tracker.status.mode == 'closed_loop'
+    assert planner.session.plan.status == 'avoid' and planner.session.plan.min_clearance_m >= 0.3 - 1e-9
+    assert planner.session.tracker.status.goal_reached and planner.session.tracker.status.mode == 'closed_loop'
     assert sim.lock_step.timeouts == 0
 
 
@@ -123,7 +123,7 @@ def test_in_process_mission_is_the_multi_process_one_to_the_byte(tmp_path):
     assert (tmp_path / 'one' / 'mission.csv').read_bytes() == a
     assert together['true_final_position_error_m'] == apart['true_final_position_error_m']
     log = (tmp_path / 'one' / 'logs' / 'nodes.log').read_text()
-    assert '[path_planner]: plan finished' in log and '[rover_sim]: graph matched' in log
+    assert '[path_planner]: plan finished' in log and '[rover_sim]: graph ready: stepping' in log
 
 
 def test_mission_paper_configuration_open_loop_is_the_paper(tmp_path):
@@ -178,9 +178,9 @@ def test_odometry_trajectory_keeps_the_newest_poses(executor):
 def test_seeded_noisy_missions_are_byte_identical(tmp_path):
     """Eight fast-mode missions with a seeded tachometer noise of 0.05 rad/s, a process per
     node and in one process in turn, give the same mission.csv to the byte: the lock step
-    pairs by stamp, tick 0 starts once the graph is matched, the planner pairs each tick
-    with the pose of the sample before and answers a tick asked twice once, and the noise
-    is drawn by sample index.  Each is cut at 20 s to keep the test short."""
+    pairs by stamp, tick 0 comes once every node says ready, each sample's pose makes the
+    next sample's references (answered once), and the noise is drawn by sample index.
+    Each is cut at 20 s to keep the test short."""
     data = yaml.safe_load(MATCHED.read_text())
     data['/**/rover_sim']['ros__parameters'].update(tach_noise_std_rad_s=0.05, seed=11)
     config = tmp_path / 'noisy.yaml'
@@ -231,8 +231,8 @@ def test_noisy_rover_comes_to_an_exact_stop_after_the_plan(executor):
                                **{'obstacle.enabled': False}))
     sim = make_node(executor, RoverSimNode, 'rover_sim',
                     params(MATCHED, 'rover_sim', fast=True, fast_timeout_s=0.5, seed=4,
-                           tach_noise_std_rad_s=0.2, fast_wait_nodes=['path_planner']))
-    spin_until(executor, lambda: planner.plan_done, timeout_s=120)
+                           tach_noise_std_rad_s=0.2, wait_for_nodes=['path_planner']))
+    spin_until(executor, lambda: planner.session.finished, timeout_s=120)
     k_end = sim.plant.k
     rows = []
     spin_until(executor, lambda: rows.append(

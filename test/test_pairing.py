@@ -81,6 +81,8 @@ def test_lock_step_answers_each_sample_with_its_own_ticks_reference(seed):
     np.testing.assert_allclose([answers[k * T_NS] for k in range(1, n + 1)],
                                oracle(ys, paired), rtol=0, atol=1e-12)
     assert ctrl.status.old_samples == sum(o.count('S') - 1 for o in orders)
+    # Its own tick's reference wherever that one came (a lost one: the newest before it).
+    assert ctrl.status.own_references == sum('R' in o for o in orders)
 
 
 @pytest.mark.parametrize('seed', range(3))
@@ -100,6 +102,8 @@ def test_real_time_uses_the_newest_reference_not_in_the_future_and_never_waits(s
         r = refs[k] if 'R' in order else r
     np.testing.assert_allclose([answers[k * T_NS] for k in range(1, n + 1)],
                                oracle(ys, paired), rtol=0, atol=1e-12)
+    # Its own tick's reference only where that one came before the sample.
+    assert ctrl.status.own_references == sum('R' in o[:o.index('S')] for o in orders)
 
 
 def test_a_reference_stamped_zero_stands_from_the_next_sample_and_never_waits():

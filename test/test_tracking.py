@@ -318,7 +318,7 @@ def test_plans_stay_within_the_wheels_reach():
     """Drive limited to 30 %: the right motor reaches 1.2775 rpm/% x 30 = 38.3 rpm = 4.01 rad/s,
     so the planner plans with wheel speeds up to 90 % of that and cruises at 80 % of those;
     every wheel reference of the plan is then within reach."""
-    from pip_rover_planner.planner_node import within_reach
+    from pip_rover_planner.session import within_reach
     cfg = PlannerConfig(geometry=G)
     reach = {'left': 1.2639 / 0.75 * 30 * 2 * math.pi / 60, 'right': 0.9572 / 0.7493 * 30 * 2 * math.pi / 60}
     assert within_reach(cfg, {'left': 100.0, 'right': 100.0}) == cfg
@@ -352,61 +352,66 @@ def test_tracking_mode_switches_live_without_a_new_plan(executor):
     planner = make_node(executor, PathPlannerNode, 'path_planner', {})
     for side, d in PAPER.items():              # the controllers' closed loops, as they publish them
         planner._on_closed_loop(side, loop_message(side, d))
-    spin_until(executor, lambda: planner.design is not None)
-    plan = planner.plan
+    spin_until(executor, lambda: planner.session.design is not None)
+    plan = planner.session.plan
     ok = planner.set_parameters([Parameter('tracking.mode', value='open_loop')])
-    assert ok[0].successful and planner.tracker.config.mode == 'open_loop'
-    assert planner.plan is plan
+    assert ok[0].successful and planner.session.tracker.config.mode == 'open_loop'
+    assert planner.session.plan is plan
     bad = planner.set_parameters([Parameter('tracking.mode', value='sideways')])
     assert not bad[0].successful and 'tracking.mode' in bad[0].reason
     bad = planner.set_parameters([Parameter('tracking.bandwidth_rad_s', value=3.0)])
     assert not bad[0].successful and 'unstable' in bad[0].reason
-    assert planner.tracker.config.mode == 'open_loop' and planner.design.bandwidth_rad_s < 1.0
+    assert planner.session.tracker.config.mode == 'open_loop' and planner.session.design.bandwidth_rad_s < 1.0
 
 
 @pytest.mark.ros
-def test_a_lock_step_tick_asked_twice_is_answered_once(executor):
-    """A lock-step sim asks for tick 0's references until they come, and tick 0 then
-    sends /clock t0 again: the planner answers a repeated tick with the same references,
-    its tracker stepped once.  Before, the second tick 0 stepped the equaliser twice and
-    every later reference depended on how often tick 0 was asked (an in-process mission
-    and a multi-process one then differed from sample 1 on)."""
+def test_a_samples_pose_brings_the_references_of_the_next_sample(executor):
+    """The one clock: the pose of sample k brings the references of sample k+1, stamped
+    for it; a pose given twice is answered once; a sample whose pose does not come within
+    tracking.max_pose_age_s of wall time is answered from its joint states, counted."""
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
+    from sensor_msgs.msg import JointState
 
     from helpers import make_node, spin_until
     from pip_rover_common import msgs
     from pip_rover_planner.planner_node import PathPlannerNode
-    planners, refs = {}, {}
-    for name in ('asked_once', 'asked_thrice'):
-        p = planners[name] = make_node(executor, PathPlannerNode, name,
-                                       {'use_sim_time': True, 'lock_step': True})
-        for side, d in PAPER.items():
-            p._on_closed_loop(side, loop_message(side, d))
-        refs[name] = []
-        publish = p._publish_references
-        p._publish_references = lambda stamp, wl, wr, out=refs[name], f=publish: (
-            out.append((stamp, wl, wr)), f(stamp, wl, wr))
-    probe = Node('pose_source', context=executor.context)
+    planner = make_node(executor, PathPlannerNode, 'path_planner',
+                        {'obstacle.enabled': False, 'tracking.max_pose_age_s': 0.2})
+    for side, d in PAPER.items():
+        planner._on_closed_loop(side, loop_message(side, d))
+    refs = []
+    probe = Node('io_and_odometry', context=executor.context)
     executor.add_node(probe)
+    probe.create_subscription(JointState, 'plan/wheel_reference',
+                              lambda m: refs.append(msgs.stamp_to_ns(m.header.stamp)), 100)
     odom = probe.create_publisher(Odometry, 'odom', 10)
-    spin_until(executor, lambda: all(p.design is not None and p._pose_sub.get_publisher_count()
-                                     for p in planners.values()))
-    step = int(T * 1e9)
-    t0 = 1_000_000_000
-    for k in range(6):
-        now = t0 + k * step
-        for name, p in planners.items():
-            for _ in range(3 if name == 'asked_thrice' and k == 0 else 1):
-                p._tick(now)
-        odom.publish(msgs.odometry(Pose2D(0.02 * k, 0.0, 0.0), 0.1, 0.0, msgs.ns_to_stamp(now),
-                                   'odom', 'base_link'))
-        spin_until(executor, lambda now=now: all(any(s == now for s, _, _ in p._poses)
-                                                 for p in planners.values()))
-    once, thrice = refs['asked_once'], refs['asked_thrice']
-    assert [r[0] for r in once] == [t0 + k * step for k in range(6)]
-    assert thrice[:3] == [once[0]] * 3                         # the same answer, three times
-    assert thrice[3:] == once[1:]                              # and the same from then on
+    joints = probe.create_publisher(JointState, 'joint_states', 10)
+    spin_until(executor, lambda: odom.get_subscription_count() and joints.get_subscription_count()
+               and planner.readiness.ready and probe.count_publishers('plan/wheel_reference'))
+    step, t0 = int(T * 1e9), 1_000_000_000
+
+    def sample(k, *, pose=True, times=1):
+        stamp = msgs.ns_to_stamp(t0 + k * step)
+        js = JointState()
+        js.header.stamp = stamp
+        js.velocity = [0.0, 0.0]
+        joints.publish(js)
+        for _ in range(times if pose else 0):
+            odom.publish(msgs.odometry(Pose2D(0.0, 0.0, 0.0), 0.0, 0.0, stamp, 'odom', 'base_link'))
+    for k in range(5):
+        sample(k, times=2 if k == 2 else 1)
+        spin_until(executor, lambda k=k: len(refs) == k + 1)
+    assert refs == [t0 + (k + 1) * step for k in range(5)]
+    executor.spin_once(timeout_sec=0.1)
+    assert len(refs) == 5                                       # pose 2 twice: answered once
+    assert planner.session.start_source == 'parameters'
+    sample(5, pose=False)
+    t = time.monotonic()
+    spin_until(executor, lambda: len(refs) == 6, timeout_s=5)
+    assert time.monotonic() - t >= 0.2 and refs[-1] == t0 + 6 * step
+    assert planner.session.pose_timeouts == 1
+    assert planner.session.status.pose_problem == 'no pose on odom'
 
 
 @pytest.mark.ros
@@ -435,7 +440,7 @@ def test_planner_shows_the_obstacle_path_and_goal(executor):
     assert (box.pose.position.x, box.pose.position.y) == pytest.approx((10.0, 0.3))
     assert line.type == Marker.LINE_STRIP and len(line.points) > 100
     assert (goal.pose.position.x, goal.pose.position.y) == pytest.approx(
-        (planner.tracker.goal.x, planner.tracker.goal.y))
+        (planner.session.goal.x, planner.session.goal.y))
     assert all(m.header.frame_id == 'odom' for m in got['markers'].markers)
 
 
@@ -452,9 +457,9 @@ def test_planner_survives_replanning_from_a_stop_plan(executor):
     from pip_rover_planner.planner_node import PathPlannerNode
     planner = make_node(executor, PathPlannerNode, 'path_planner', {'obstacle.x': 1.0})
     assert planner.set_parameters([Parameter('obstacle.size', value=50.0)])[0].successful
-    assert planner.plan.status == 'stop'
+    assert planner.session.plan.status == 'stop'
     assert planner.set_parameters([Parameter('obstacle.y', value=0.0)])[0].successful
-    assert planner.plan.status == 'stop'
+    assert planner.session.plan.status == 'stop'
     probe = Node('obstacles', context=executor.context)
     executor.add_node(probe)
     pub = probe.create_publisher(PolygonStamped, 'obstacle', 10)
@@ -465,9 +470,9 @@ def test_planner_survives_replanning_from_a_stop_plan(executor):
                           ((-1e30, -1e30), (1e30, -1e30), (1e30, 1e30), (-1e30, 1e30))]
     for _ in range(2):
         pub.publish(msg)
-    spin_until(executor, lambda: planner.obstacle.vertices[0][0] < -1e29)
+    spin_until(executor, lambda: planner.session.obstacle.vertices[0][0] < -1e29)
     executor.spin_once(timeout_sec=0.2)
-    assert planner.plan.status == 'stop'
+    assert planner.session.plan.status == 'stop'
 
 
 def test_bad_obstacle_messages_are_said_once_per_change_and_counted(executor, capfd):
@@ -517,8 +522,8 @@ def _odometry(x, y, yaw, stamp, frame='odom'):
 
 
 def test_a_restarted_planner_plans_from_where_the_rover_is(executor):
-    """Issue 15, defect 8: a restarted path_planner planned to (20, 0) from the origin while
-    odometry had the rover at (14.6, -18.3). With a fresh pose that is not at start.*, the
+    """A restarted path_planner planned to (20, 0) from the origin while odometry had the
+    rover at (14.6, -18.3). The first sample's pose, away from start.*, is the start: the
     plan starts at the pose, along its heading."""
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
@@ -528,34 +533,46 @@ def test_a_restarted_planner_plans_from_where_the_rover_is(executor):
     odom = Node('odometry', context=executor.context)
     executor.add_node(odom)
     pub = odom.create_publisher(Odometry, 'odom', 10)
-    planner = make_node(executor, PathPlannerNode, 'path_planner', {'obstacle.enabled': False})
-    spin_until(executor, lambda: pub.get_subscription_count() > 0)
+    planner = make_node(executor, PathPlannerNode, 'path_planner',
+                        {'obstacle.enabled': False, 'tracking.mode': 'open_loop'})
+    spin_until(executor, lambda: pub.get_subscription_count() > 0 and planner.readiness.ready)
     x, y, yaw = 14.6, -18.3, 0.5
 
     def publish_and_started():
         pub.publish(_odometry(x, y, yaw, odom.get_clock().now().to_msg()))
-        return planner.start_source is not None
+        return bool(planner.session.start_source)
     spin_until(executor, publish_and_started, timeout_s=5)
-    assert planner.start_source == 'pose'
-    np.testing.assert_allclose(planner.plan.poses[0][:3], [x, y, yaw], atol=1e-9)
-    goal = planner.tracker.goal
+    assert planner.session.start_source == 'pose'
+    np.testing.assert_allclose(planner.session.plan.poses[0][:3], [x, y, yaw], atol=1e-9)
+    goal = planner.session.goal
     np.testing.assert_allclose([goal.x, goal.y], [x + 20 * np.cos(yaw), y + 20 * np.sin(yaw)],
                                atol=1e-6)
 
 
 def test_without_a_pose_the_planner_says_it_plans_from_start(executor, capfd):
-    """No pose within start_pose_wait_s: the plan starts at start.*, and the log says so."""
+    """No publisher of the pose: the first sample's joint states start the plan at
+    start.*, and the log says so."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
     from helpers import make_node, spin_until
     from pip_rover_planner.planner_node import PathPlannerNode
-    planner = make_node(executor, PathPlannerNode, 'path_planner', {'start_pose_wait_s': 0.3})
-    t0 = time.monotonic()
-    spin_until(executor, lambda: planner.start_source is not None, timeout_s=5)
-    assert time.monotonic() - t0 >= 0.3
-    assert planner.start_source == 'parameters'
-    np.testing.assert_allclose(planner.plan.poses[0][:2], [0.0, 0.0])
-    err = capfd.readouterr().err
-    assert 'no fresh pose on odom within 0.3 s: planning from start.* (0.00, 0.00, 0.0 deg)' in err
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'tracking.mode': 'open_loop'})
+    io = Node('wheel_io', context=executor.context)
+    executor.add_node(io)
+    pub = io.create_publisher(JointState, 'joint_states', 10)
+    spin_until(executor, lambda: pub.get_subscription_count() > 0 and planner.readiness.ready)
 
+    def publish_and_started():
+        js = JointState()
+        js.header.stamp = io.get_clock().now().to_msg()
+        pub.publish(js)
+        return bool(planner.session.start_source)
+    spin_until(executor, publish_and_started, timeout_s=5)
+    assert planner.session.start_source == 'parameters'
+    np.testing.assert_allclose(planner.session.plan.poses[0][:2], [0.0, 0.0])
+    err = capfd.readouterr().err
+    assert 'no pose at the first sample: planning from start.* (0.00, 0.00, 0.0 deg)' in err
 
 
 def test_a_closed_loop_that_overflows_when_normalised_is_refused():

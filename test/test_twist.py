@@ -86,7 +86,7 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
                       {'use_sim_time': True, 'angular.z.max_velocity': 1.0})
     sim = make_node(executor, RoverSimNode, 'rover_sim',
                     dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.5,
-                         fast_wait_nodes=['twist_to_wheels']))
+                         wait_for_nodes=['twist_to_wheels']))
     probe = Node('teleop', context=executor.context)
     executor.add_node(probe)
     pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
@@ -130,13 +130,24 @@ def test_only_the_enabled_source_drives_the_wheels(executor):
     for side in ('left', 'right'):
         probe.create_subscription(JointState, f'wheel/{side}/reference',
                                   lambda m, side=side: got.append((side, m.velocity[0])), 50)
-    planner = make_node(executor, PathPlannerNode, 'path_planner', {'enabled': False})
+    planner = make_node(executor, PathPlannerNode, 'path_planner',
+                        {'enabled': False, 'tracking.mode': 'open_loop'})
     twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
-    spin_until(executor, lambda: len(got) >= 40, timeout_s=20)
+    joints = probe.create_publisher(JointState, 'joint_states', 10)   # the I/O node's samples
+
+    def sample(done):
+        js = JointState()
+        js.header.stamp = probe.get_clock().now().to_msg()
+        joints.publish(js)
+        for _ in range(5):                  # the sample's callbacks: both nodes', the probe's
+            executor.spin_once(timeout_sec=0.01)
+        return done()
+    spin_until(executor, lambda: sample(lambda: len(got) >= 40), timeout_s=20)
     assert all(value == 0.0 for _, value in got)          # the twist node, timed out: at rest
     ok = twist.set_parameters([Parameter('enabled', value=False)])
     ok += planner.set_parameters([Parameter('enabled', value=True)])
     assert all(r.successful for r in ok)
     got.clear()
-    spin_until(executor, lambda: any(value > 0.0 for _, value in got), timeout_s=20)
-    assert planner.enabled and not twist.enabled
+    spin_until(executor, lambda: sample(lambda: any(value > 0.0 for _, value in got)),
+               timeout_s=20)
+    assert planner.session.enabled and not twist.enabled

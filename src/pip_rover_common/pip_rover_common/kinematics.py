@@ -15,6 +15,10 @@ from dataclasses import dataclass
 
 from pip_rover_common import validate as v
 
+#: A pose covariance's heading variance (rad^2) at or above which the pose carries no
+#: heading: what rover_sim puts in a fix without one, and what the fusion reads so.
+NO_HEADING_VARIANCE = 1e4
+
 
 @dataclass(frozen=True)
 class Pose2D:

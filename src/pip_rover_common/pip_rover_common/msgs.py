@@ -1,7 +1,7 @@
 """Message conversion: the one place it happens.
 
-Poses, odometry and paths (odometry, planner, rover_sim's ground truth), the
-planner's obstacle and markers for rviz2 or Foxglove, the wheel loop's stamped
+Poses, odometry and paths (odometry, planner, rover_sim's ground truth), polygons
+(the planner's obstacle), the wheel loop's stamped
 one-joint JointState messages (speeds, references, commands), and a wheel's
 closed loop (``pip_rover_interfaces/ClosedLoop``).
 """
@@ -12,13 +12,12 @@ import math
 from typing import Iterable, NamedTuple, Sequence
 
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import (Point, Point32, PolygonStamped, Pose, PoseStamped, Quaternion,
+from geometry_msgs.msg import (Point32, PolygonStamped, Pose, PoseStamped, Quaternion,
                                TransformStamped)
 from nav_msgs.msg import Odometry, Path
 from pip_rover_interfaces.msg import ClosedLoop
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
-from visualization_msgs.msg import Marker, MarkerArray
 
 from .kinematics import Pose2D, quaternion_to_yaw  # noqa: F401 - re-exported with the helpers
 
@@ -101,54 +100,6 @@ def polygon(vertices: Sequence[Sequence[float]], stamp: Time, frame_id: str) -> 
     msg.header.frame_id = frame_id
     msg.polygon.points = [Point32(x=float(x), y=float(y), z=0.0) for x, y in vertices]
     return msg
-
-
-#: The markers' namespace in rviz2's display list.
-MARKER_NAMESPACE = 'pip_rover'
-
-
-def plan_markers(vertices: Sequence[Sequence[float]] | None, path_poses: Sequence[Pose2D],
-                 goal: Pose2D, stamp: Time, frame_id: str) -> MarkerArray:
-    """rviz2/Foxglove markers of a plan: the obstacle as a box (its footprint's bounding
-    box, as tall as it is wide, as the paper's cube) and its outline, the path as a line
-    strip and the goal as an arrow.  Each marker replaces the one of the same id."""
-    out = MarkerArray()
-
-    def marker(mid: int, kind: int, rgba: tuple[float, float, float, float]) -> Marker:
-        m = Marker()
-        m.header.stamp = stamp
-        m.header.frame_id = frame_id
-        m.ns, m.id, m.type = MARKER_NAMESPACE, mid, kind
-        m.action = Marker.ADD
-        m.pose.orientation.w = 1.0
-        m.color.r, m.color.g, m.color.b, m.color.a = rgba
-        return m
-    if vertices:
-        xs, ys = [float(x) for x, _ in vertices], [float(y) for _, y in vertices]
-        box = marker(0, Marker.CUBE, (0.6, 0.6, 0.6, 0.8))
-        side = max(max(xs) - min(xs), max(ys) - min(ys))
-        box.pose.position.x, box.pose.position.y = (max(xs) + min(xs)) / 2, (max(ys) + min(ys)) / 2
-        box.pose.position.z = side / 2
-        box.scale.x, box.scale.y, box.scale.z = max(xs) - min(xs), max(ys) - min(ys), side
-        outline = marker(1, Marker.LINE_STRIP, (0.9, 0.2, 0.2, 1.0))
-        outline.scale.x = 0.03
-        outline.points = [Point(x=x, y=y, z=0.0) for x, y in zip(xs + xs[:1], ys + ys[:1],
-                                                                 strict=True)]
-        out.markers += [box, outline]
-    else:
-        for mid in (0, 1):
-            gone = marker(mid, Marker.CUBE, (0.0, 0.0, 0.0, 0.0))
-            gone.action = Marker.DELETE
-            out.markers.append(gone)
-    line = marker(2, Marker.LINE_STRIP, (0.1, 0.4, 0.9, 1.0))
-    line.scale.x = 0.03
-    line.points = [Point(x=float(p.x), y=float(p.y), z=0.0) for p in path_poses]
-    arrow = marker(3, Marker.ARROW, (0.1, 0.7, 0.2, 1.0))
-    arrow.pose.position.x, arrow.pose.position.y = float(goal.x), float(goal.y)
-    arrow.pose.orientation = yaw_to_quaternion(goal.yaw)
-    arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.6, 0.08, 0.08
-    out.markers += [line, arrow]
-    return out
 
 
 def pose_from_odometry(msg: Odometry) -> Pose2D:

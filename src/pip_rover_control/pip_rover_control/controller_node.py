@@ -36,6 +36,7 @@ from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
+from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
 from .tdc import ActuatorLimits, PIPDesign, TransferFunction, closed_loop_tf, load_model
 from .wheel import ControllerConfig, DesignSpec, WheelController, check_design
@@ -46,6 +47,7 @@ PARAMETERS: list[ru.Param] = [
     P('wheel', 'left', 'which wheel: left or right', fixed=True),
     P('lock_step', False, 'lock-step simulation (needs use_sim_time): a sample waits for the '
       'reference stamped for its own tick', fixed=True),
+    WAIT_FOR_NODES,
     P('sample_rate_hz', 20.0, 'the wheel loop\'s sampling rate (the I/O node\'s, shared in the '
       'params file): model.sample_time_s must match it', (1.0, 1000.0), fixed=True),
     P('model_file', '', 'YAML model file written by identify; when set it replaces model.*'),
@@ -146,6 +148,7 @@ class PIPControllerNode(Node):
         # node's clock: the reporter reads time.monotonic_ns on every command.
         self.create_timer(DIAG_PERIOD_S / 2, self._diagnostics_without_samples,
                           clock=ru.steady_clock())
+        self.readiness = Readiness(self, values['wait_for_nodes'] or [])
         self.get_logger().info(self._describe())
 
     # --- topics --------------------------------------------------------
@@ -222,6 +225,7 @@ class PIPControllerNode(Node):
                   'standstill_events': st.standstill_events,
                   'sample_period_mismatch_s': st.sample_period_mismatch_s,
                   'rejected_references': st.rejected_references,
+                  'own_references': st.own_references,
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,
                   'command': st.last_u, 'gains': list(self.core.design.k.round(6)),
                   'settling_samples': self.core.design.metrics.settling_samples}

@@ -10,7 +10,8 @@ Pairing is by stamp (:class:`ReferenceBook`): a sample is answered with the newe
 reference whose stamp is not in its future; a reference stamped 0 (typed by hand)
 stands from the next sample on.  In lock step a sample also waits for the
 reference of its own tick, until a reference at or after its stamp or a later
-sample arrives.
+sample arrives.  References for sample k+1 are made from sample k, so sample 0 (for
+which none is made) is answered at rest when the references of sample 1 come.
 
 Units: topics carry rad/s; the model may be in rpm (the paper's) or rad/s and
 its input is percent of the drive voltage.  Conversion happens here, once.
@@ -234,6 +235,9 @@ class WheelStatus:
     #: is 0 and nothing integrates (see :class:`WheelController`).
     standstill: bool = False
     standstill_events: int = 0
+    #: Samples answered with the reference stamped for that very sample (the others had
+    #: an older one, one typed by hand, or none): how often the graph's one clock held.
+    own_references: int = 0
 
 
 class Command(NamedTuple):
@@ -407,6 +411,9 @@ class WheelController:
         self._last_sample_ns = now_ns
         r = self.reference_rad_s(stamp_ns)
         self.status.samples += 1
+        got = self.references.at(stamp_ns)
+        self.status.own_references += int(got is not None and got[1] == stamp_ns
+                                          and not self.references.by_hand)
         if self._standstill(r, stamp_ns):
             self.status.last_u = 0.0
             return [Command(stamp_ns, 0.0)]

@@ -61,4 +61,4 @@ float64 k_y
 float64 k_theta
 float64 spectral_radius
 
-uint32 pose_wait_timeouts   # lock step: samples that went on without their pose
+uint32 pose_wait_timeouts   # samples answered without their own pose (it came later than tracking.max_pose_age_s of wall time)

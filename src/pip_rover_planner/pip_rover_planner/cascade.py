@@ -68,7 +68,7 @@ def cascade_matrix(gains: TrackingGains, loop: WheelLoop, speed_m_s: float,
     About a straight line at speed V, with both wheels answering like ``loop`` (as
     equalised): the commanded corrections ``c_v = k_x e_x`` and
     ``c_w = V (k_y e_y + k_theta e_theta)`` use the errors of ``latency_samples``
-    ago (the pose of the previous sample, in lock step), pass through ``loop`` to the
+    ago (the pose of the previous sample, as the graph runs), pass through ``loop`` to the
     actual speed deviations ``dv``, ``dw``, and the errors move by the trapezoid of
     the arcs: ``e_x' = -dv``, ``e_y' = V e_theta``, ``e_theta' = -dw``.
     """
@@ -146,7 +146,6 @@ class TrackingConfig:
     equalise: bool = True
     bandwidth_rad_s: float = 0.0
     damping: float = 1.0
-    latency_samples: int = 1
     blend_s: float = 1.0
     xy_goal_tolerance_m: float = 0.05
     yaw_goal_tolerance_rad: float = math.radians(0.5)
@@ -165,12 +164,14 @@ class TrackingConfig:
                      'max_cross_track_m', 'max_pose_age_s', 'approach_timeout_s'):
             v.real_scalar(f'tracking.{name}', getattr(self, name), positive=True)
         v.real_scalar('tracking.goal_settle_s', self.goal_settle_s, nonnegative=True)
-        v.integer('tracking.latency_samples', self.latency_samples, minimum=0)
         v.integer('tracking.max_replans', self.max_replans, minimum=0)
         v.real_scalar('tracking.min_wheel_speed_rad_s', self.min_wheel_speed_rad_s)
 
 
 AUTO_BANDWIDTH_FRACTION = 0.5
+#: Samples between a pose and the references made from it: the planner answers sample k
+#: with the references of sample k+1 (:mod:`.session`), in real time and lock step alike.
+POSE_LATENCY_SAMPLES = 1
 #: The final approach's speed limit, as a fraction of the plan's top speed.
 APPROACH_SPEED_FRACTION = 0.1
 #: The final approach ends within this fraction of the goal tolerances.
@@ -215,6 +216,6 @@ def design_tracking(loops: dict[str, WheelLoop], config: TrackingConfig,
         target = loops[slow]
     bw = config.bandwidth_rad_s or AUTO_BANDWIDTH_FRACTION * target.bandwidth_rad_s()
     gains = gains_from_spec(bw, config.damping, speed_m_s)
-    rho = cascade_check(gains, target, speed_m_s, config.latency_samples)
+    rho = cascade_check(gains, target, speed_m_s, POSE_LATENCY_SAMPLES)
     return TrackingDesign(loops=dict(loops), slow=slow, prefilters=prefilters, gains=gains,
                           bandwidth_rad_s=bw, spectral_radius=rho)

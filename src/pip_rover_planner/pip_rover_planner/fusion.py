@@ -38,10 +38,7 @@ import scipy.stats
 from numpy.typing import ArrayLike, NDArray
 
 from pip_rover_common import validate as v
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, wrap_angle
-
-#: Heading variance (rad^2) at or above which a fix is taken to carry no heading.
-NO_HEADING_VARIANCE = 1e4
+from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D, wrap_angle
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from std_srvs.srv import Trigger
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, frame_between
+from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
 try:                                    # apt's, or the one scripts/setup builds on path (b)
     from tf2_msgs.msg import TFMessage
@@ -64,6 +65,7 @@ PARAMETERS: list[ru.Param] = [
     P('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6), fixed=True),
     P('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6), fixed=True),
     P('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0), fixed=True),
+    WAIT_FOR_NODES,
     P('trajectory_every', 20, 'publish trajectory every this many samples', (1, 100000), fixed=True),
     P('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
      '10 min at 20 Hz), so that a long run neither grows without bound nor slows down',
@@ -143,6 +145,7 @@ class OdometryNode(Node):
         self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
         self._rejected_seen = 0
         self._last_reject_ns = -(1 << 62)
+        self.readiness = Readiness(self, v['wait_for_nodes'] or [])
         self._rejecting = False
 
     def _on_joints(self, msg: JointState) -> None:

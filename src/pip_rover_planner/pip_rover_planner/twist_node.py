@@ -4,14 +4,19 @@
   as diff_drive_controller in Jazzy), or geometry_msgs/Twist (``use_stamped:=false``,
   as teleop_twist_keyboard and Nav2 can send); ``linear.x`` and ``angular.z`` are
   used, the rest of a planar robot's twist ignored;
+* sub ``joint_states`` (sensor_msgs/JointState): the I/O node's samples, the one clock;
 * pub ``wheel/left/reference``, ``wheel/right/reference`` (sensor_msgs/JointState,
-  one joint, stamped with the tick, as the planner's) once per sample: on a 20 Hz
-  timer, or with ``use_sim_time`` once per ``/clock`` tick;
+  one joint): sample k's joint states bring the references of sample k+1, stamped for
+  it, as the planner's.  Nothing goes out before the node is ready
+  (:mod:`pip_rover_common.readiness`, with ``wait_for_nodes``);
 * pub ``diagnostics``: whether the command timed out, commands rejected.
 
 The limits (:mod:`.twist`) are diff_drive_controller's, under its parameter names:
 velocity saturation keeps the curvature; a command older than
-``cmd_vel_timeout`` (0.5 s, by this node's clock) brings the rover to rest.
+``cmd_vel_timeout`` (0.5 s) brings the rover to rest.  A command is taken at the next
+sample; its age is measured on the steady clock in real time and on the sample clock
+under a lock-step sim (``use_sim_time``), so a lock-step run does not depend on how
+fast it runs.
 
 **Who has the wheels.** ``path_planner`` and ``twist_to_wheels`` both publish
 wheel references, so exactly one of them may be ``enabled`` (a live parameter on
@@ -21,16 +26,17 @@ disabled planner and an enabled twist_to_wheels can run side by side).
 
 from __future__ import annotations
 
+import time
 from typing import Any, Sequence
 
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry
+from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
 from .twist import TwistLimits, TwistToWheels
 
@@ -52,7 +58,8 @@ PARAMETERS: list[ru.Param] = [
       (-1000.0, 1000.0)),
     P('wheel_radius_m', 0.1, 'wheel radius r', (1e-3, 10.0)),
     P('track_m', 0.5, 'track H', (1e-3, 100.0)),
-    P('sample_rate_hz', 20.0, 'reference rate', (1.0, 1000.0), fixed=True),
+    P('sample_rate_hz', 20.0, 'the I/O node\'s sample rate', (1.0, 1000.0), fixed=True),
+    WAIT_FOR_NODES,
     P('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
       'JointState names of the left and right wheel', fixed=True),
 ]
@@ -88,31 +95,40 @@ class TwistToWheelsNode(Node):
                                      lambda m: self._on_twist(m.twist), 10)
         else:
             self.create_subscription(Twist, 'cmd_vel', self._on_twist, 10)
+        self.period_ns = int(round(self.period_s * 1e9))
+        self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self._last_tick_ns: int | None = None
-        if self.get_parameter('use_sim_time').value:
-            self.create_subscription(Clock, '/clock', lambda m: self._tick(
-                m.clock.sec * 1_000_000_000 + m.clock.nanosec), 10)
-        else:
-            self.create_timer(self.period_s, lambda: self._tick(self.get_clock().now().nanoseconds))
+        self.readiness = Readiness(self, v['wait_for_nodes'] or [])
+        self.create_subscription(JointState, 'joint_states',
+                                 lambda m: self._tick(msgs.stamp_to_ns(m.header.stamp)),
+                                 ru.SAMPLE_DEPTH)
         self.create_timer(1.0, self._check, clock=ru.steady_clock())
         ru.validated_parameters(self, PARAMETERS, limits_from_parameters, self._apply)
 
-    def _on_twist(self, msg: Twist) -> None:
-        self.core.command(msg.linear.x, msg.angular.z, self.get_clock().now().nanoseconds * 1e-9)
+    def _now_s(self) -> float:
+        """The time a command's age is measured on: the sample clock under a lock-step
+        sim (its /clock), the steady clock in real time."""
+        return (self.get_clock().now().nanoseconds if self.sim_time
+                else time.monotonic_ns()) * 1e-9
 
-    def _tick(self, now_ns: int) -> None:
-        if not self.enabled:
+    def _on_twist(self, msg: Twist) -> None:
+        self.core.command(msg.linear.x, msg.angular.z, self._now_s())
+
+    def _tick(self, stamp_ns: int) -> None:
+        """Sample ``stamp_ns``: the references of the next sample."""
+        if not self.enabled or (self._last_tick_ns is not None and stamp_ns <= self._last_tick_ns):
             return
-        # Nothing goes out until both controllers listen (as the planner: a reference
-        # reaching one wheel and not the other would turn the rover).
-        if any(p.get_subscription_count() == 0 for p in self._pubs.values()):
+        # Nothing goes out until the node is ready (as the planner: a reference reaching
+        # one wheel and not the other would turn the rover).
+        if not self.readiness.check():
             return
-        dt = self.period_s if self._last_tick_ns is None else max(
-            0.0, (now_ns - self._last_tick_ns) * 1e-9)
-        self._last_tick_ns = now_ns
-        wl, wr = self.core.step(now_ns * 1e-9, min(dt, 10 * self.period_s))
+        dt = self.period_s if self._last_tick_ns is None else (stamp_ns - self._last_tick_ns) * 1e-9
+        self._last_tick_ns = stamp_ns
+        out_ns = stamp_ns + self.period_ns
+        wl, wr = self.core.step(out_ns * 1e-9 if self.sim_time else self._now_s(),
+                                min(dt, 10 * self.period_s))
         for side, w in (('left', wl), ('right', wr)):
-            self._pubs[side].publish(self._msgs[side](now_ns, w))
+            self._pubs[side].publish(self._msgs[side](out_ns, w))
         if self._diag.changed(*self._state()):
             self._check()
 

@@ -193,9 +193,16 @@ def cross_check(data: dict) -> list[str]:
     return notes
 
 
-#: How long the recorder waits, once it sees odometry's writers, before it lets the
-#: lock step start (the writers' side of the match completes a moment later).
-MATCH_SETTLE_S = 1.0
+#: Which node waits for which before it says ready (``wait_for_nodes``, the rule of
+#: :mod:`pip_rover_common.readiness`): the nodes that read its topics.  rover_sim, the
+#: clock, steps only once these also say ready; the planner sends no reference before.
+WAIT_FOR = {
+    'rover_sim': ['left_pip', 'right_pip', 'odometry', 'path_planner', 'mission_monitor'],
+    'left_pip': ['rover_sim', 'path_planner', 'mission_monitor'],
+    'right_pip': ['rover_sim', 'path_planner', 'mission_monitor'],
+    'odometry': ['path_planner', 'mission_monitor'],
+    'path_planner': ['left_pip', 'right_pip', 'mission_monitor'],
+}
 
 #: Every topic of the mission's graph, as the bag records it: (topic, type, latched).
 #: ``pose`` (with fixes) and ``/clock`` (fast mode) are added when the graph has them; the
@@ -217,11 +224,12 @@ GRAPH_TOPICS = [
     ('/plan/status', 'pip_rover_interfaces/msg/PlanStatus', True),
     ('/plan/finished', 'std_msgs/msg/Bool', True),
     ('/plan/wheel_reference', 'sensor_msgs/msg/JointState', False),
+    ('/graph/ready', 'pip_rover_interfaces/msg/NodeReady', True),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', False),
     ('/rosout', 'rcl_interfaces/msg/Log', False),
     ('/parameter_events', 'rcl_interfaces/msg/ParameterEvent', False),
 ]
-#: rover_sim's own topics, subscribed last (see :meth:`Monitor.start_recording`).
+#: rover_sim's own topics.
 SIM_TOPICS = [
     ('/joint_states', 'sensor_msgs/msg/JointState', False),
     ('/sim/ground_truth', 'nav_msgs/msg/Odometry', False),
@@ -275,43 +283,14 @@ class Monitor:
             # heard for nothing costs a callback a message, and /tf is built only if heard).
             graph = [t for t in graph if t[0] in LOG_TOPICS]
             sim = [t for t in sim if t[0] in LOG_TOPICS]
-        self._sim_topics = sim
-        for topic, type_name, latched in graph:
+        for topic, type_name, latched in graph + sim:
             self.recorder.record(topic, type_name, self._qos[latched])
-        self.recording = False
-        self._matched_at: float | None = None
+        # Every subscription is made: the nodes that wait for this one (WAIT_FOR) see it.
+        from pip_rover_common.readiness import Readiness
+        self.readiness = Readiness(self.node, [])
 
     def _on_clock(self, msg) -> None:
         self.sim_now_ns = self._stamp_to_ns(msg.clock)
-
-    def start_recording(self, writers_matched: Callable[[Sequence[str]], bool | None]) -> bool:
-        """Subscribe to rover_sim's own topics once the odometry's are matched (and its
-        fused pose, with fixes).  A lock-step sim waits for this node to subscribe to its
-        topics (``fast_wait_nodes``), so tick 0 comes only when every sample will be
-        recorded.  ``writers_matched(topics)`` says whether the writers of ``topics`` have
-        matched their readers (None: not known here).  Returns whether recording has begun."""
-        if self.recording:
-            return True
-        needed = ['/odom'] + (['/pose'] if self.with_fixes else [])
-        if any(self.recorder.subscription(t).get_publisher_count() == 0 for t in needed):
-            self._matched_at = None
-            return False
-        # Every topic recorded so far, so that the bag has the first messages too.
-        matched = writers_matched(list(self.recorder.types))
-        if matched is False:
-            return False
-        if matched is None:
-            # This reader sees a writer of another process before that writer has matched
-            # the reader, and a sample published in between would not reach it: give the
-            # other side a moment.
-            now = time.monotonic()
-            self._matched_at = self._matched_at or now
-            if now - self._matched_at < MATCH_SETTLE_S:
-                return False
-        for topic, type_name, latched in self._sim_topics:
-            self.recorder.record(topic, type_name, self._qos[latched])
-        self.recording = True
-        return True
 
     def graph_topics(self) -> set[str]:
         """The topics the graph carries now, as this node sees them."""
@@ -326,19 +305,19 @@ class Monitor:
         self.recorder.close()
 
 
-def node_arguments(name: str, remap: str | None, params_file: Path, fast: bool) -> list[str]:
+def node_arguments(name: str, remap: str | None, params_file: Path, fast: bool,
+                   wait_for: dict[str, list[str]] | None = None) -> list[str]:
     """One mission node's ROS arguments (what follows ``--ros-args``): the same in a
-    process of its own and in this one."""
+    process of its own and in this one.  ``wait_for``: who waits for whom (default
+    :data:`WAIT_FOR`, the mission's graph)."""
     args = ['--params-file', str(params_file)]
     if remap:
         args += ['-r', f'__node:={remap}']
-    if name == 'path_planner':
-        args += ['-p', 'wait_for_nodes:=[left_pip, right_pip, mission_monitor]']
+    args += ['-p', f'wait_for_nodes:=[{", ".join((wait_for or WAIT_FOR)[remap or name])}]']
     if fast:
-        args += (['-p', 'fast:=true', '-p', 'fast_timeout_s:=2.0', '-p',
-                  'fast_wait_nodes:=[odometry, path_planner, mission_monitor]']
-                 if name == 'rover_sim' else ['-p', 'use_sim_time:=true'])
-        if remap or name == 'path_planner':      # the controllers and the planner
+        args += (['-p', 'fast:=true', '-p', 'fast_timeout_s:=2.0'] if name == 'rover_sim'
+                 else ['-p', 'use_sim_time:=true'])
+        if remap:                                # the controllers
             args += ['-p', 'lock_step:=true']
     return args
 
@@ -396,10 +375,6 @@ class ProcessGraph:
                 raise MissionError(f'{name} exited with code {p.returncode}; see '
                                    f'{self.logs / (name + ".log")}')
 
-    def writers_matched(self, topics: Sequence[str]) -> bool | None:   # noqa: ARG002
-        """Unknown from here (another process's writers): None."""
-        return None
-
     def stop(self) -> None:
         from pip_rover_common.procs import stop_all
         stop_all(self.procs.values())
@@ -450,15 +425,6 @@ class InProcessGraph:
             if getattr(node, 'finished', False):
                 raise MissionError(f'{name} stopped (code {getattr(node, "exit_code", 0)}); see '
                                    f'{self.log_path}')
-
-    def writers_matched(self, topics: Sequence[str]) -> bool:
-        """Every writer here of ``topics`` has matched every reader discovered on it."""
-        for node in self.nodes.values():
-            for pub in node.publishers:
-                if pub.topic_name in topics and pub.get_subscription_count() < len(
-                        node.get_subscriptions_info_by_topic(pub.topic_name)):
-                    return False
-        return True
 
     def stop(self) -> None:
         try:
@@ -520,14 +486,12 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
     try:
         graph.start(ctx, ex)
         last_print = 0.0
-        rest_since: int | None = None            # stamp (fast) or wall time the rest began
         end_stamp = None
         ended = 'at rest'
         first_sample_wall = None
         travelled, last_xy = 0.0, (0.0, 0.0)
         while not stop.is_set():
             spin_for(ex, 0.01)
-            mon.start_recording(graph.writers_matched)
             wall = time.monotonic() - t_start
             if first_sample_wall is None and log.first_stamp is not None:
                 first_sample_wall = wall
@@ -543,17 +507,9 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
                 ended = 'max sim time'
                 end_stamp = log.first_stamp + int(round(max_sim_time * 1e9))
                 break
-            moving = abs(log.truth[3]) > 1e-4 or abs(log.truth[4]) > 1e-4
-            if log.at_rest() and not moving:
-                # At rest for REST_S: of sim time in fast mode (the same samples every run),
-                # of wall time in real time.
-                now = log.last_stamp if fast else time.monotonic_ns()
-                rest_since = rest_since if rest_since is not None else now
-                if now - rest_since >= int(REST_S * 1e9):
-                    end_stamp = log.last_stamp
-                    break
-            else:
-                rest_since = None
+            if log.at_rest():
+                end_stamp = log.finished_stamp      # a sample: the same in every run
+                break
         if stop.is_set():
             raise MissionError('interrupted')
         # Let the recorder take what is still on its way, up to the last sample.
@@ -590,10 +546,6 @@ def mission_environment() -> int:
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
     return int(os.environ['ROS_DOMAIN_ID'])
-
-
-#: How long the rover must have been at rest, with the plan finished, for the mission to end.
-REST_S = 2.0
 
 
 def spin_for(executor, seconds: float) -> None:

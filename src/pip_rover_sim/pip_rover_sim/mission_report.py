@@ -95,6 +95,7 @@ class MissionLog:
         self.plan_status: dict | None = None
         self.planned_path = np.zeros((0, 3))
         self.plan_finished = False
+        self.finished_stamp: int | None = None
         self.settling_samples: dict[str, int] = {}
         self.lock_step_timeouts: int | None = None
         self.handlers: dict[str, Callable[[Any], None]] = {
@@ -139,6 +140,8 @@ class MissionLog:
 
     def _on_status(self, msg) -> None:
         self.plan_status = plan_status_dict(msg)
+        if msg.finished and self.finished_stamp is None:
+            self.finished_stamp = _ns(msg.header.stamp)
 
     def _on_finished(self, msg) -> None:
         self.plan_finished = bool(msg.data)
@@ -155,8 +158,9 @@ class MissionLog:
 
     def at_rest(self) -> bool:
         """The planner says finished: its references are 0 for good and both controllers
-        have reported standstill since (their state, not a threshold on noisy speeds)."""
-        return self.plan_finished
+        have reported standstill since (their state, not a threshold on noisy speeds); at
+        the sample :attr:`finished_stamp`."""
+        return self.finished_stamp is not None
 
     def complete(self, stamp: int | None, fast: bool) -> bool:
         """Every recorded signal has come up to the sample ``stamp`` (each topic arrives in
@@ -192,8 +196,8 @@ class MissionLog:
         """One row per ground-truth sample, the other signals joined by stamp.
 
         Odometry and joint states share the sample's stamp; the command of sample k
-        is the effort reported with sample k + 1; the reference is the latest one
-        stamped at or before the sample (in fast mode: the one of the same tick).
+        is the effort reported with sample k + 1; the reference is the one stamped for
+        the sample (the latest at or before it, where one is missing).
         """
         stamps = sorted(t for t in self.truth_rows if until_ns is None or t <= until_ns)
         ref_t = np.array(sorted(self.ref_rows), dtype=np.int64)
@@ -201,7 +205,7 @@ class MissionLog:
         out = []
         nan3 = (math.nan,) * 3
         for i, ns in enumerate(stamps):
-            j = int(np.searchsorted(ref_t, ns + 1_000_000, side='right')) - 1   # 1 ms slack
+            j = int(np.searchsorted(ref_t, ns, side='right')) - 1
             ref = tuple(ref_v[j]) if j >= 0 else (0.0, 0.0)
             js = self.joint_rows.get(ns, (math.nan,) * 4)
             nxt = self.joint_rows.get(stamps[i + 1]) if i + 1 < len(stamps) else None

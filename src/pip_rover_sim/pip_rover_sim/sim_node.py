@@ -18,11 +18,10 @@ statistics, under one of two clocks.
   publishes ``/clock`` = its stamp, then the sample; the next tick starts as soon as
   both commands stamped for it are in, or after ``fast_timeout_s`` of wall time
   (counted as ``lock_step_timeouts``).  Nodes started with ``use_sim_time:=true``
-  follow it, and a run is deterministic for a given seed.  Tick 0 starts once the
-  graph is matched (:meth:`RoverSimNode._graph_ready`) and, where a node of
-  ``fast_wait_nodes`` publishes a wheel's references, one for tick 0 has come (the
-  planner answers ``/clock`` only once its own listeners are matched, so the
-  controllers have it too).
+  follow it, and a run is deterministic for a given seed.  Tick 0 comes once the
+  sim is ready by :mod:`pip_rover_common.readiness` (each wheel has a node that
+  subscribes to its speed and publishes its command) and every node of
+  ``wait_for_nodes`` says ready on ``graph/ready``: the sim is the clock.
 """
 
 from __future__ import annotations
@@ -36,18 +35,16 @@ import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from pip_rover_interfaces.msg import LockStep
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
-from pip_rover_common.kinematics import DriveGeometry, Pose2D
+from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
+from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
-from pip_rover_planner.fusion import NO_HEADING_VARIANCE
 
 from .device import EXTRA, SimDevice
 from .plant import PAPER_MODELS, MotorConfig, PoseFixConfig, RoverPlant, SimConfig
@@ -83,9 +80,7 @@ PARAMETERS += [
     P('fast', False, 'lock-step fast mode publishing /clock', fixed=True),
     P('fast_timeout_s', 0.5, 'fast mode: wall time to wait for commands before stepping anyway',
       (0.001, 60.0), fixed=True),
-    P('fast_wait_nodes', [], 'fast mode: tick 0 waits until these nodes subscribe to the sim\'s '
-      'topics (so that they miss no sample) and for the tick-0 references of any of them that '
-      'publishes references', fixed=True, empty_type=Parameter.Type.STRING_ARRAY),
+    WAIT_FOR_NODES,
     P('seed', 0, 'random seed of the tachometer noise', (0, 2 ** 31 - 1), fixed=True),
     P('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6), fixed=True),
     P('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6), fixed=True),
@@ -139,7 +134,7 @@ class RoverSimNode(WheelIONode):
     def __init__(self, node_name: str = 'rover_sim', **kwargs: Any) -> None:
         super().__init__(node_name, PARAMETERS, **kwargs)
         values = self.parameters
-        self.fast_wait_nodes = list(values['fast_wait_nodes'] or [])
+        self.wait_for_nodes = list(values['wait_for_nodes'] or [])
         self.sim_config = config_from_parameters(values, self.period_s)
         self.fast = bool(values['fast'])
         self.frames = (values['odom_frame'], values['base_frame'])
@@ -165,21 +160,13 @@ class RoverSimNode(WheelIONode):
             self._lock_step_pub = self.create_publisher(LockStep, 'sim/lock_step', ru.LATCHED)
             self.start_lock_step(SimDevice(self.sim_config), float(values['fast_timeout_s']),
                                  self._on_fast_sample)
-            # Tick 0 waits for the references of tick 0 where a node publishes them.  Before
-            # tick 0 only /clock t0 is out, so any reference that comes is for tick 0 or typed
-            # by hand (stamp 0): either counts, and its content is not needed.  So the
-            # subscriptions are raw (no deserialization), and they stay: destroying an entity
-            # while the executor spins is not safe in rclpy.
-            self._first_refs: set[str] = set()
-            for s in SIDES:
-                self.create_subscription(JointState, f'wheel/{s}/reference',
-                                         lambda _raw, side=s: self._first_refs.add(side), 1,
-                                         raw=True)
+            self.readiness = Readiness(self, self.wait_for_nodes, needs=self._controllers,
+                                       others=self.wait_for_nodes, on_ready=self._start_stepping)
             self._fast_timer = self.create_timer(min(float(values['fast_timeout_s']) / 5.0, 0.05),
                                                  self._fast_watchdog, clock=ru.steady_clock())
             self.create_timer(1.0, lambda: self._diagnose(self._last_stamp), clock=ru.steady_clock())
             self.get_logger().info('fast lock-step mode: waiting for both controllers'
-                                   + (f' and {self.fast_wait_nodes}' if self.fast_wait_nodes else ''))
+                                   + (f' and {self.wait_for_nodes}' if self.wait_for_nodes else ''))
         else:
             self.start_device(partial(SimDevice, self.sim_config), self._on_device_sample,
                               lambda _status: self._diagnose(self._last_stamp))
@@ -262,48 +249,22 @@ class RoverSimNode(WheelIONode):
             self._diagnose(sample.stamp_ns)
 
     # --- fast lock-step: the start and the timeout ---------------------------
-    def _graph_ready(self) -> bool:
-        """Each wheel has a node that both subscribes to its speed and publishes its command,
-        every node of ``fast_wait_nodes`` subscribes to one of the sim's topics, and every
-        subscription discovered on them is matched by the sim's writer (a discovered but not
-        yet matched reader would miss the first sample and break the lock step).
-        """
+    def _controllers(self) -> list[str]:
+        """What the sim needs besides the readiness rule: for each wheel, a node that
+        subscribes to its speed and publishes its command."""
         def nodes(infos) -> set[str]:
             return {i.node_name for i in infos}
-        writers = {self.resolve_topic_name(f'wheel/{s}/speed'): self._speed_pubs[s] for s in SIDES}
-        writers[self.resolve_topic_name('joint_states')] = self._joint_pub
-        writers[self.resolve_topic_name('sim/ground_truth')] = self._truth_pub
-        writers[self.resolve_topic_name('sim/pose_fix')] = self._fix_pub
-        writers['/clock'] = self._clock_pub
-        subs: set[str] = set()
-        for topic, pub in writers.items():
-            infos = self.get_subscriptions_info_by_topic(topic)
-            if pub.get_subscription_count() < len(infos):
-                return False
-            subs |= nodes(infos)
-        if not set(self.fast_wait_nodes) <= subs:
-            return False
-        return all(nodes(self.get_publishers_info_by_topic(self.resolve_topic_name(f'wheel/{s}/command')))
-                   & nodes(self.get_subscriptions_info_by_topic(self.resolve_topic_name(f'wheel/{s}/speed')))
-                   for s in SIDES)
+        return [f'a controller of the {s} wheel' for s in SIDES if not (
+            nodes(self.get_publishers_info_by_topic(self.resolve_topic_name(f'wheel/{s}/command')))
+            & nodes(self.get_subscriptions_info_by_topic(self.resolve_topic_name(f'wheel/{s}/speed'))))]
 
-    def _references_in(self) -> bool:
-        """Where a node of ``fast_wait_nodes`` publishes a wheel's references (the planner),
-        one for tick 0 has come (references typed by hand are not waited for)."""
-        def waited_for(side: str) -> bool:
-            infos = self.get_publishers_info_by_topic(self.resolve_topic_name(f'wheel/{side}/reference'))
-            return bool({i.node_name for i in infos} & set(self.fast_wait_nodes))
-        return all(s in self._first_refs or not waited_for(s) for s in SIDES)
+    def _start_stepping(self) -> None:
+        self.get_logger().info('graph ready: stepping')
+        self.lock_step.start()
 
     def _fast_watchdog(self) -> None:
         ls = self.lock_step
         if not ls.running:
-            if self._graph_ready():
-                if self._references_in():
-                    self.get_logger().info('graph matched: stepping')
-                    ls.start()
-                else:   # ask for tick 0's references until they come
-                    self._clock_pub.publish(Clock(clock=msgs.ns_to_stamp(ls.loop.stamp_ns(0))))
             return
         k = ls.k
         late = [s for s, g in ls.loop.gates.items() if not g.answered]

@@ -1,0 +1,290 @@
+"""The planner's policy as a pure core (:class:`PlanSession`), from scripted pose streams.
+
+No ROS: a session is fed the samples a graph would give it (a stamp and that sample's
+pose, or why there is none), and every branch of its policy is reached from such a
+stream: the clock (the references of sample k+1 from sample k), the start, replans
+and the heading gate, a replan asked for during a turn, new wheel loops, the end rule,
+enabling, parameters, and what it says.  The rover under it is an exact unicycle on
+ideal wheel loops (each wheel's speed at sample k is its reference for sample k-1),
+the loops the session is told of.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, advance_wheels
+from pip_rover_planner.cascade import TrackingConfig
+from pip_rover_planner.planner import Obstacle, PlannerConfig
+from pip_rover_planner.session import (MAX_STAMP_NS, REPLAN_MAX_HEADING_RAD, START_PARAMETERS,
+                                       START_POSE, START_REPLAN, STATUS_EVERY_SAMPLES,
+                                       PlanSession)
+
+G = DriveGeometry(0.1, 0.5)
+T = 0.05
+T_NS = 50_000_000
+T0 = 1_000_000_000                    # sample 0's stamp
+IDEAL = ([0.0, 1.0], [1.0])           # y_k = r_(k-1)
+
+
+def session(*, obstacle=Obstacle.cube(10.0, 0.3, 2.0), loops=True, start=Pose2D(),
+            **tracking) -> PlanSession:
+    # Ideal loops would give an automatic bandwidth of 31 rad/s: a pose loop at 0.5 rad/s.
+    s = PlanSession(PlannerConfig(geometry=G, tracking_budget_m=0.2), start, obstacle,
+                    TrackingConfig(**{'bandwidth_rad_s': 0.5, **tracking}))
+    if loops:
+        for side in ('left', 'right'):
+            s.set_wheel_loop(side, *IDEAL, T, math.inf)
+    return s
+
+
+class Rover:
+    """The rover under a session: sample k's pose goes in, the references of k+1 come out,
+    and the wheels answer them one sample late."""
+
+    def __init__(self, s: PlanSession, pose: Pose2D = Pose2D()) -> None:
+        self.s, self.pose, self.k = s, pose, 0
+        self.speeds = (0.0, 0.0)          # at this sample
+        self.refs = {}                    # stamp: (left, right)
+
+    def step(self, *, seen=None, problem=''):
+        """One sample: the session sees ``seen`` (default the true pose; None: no pose)."""
+        stamp = T0 + self.k * T_NS
+        pose = self.pose if seen is None else seen
+        out = self.s.on_sample(stamp, None if seen is False else pose, problem)
+        if out is not None:
+            assert out.stamp_ns == stamp + T_NS          # for the next sample, stamped so
+            self.refs[out.stamp_ns] = (out.omega_left, out.omega_right)
+        # The wheels at sample k+1 answer the reference for sample k (ideal loops).
+        nxt = self.refs.get(stamp, (0.0, 0.0))
+        self.pose = advance_wheels(self.pose, (self.speeds[0], nxt[0]), (self.speeds[1], nxt[1]),
+                                   T, G)
+        self.speeds = nxt
+        self.k += 1
+        return out
+
+    def run(self, n=None, until=None, **kw):
+        for _ in range(n or 10_000):
+            self.step(**kw)
+            if until is not None and until():
+                return
+        assert n is not None, 'not reached'
+
+
+def logged(s: PlanSession) -> list[tuple[str, str]]:
+    return s.take_news().log
+
+
+def test_each_sample_brings_the_next_samples_references_once():
+    s = session()
+    first = s.on_sample(T0, Pose2D())
+    assert first.stamp_ns == T0 + T_NS and s.stamp_ns == T0 + T_NS
+    # The plan's first sample: its ramp's first step, the same on both wheels.
+    assert first.omega_left == first.omega_right == pytest.approx(s.plan.omega_left[0])
+    assert s.on_sample(T0, Pose2D()) is None                     # the same sample again
+    assert s.on_sample(T0 - T_NS, Pose2D()) is None              # an older one
+    assert s.on_sample(T0 + T_NS, Pose2D()).stamp_ns == T0 + 2 * T_NS
+    s2 = session()
+    assert s2.on_sample(0, Pose2D()) is None and s2.bad_stamps == 1          # typed by hand
+    assert s2.on_sample(MAX_STAMP_NS, Pose2D()) is None and s2.bad_stamps == 2  # no room
+    assert s2.on_sample(T0, Pose2D()) is not None
+
+
+@pytest.mark.parametrize('wheels', ['stood_still_before', 'stand_still_after'])
+def test_a_drive_reaches_the_goal_and_finishes_once_both_wheels_stand_still(wheels):
+    s = session()
+    news = s.take_news()
+    assert news.plan and 'short of it for the wheel loops\' lag' in news.log[-1][1]
+    assert s.needs() == [] and s.start_source == ''
+    rover = Rover(s)
+    rover.run(until=lambda: s.status.phase == 'done')
+    over = T0 + rover.k * T_NS                    # the references of this sample are 0 for good
+    assert rover.refs[over] == (0.0, 0.0)
+    assert s.start_source == START_PARAMETERS and s.plan_start_source == START_PARAMETERS
+    assert s.status.goal_reached is True and s.status.replans == 0
+    assert math.hypot(rover.pose.x - s.goal.x, rover.pose.y - s.goal.y) < 0.05
+    assert ('info', 'goal reached within tolerance') in logged(s)
+    rover.run(20)
+    assert not s.finished
+    shift = -10 if wheels == 'stood_still_before' else 3
+    s.set_standstill('left', True, over + shift * T_NS)
+    assert not s.finished                                        # one wheel is not enough
+    s.set_standstill('right', True, over + (shift + 4) * T_NS)
+    news = s.take_news()
+    assert s.finished and news.finished and news.status
+    assert s.finished_ns == max(over, over + (shift + 4) * T_NS)  # the later of the two
+    assert ('info', 'plan finished: references 0 and both wheels at standstill') in news.log
+
+
+def test_without_both_wheel_loops_a_closed_loop_session_says_what_it_needs():
+    s = session(loops=False)
+    assert s.needs() == ['both wheel loops (wheel/<side>/closed_loop)']
+    s.set_wheel_loop('left', *IDEAL, T, math.inf)
+    assert s.needs() and s.design is None
+    s.set_wheel_loop('right', *IDEAL, T, math.inf)
+    assert s.needs() == [] and s.design is not None
+    assert session(loops=False, mode='open_loop').needs() == []
+
+
+def test_the_first_sample_away_from_start_is_the_start():
+    s = session(obstacle=None)
+    s.take_news()
+    s.on_sample(T0, Pose2D(5.0, 2.0, 0.3))
+    assert s.start_source == START_POSE
+    np.testing.assert_allclose(s.plan.poses[0], [5.0, 2.0, 0.3], atol=1e-12)
+    assert any(level == 'warn' and 'planning from its pose' in text for level, text in logged(s))
+
+
+def test_no_pose_at_the_first_sample_plans_from_start_and_says_so():
+    s = session(obstacle=None)
+    s.take_news()
+    s.on_sample(T0, None)
+    assert s.start_source == START_PARAMETERS
+    assert any('no pose at the first sample: planning from start.* (0.00, 0.00, 0.0 deg)' in text
+               for _, text in logged(s))
+
+
+def test_a_cross_track_error_beyond_the_budget_replans_from_the_pose():
+    s = session(obstacle=None)
+    rover = Rover(s)
+    rover.run(200)
+    assert s.plan_id == 2                                   # the trimmed plan, then none
+    s.take_news()
+    pushed = Pose2D(rover.pose.x, rover.pose.y + 0.3, rover.pose.yaw)   # shoved sideways
+    rover.pose = pushed
+    out = rover.step()
+    assert s.plan_id == 3 and s.plan_start_source == START_REPLAN and s.status.replans == 1
+    np.testing.assert_allclose(s.plan.poses[0][:2], [pushed.x, pushed.y], atol=1e-12)
+    assert any('replanning from the pose' in text for _, text in logged(s))
+    assert out.omega_left > 0                               # this sample: the old plan's
+    rover.run(until=lambda: s.status.phase == 'done')
+    assert s.status.goal_reached and abs(rover.pose.y - s.goal.y) < 0.05
+
+
+def test_from_a_heading_too_far_off_the_line_the_rover_is_stopped_not_replanned():
+    s = session(obstacle=None)
+    rover = Rover(s)
+    rover.run(200)
+    s.take_news()
+    off = REPLAN_MAX_HEADING_RAD + math.radians(5.0)
+    rover.pose = Pose2D(rover.pose.x, rover.pose.y + 0.3, off)
+    rover.step()
+    rover.step()
+    assert s.plan_id == 2 and s.status.phase == 'stopped'
+    assert 'too far to replan from' in s.status.stop_reason
+    assert any(level == 'error' and 'stopping the rover' in text for level, text in logged(s))
+    rover.run(until=lambda: rover.refs[max(rover.refs)] == (0.0, 0.0))
+
+
+def test_one_replan_more_than_max_replans_stops_the_rover():
+    s = session(obstacle=None, max_replans=0)
+    rover = Rover(s)
+    rover.run(200)
+    rover.pose = Pose2D(rover.pose.x, rover.pose.y + 0.3, rover.pose.yaw)
+    rover.run(3)
+    assert s.status.phase == 'stopped' and 'after 0 replans' in s.status.stop_reason
+
+
+def test_a_replan_asked_during_a_turn_waits_for_the_next_straight():
+    s = session()
+    rover = Rover(s)
+    turning = lambda: s.plan.segment_at(float(s.plan.s[min(s._k, len(s.plan.t) - 1)]))[1].curvature
+    rover.run(until=lambda: turning() != 0.0)
+    plan_id = s.plan_id
+    s.take_news()
+    s.set_obstacle(Obstacle.cube(12.0, 0.3, 2.0))
+    assert s.plan_id == plan_id
+    assert ('info', 'replan requested during a turn: waiting for the next straight') in logged(s)
+    rover.run(until=lambda: s.plan_id > plan_id)
+    assert turning() == 0.0 and s.obstacle == Obstacle.cube(12.0, 0.3, 2.0)
+    s.set_obstacle(Obstacle.cube(12.0, 0.3, 2.0))           # the same again: the plan stands
+    assert s.plan_id == plan_id + 1
+
+
+def test_new_wheel_loops_redesign_and_replan_and_a_bad_design_runs_open_loop():
+    s = session(obstacle=None)
+    rover = Rover(s)
+    rover.run(100)
+    plan_id = s.plan_id
+    s.set_wheel_loop('left', [0.0, 0.5], [1.0, -0.5], T, math.inf)   # a slower left loop
+    assert s.plan_id == plan_id + 1 and s.design.slow == 'left'
+    s.set_wheel_loop('left', [0.0, 0.5], [1.0, -0.5], T, math.inf)   # again: nothing
+    assert s.plan_id == plan_id + 1
+    s.take_news()
+    s.set_wheel_loop('right', *IDEAL, 0.1, math.inf)                 # another sample time
+    assert s.design is None
+    assert any(level == 'error' and 'running open loop' in text for level, text in logged(s))
+    s.set_wheel_loop('right', [1.0], [0.0], T, math.inf)             # not a loop: ignored
+    assert any(level == 'warn' and 'closed_loop ignored' in text for level, text in logged(s))
+
+
+def test_the_drive_limits_cap_the_plan_and_say_so():
+    s = session(loops=False)
+    s.take_news()
+    s.set_wheel_loop('left', *IDEAL, T, 3.0)
+    s.set_wheel_loop('right', *IDEAL, T, 4.0)
+    assert s.cfg.max_wheel_speed_rad_s == pytest.approx(0.9 * 3.0)
+    assert max(s.plan.omega_left.max(), s.plan.omega_right.max()) <= 2.7 + 1e-9
+    assert any('the drive limits reach 3.000 rad/s' in text for _, text in logged(s))
+
+
+def test_disabled_it_answers_nothing_and_enabled_it_plans_anew_at_rest():
+    s = session(obstacle=None)
+    rover = Rover(s)
+    rover.run(100)
+    s.set_enabled(False)
+    rover.run(5)
+    seen = rover.pose
+    assert rover.step() is None               # disabled: no references, but the pose is heard
+    plan_id = s.plan_id
+    s.take_news()
+    s.set_enabled(True)
+    assert s.plan_id == plan_id + 1 and s.plan.v[0] <= s.cfg.max_accel_m_s2 * T + 1e-12
+    np.testing.assert_allclose(s.plan.poses[0][:2], [seen.x, seen.y], atol=1e-9)
+    assert ('info', 'enabled: planning anew from the rover\'s pose, at rest') in logged(s)
+
+
+def test_a_parameter_change_is_checked_whole_and_applied_with_or_without_a_plan():
+    s = session()
+    planning, origin = s.asked, s.origin
+    with pytest.raises(ValueError, match='unstable'):
+        s.check(planning, origin, s.obstacle, TrackingConfig(bandwidth_rad_s=30.0))
+    assert s.tracking == TrackingConfig(bandwidth_rad_s=0.5)   # refused: nothing changed
+    plan = s.plan
+    s.apply(s.check(planning, origin, s.obstacle,
+                    TrackingConfig(mode='open_loop', bandwidth_rad_s=0.5)),
+            start_changed=False, replan=False)
+    assert s.plan is plan and s.tracker.config.mode == 'open_loop'
+    s.apply(s.check(planning, Pose2D(1.0, 0.0, 0.0), Obstacle.cube(8.0, 0.3, 2.0),
+                    TrackingConfig(bandwidth_rad_s=0.5)), start_changed=True, replan=True)
+    assert s.plan is not plan and s.origin == Pose2D(1.0, 0.0, 0.0)
+
+
+def test_a_lost_pose_is_said_once_per_kind_and_its_return_once():
+    s = session(obstacle=None)
+    rover = Rover(s)
+    rover.run(10)
+    s.take_news()
+    rover.run(3, seen=False, problem='pose is 0.3 s old (more than tracking.max_pose_age_s 0.25)')
+    rover.step(seen=False, problem='pose is 0.4 s old (more than tracking.max_pose_age_s 0.25)')
+    rover.run(2)
+    log = logged(s)
+    assert [level for level, text in log if 'open loop' in text or 'usable' in text] == ['warn', 'info']
+    assert s.pose_problem == ''
+    s.tracker.stop('test')
+    rover.step(seen=False, problem='no pose')              # stopped: not the closed loop's
+    assert s.pose_problem == ''
+
+
+def test_a_status_goes_out_every_second_of_samples_and_at_every_change_of_phase():
+    s = session(obstacle=None)
+    rover = Rover(s)
+    s.take_news()
+    flags = []
+    for _ in range(60):
+        rover.step()
+        flags.append(s.take_news().status)
+    assert [i for i, f in enumerate(flags) if f] == [0, STATUS_EVERY_SAMPLES, 2 * STATUS_EVERY_SAMPLES]
+    rover.run(until=lambda: s.status.phase == 'approach')
+    assert s.take_news().status
