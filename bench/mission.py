@@ -13,6 +13,10 @@ In one run, alternating, for both configurations:
   one executor in one process, so the cost of DDS and of rclpy's message
   conversion in this graph, without any of the nodes' own work.
 
+With ``--against CHECKOUT`` (another built checkout, e.g. ``git worktree add`` of the
+commit before and its scripts/setup) it first runs both checkouts' missions from the
+command line, alternating, in both modes, and gives the ratio of their wall times.
+
 It checks that the two modes give the same mission.csv to the byte, counts the
 idle samples before the first reference, and profiles one in-process mission
 (where a tick's time goes).  Real-time factor = sim time / wall time: a ratio,
@@ -37,12 +41,41 @@ from _common import ROOT, profile_shares, write_result  # noqa: E402  (the netwo
 from pip_rover_common.procs import executable_path  # noqa: E402
 
 
-def cli_mission(config: Path, out: Path, in_process: bool) -> tuple[float, dict]:
-    exe = str(executable_path('pip_rover_sim', 'mission'))
+def cli_mission(config: Path, out: Path, in_process: bool,
+                checkout: Path | None = None) -> tuple[float, dict]:
+    """``mission`` from the command line; ``checkout``: another built checkout's (its
+    own workspace and config, through its scripts/env.sh), for a comparison."""
+    args = ['--config', str(config), '--out', str(out)] + (['--in-process'] if in_process else [])
+    if checkout is None:
+        cmd = [str(executable_path('pip_rover_sim', 'mission')), *args]
+    else:
+        cmd = ['bash', '-c', f'source {checkout}/scripts/env.sh && exec mission "$@"', 'mission',
+               *args]
     t = time.monotonic()
-    subprocess.run([exe, '--config', str(config), '--out', str(out)]
-                   + (['--in-process'] if in_process else []), check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return time.monotonic() - t, json.loads((out / 'summary.json').read_text())
+
+
+def against(checkout: Path, runs: int) -> dict:
+    """This checkout's missions and ``checkout``'s, alternating, from the command line in
+    both modes: the wall time of each and their ratio (below 1: this one is faster)."""
+    out: dict = {'checkout': str(checkout)}
+    for name in ('rover.yaml', 'rover_matched.yaml'):
+        walls: dict[str, list[float]] = {}
+        for i in range(runs):
+            for mode, in_proc in (('process', False), ('in_process', True)):
+                for who, root in (('this', None), ('before', checkout)):
+                    with tempfile.TemporaryDirectory() as d:
+                        cfg = (root or ROOT) / 'config' / name
+                        wall, _ = cli_mission(cfg, Path(d), in_proc, root)
+                    walls.setdefault(f'{mode}_{who}', []).append(wall)
+            print(f'bench: against {checkout.name}, {name} round {i + 1}: '
+                  + ', '.join(f'{k} {v[-1]:.1f} s' for k, v in walls.items()), flush=True)
+        med = {k: float(np.median(v)) for k, v in walls.items()}
+        out[name] = {**{f'{k}_wall_s_median': v for k, v in med.items()},
+                     **{f'{mode}_ratio_this_to_before': med[f'{mode}_this'] / med[f'{mode}_before']
+                        for mode in ('process', 'in_process')}}
+    return out
 
 
 def idle_start_samples(csv: Path) -> int:
@@ -191,8 +224,13 @@ def profile_groups(prof: cProfile.Profile) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--runs', type=int, default=3)
+    ap.add_argument('--against', type=Path, default=None, metavar='CHECKOUT',
+                    help='also run the missions of another built checkout (e.g. a git worktree '
+                    'of the commit before), alternating with this one\'s, and give the ratios')
     args = ap.parse_args()
     result: dict = {}
+    if args.against is not None:
+        result['against'] = against(args.against.resolve(), args.runs)
     for name in ('rover.yaml', 'rover_matched.yaml'):
         config = ROOT / 'config' / name
         rows: dict[str, list] = {'process': [], 'in_process_cli': [], 'in_process': [], 'floor': []}

@@ -288,3 +288,32 @@ def test_a_status_goes_out_every_second_of_samples_and_at_every_change_of_phase(
     assert [i for i, f in enumerate(flags) if f] == [0, STATUS_EVERY_SAMPLES, 2 * STATUS_EVERY_SAMPLES]
     rover.run(until=lambda: s.status.phase == 'approach')
     assert s.take_news().status
+
+
+def test_obstacle_messages_are_planned_around_or_ignored_with_a_reason_said_once():
+    s = session()
+    s.take_news()
+    square = [(5.0, 0.0), (6.0, 0.0), (6.0, 1.0), (5.0, 1.0)]
+    for _ in range(3):
+        s.obstacle_message('map', 'odom', square)
+    s.obstacle_message('odom', 'odom', [(float('nan'), 0.0), (1.0, 0.0), (1.0, 1.0)])
+    assert s.obstacles_ignored == 4 and s.plan_id == 2
+    warned = [text for level, text in logged(s) if level == 'warn']
+    assert len(warned) == 2 and "frame 'map', expected 'odom'" in warned[0]
+    assert s.state() == ('warn', 'obstacle messages ignored')
+    s.obstacle_message('', 'odom', square)                  # no frame: the planner's
+    assert s.obstacle_problem == '' and s.plan_id == 3 and s.obstacle.vertices[0] == (5.0, 0.0)
+    assert any('usable again (4 ignored so far)' in text for _, text in logged(s))
+    assert s.state() == ('info', 'tracking closed_loop, plan')
+
+
+def test_the_state_says_a_lost_pose_and_a_stop_without_numbers():
+    s = session(obstacle=None)
+    rover = Rover(s)
+    rover.run(5)
+    rover.step(seen=False, problem='pose is 0.3 s old (more than tracking.max_pose_age_s 0.25)')
+    assert s.state() == ('warn', 'open loop: pose is # s old (more than tracking.max_pose_age_s #)')
+    rover.step()
+    s.stop('asked to')
+    rover.step()
+    assert s.state() == ('error', 'stopped: asked to')

@@ -498,12 +498,12 @@ def test_bad_obstacle_messages_are_said_once_per_change_and_counted(executor, ca
     for _ in range(25):
         pub.publish(two_points)
         executor.spin_once(timeout_sec=0.02)
-    spin_until(executor, lambda: planner.obstacles_ignored == 25)
+    spin_until(executor, lambda: planner.session.obstacles_ignored == 25)
     for _ in range(5):
         pub.publish(polygon('map', [(9.0, 0.0), (11.0, 0.0), (11.0, 2.0)]))
-    spin_until(executor, lambda: planner.obstacles_ignored == 30)
+    spin_until(executor, lambda: planner.session.obstacles_ignored == 30)
     pub.publish(polygon('odom', [(9.0, -0.7), (11.0, -0.7), (11.0, 1.3), (9.0, 1.3)]))
-    spin_until(executor, lambda: planner._obstacle_problem is None)
+    spin_until(executor, lambda: planner.session.obstacle_problem == '')
     err = capfd.readouterr().err
     ignored = [line for line in err.splitlines() if 'obstacle messages ignored' in line]
     assert len(ignored) == 2, ignored                  # one per kind of problem

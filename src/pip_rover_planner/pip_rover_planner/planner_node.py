@@ -1,37 +1,22 @@
 """``path_planner``: plans around the obstacle and streams the wheel-speed references.
 
-The policy is the plan session's (:mod:`.session`); this node carries its messages.
+The policy is the plan session's (:mod:`.session`); this node carries its messages
+(the topics in full: docs/nodes.md).
 
-* sub ``pose_topic`` (nav_msgs/Odometry, ``odom`` by default): sample k's pose, which
-  brings the references of sample k+1; sub ``joint_states`` (sensor_msgs/JointState):
-  without a publisher of the pose, each sample is answered from its joint states, and
-  so is a sample whose pose is later than ``tracking.max_pose_age_s`` of wall time;
-* pub ``wheel/left/reference``, ``wheel/right/reference`` (sensor_msgs/JointState,
-  one joint, ``velocity`` in rad/s, stamped with the sample it is for), and the two in
-  one message on ``plan/wheel_reference`` for recorders.  Nothing goes out before the
-  node is ready (:mod:`pip_rover_common.readiness`, with ``wait_for_nodes``; in closed
-  loop both wheel loops known), so no reference reaches one wheel and not the other;
-* pub ``planned_path`` (nav_msgs/Path, transient local): the path the wheels are
-  expected to drive (with the wheel loops known), else the plan's lines and arcs;
-* pub ``obstacle/current`` (geometry_msgs/PolygonStamped, transient local): the
-  obstacle planned around (no points: none);
-* pub ``plan/markers`` (visualization_msgs/MarkerArray, transient local): the obstacle,
-  the planned path and the goal, for rviz2 or Foxglove;
-* pub ``plan/status`` (pip_rover_interfaces/PlanStatus, transient local): the plan and
-  its tracking; on a new plan, once a second of samples and at every change of phase;
-* pub ``plan/finished`` (std_msgs/Bool, transient local): true once the references are
-  0 for good and both wheels' ``closed_loop`` say standstill;
-* pub ``diagnostics``: the tracking state, WARN while a closed loop has no usable pose;
-* sub ``obstacle`` (geometry_msgs/PolygonStamped, the footprint): replan;
-* sub ``wheel/<side>/closed_loop`` (pip_rover_interfaces/ClosedLoop): the wheel loops
-  the pose loop is designed on, and the wheels' standstill.
-
-Tracking (``tracking.mode``): ``closed_loop`` (default) equalises the wheels, tracks
-the pose the equalised wheels are expected to reach with Kanayama's law and replans
-(or stops) beyond ``tracking.max_cross_track_m``; ``open_loop`` streams the plan's
-references alone, as the paper does.  A switch, or a pose that goes bad, fades over
-``tracking.blend_s``.  A new ``obstacle`` message, or ``ros2 param set /path_planner
-obstacle.x 6.0``, replans from the rover's pose (during a turn: at the next straight).
+* sub ``pose_topic`` (nav_msgs/Odometry, ``odom``): sample k's pose brings the
+  references of sample k+1; sub ``joint_states``: without a publisher of the pose, or
+  when a sample's pose is later than ``tracking.max_pose_age_s`` of wall time, the
+  sample is answered from its joint states;
+* pub ``wheel/<side>/reference`` (sensor_msgs/JointState, stamped with the sample it
+  is for) and both on ``plan/wheel_reference``, only once the node is ready
+  (:mod:`pip_rover_common.readiness`; in closed loop, both wheel loops known);
+* pub, transient local: ``planned_path`` (the path the wheels are expected to drive),
+  ``obstacle/current``, ``plan/markers`` (for rviz2 or Foxglove), ``plan/status``
+  (pip_rover_interfaces/PlanStatus) and ``plan/finished`` (true once the references
+  are 0 for good and both wheels stand still); ``diagnostics``;
+* sub ``obstacle`` (geometry_msgs/PolygonStamped): replan; sub
+  ``wheel/<side>/closed_loop`` (pip_rover_interfaces/ClosedLoop): the wheel loops the
+  pose loop is designed on, and their standstill.
 """
 
 from __future__ import annotations
@@ -56,7 +41,7 @@ from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 from .cascade import TrackingConfig
 from .messages import plan_markers, plan_status
 from .planner import Obstacle, PlannerConfig
-from .session import ERROR, WARN, PlanSession, problem_kind
+from .session import ERROR, INFO, WARN, PlanSession
 from .tracking import pose_problem
 from .wheel_loops import SIDES
 
@@ -172,8 +157,6 @@ class PathPlannerNode(Node):
         self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference',
                                                   ru.SAMPLE_DEPTH)
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: pose tracking', 'path_planner')
-        self.obstacles_ignored = 0
-        self._obstacle_problem: str | None = None
         self.pose_topic = v['pose_topic']
         self.max_pose_age_ns = int(v['tracking.max_pose_age_s'] * 1e9)
         self._pose_stamp = -1                 # the newest pose's sample
@@ -311,27 +294,18 @@ class PathPlannerNode(Node):
         self._stamped_pub.publish(js)
 
     def _state(self) -> tuple[int, str]:
-        """The level and message of the planner's state (no numbers: those are values)."""
-        s = self.session
-        st = s.status
-        level, message = ru.OK, f'tracking {st.mode}, {st.phase}'
-        if s.pose_problem:
-            level, message = ru.WARN, f'open loop: {problem_kind(s.pose_problem)}'
-        elif st.phase == 'stopped':
-            level, message = ru.ERROR, f'stopped: {st.stop_reason}'
-        if level == ru.OK and self._obstacle_problem is not None:
-            level, message = ru.WARN, 'obstacle messages ignored'
-        return level, message
+        level, message = self.session.state()
+        return {INFO: ru.OK, WARN: ru.WARN, ERROR: ru.ERROR}[level], message
 
     def _publish_diagnostics(self) -> None:
         s = self.session
         st = s.status
-        values = {'pose_problem': s.pose_problem, 'obstacle_problem': self._obstacle_problem or '',
+        values = {'pose_problem': s.pose_problem, 'obstacle_problem': s.obstacle_problem,
                   'mode': st.mode, 'phase': st.phase, 'weight': st.weight,
                   'cross_track_m': st.cross_track_m, 'max_cross_track_m': st.max_cross_track_m,
                   'heading_rad': st.heading_rad, 'goal_reached': st.goal_reached,
                   'pose_wait_timeouts': s.pose_timeouts, 'bad_stamps': s.bad_stamps,
-                  'obstacles_ignored': self.obstacles_ignored}
+                  'obstacles_ignored': s.obstacles_ignored}
         self._diag.publish(self.get_clock().now().to_msg(), *self._state(), values)
 
     # --- messages in ------------------------------------------------------
@@ -343,28 +317,8 @@ class PathPlannerNode(Node):
         self._flush()
 
     def _on_obstacle(self, msg: PolygonStamped) -> None:
-        problem, obstacle = None, None
-        if msg.header.frame_id and msg.header.frame_id != self.frame_id:
-            problem = f'frame {msg.header.frame_id!r}, expected {self.frame_id!r} (no TF here)'
-        else:
-            try:
-                obstacle = Obstacle(tuple((float(p.x), float(p.y)) for p in msg.polygon.points))
-            except ValueError as exc:
-                problem = str(exc)
-        if problem is not None:
-            # One line per change of state, not one per message; the count is on diagnostics.
-            self.obstacles_ignored += 1
-            if problem != self._obstacle_problem:
-                self.get_logger().warn(f'obstacle messages ignored: {problem} (said once until '
-                                       f'it changes; counted as obstacles_ignored on diagnostics)')
-                self._obstacle_problem = problem
-            self._flush()
-            return
-        if self._obstacle_problem is not None:
-            self.get_logger().info(f'obstacle messages usable again ({self.obstacles_ignored} '
-                                   f'ignored so far)')
-            self._obstacle_problem = None
-        self.session.set_obstacle(obstacle)
+        self.session.obstacle_message(msg.header.frame_id, self.frame_id,
+                                      [(p.x, p.y) for p in msg.polygon.points])
         self._flush()
 
     # --- parameters ------------------------------------------------------

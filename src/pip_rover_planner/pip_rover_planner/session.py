@@ -136,6 +136,8 @@ class PlanSession:
         self.odom_pose: Pose2D | None = None  # the newest usable pose
         self.pose_timeouts = 0               # samples answered without their own pose
         self.bad_stamps = 0                  # samples ignored for their stamp
+        self.obstacles_ignored = 0           # obstacle messages that could not be used
+        self.obstacle_problem = ''           # why the last one could not ('' if it could)
         self.stamp_ns = 0                    # the newest references' sample (0: none yet)
         self.finished = False
         self.finished_ns = 0                 # the sample at which it finished
@@ -407,6 +409,43 @@ class PlanSession:
             return
         self.obstacle = obstacle
         self._request_replan()
+
+    def obstacle_message(self, frame: str, want_frame: str, points) -> None:
+        """An obstacle footprint as a message gives it (``points``: (x, y) pairs, in
+        ``frame``; '' is ``want_frame``): planned around, or ignored with a reason, said
+        once per change of reason and counted in ``obstacles_ignored``."""
+        problem, obstacle = '', None
+        if frame and frame != want_frame:
+            problem = f'frame {frame!r}, expected {want_frame!r} (no TF here)'
+        else:
+            try:
+                obstacle = Obstacle(tuple((float(x), float(y)) for x, y in points))
+            except ValueError as exc:
+                problem = str(exc)
+        if problem:
+            self.obstacles_ignored += 1
+            if problem != self.obstacle_problem:
+                self._say(WARN, f'obstacle messages ignored: {problem} (said once until it '
+                                'changes; counted as obstacles_ignored on diagnostics)')
+                self.obstacle_problem = problem
+            return
+        if self.obstacle_problem:
+            self._say(INFO, f'obstacle messages usable again ({self.obstacles_ignored} ignored '
+                            'so far)')
+            self.obstacle_problem = ''
+        self.set_obstacle(obstacle)
+
+    def state(self) -> tuple[str, str]:
+        """The level (INFO: all well, WARN, ERROR) and message of the planner's state,
+        without numbers (those are values: a new number is not a new state)."""
+        st = self.status
+        if self.pose_problem:
+            return WARN, f'open loop: {problem_kind(self.pose_problem)}'
+        if st.phase == 'stopped':
+            return ERROR, f'stopped: {st.stop_reason}'
+        if self.obstacle_problem:
+            return WARN, 'obstacle messages ignored'
+        return INFO, f'tracking {st.mode}, {st.phase}'
 
     def stop(self, reason: str) -> None:
         """Brake to rest from the motion commanded last (from the next sample on)."""
