@@ -12,7 +12,7 @@ by two bare rclpy relays.
 
 Every minute it records, into ``results/soak.csv``:
 
-* missed samples and watchdog stops (rover_sim's diagnostics, both wheels);
+* missed samples and watchdog stops (rover_sim's io/statistics, both wheels);
 * the measurement -> command latency p99 of the controllers and of the bare
   relays (as each rover_sim reports it: over its last 10 minutes of samples);
 * each process's RSS, CPU (per cent of one core over the minute), open file
@@ -90,14 +90,14 @@ def main() -> int:
     args = ap.parse_args()
 
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
+    from pip_rover_interfaces.msg import IOStatistics
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
     from rclpy.qos import DurabilityPolicy, QoSProfile
     from std_msgs.msg import Bool
 
-    from pip_rover_common.msgs import pose_from_odometry
+    from pip_rover_common.msgs import io_figures, pose_from_odometry
     from pip_rover_common.procs import spawn, stop_all
     from pip_rover_common.ros_util import make_executor
 
@@ -121,14 +121,12 @@ def main() -> int:
     ex = make_executor()
     ex.add_node(node)
     lock = threading.Lock()
-    diag: dict[str, dict[str, str]] = {'sim': {}, 'relay': {}}
+    diag: dict[str, dict[str, float]] = {'sim': {}, 'relay': {}}   # the I/O loops' figures
     state = {'finished': False, 'pose': None}
 
     def on_diag(which: str, msg) -> None:
         with lock:
-            for st in msg.status:
-                if st.name.startswith('rover_sim'):
-                    diag[which].update({kv.key: kv.value for kv in st.values})
+            diag[which].update(io_figures(msg))
 
     def on_finished(msg) -> None:
         state['finished'] = bool(msg.data)
@@ -137,8 +135,8 @@ def main() -> int:
         state['pose'] = pose_from_odometry(msg)
 
     latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: on_diag('sim', m), 10)
-    node.create_subscription(DiagnosticArray, '/relay/diagnostics', lambda m: on_diag('relay', m), 10)
+    node.create_subscription(IOStatistics, '/io/statistics', lambda m: on_diag('sim', m), 10)
+    node.create_subscription(IOStatistics, '/relay/io/statistics', lambda m: on_diag('relay', m), 10)
     node.create_subscription(Bool, '/plan/finished', on_finished, latched)
     node.create_subscription(Odometry, '/odom', on_odom, 10)
     planner = AsyncParameterClient(node, '/path_planner')

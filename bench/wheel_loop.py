@@ -199,9 +199,10 @@ def main() -> int:
     import subprocess
 
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
+    from pip_rover_interfaces.msg import IOStatistics
     from rosgraph_msgs.msg import Clock
 
+    from pip_rover_common.msgs import io_figures
     from pip_rover_common.procs import spawn
     from pip_rover_common.ros_util import make_executor
 
@@ -239,15 +240,13 @@ def main() -> int:
 
     spin_thread = threading.Thread(target=spin, daemon=True)
     spin_thread.start()
-    diag: dict[str, dict[str, str]] = {'sim': {}, 'relay': {}}
+    diag: dict[str, dict[str, float]] = {'sim': {}, 'relay': {}}   # the I/O loops' figures
 
     def on_diag(which: str, msg) -> None:
-        for st in msg.status:
-            if st.name.startswith('rover_sim'):
-                diag[which].update({kv.key: kv.value for kv in st.values})
+        diag[which].update(io_figures(msg))
 
-    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: on_diag('sim', m), 10)
-    node.create_subscription(DiagnosticArray, '/relay/diagnostics', lambda m: on_diag('relay', m), 10)
+    node.create_subscription(IOStatistics, '/io/statistics', lambda m: on_diag('sim', m), 10)
+    node.create_subscription(IOStatistics, '/relay/io/statistics', lambda m: on_diag('relay', m), 10)
     progress_every = max(10.0, args.duration / 10)
     try:
         time.sleep(3.0)                                   # discovery and start-up

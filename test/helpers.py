@@ -60,3 +60,19 @@ def run_exe(pkg: str, name: str, *args, check: bool = True, timeout: float = 120
     if check:
         assert out.returncode == 0, out.stderr
     return out
+
+
+def give_paper_wheel_loops(planner):
+    """Hand a path_planner both wheel loops of the paper's gains (eq. 16), as the
+    controllers publish them: a planner waits for both before its first sample."""
+    import math
+
+    from pip_rover_common import msgs
+    from pip_rover_control.tdc import closed_loop_tf, lq_design
+    from pip_rover_sim.plant import PAPER_MODELS
+    for side, (q, r) in (('left', ([50, 1], 1)), ('right', ([700, 1], 10))):
+        design = lq_design(PAPER_MODELS[side], q, r)
+        num, den = closed_loop_tf(design)
+        planner._on_closed_loop(side, msgs.closed_loop(
+            side, num, den, 0.05, settling_samples=design.metrics.settling_samples,
+            gains=design.k, max_speed_rad_s=math.inf, standstill=False, stamp_ns=0))

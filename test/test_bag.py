@@ -379,7 +379,8 @@ def decodes_as_rclpy_does(bag, prefix: str) -> None:
                     channel.topic
                 types.add(schema.name)
     assert types == {'pip_rover_interfaces/msg/ClosedLoop', 'pip_rover_interfaces/msg/PlanStatus',
-                     'pip_rover_interfaces/msg/LockStep', 'pip_rover_interfaces/msg/NodeReady'}
+                     'pip_rover_interfaces/msg/LockStep', 'pip_rover_interfaces/msg/NodeReady',
+                     'pip_rover_interfaces/msg/IOStatistics'}
 
 
 def latched_stamps(bag) -> int:

@@ -32,7 +32,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from helpers import make_node, spin_until
+from helpers import give_paper_wheel_loops, make_node, spin_until
 from pip_rover_common.ros_util import parameter_values
 
 pytestmark = pytest.mark.ros
@@ -304,8 +304,9 @@ def test_planner_topics(executor):
 
     from pip_rover_common.ros_util import LATCHED
     from pip_rover_planner.planner_node import PathPlannerNode
-    # Open loop: ready without the wheel loops, so every pose fuzzed is a sample answered.
-    node = make_node(executor, PathPlannerNode, 'path_planner', {'tracking.mode': 'open_loop'})
+    # Given both wheel loops, the planner is ready: every pose fuzzed is a sample answered.
+    node = make_node(executor, PathPlannerNode, 'path_planner', {})
+    give_paper_wheel_loops(node)
     probe = _probe(executor)
     refs = listen(probe, JointState, 'plan/wheel_reference')
     pubs = {'obstacle': probe.create_publisher(PolygonStamped, 'obstacle', 10),

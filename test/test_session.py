@@ -117,14 +117,14 @@ def test_a_drive_reaches_the_goal_and_finishes_once_both_wheels_stand_still(whee
     assert ('info', 'plan finished: references 0 and both wheels at standstill') in news.log
 
 
-def test_without_both_wheel_loops_a_closed_loop_session_says_what_it_needs():
+def test_without_both_wheel_loops_a_session_says_what_it_needs():
     s = session(loops=False)
     assert s.needs() == ['both wheel loops (wheel/<side>/closed_loop)']
     s.set_wheel_loop('left', *IDEAL, T, math.inf)
     assert s.needs() and s.design is None
     s.set_wheel_loop('right', *IDEAL, T, math.inf)
     assert s.needs() == [] and s.design is not None
-    assert session(loops=False, mode='open_loop').needs() == []
+    assert session(loops=False, mode='open_loop').needs()   # the plan is trimmed for them too
 
 
 def test_the_first_sample_away_from_start_is_the_start():

@@ -528,13 +528,13 @@ def test_a_restarted_planner_plans_from_where_the_rover_is(executor):
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
 
-    from helpers import make_node, spin_until
+    from helpers import give_paper_wheel_loops, make_node, spin_until
     from pip_rover_planner.planner_node import PathPlannerNode
     odom = Node('odometry', context=executor.context)
     executor.add_node(odom)
     pub = odom.create_publisher(Odometry, 'odom', 10)
-    planner = make_node(executor, PathPlannerNode, 'path_planner',
-                        {'obstacle.enabled': False, 'tracking.mode': 'open_loop'})
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'obstacle.enabled': False})
+    give_paper_wheel_loops(planner)
     spin_until(executor, lambda: pub.get_subscription_count() > 0 and planner.readiness.ready)
     x, y, yaw = 14.6, -18.3, 0.5
 
@@ -555,9 +555,10 @@ def test_without_a_pose_the_planner_says_it_plans_from_start(executor, capfd):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from helpers import make_node, spin_until
+    from helpers import give_paper_wheel_loops, make_node, spin_until
     from pip_rover_planner.planner_node import PathPlannerNode
-    planner = make_node(executor, PathPlannerNode, 'path_planner', {'tracking.mode': 'open_loop'})
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {})
+    give_paper_wheel_loops(planner)
     io = Node('wheel_io', context=executor.context)
     executor.add_node(io)
     pub = io.create_publisher(JointState, 'joint_states', 10)

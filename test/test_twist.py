@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from helpers import load_params, make_node, spin_until
+from helpers import give_paper_wheel_loops, load_params, make_node, spin_until
 from pip_rover_common.kinematics import DriveGeometry, body_velocity
 from pip_rover_planner.twist import TwistLimits, TwistToWheels
 
@@ -130,8 +130,8 @@ def test_only_the_enabled_source_drives_the_wheels(executor):
     for side in ('left', 'right'):
         probe.create_subscription(JointState, f'wheel/{side}/reference',
                                   lambda m, side=side: got.append((side, m.velocity[0])), 50)
-    planner = make_node(executor, PathPlannerNode, 'path_planner',
-                        {'enabled': False, 'tracking.mode': 'open_loop'})
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'enabled': False})
+    give_paper_wheel_loops(planner)
     twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
     joints = probe.create_publisher(JointState, 'joint_states', 10)   # the I/O node's samples
 

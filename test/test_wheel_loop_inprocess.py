@@ -396,3 +396,39 @@ def test_a_command_held_up_by_a_stall_never_drives_a_motor(executor):
     spin_until(executor, lambda: int(rover.device_status.get('left_old_commands', 0)) == 1,
                timeout_s=5)
     rover.safe_stop()
+
+
+def test_io_statistics_carry_the_diagnostics_figures_typed(executor):
+    """With each diagnostics report the I/O node publishes the same figures as an
+    IOStatistics (a killed controller's wheel shows in both); io_figures reads it back."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from pip_rover_interfaces.msg import IOStatistics
+
+    from pip_rover_common.msgs import IO_FIGURES, IO_WHEEL_COUNTS, io_figures
+    probe = make_node(executor, Probe, 'probe')
+    ctrls = controllers(executor)
+    start_with_references(executor, probe, ctrls, 3.0, 2.0)
+    rover = sim(executor, fast_timeout_s=0.05)
+    diags, stats = {}, {}
+    probe.create_subscription(DiagnosticArray, 'diagnostics', lambda m: diags.update(
+        {stamp_to_ns(m.header.stamp): {kv.key: kv.value for st in m.status
+                                       if st.name.startswith('rover_sim') for kv in st.values}}), 50)
+    probe.create_subscription(IOStatistics, 'io/statistics', lambda m: stats.update(
+        {stamp_to_ns(m.header.stamp): io_figures(m)}), 50)
+    spin_until(executor, lambda: len(probe.speeds['left']) > 40)
+    executor.remove_node(ctrls['right'])                  # the right wheel's controller dies
+    ctrls['right'].destroy_node()
+    spin_until(executor, lambda: any(f['right_unanswered_samples'] > 0 for f in stats.values()),
+               timeout_s=20)
+    both = sorted(set(diags) & set(stats))
+    assert both
+    for stamp in both:
+        d, f = diags[stamp], stats[stamp]
+        assert set(f) == set(IO_FIGURES) | {f'{s}_{n}' for s in ('left', 'right')
+                                            for n in IO_WHEEL_COUNTS}
+        for name, value in f.items():
+            if name in d:
+                assert float(d[name]) == pytest.approx(value, nan_ok=True, rel=1e-5), name
+            else:
+                assert math.isnan(value), name         # not measured in lock step
+    assert rover.lock_step.timeouts > 0

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>pip_rover_common</exec_depend>
+  <exec_depend>pip_rover_interfaces</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -3,7 +3,7 @@
 <package format="3">
   <name>pip_rover_interfaces</name>
   <version>0.1.0</version>
-  <description>pip-rover's messages: a wheel's closed loop (ClosedLoop), the plan's status (PlanStatus) the lock-step sim's count (LockStep) and a node's readiness (NodeReady).</description>
+  <description>pip-rover's messages: a wheel's closed loop (ClosedLoop), the plan's status (PlanStatus) the lock-step sim's count (LockStep), a node's readiness (NodeReady) and the wheel-I/O loop's figures (IOStatistics).</description>
   <maintainer email="pip-rover@example.com">pip-rover developers</maintainer>
   <license>Apache-2.0</license>
 

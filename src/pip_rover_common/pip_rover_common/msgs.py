@@ -2,8 +2,9 @@
 
 Poses, odometry and paths (odometry, planner, rover_sim's ground truth), polygons
 (the planner's obstacle), the wheel loop's stamped
-one-joint JointState messages (speeds, references, commands), and a wheel's
-closed loop (``pip_rover_interfaces/ClosedLoop``).
+one-joint JointState messages (speeds, references, commands), a wheel's
+closed loop (``pip_rover_interfaces/ClosedLoop``) and the I/O loop's figures
+(``pip_rover_interfaces/IOStatistics``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import (Point32, PolygonStamped, Pose, PoseStamped, Quaternion,
                                TransformStamped)
 from nav_msgs.msg import Odometry, Path
-from pip_rover_interfaces.msg import ClosedLoop
+from pip_rover_interfaces.msg import ClosedLoop, IOStatistics
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
@@ -193,3 +194,32 @@ def closed_loop(wheel: str, num: Sequence[float], den: Sequence[float], sample_t
 def closed_loop_data(msg: ClosedLoop) -> WheelLoopData:
     return WheelLoopData(msg.wheel, tuple(msg.num), tuple(msg.den), float(msg.sample_time_s),
                          int(msg.settling_samples), float(msg.max_speed_rad_s), bool(msg.standstill))
+
+
+#: IOStatistics' scalar fields, under the same names as on an I/O node's diagnostics.
+IO_FIGURES = ('samples', 'missed_samples', 'sampling_lateness_p50_ms',
+              'sampling_lateness_p99_ms', 'sampling_lateness_max_ms', 'command_latency_p50_ms',
+              'command_latency_p99_ms', 'command_latency_max_ms', 'relay_delay_p50_ms',
+              'relay_delay_p99_ms', 'node_round_trip_p50_ms', 'node_round_trip_p99_ms')
+#: ... and its per-wheel counts (``<side>_<name>`` on diagnostics).
+IO_WHEEL_COUNTS = ('unanswered_samples', 'rejected_commands', 'old_commands', 'watchdog_stops')
+
+
+def io_statistics(values: dict, wheels: Sequence[str], stamp_ns: int) -> IOStatistics:
+    """The I/O loop's figures from the values an I/O node reports (a figure it does not
+    have in this mode is NaN)."""
+    msg = IOStatistics(header=Header(stamp=ns_to_stamp(stamp_ns)), wheels=list(wheels))
+    for name in IO_FIGURES:
+        default = 0 if name in ('samples', 'missed_samples') else math.nan
+        setattr(msg, name, type(default)(values.get(name, default)))
+    for name in IO_WHEEL_COUNTS:
+        setattr(msg, name, [int(values.get(f'{w}_{name}', 0)) for w in wheels])
+    return msg
+
+
+def io_figures(msg: IOStatistics) -> dict[str, float | int]:
+    """An IOStatistics as the flat figures of :func:`io_statistics`' ``values``."""
+    out: dict[str, float | int] = {name: getattr(msg, name) for name in IO_FIGURES}
+    for name in IO_WHEEL_COUNTS:
+        out.update({f'{w}_{name}': v for w, v in zip(msg.wheels, getattr(msg, name), strict=True)})
+    return out

@@ -5,8 +5,8 @@ A node is **ready** once
 1. each of its writers has matched every reader discovered on its topic (a reader that
    is discovered but not yet matched would miss the next message);
 2. each node of its ``wait_for_nodes`` subscribes to one of its topics;
-3. what its own work needs has come (``needs``: the path planner in closed loop needs
-   both wheel loops).
+3. what its own work needs has come (``needs``: the path planner needs both wheel
+   loops).
 
 It says so on ``graph/ready`` (pip_rover_interfaces/NodeReady, transient local: at start,
 not ready, and once more when it becomes ready; readiness is for the start, so a node

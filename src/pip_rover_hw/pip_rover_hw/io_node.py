@@ -9,7 +9,9 @@ joint, the wheel's, and the sample's stamp):
   effort the drive (percent) applied over the sample period that ends at the stamp;
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray): watchdog, rejected and old
   commands, sampling-instant errors and the measurement -> command latency (from
-  the sampling instant to that wheel's command reaching the device loop);
+  the sampling instant to that wheel's command reaching the device loop); and with
+  each report the same figures typed, on ``io/statistics``
+  (pip_rover_interfaces/IOStatistics), for programs;
 * sub ``wheel/<side>/command``: ``effort`` in percent, stamped with the sample it
   answers.  A :class:`~pip_rover_hw.io_core.CommandGate` per motor takes only a
   command for the newest sample, and its watchdog drives the motor to 0 when
@@ -30,6 +32,7 @@ import time
 from collections import deque
 from typing import Any, Callable
 
+from pip_rover_interfaces.msg import IOStatistics
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -99,6 +102,7 @@ class WheelIONode(Node):
                                      velocity=[0.0, 0.0], effort=[0.0, 0.0])
         self._joint_pub = self.create_publisher(JointState, 'joint_states', ru.SAMPLE_DEPTH)
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: wheel I/O', node_name)
+        self._stats_pub = self.create_publisher(IOStatistics, 'io/statistics', 10)
         self._rising = RisingCounters(SIDES)
         for s in SIDES:
             self.create_subscription(JointState, f'wheel/{s}/command',
@@ -215,6 +219,7 @@ class WheelIONode(Node):
         elif level == ru.OK and rising:
             level, message = ru.WARN, 'rising since the last report: ' + ', '.join(rising)
         self._diag.publish(msgs.ns_to_stamp(stamp_ns), level, message, base, hardware_id)
+        self._stats_pub.publish(msgs.io_statistics(base, SIDES, stamp_ns))
 
     # --- real time: the device process ------------------------------------
     def start_device(self, factory: Callable[[], Device],

@@ -9,7 +9,7 @@ The policy is the plan session's (:mod:`.session`); this node carries its messag
   sample is answered from its joint states;
 * pub ``wheel/<side>/reference`` (sensor_msgs/JointState, stamped with the sample it
   is for) and both on ``plan/wheel_reference``, only once the node is ready
-  (:mod:`pip_rover_common.readiness`; in closed loop, both wheel loops known);
+  (:mod:`pip_rover_common.readiness`; both wheel loops known);
 * pub, transient local: ``planned_path`` (the path the wheels are expected to drive),
   ``obstacle/current``, ``plan/markers`` (for rviz2 or Foxglove), ``plan/status``
   (pip_rover_interfaces/PlanStatus) and ``plan/finished`` (true once the references
@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from typing import Any, Sequence
 
 from geometry_msgs.msg import PolygonStamped
@@ -161,7 +162,7 @@ class PathPlannerNode(Node):
         self.max_pose_age_ns = int(v['tracking.max_pose_age_s'] * 1e9)
         self._pose_stamp = -1                 # the newest pose's sample
         self._pose_late = False               # samples come without their pose
-        self._waiting: tuple[int, int] | None = None   # a sample's stamp, its steady arrival
+        self._waiting: deque[tuple[int, int]] = deque()  # samples without their pose: stamp, since
         self._pose_sub = self.create_subscription(Odometry, self.pose_topic, self._on_pose,
                                                   ru.SAMPLE_DEPTH)
         self.create_subscription(JointState, 'joint_states', self._on_joints, ru.SAMPLE_DEPTH)
@@ -196,27 +197,25 @@ class PathPlannerNode(Node):
             self._sample(stamp, None, f'no publisher of {self.pose_topic}')
         elif self._pose_late:
             self._answer_without_pose(stamp)
-        elif self._waiting is None:
-            self._waiting = (stamp, time.monotonic_ns())
+        else:
+            self._waiting.append((stamp, time.monotonic_ns()))
 
     def _pose_watchdog(self) -> None:
         """Steady clock, outside the sample path: a sample whose pose is later than
         tracking.max_pose_age_s is answered without it, and so are the next ones until a
         pose comes again."""
         w = self._waiting
-        if w is None:
-            return
-        if w[0] <= self._pose_stamp:
-            self._waiting = None
-        elif time.monotonic_ns() - w[1] > self.max_pose_age_ns:
+        while w and w[0][0] <= self._pose_stamp:
+            w.popleft()
+        if w and time.monotonic_ns() - w[0][1] > self.max_pose_age_ns:
             self._pose_late = True
             self.get_logger().warn(f'no pose on {self.pose_topic} for the sample at '
-                                   f'{w[0] * 1e-9:.2f} s within tracking.max_pose_age_s: '
+                                   f'{w[0][0] * 1e-9:.2f} s within tracking.max_pose_age_s: '
                                    'answering its samples without a pose')
-            self._answer_without_pose(w[0])
+            self._answer_without_pose(w[-1][0])       # the newest: its references come next
 
     def _answer_without_pose(self, stamp: int) -> None:
-        self._waiting = None
+        self._waiting.clear()
         if self.session.started:
             self.session.pose_timed_out()
         self._sample(stamp, None, f'no pose on {self.pose_topic}')

@@ -190,9 +190,10 @@ class PlanSession:
         return self._reported_problem
 
     def needs(self) -> list[str]:
-        """What the session waits for before its first sample: in closed loop, both
-        wheel loops, so that every run starts with the same plan (lag-trimmed for them)."""
-        if self.tracking.mode == 'closed_loop' and set(self.loops) != set(SIDES):
+        """What the session waits for before its first sample: both wheel loops, in
+        either mode, so that every run starts with the same plan (lag-trimmed for them, and
+        in closed loop the pose loop designed on them)."""
+        if set(self.loops) != set(SIDES):
             return ['both wheel loops (wheel/<side>/closed_loop)']
         return []
 

@@ -236,6 +236,7 @@ SIM_TOPICS = [
     ('/wheel/left/speed', 'sensor_msgs/msg/JointState', False),
     ('/wheel/right/speed', 'sensor_msgs/msg/JointState', False),
     ('/sim/pose_fix', 'geometry_msgs/msg/PoseWithCovarianceStamped', False),   # rate 0: none
+    ('/io/statistics', 'pip_rover_interfaces/msg/IOStatistics', False),
 ]
 #: rover_sim's topics in fast mode only.
 FAST_TOPICS = [
