@@ -294,3 +294,102 @@ def test_odometry_reset_service_is_private(executor):
     future = client.call_async(Trigger.Request())
     spin_until(executor, future.done)
     assert future.result().success and odo.core.pose.x == 0.0
+
+
+@pytest.mark.parametrize('pose, cov, why', [
+    (Pose2D(float('nan'), 0.0, 0.0), np.diag([0.01, 0.01, 0, 0, 0, 1e6]), 'not finite'),
+    (Pose2D(0.0, float('inf'), 0.0), np.diag([0.01, 0.01, 0, 0, 0, 1e6]), 'not finite'),
+    (Pose2D(0.0, 0.0, float('nan')), np.diag([0.01, 0.01, 0, 0, 0, 0.01]), 'not finite'),
+    (Pose2D(), np.diag([-1.0, -1.0, 0, 0, 0, 1e6]), 'positive semi-definite'),
+    (Pose2D(), np.diag([0.01, -1.0, 0, 0, 0, 1e6]), 'positive semi-definite'),
+    (Pose2D(), np.diag([0.01, 0.01, 0, 0, 0, 1e6]) + np.eye(6, k=1) * 0.5, 'not symmetric'),
+])
+def test_a_fix_that_is_not_finite_or_not_psd_is_refused(pose, cov, why):
+    """A NaN position was applied and made the fused pose NaN for good; three fixes with
+    a variance of -1 passed the gate with a negative distance and threw the pose 12 m."""
+    with pytest.raises(ValueError, match=why):
+        Fix.from_pose_covariance(1.0, pose, cov.ravel())
+    C = np.array([[0.01, 0.02], [0.02, 0.01]])                  # symmetric, eigenvalue < 0
+    with pytest.raises(ValueError, match='positive semi-definite'):
+        Fix(1.0, 0.0, 0.0, None, C)
+    with pytest.raises(ValueError, match='not finite'):
+        Fix(float('nan'), 0.0, 0.0, None, np.eye(2))
+
+
+def _moving(f, k0, n, w=4.0):
+    for k in range(k0, k0 + n):
+        f.predict(k * T, w, w)
+
+
+def test_a_reset_while_moving_lets_the_next_fixes_place_the_rover():
+    """~/reset at (9.2, -5.8) while fusing: the fused pose went back to (0, 0) with its
+    initial prior and every correct fix after it was gated, for good. Reset with known
+    false: the next fixes are applied, and the pose is back within a fix's noise."""
+    rng = np.random.default_rng(5)
+    f = PoseFusion(FusionConfig(geometry=G))
+    start = Pose2D(9.2, -5.8, 0.0)
+    f.reset(start)
+    v = 0.4
+
+    def truth(t):
+        return start.x + v * t, start.y
+
+    _moving(f, 0, 200)
+    for t in np.arange(1.0, 10.0, 1.0):
+        f.add_fix(_fix(t, *(np.array(truth(t)) + rng.normal(0, 0.05, 2)), 0.05))
+    calibration = f.s[3:].copy()
+    f.reset(Pose2D(), known=False)
+    np.testing.assert_array_equal(f.s[3:], calibration)           # the wheels did not change
+    applied = f.stats.applied
+    for k in range(200, 600):
+        f.predict(k * T, 4.0, 4.0)
+        if k % 20 == 0:
+            t = k * T
+            assert f.add_fix(_fix(t, *(np.array(truth(t)) + rng.normal(0, 0.05, 2)), 0.05)) \
+                in ('applied', 'pending')
+    assert f.stats.applied >= applied + 19 and f.gated_for_s() == 0.0
+    x, y = truth(599 * T)
+    assert math.hypot(f.s[0] - x, f.s[1] - y) < 0.1 and abs(f.s[2]) < math.radians(3)
+    # Today's way, the initial prior at the wrong place, gates them all: the lock-out.
+    g = PoseFusion(FusionConfig(geometry=G))
+    _moving(g, 0, 200)
+    g.reset(Pose2D())
+    _moving(g, 200, 100)
+    assert g.add_fix(_fix(299 * T, *truth(299 * T), 0.05)) == 'outlier'
+    assert g.gated_for_s() == 0.0                  # one outlier: a run that spans nothing yet
+    assert g.add_fix(_fix(299 * T, *truth(299 * T), 0.05)) == 'outlier'
+
+
+def test_a_run_of_gated_fixes_is_measured_and_reported_warn_then_error(executor):
+    """Every fix gated is itself a fault: the run's span is measured (reset by an applied
+    fix), and the odometry node's state turns WARN after 5 s of it and ERROR after 15 s."""
+    from helpers import make_node
+    from pip_rover_common import ros_util as ru
+    from pip_rover_planner.fusion import GATED_ERROR_S, GATED_WARN_S
+    from pip_rover_planner.odometry_node import OdometryNode
+
+    def at_rest_with_fixes(f, x_of, seconds, k0=0):
+        """At rest at the origin; a fix at x_of(t) once a second: the span gated after
+        each."""
+        spans = []
+        for k in range(k0, k0 + int(seconds / T)):
+            f.predict(k * T, 0.0, 0.0)
+            if k % 20 == 0 and k:
+                f.add_fix(_fix(k * T, x_of(k * T), 0.0, 0.05))
+                spans.append(f.gated_for_s())
+        return spans
+    f = PoseFusion(FusionConfig(geometry=G, calibrate=False))
+    spans = at_rest_with_fixes(f, lambda t: 50.0, 8.0)
+    assert spans == pytest.approx([float(i) for i in range(7)])
+    at_rest_with_fixes(f, lambda t: 0.0, 2.0, k0=160)
+    assert f.gated_for_s() == 0.0 and f.stats.applied == 2   # applied: the run is over
+    node = make_node(executor, OdometryNode, 'odometry', {'fix_topic': 'sim/pose_fix'})
+    levels = {}
+    for k in range(int(20 / T)):
+        node.fusion.predict(k * T, 0.0, 0.0)
+        if k % 20 == 0 and k:
+            node.fusion.add_fix(_fix(k * T, 50.0, 0.0, 0.05))
+            levels[round(node.fusion.gated_for_s())] = node._state()
+    assert levels[GATED_WARN_S - 1][0] == ru.OK and levels[GATED_WARN_S][0] == ru.WARN
+    assert levels[GATED_ERROR_S - 1][0] == ru.WARN and levels[GATED_ERROR_S][0] == ru.ERROR
+    assert 'every fix gated as an outlier for over 15 s' in levels[GATED_ERROR_S][1]

@@ -421,3 +421,33 @@ def test_sim_command_topics(executor):
         joints.clear()
         del speeds[:-1]
     prop()
+
+
+def test_fusion_survives_any_fix(executor):   # noqa: ARG001 - a core test; the fixture is unused
+    """Fixes of any position (NaN, inf, huge) and any covariance (negative, asymmetric,
+    indefinite, NaN): each is refused at construction or fused, and the filter's state
+    and covariance stay finite, symmetric and positive semi-definite."""
+    from pip_rover_common.kinematics import DriveGeometry, Pose2D
+    from pip_rover_planner.fusion import Fix, FusionConfig, PoseFusion
+    f = PoseFusion(FusionConfig(geometry=DriveGeometry(0.1, 0.5)))
+    k = [0]
+
+    @settings(max_examples=PROFILE.max_examples)
+    @given(st.lists(st.tuples(reals(), reals(), reals(), st.lists(reals(), min_size=4, max_size=4),
+                              reals()), min_size=1, max_size=4))
+    def prop(fixes):
+        for x, y, yaw, (a, b, c, d), h in fixes:
+            k[0] += 1
+            f.predict(k[0] * 0.05, 4.0, 4.1)
+            cov = np.zeros(36)
+            cov[[0, 1, 6, 7]] = a, b, c, d
+            cov[35] = h
+            try:
+                fix = Fix.from_pose_covariance(k[0] * 0.05, Pose2D(x, y, yaw), cov)
+            except ValueError:
+                continue
+            f.add_fix(fix)
+            assert np.all(np.isfinite(f.s)) and np.all(np.isfinite(f.P))
+            np.testing.assert_allclose(f.P, f.P.T, atol=1e-9 * max(1.0, np.abs(f.P).max()))
+            assert np.linalg.eigvalsh(f.P).min() >= -1e-9 * max(1.0, np.abs(f.P).max())
+    prop()

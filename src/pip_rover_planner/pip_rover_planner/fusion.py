@@ -18,7 +18,17 @@ walks: the calibration diff_drive_controller users make by hand with
   counted and dropped.
 * **Gate**: an innovation whose squared Mahalanobis distance exceeds the
   chi-square quantile ``gate_probability`` (scipy.stats.chi2) is an outlier:
-  counted and reported, never applied.
+  counted and reported, never applied.  Gating every fix is itself a fault: the
+  span of the current run of outliers (:meth:`PoseFusion.gated_for_s`) is what
+  the odometry node reports as WARN beyond :data:`GATED_WARN_S` and ERROR beyond
+  :data:`GATED_ERROR_S`.
+* **Refused**: a fix that is not finite, or whose covariance is not symmetric
+  positive semi-definite (a negative variance would pass the gate with a negative
+  distance and throw the pose away), is a ValueError at construction.
+* **Reset** (``reset(pose, known=False)``, odometry's ``~/reset``): the pose is
+  set with a wide prior (:data:`RESET_POSITION_STD_M`, :data:`RESET_HEADING_STD_RAD`)
+  and the calibration kept, so that the next fix, wherever the rover is, corrects
+  it instead of being gated.
 
 This is what robot_localization's EKF does for a planar robot; it is written
 here because that package is C++ and not on the PyPI path, and because the
@@ -39,6 +49,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from pip_rover_common import validate as v
 from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D, wrap_angle
+
+
+#: A run of gated fixes spanning this long (s of fix time) is reported as WARN ...
+GATED_WARN_S = 5.0
+#: ... and this long as ERROR: the filter has locked itself out.
+GATED_ERROR_S = 15.0
+#: The prior of a pose reset without knowing where the rover is (the next fix decides).
+RESET_POSITION_STD_M = 1e3
+RESET_HEADING_STD_RAD = math.pi
 
 
 @dataclass(frozen=True)
@@ -79,10 +98,32 @@ class Fix:
     yaw: float | None
     covariance: NDArray[np.float64]           # 2x2, or 3x3 with the heading
 
+    def __post_init__(self) -> None:
+        values = (self.t_s, self.x, self.y) + (() if self.yaw is None else (self.yaw,))
+        if not all(math.isfinite(x) for x in values):
+            raise ValueError('fix is not finite')
+        if max(abs(self.x), abs(self.y)) > v.MAX_MAGNITUDE:
+            raise ValueError(f'fix is beyond +-{v.MAX_MAGNITUDE:g} m')
+        C = np.asarray(self.covariance, dtype=float)
+        m = 2 if self.yaw is None else 3
+        if C.shape != (m, m):
+            raise ValueError(f'fix covariance must be {m}x{m}, found {C.shape}')
+        if not np.all(np.isfinite(C)):
+            raise ValueError('fix covariance is not finite')
+        if np.max(np.abs(C)) > v.MAX_MAGNITUDE:
+            raise ValueError(f'fix covariance is beyond +-{v.MAX_MAGNITUDE:g}')
+        scale = max(1.0, float(np.max(np.abs(C))))
+        if np.max(np.abs(C - C.T)) > 1e-9 * scale:
+            raise ValueError('fix covariance is not symmetric')
+        if np.min(np.diag(C)) < 0 or np.min(np.linalg.eigvalsh(0.5 * (C + C.T))) < -1e-12 * scale:
+            raise ValueError('fix covariance is not positive semi-definite')
+
     @classmethod
     def from_pose_covariance(cls, t_s: float, pose: Pose2D, cov6: ArrayLike) -> 'Fix':
         """From a geometry_msgs PoseWithCovariance (row-major 6x6 of x y z roll pitch yaw);
-        a heading variance of :data:`NO_HEADING_VARIANCE` or more means no heading."""
+        a heading variance of :data:`NO_HEADING_VARIANCE` or more, or below 0 (the
+        ROS convention for a value not given), means no heading.  ValueError for a fix
+        that is not finite or whose covariance is not positive semi-definite."""
         C = np.asarray(cov6, dtype=float).reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
         if not np.all(np.isfinite(C)):
             raise ValueError('fix covariance is not finite')
@@ -98,6 +139,8 @@ class FusionStats:
     outliers: int = 0
     too_old: int = 0
     last_nis: float = math.nan                # the last innovation's squared Mahalanobis distance
+    gated_from_s: float | None = None         # the first fix of the current run of outliers
+    gated_to_s: float = math.nan              # ... and its newest
 
 
 @dataclass
@@ -121,10 +164,22 @@ class PoseFusion:
     def size(self) -> int:
         return 6 if self.config.calibrate else 3
 
-    def reset(self, pose: Pose2D) -> None:
+    def reset(self, pose: Pose2D, *, known: bool = True) -> None:
+        """Start again at ``pose``, with the initial prior if the rover is ``known`` to
+        be there; else (a reset while it may be anywhere) with a wide prior for the pose
+        and the calibration estimated so far kept, so that the next fix corrects it."""
         c, g = self.config, self.config.geometry
         s = [pose.x, pose.y, pose.yaw]
         P = np.diag([c.initial_pose_std_m ** 2] * 2 + [c.initial_heading_std_rad ** 2])
+        if not known:
+            P = np.diag([RESET_POSITION_STD_M ** 2] * 2 + [RESET_HEADING_STD_RAD ** 2])
+            if c.calibrate:
+                self.s = np.r_[s, self.s[3:]]
+                self.P = scipy.linalg.block_diag(P, self.P[3:, 3:])
+            else:
+                self.s, self.P = np.array(s, dtype=float), P
+            self._restart()
+            return
         if c.calibrate:
             # The radii as r (1 + a -+ d / 2): a common scale a (how well the nominal radius
             # is known) and a difference d (how alike two wheels of one make are, far
@@ -136,9 +191,19 @@ class PoseFusion:
                                         [[(c.initial_track_std_rel * g.track_m) ** 2]])
         self.s = np.array(s, dtype=float)
         self.P = P
+        self._restart()
+
+    def _restart(self) -> None:
         self._history: deque[_Entry] = deque()
         self._pending: list[Fix] = []
         self._last_fix_t = -math.inf
+        self.stats.gated_from_s = None
+
+    def gated_for_s(self) -> float:
+        """How long (in fix time) every fix has been gated as an outlier: 0 unless the
+        newest fix was one."""
+        st = self.stats
+        return 0.0 if st.gated_from_s is None else st.gated_to_s - st.gated_from_s
 
     # --- the model -------------------------------------------------------
     def _params(self, s: NDArray) -> tuple[float, float, float]:
@@ -238,9 +303,13 @@ class PoseFusion:
         result = self._update(s, P, fix)
         if result is None:
             self.stats.outliers += 1
+            if self.stats.gated_from_s is None:
+                self.stats.gated_from_s = fix.t_s
+            self.stats.gated_to_s = fix.t_s
             return 'outlier'
         s, P = result
         self.stats.applied += 1
+        self.stats.gated_from_s = None
         self._last_fix_t = fix.t_s
         # Re-predict to the newest sample, rewriting the history after the fix.
         if nxt is None:

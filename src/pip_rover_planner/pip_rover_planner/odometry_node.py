@@ -7,7 +7,8 @@
 * pub ``trajectory`` (nav_msgs/Path): the pose history (the newest
   ``trajectory_max_poses``), the paper's Figure 11;
 * srv ``~/reset`` (std_srvs/Trigger, ``/odometry/reset``): back to the initial pose,
-  history cleared (the fused pose too);
+  history cleared; with fixes the fused pose too, with a wide prior, so that the
+  next fix places it wherever the rover is;
 * pub ``/tf`` (tf2_msgs/TFMessage): ``odom -> base_link`` each sample
   (``enable_odom_tf``), and with fixes ``map -> odom`` (``enable_map_tf``), as
   robot_localization does: switch either off for a node that owns it. This is what
@@ -23,8 +24,10 @@ of the odom frame), and
   each applied at its own stamp, outliers gated;
 * pub ``pose`` (nav_msgs/Odometry, frame ``map_frame``, child ``base_frame``): the
   fused pose with its covariance, once per wheel sample;
-* pub ``diagnostics``: fixes applied, outliers, too old, rejected, and the wheel
-  radii and track estimated from the fixes with their standard errors.
+* pub ``diagnostics``: fixes applied, outliers, too old, rejected (not finite, a
+  covariance that is not positive semi-definite, another frame), and the wheel radii
+  and track estimated from the fixes with their standard errors; WARN, then ERROR,
+  when every fix has been gated as an outlier for 5 s, then 15 s.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ try:                                    # apt's, or the one scripts/setup builds
 except ImportError:                     # pragma: no cover - only without either
     TFMessage = None
 
-from .fusion import Fix, FusionConfig, PoseFusion
+from .fusion import GATED_ERROR_S, GATED_WARN_S, Fix, FusionConfig, PoseFusion
 from .odometry import OdometryConfig, OdometryIntegrator, RestDetector
 
 P = ru.Param
@@ -122,6 +125,7 @@ class OdometryNode(Node):
         self.fusion: PoseFusion | None = None
         self.rejected_fixes = 0
         self._warned_frame = False
+        self._fix_problem = ''
         if v['fix_topic']:
             self.fusion = PoseFusion(FusionConfig(
                 geometry=self.core.config.geometry,
@@ -205,10 +209,16 @@ class OdometryNode(Node):
                 msgs.stamp_to_ns(msg.header.stamp) * 1e-9,
                 Pose2D(p.position.x, p.position.y, msgs.quaternion_to_yaw(p.orientation)),
                 msg.pose.covariance)
-        except ValueError:
+        except ValueError as exc:
             self.rejected_fixes += 1
+            if str(exc) != self._fix_problem:              # said once per kind, counted
+                self._fix_problem = str(exc)
+                self.get_logger().warn(f'fix rejected: {exc} (said once until it changes; '
+                                       'counted as rejected on diagnostics)')
             return
+        self._fix_problem = ''
         self.fusion.add_fix(fix)
+        self._report_change()
 
     def _state(self) -> tuple[int, str]:
         """The level and message of the odometry's state (no numbers: those are values).
@@ -224,6 +234,11 @@ class OdometryNode(Node):
         st = self.fusion.stats
         if st.fixes == 0:
             return ru.WARN, 'no fixes yet'
+        gated = self.fusion.gated_for_s()
+        if gated >= GATED_ERROR_S:
+            return ru.ERROR, f'every fix gated as an outlier for over {GATED_ERROR_S:g} s'
+        if gated >= GATED_WARN_S:
+            return ru.WARN, f'every fix gated as an outlier for over {GATED_WARN_S:g} s'
         return ru.OK, 'fusing fixes' + (' (outliers gated)' if st.outliers else '')
 
     def _report_change(self) -> None:
@@ -251,7 +266,7 @@ class OdometryNode(Node):
             st = self.fusion.stats
             values.update({'fixes': st.fixes, 'applied': st.applied, 'outliers': st.outliers,
                            'too_old': st.too_old, 'rejected': self.rejected_fixes,
-                           'last_nis': st.last_nis})
+                           'last_nis': st.last_nis, 'gated_for_s': self.fusion.gated_for_s()})
             for name, (est, std) in (self.fusion.calibration() or {}).items():
                 values[name] = est
                 values[f'{name}_std'] = std
@@ -270,7 +285,8 @@ class OdometryNode(Node):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.core.reset(self.initial)
         if self.fusion is not None:
-            self.fusion.reset(self.initial)
+            # The rover may be anywhere: a wide prior, so that the next fix places it.
+            self.fusion.reset(self.initial, known=False)
         self._path.poses = []
         response.success = True
         response.message = (f'odometry reset to ({self.initial.x:g}, {self.initial.y:g}, '
