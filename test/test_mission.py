@@ -151,6 +151,78 @@ def test_mission_bad_config_is_one_line(tmp_path):
     assert len(res.stderr.strip().splitlines()) == 1 and 'has no section for' in res.stderr
 
 
+def _mission_cli(tmp_path, *args, timeout=120):
+    return subprocess.run([executable('pip_rover_sim', 'mission'), '--out', str(tmp_path / 'o'),
+                           *args], env=own_domain_env(59), capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+
+
+@pytest.mark.parametrize('args, words', [
+    (['--max-sim-time', '0'], 'argument --max-sim-time'),
+    (['--max-sim-time', '-1'], 'argument --max-sim-time'),
+    (['--max-sim-time', 'nan'], 'argument --max-sim-time'),
+    (['--timeout', 'nan'], 'argument --timeout'),
+    (['--set', 'path_planner:enabled=false'], 'path_planner:enabled is false'),
+    (['--set', 'left_pip:design.r=-1'], 'must be within'),
+    (['--set', 'path_planner:goal_distance_m=nan'], 'expected a finite float'),
+    (['--set', 'path_planner:tracking.mode=bogus'], 'path_planner refused its parameters'),
+    (['--in-process', '--set', 'path_planner:tracking.mode=bogus'],
+     'path_planner refused its parameters'),
+])
+def test_a_refused_mission_is_one_line_and_exit_2(tmp_path, args, words):
+    """Every refusal of the user's input is one line and exit code 2: bad numbers, a
+    disabled planner (which sat at sim time 0 until the wall timeout), a parameter out of
+    its range, and a value a node refuses at start (which exited 1 after a blank line)."""
+    res = _mission_cli(tmp_path, *args)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert len([ln for ln in lines if ln.startswith('mission: error:')]) == 1, res.stderr
+    assert words in res.stderr and not res.stderr.startswith('\n')
+
+
+def test_set_reads_numbers_as_python_does_and_strings_as_given():
+    from pip_rover_sim.mission import node_specs, override_value
+    specs = node_specs()
+    assert override_value('path_planner', 'goal_distance_m', '1e1', specs['path_planner']) == 10.0
+    assert override_value('path_planner', 'tracking.max_replans', '3', specs['path_planner']) == 3
+    assert override_value('path_planner', 'tracking.max_replans', '3e0',
+                          specs['path_planner']) == 3
+    assert override_value('path_planner', 'tracking.mode', 'on', specs['path_planner']) == 'on'
+    assert override_value('path_planner', 'enabled', 'True', specs['path_planner']) is True
+    assert override_value('rover_sim', 'left.a', '[-0.25]', specs['rover_sim']) == [-0.25]
+    for name, text in (('tracking.max_replans', '2.5'), ('enabled', 'yes'),
+                       ('goal_distance_m', 'inf'), ('left.a', '3')):
+        node = 'rover_sim' if name == 'left.a' else 'path_planner'
+        with pytest.raises(ValueError, match='expected a'):
+            override_value(node, name, text, specs[node])
+
+
+def test_a_graph_that_does_not_start_says_who_waits_for_what(tmp_path, monkeypatch):
+    """Two right controllers and no left one: rover_sim never finds the left wheel's, and
+    the mission ends on its start limit naming what each node waits for (it sat at sim
+    time 0 until the wall timeout, saying only "not finished")."""
+    from pip_rover_sim import mission
+    monkeypatch.setattr(mission, 'START_LIMIT_S', 4.0)
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(own_domain_env(58)['ROS_DOMAIN_ID']))
+    setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {'left_pip': {'wheel': 'right'}},
+                            tmp_path)
+    with pytest.raises(mission.MissionError, match='no sample after 4 s: the graph is not ready '
+                       r'\(.*rover_sim waits for .*a controller of the left wheel'):
+        mission.run_mission(setup, in_process=True, out=tmp_path, timeout_s=60)
+
+
+def test_a_lock_step_whose_ticks_all_time_out_is_stalled():
+    from types import SimpleNamespace as M
+
+    from pip_rover_sim.mission_report import MissionLog
+    log = MissionLog()
+    for tick, timeouts in ((0, 0), (5, 1), (9, 2), (10, 3)):
+        log.feed('/sim/lock_step', M(tick=tick, timeouts=timeouts))
+    assert not log.lock_step_stalled(3)                    # timeouts, but ticks between them
+    log.feed('/sim/lock_step', M(tick=11, timeouts=4))
+    assert log.lock_step_stalled(3)                         # ticks 9, 10, 11: three in a row
+
+
 def test_odometry_trajectory_keeps_the_newest_poses(executor):
     from nav_msgs.msg import Path
     from rclpy.node import Node

@@ -114,6 +114,11 @@ def robustness(*args, offset=70, timeout=300):
      'cannot run'),
     ('rover_sim: [', 'not valid YAML'),
     ('rover_sim:\n  pose_fix.noise_std_m: {uniform: [0.01, 0.1]}\n', 'add --pose-fixes'),
+    # PyYAML's loader kept the second silently: a range given twice, a section given twice.
+    ('rover_sim:\n  left.gain_mismatch: {uniform: [0.9, 1.1]}\n'
+     '  left.gain_mismatch: {uniform: [0.5, 0.6]}\n', "duplicate key 'left.gain_mismatch'"),
+    ('rover_sim:\n  left.gain_mismatch: {uniform: [0.9, 1.1]}\n'
+     'rover_sim:\n  right.gain_mismatch: {uniform: [0.9, 1.1]}\n', "(line 3): duplicate key 'rover_sim'"),
 ])
 def test_a_bad_spec_file_is_one_line_before_any_run(tmp_path, text, words):
     bad = tmp_path / 'bad.yaml'
@@ -124,6 +129,18 @@ def test_a_bad_spec_file_is_one_line_before_any_run(tmp_path, text, words):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith('robustness: error:') and words in lines[0]
     assert not (tmp_path / 'mc').exists() and time.monotonic() - t < 30   # no run started
+
+
+@pytest.mark.parametrize('option, value', [
+    ('--tol-position', 'nan'), ('--tol-position', '-1'), ('--max-sim-time', '0'),
+    ('--max-sim-time', 'nan'), ('--timeout', 'nan'), ('--timeout', 'inf'), ('--tol-heading', 'x'),
+])
+def test_a_bad_number_is_one_line_before_any_run(tmp_path, option, value):
+    res = robustness('--perturb', ROOT / 'config' / 'perturb.yaml', '--runs', 2,
+                     '--out', tmp_path / 'mc', option, value)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and option in lines[0], res.stderr
+    assert not (tmp_path / 'mc').exists()
 
 
 @pytest.mark.ros

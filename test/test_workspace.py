@@ -137,3 +137,14 @@ def test_the_project_stands_alone():
                if f'../{name}' in (ROOT / f).read_text(errors='replace')]
     assert outside == []
     assert (ROOT / 'CONVENTIONS.md').exists()
+
+
+def test_load_yaml_refuses_a_duplicate_key_in_one_line():
+    from pip_rover_common.fileio import load_yaml
+    assert load_yaml('a: 1\nb: {c: 2}\n', 'x.yaml') == {'a': 1, 'b': {'c': 2}}
+    with pytest.raises(ValueError, match=r"^x.yaml is not valid YAML \(line 3\): duplicate key 'a'$"):
+        load_yaml('a: 1\nb: 2\na: 3\n', 'x.yaml')
+    with pytest.raises(ValueError, match="duplicate key 'c'"):
+        load_yaml('b: {c: 2, c: 3}\n', 'x.yaml')
+    with pytest.raises(ValueError, match='not valid YAML'):
+        load_yaml('a: [', 'x.yaml')

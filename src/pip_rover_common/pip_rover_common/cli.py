@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from typing import Callable, NoReturn, Sequence
@@ -13,6 +14,31 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+
+def _real(text: str, *, low: float | None, strict: bool, what: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not math.isfinite(x) or (low is not None and (x <= low if strict else x < low)):
+        raise argparse.ArgumentTypeError(f'{text!r} must be {what}')
+    return x
+
+
+def finite_float(text: str) -> float:
+    """An argparse type: a finite number (Python's float syntax: 1e1, 0.5, -3)."""
+    return _real(text, low=None, strict=False, what='a finite number')
+
+
+def positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    return _real(text, low=0.0, strict=True, what='a finite number > 0')
+
+
+def nonnegative_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    return _real(text, low=0.0, strict=False, what='a finite number >= 0')
 
 
 def run(prog: str, body: Callable[[Sequence[str] | None], int],

@@ -1,4 +1,5 @@
-"""Atomic file output: write a temporary file beside the target, then rename over it."""
+"""Files: atomic output (a temporary file beside the target, renamed over it), text and
+YAML read with one-line errors, and a params file's sections for one node."""
 
 from __future__ import annotations
 
@@ -6,7 +7,9 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
-from typing import IO, Iterator
+from typing import IO, Any, Iterator
+
+import yaml
 
 
 @contextlib.contextmanager
@@ -52,6 +55,33 @@ def read_text(path: str | os.PathLike, what: str) -> str:
     except UnicodeDecodeError as exc:
         raise ValueError(f'{what} {p} is not a text file (byte {exc.start} is not UTF-8); '
                          f'expected {what}') from exc
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a mapping that gives a key twice (the safe loader
+    keeps the last silently: a parameter given twice, or a node's section, vanished)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _value in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f'duplicate key {key!r}', key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml(text: str, source: str) -> Any:
+    """YAML as the safe loader reads it, but a duplicate key is refused: ValueError
+    (one line, naming ``source`` and the line) for that or for text that is not YAML."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' (line {mark.line + 1})' if mark is not None else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ValueError(f'{source} is not valid YAML{where}: {problem}') from None
 
 
 def node_parameters(data: dict, node: str) -> dict:

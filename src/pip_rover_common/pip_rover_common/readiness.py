@@ -9,8 +9,9 @@ A node is **ready** once
    loops).
 
 It says so on ``graph/ready`` (pip_rover_interfaces/NodeReady, transient local: at start,
-not ready, and once more when it becomes ready; readiness is for the start, so a node
-that is ready stays so).  The **clock** is the one exception to waiting alone: a
+whenever what it waits for changes, and once more when it becomes ready; readiness is
+for the start, so a node that is ready stays so).  A graph that does not start can so
+say who waits for what.  The **clock** is the one exception to waiting alone: a
 lock-step sim also waits until every node of its ``wait_for_nodes`` says ready on
 ``graph/ready``, so that sample 0 finds the whole graph matched and every run is the
 same.  The check is on the writer's side because that is the side that knows: a reader
@@ -100,10 +101,13 @@ class Readiness:
             return True
         missing = self.missing()
         now = time.monotonic()
-        if missing and missing != self.waiting_for and now - self._logged >= SAY_PERIOD_S:
+        changed = missing != self.waiting_for
+        if missing and changed and now - self._logged >= SAY_PERIOD_S:
             self._logged = now
             self.node.get_logger().info('waiting for ' + ', '.join(missing))
         self.waiting_for = missing
+        if missing and changed:
+            self._publish()
         if not missing:
             self.ready = True
             self._timer.cancel()

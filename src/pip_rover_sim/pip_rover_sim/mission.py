@@ -48,7 +48,7 @@ class MissionError(RuntimeError):
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    from pip_rover_common.cli import OneLineParser
+    from pip_rover_common.cli import OneLineParser, nonnegative_float, positive_float
     p = OneLineParser(prog='mission', description=__doc__.splitlines()[0])
     p.add_argument('--config', default=None,
                    help='ROS params file for every node (default: config/rover.yaml here, else '
@@ -58,21 +58,20 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--in-process', action='store_true',
                    help='run every node in this process, on one executor (the same nodes and '
                         'parameters; the same mission.csv, faster)')
-    p.add_argument('--timeout', type=float, default=300.0, help='wall-clock limit in s (default 300)')
-    p.add_argument('--max-sim-time', type=float, default=None, metavar='S',
+    p.add_argument('--timeout', type=positive_float, default=300.0,
+                   help='wall-clock limit in s (default 300)')
+    p.add_argument('--max-sim-time', type=positive_float, default=None, metavar='S',
                    help='end the run after S s of sim time, reported as cut short')
     p.add_argument('--set', action='append', default=[], metavar='NODE:NAME=VALUE',
                    help='override one parameter of one node (as -p on its command line; '
                         'repeatable), e.g. path_planner:tracking.mode=open_loop')
-    p.add_argument('--pose-fixes', type=float, default=0.0, metavar='HZ',
+    p.add_argument('--pose-fixes', type=nonnegative_float, default=0.0, metavar='HZ',
                    help='absolute pose fixes at HZ, fused by odometry and tracked by the planner '
                         '(sets rover_sim pose_fix.rate_hz, odometry fix_topic, path_planner '
                         'pose_topic pose and frame_id map)')
     args = p.parse_args(argv)
     if args.config is None:
         args.config = str(default_config())
-    if args.pose_fixes < 0:
-        p.error('--pose-fixes must be >= 0')
     if args.pose_fixes:
         args.set = [f'{node}:{name}={value}' for node, values in
                     pose_fix_overrides(args.pose_fixes).items()
@@ -105,12 +104,8 @@ def default_config() -> Path:
 
 
 def check_config(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ValueError(f'cannot read config {path}: {exc.strerror}') from exc
-    except yaml.YAMLError as exc:
-        raise ValueError(f'config {path} is not valid YAML: {str(exc).splitlines()[0]}') from exc
+    from pip_rover_common.fileio import load_yaml, read_text
+    data = load_yaml(read_text(path, 'a params file'), f'config {path}')
     if not isinstance(data, dict):
         raise ValueError(f'config {path} must map node names to ros__parameters')
     names = {k.split('/')[-1] for k in data}
@@ -138,17 +133,41 @@ def node_specs() -> dict[str, list]:
 
 
 def override_value(node: str, name: str, text: str, spec) -> object:
-    """``--set NODE:NAME=TEXT`` as the parameter's own type (an integer for a real one is
-    taken as real); ValueError (one line) for an unknown name or a wrong type."""
+    """``--set NODE:NAME=TEXT`` read as the parameter's own type: a number as Python reads
+    one (``1e1``, ``0.5``; an integer for a real one is taken as real), a string as given
+    (``on`` stays ``on``), a boolean as true or false, a list as YAML; then within the
+    parameter's range.  ValueError (one line) for an unknown name, a wrong type, a number
+    that is not finite, or one out of range."""
     param = next((p for p in spec if p.name == name), None)
     if param is None:
         raise ValueError(f'--set {node}:{name}: {node} has no parameter {name!r}')
-    value = yaml.safe_load(text)
-    if isinstance(param.default, float) and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if type(value) is not type(param.default) and not (isinstance(param.default, list)
-                                                         and isinstance(value, list)):
-        raise ValueError(f'--set {node}:{name}={text}: expected a {type(param.default).__name__}')
+    d = param.default
+    kind = type(d).__name__
+    try:
+        if isinstance(d, bool):
+            value = {'true': True, 'false': False}[text.strip().lower()]
+        elif isinstance(d, int):
+            x = float(text)
+            if not x.is_integer():
+                raise ValueError
+            value = int(x)
+        elif isinstance(d, float):
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+        elif isinstance(d, str):
+            value = text
+        else:
+            value = yaml.safe_load(text)
+            if not isinstance(value, list):
+                raise ValueError
+    except (KeyError, ValueError, OverflowError, yaml.YAMLError):
+        raise ValueError(f'--set {node}:{name}={text}: expected a {"finite " if kind == "float" else ""}'
+                         f'{kind}') from None
+    if param.range is not None and not isinstance(value, (bool, list, str)):
+        lo, hi = param.range
+        if not lo <= value <= hi:
+            raise ValueError(f'--set {node}:{name}={text}: must be within [{lo:g}, {hi:g}]')
     return value
 
 
@@ -172,6 +191,9 @@ def cross_check(data: dict) -> list[str]:
         raise ValueError('the nodes would sample at different rates ('
                          + ', '.join(f'{n} {r:g} Hz' for n, r in rates.items())
                          + '): set sample_rate_hz once, in the /** section')
+    if _param(data, 'path_planner', 'enabled', True) is False:
+        raise ValueError('path_planner:enabled is false: no node would send the wheels a '
+                         'reference, so the mission could not move; enable the planner')
     notes = []
     for side in ('left', 'right'):
         ctrl = f'{side}_pip'
@@ -192,6 +214,11 @@ def cross_check(data: dict) -> list[str]:
                          f'poles x{gaps["pole_mismatch"]:g})')
     return notes
 
+
+#: A graph that has not sent its first sample after this long (wall time) is stuck ...
+START_LIMIT_S = 60.0
+#: ... and so is a lock step whose last this many ticks each timed out.
+STALLED_TICKS = 3
 
 #: Which node waits for which before it says ready (``wait_for_nodes``, the rule of
 #: :mod:`pip_rover_common.readiness`): the nodes that read its topics.  rover_sim, the
@@ -271,6 +298,8 @@ class Monitor:
         self.with_fixes = with_fixes
         taps = dict(self.log.handlers)
         taps['/clock'] = self._on_clock
+        taps['/graph/ready'] = self._on_ready
+        self.waiting: dict[str, list[str]] = {}     # node: what it waits for (graph/ready)
         self.recorder = Recorder(self.node, BagWriter(bag) if bag is not None else None,
                                  clock=(lambda: self.sim_now_ns) if fast else time.time_ns,
                                  taps=taps)
@@ -281,8 +310,9 @@ class Monitor:
         assert set(LOG_TOPICS) - {'/pose', '/sim/lock_step'} <= {t for t, *_ in graph + sim}
         if bag is None:
             # Nothing is written: only what the record is built from is listened to (a topic
-            # heard for nothing costs a callback a message, and /tf is built only if heard).
-            graph = [t for t in graph if t[0] in LOG_TOPICS]
+            # heard for nothing costs a callback a message, and /tf is built only if heard),
+            # and who waits for what, to say why a graph does not start.
+            graph = [t for t in graph if t[0] in LOG_TOPICS or t[0] == '/graph/ready']
             sim = [t for t in sim if t[0] in LOG_TOPICS]
         for topic, type_name, latched in graph + sim:
             self.recorder.record(topic, type_name, self._qos[latched])
@@ -292,6 +322,9 @@ class Monitor:
 
     def _on_clock(self, msg) -> None:
         self.sim_now_ns = self._stamp_to_ns(msg.clock)
+
+    def _on_ready(self, msg) -> None:
+        self.waiting[msg.node] = [] if msg.ready else list(msg.waiting_for)
 
     def graph_topics(self) -> set[str]:
         """The topics the graph carries now, as this node sees them."""
@@ -372,9 +405,14 @@ class ProcessGraph:
 
     def check(self) -> None:
         for name, p in self.procs.items():
-            if p.poll() is not None:
-                raise MissionError(f'{name} exited with code {p.returncode}; see '
-                                   f'{self.logs / (name + ".log")}')
+            if p.poll() is None:
+                continue
+            log = self.logs / (name + '.log')
+            if p.returncode == 2:        # the node refused its parameters: the user's to fix
+                lines = [ln for ln in log.read_text(errors='replace').splitlines() if ln.strip()]
+                raise ValueError(f'{name} refused its parameters: '
+                                 + (lines[-1] if lines else f'see {log}'))
+            raise MissionError(f'{name} exited with code {p.returncode}; see {log}')
 
     def stop(self) -> None:
         from pip_rover_common.procs import stop_all
@@ -413,7 +451,9 @@ class InProcessGraph:
             try:
                 node = factory(context=ctx, cli_args=args)
             except (NodeExit, ValueError, TypeError, ParameterException) as exc:
-                raise MissionError(f'{name}: {str(exc).splitlines()[0]}') from None
+                # The node refused its parameters: the user's to fix, one line, exit 2.
+                raise ValueError(f'{name} refused its parameters: '
+                                 f'{str(exc).splitlines()[0]}') from None
             self.nodes[name] = node
             executor.add_node(node)
         # As run_node does in each node's process: what is built so far lives as long as the
@@ -504,6 +544,16 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
                 last_print = wall
             if wall > timeout_s:
                 raise MissionError(f'not finished after {timeout_s:g} s of wall time')
+            if first_sample_wall is None and wall > START_LIMIT_S:
+                waiting = {n: w for n, w in mon.waiting.items() if w}
+                raise MissionError(f'no sample after {START_LIMIT_S:g} s: the graph is not ready ('
+                                   + ('; '.join(f'{n} waits for {", ".join(w)}'
+                                                for n, w in sorted(waiting.items()))
+                                      or 'no node said what it waits for') + ')')
+            if fast and log.lock_step_stalled(STALLED_TICKS):
+                raise MissionError(f'the lock step made no progress: {STALLED_TICKS} ticks in a '
+                                   'row went on without their commands (a controller is gone, '
+                                   'or waits for references no node sends)')
             if max_sim_time is not None and log.sim_time_s >= max_sim_time:
                 ended = 'max sim time'
                 end_stamp = log.first_stamp + int(round(max_sim_time * 1e9))
@@ -624,7 +674,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return run_cli('mission', lambda a: run(parse_args(a)), argv)
     except MissionError as exc:
-        print(f'\nmission: error: {exc}', file=sys.stderr)
+        # After a progress line still open on a terminal, the error starts a line of its own.
+        print(('\n' if sys.stdout.isatty() else '') + f'mission: error: {exc}', file=sys.stderr)
         return 1
 
 

@@ -98,6 +98,7 @@ class MissionLog:
         self.finished_stamp: int | None = None
         self.settling_samples: dict[str, int] = {}
         self.lock_step_timeouts: int | None = None
+        self.lock_step_ticks: list[tuple[int, int]] = []       # (tick, timeouts) as reported
         self.handlers: dict[str, Callable[[Any], None]] = {
             '/sim/ground_truth': self._on_truth, '/joint_states': self._on_joints,
             '/odom': self._on_odom, '/pose': self._on_fused,
@@ -155,6 +156,14 @@ class MissionLog:
 
     def _on_lock_step(self, msg) -> None:
         self.lock_step_timeouts = int(msg.timeouts)
+        self.lock_step_ticks.append((int(msg.tick), int(msg.timeouts)))
+
+    def lock_step_stalled(self, in_a_row: int) -> bool:
+        """The last ``in_a_row`` ticks each went on without their commands: the lock step
+        is not progressing (a controller waits for references no node sends, or is gone)."""
+        t = self.lock_step_ticks[-in_a_row:]
+        return (len(t) == in_a_row and t[-1][1] - t[0][1] == in_a_row - 1
+                and t[-1][0] - t[0][0] == in_a_row - 1 and t[0][1] > 0)
 
     def at_rest(self) -> bool:
         """The planner says finished: its references are 0 for good and both controllers

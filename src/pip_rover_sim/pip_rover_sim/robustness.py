@@ -65,7 +65,7 @@ def allowed() -> dict[str, dict[str, Allowed]]:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    from pip_rover_common.cli import OneLineParser
+    from pip_rover_common.cli import OneLineParser, nonnegative_float, positive_float
     p = OneLineParser(prog='robustness', description=__doc__.splitlines()[0])
     p.add_argument('--config', default=None, help='the mission\'s params file (default: as mission)')
     p.add_argument('--compare', nargs='+', metavar='CONFIG', default=None,
@@ -79,15 +79,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--out', default='results/mc', help='output folder (default results/mc)')
     p.add_argument('--run', type=int, default=None, metavar='I',
                    help='repeat run I alone, in this process, with the mission\'s own outputs')
-    p.add_argument('--pose-fixes', type=float, default=0.0, metavar='HZ',
+    p.add_argument('--pose-fixes', type=nonnegative_float, default=0.0, metavar='HZ',
                    help='absolute pose fixes at HZ in every run (as mission --pose-fixes)')
-    p.add_argument('--max-sim-time', type=float, default=300.0, metavar='S',
+    p.add_argument('--max-sim-time', type=positive_float, default=300.0, metavar='S',
                    help='cut a run at S s of sim time (default 300), reported as not finished')
-    p.add_argument('--timeout', type=float, default=120.0, metavar='S',
+    p.add_argument('--timeout', type=positive_float, default=120.0, metavar='S',
                    help='wall-clock limit of one run (default 120)')
-    p.add_argument('--tol-position', type=float, default=0.05, metavar='M')
-    p.add_argument('--tol-heading', type=float, default=0.5, metavar='DEG')
-    p.add_argument('--min-clearance', type=float, default=0.3, metavar='M')
+    p.add_argument('--tol-position', type=positive_float, default=0.05, metavar='M')
+    p.add_argument('--tol-heading', type=positive_float, default=0.5, metavar='DEG')
+    p.add_argument('--min-clearance', type=nonnegative_float, default=0.3, metavar='M')
     p.add_argument('--allow-unstable', action='store_true',
                    help='a draw that makes a motor unstable is reported as "unstable plant" '
                         '(not run) instead of refusing the spec')
@@ -96,8 +96,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         p.error('--runs and --jobs must be >= 1')
     if args.run is not None and not 0 <= args.run < args.runs:
         p.error(f'--run must be in [0, {args.runs - 1}]')
-    if args.pose_fixes < 0 or args.max_sim_time <= 0 or args.timeout <= 0:
-        p.error('--pose-fixes must be >= 0, --max-sim-time and --timeout > 0')
     return args
 
 
@@ -118,12 +116,8 @@ def variants(args: argparse.Namespace) -> list[Variant]:
 
 
 def load_spec(path: str) -> PerturbSpec:
-    from pip_rover_common.fileio import read_text
-    text = read_text(path, 'a perturbation spec (YAML)')
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path} is not valid YAML: {str(exc).splitlines()[0]}') from None
+    from pip_rover_common.fileio import load_yaml, read_text
+    data = load_yaml(read_text(path, 'a perturbation spec (YAML)'), path)
     return PerturbSpec.from_mapping(data, allowed(), source=path)
 
 
