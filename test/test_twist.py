@@ -62,7 +62,23 @@ def test_timeout_brings_the_rover_to_rest_under_the_ramp():
     steps = [a - b for a, b in zip(v, v[1:], strict=False)]
     assert all(-1e-12 <= d <= 0.01 + 1e-12 for d in steps)   # down at 0.01 m/s per tick at most
     assert sum(d > 0.01 - 1e-9 for d in steps) == 30          # 0.3 m/s in 30 full steps
-    assert core.command(math.nan, 0.0, 10.0) is False and core.rejected == 1
+    assert core.command(math.nan, 0.0, 10.0) == 'not finite' and core.rejected == 1
+
+
+def test_a_stamped_command_too_old_or_from_the_future_is_refused():
+    """diff_drive_controller refuses a TwistStamped older by its stamp than its timeout;
+    one stamped 10 s ago, in 1970 or an hour ahead drove the rover."""
+    core = TwistToWheels(TwistLimits(geometry=G, cmd_vel_timeout_s=0.5,
+                                     cmd_vel_stamp_tolerance_s=0.1))
+    assert core.command(0.3, 0.0, 1.0, age_s=10.0) == 'stale'
+    assert core.command(0.3, 0.0, 1.0, age_s=1.8e9) == 'stale'                 # 1970
+    assert core.command(0.3, 0.0, 1.0, age_s=-3600.0) == 'future'
+    assert (core.stale, core.future) == (2, 1)
+    assert core.step(1.0, T) == (0.0, 0.0) and core.timed_out                # none taken
+    assert core.command(0.3, 0.0, 1.0, age_s=0.4) == ''                       # within both
+    assert core.command(0.3, 0.0, 1.0, age_s=-0.05) == ''
+    assert core.command(0.3, 0.0, 1.0) == ''                                  # unstamped
+    assert core.step(1.05, T) != (0.0, 0.0) and not core.timed_out
 
 
 @pytest.mark.ros
@@ -112,6 +128,41 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     V, W = sim.plant.twist()
     assert abs(V) < 1e-4 and abs(W) < 1e-4 and twist.core.timed_out
     assert sim.lock_step.timeouts == 0
+
+
+@pytest.mark.ros
+def test_twist_to_wheels_refuses_stale_and_future_stamps_and_says_so_once(executor, capfd):
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from pip_rover_common import msgs
+    from pip_rover_planner.twist_node import TwistToWheelsNode
+    twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
+    probe = Node('teleop', context=executor.context)
+    executor.add_node(probe)
+    pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
+    joints = probe.create_publisher(JointState, 'joint_states', 10)
+    spin_until(executor, lambda: pub.get_subscription_count() and joints.get_subscription_count())
+    now = probe.get_clock().now().nanoseconds
+
+    def send(stamp_ns, times=3):
+        for _ in range(times):
+            msg = TwistStamped()
+            msg.header.stamp = msgs.ns_to_stamp(stamp_ns)
+            msg.twist.linear.x = 0.3
+            pub.publish(msg)
+        for _ in range(10):
+            executor.spin_once(timeout_sec=0.01)
+    send(now - 10 * 10 ** 9)
+    send(10 ** 9)                                             # 1970
+    send(now + 3600 * 10 ** 9)
+    assert (twist.core.stale, twist.core.future) == (6, 3) and twist.core.timed_out
+    send(0)                                                   # "now"
+    assert twist.core.stale == 6 and twist._refused == ''            # taken
+    err = capfd.readouterr().err
+    assert err.count('cmd_vel refused: stamped') == 2          # once per kind, not per message
+    assert 'older than cmd_vel_timeout 0.5 s' in err and 'ahead of this node' in err
 
 
 @pytest.mark.ros

@@ -1,6 +1,10 @@
 """A body twist (cmd_vel) as the two wheel references, with diff_drive_controller's limits.
 
-Pure Python (no rclpy).  Each tick:
+Pure Python (no rclpy).  A stamped command older by its stamp than
+``cmd_vel_timeout_s``, or stamped more than ``cmd_vel_stamp_tolerance_s`` ahead of
+the node's clock, is refused and counted (``stale``, ``future``), as
+diff_drive_controller refuses a command older than its timeout; a stamp of 0 means
+"now".  Each tick:
 
 1. the command in force: the newest twist, or (0, 0) once none has come for
    ``cmd_vel_timeout_s`` (the rover then comes to rest under the limits below);
@@ -40,10 +44,12 @@ class TwistLimits:
     max_wheel_speed_rad_s: float = 5.76
     min_wheel_speed_rad_s: float = 0.0
     cmd_vel_timeout_s: float = 0.5
+    cmd_vel_stamp_tolerance_s: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ('max_linear_m_s', 'max_angular_rad_s', 'max_linear_accel_m_s2',
-                     'max_angular_accel_rad_s2', 'max_wheel_speed_rad_s', 'cmd_vel_timeout_s'):
+                     'max_angular_accel_rad_s2', 'max_wheel_speed_rad_s', 'cmd_vel_timeout_s',
+                     'cmd_vel_stamp_tolerance_s'):
             v.real_scalar(name, getattr(self, name), positive=True)
         v.real_scalar('min_wheel_speed_rad_s', self.min_wheel_speed_rad_s)
         if self.min_wheel_speed_rad_s >= self.max_wheel_speed_rad_s:
@@ -60,15 +66,27 @@ class TwistToWheels:
         self._cmd: tuple[float, float] = (0.0, 0.0)
         self._cmd_s: float | None = None
         self.timed_out = True
-        self.rejected = 0
+        self.rejected = 0                       # not finite
+        self.stale = 0                          # older by their stamp than the timeout
+        self.future = 0                         # stamped ahead of the clock
 
-    def command(self, v_m_s: float, w_rad_s: float, t_s: float) -> bool:
-        """A new twist at time ``t_s``; a non-finite one is counted and ignored."""
+    def command(self, v_m_s: float, w_rad_s: float, t_s: float,
+                age_s: float | None = None) -> str:
+        """A new twist at time ``t_s``, ``age_s`` old by its stamp (None: unstamped, or
+        stamped 0).  Returns '' if taken, else why not: 'not finite', 'stale' or 'future'
+        (each counted)."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s) and math.isfinite(t_s)):
             self.rejected += 1
-            return False
+            return 'not finite'
+        if age_s is not None:
+            if age_s > self.limits.cmd_vel_timeout_s:
+                self.stale += 1
+                return 'stale'
+            if age_s < -self.limits.cmd_vel_stamp_tolerance_s:
+                self.future += 1
+                return 'future'
         self._cmd, self._cmd_s = (float(v_m_s), float(w_rad_s)), float(t_s)
-        return True
+        return ''
 
     def step(self, t_s: float, dt_s: float) -> tuple[float, float]:
         """The wheel references ``(omega_L, omega_R)`` for the tick at ``t_s``."""

@@ -46,8 +46,10 @@ PARAMETERS: list[ru.Param] = [
     P('enabled', True, 'publish wheel references (exactly one of path_planner and '
       'twist_to_wheels may be enabled)'),
     P('use_stamped', True, 'cmd_vel is geometry_msgs/TwistStamped (false: Twist)', fixed=True),
-    P('cmd_vel_timeout', 0.5, 'a command older than this (s) brings the rover to rest',
-      (0.01, 60.0)),
+    P('cmd_vel_timeout', 0.5, 'a command older than this (s) brings the rover to rest; a '
+      'TwistStamped older than this by its stamp is refused', (0.01, 60.0)),
+    P('cmd_vel_stamp_tolerance', 0.1, 'a TwistStamped stamped more than this (s) ahead of '
+      'the node\'s clock is refused', (0.0, 60.0)),
     P('linear.x.max_velocity', 0.4, 'top forward speed in m/s', (0.001, 10.0)),
     P('linear.x.max_acceleration', 0.2, 'forward acceleration limit in m/s^2', (0.001, 100.0)),
     P('angular.z.max_velocity', 1.0, 'top turn rate in rad/s', (0.001, 100.0)),
@@ -72,7 +74,8 @@ def limits_from_parameters(v: dict[str, Any]) -> TwistLimits:
         max_linear_accel_m_s2=v['linear.x.max_acceleration'],
         max_angular_accel_rad_s2=v['angular.z.max_acceleration'],
         max_wheel_speed_rad_s=v['max_wheel_speed_rad_s'],
-        min_wheel_speed_rad_s=v['min_wheel_speed_rad_s'], cmd_vel_timeout_s=v['cmd_vel_timeout'])
+        min_wheel_speed_rad_s=v['min_wheel_speed_rad_s'], cmd_vel_timeout_s=v['cmd_vel_timeout'],
+        cmd_vel_stamp_tolerance_s=v['cmd_vel_stamp_tolerance'])
 
 
 class TwistToWheelsNode(Node):
@@ -90,9 +93,9 @@ class TwistToWheelsNode(Node):
                       for s in joints}
         self._msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in joints.items()}
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: twist to wheels', 'cmd_vel')
+        self._refused = ''                   # why the last command was refused ('' taken)
         if v['use_stamped']:
-            self.create_subscription(TwistStamped, 'cmd_vel',
-                                     lambda m: self._on_twist(m.twist), 10)
+            self.create_subscription(TwistStamped, 'cmd_vel', self._on_stamped, 10)
         else:
             self.create_subscription(Twist, 'cmd_vel', self._on_twist, 10)
         self.period_ns = int(round(self.period_s * 1e9))
@@ -111,8 +114,26 @@ class TwistToWheelsNode(Node):
         return (self.get_clock().now().nanoseconds if self.sim_time
                 else time.monotonic_ns()) * 1e-9
 
-    def _on_twist(self, msg: Twist) -> None:
-        self.core.command(msg.linear.x, msg.angular.z, self._now_s())
+    def _on_stamped(self, msg: TwistStamped) -> None:
+        stamp = msgs.stamp_to_ns(msg.header.stamp)
+        # Its age by the stamp, on the node's clock (ROS time, or sim time in lock step), as
+        # diff_drive_controller measures it; a stamp of 0 is "now".
+        age = None if stamp == 0 else (self.get_clock().now().nanoseconds - stamp) * 1e-9
+        self._on_twist(msg.twist, age)
+
+    def _on_twist(self, msg: Twist, age_s: float | None = None) -> None:
+        why = self.core.command(msg.linear.x, msg.angular.z, self._now_s(), age_s)
+        if why and why != self._refused:             # said once per kind, counted
+            limits = self.core.limits
+            self.get_logger().warn(
+                'cmd_vel refused: ' + {
+                    'not finite': 'not finite',
+                    'stale': f'stamped {age_s:.3f} s ago, older than cmd_vel_timeout '
+                             f'{limits.cmd_vel_timeout_s:g} s',
+                    'future': f'stamped {-age_s:.3f} s ahead of this node\'s clock (more than '
+                              f'cmd_vel_stamp_tolerance {limits.cmd_vel_stamp_tolerance_s:g} s)',
+                }[why] + ' (said once until it changes; counted on diagnostics)')
+        self._refused = why
 
     def _tick(self, stamp_ns: int) -> None:
         """Sample ``stamp_ns``: the references of the next sample."""
@@ -144,7 +165,8 @@ class TwistToWheelsNode(Node):
         self._diag.publish(
             self.get_clock().now().to_msg(), *self._state(),
             {'enabled': self.enabled, 'timed_out': self.core.timed_out,
-             'rejected': self.core.rejected, 'linear_m_s': self.core.twist[0],
+             'rejected': self.core.rejected, 'stale': self.core.stale,
+             'future': self.core.future, 'linear_m_s': self.core.twist[0],
              'angular_rad_s': self.core.twist[1]})
 
     def _apply(self, limits: TwistLimits, params) -> None:
