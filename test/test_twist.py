@@ -166,6 +166,49 @@ def test_twist_to_wheels_refuses_stale_and_future_stamps_and_says_so_once(execut
 
 
 @pytest.mark.ros
+def test_disabled_while_driving_it_brings_the_rover_to_rest_then_goes_silent(executor):
+    """Disabled mid-motion, twist_to_wheels sent nothing more and the wheels kept their
+    last reference until the controllers' timeout: now it ramps them to 0, then stops."""
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from pip_rover_planner.twist_node import TwistToWheelsNode
+    twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
+    probe = Node('teleop', context=executor.context)
+    executor.add_node(probe)
+    got = []
+    probe.create_subscription(JointState, 'wheel/left/reference',
+                              lambda m: got.append(m.velocity[0]), 100)
+    pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
+    joints = probe.create_publisher(JointState, 'joint_states', 10)
+    spin_until(executor, lambda: pub.get_subscription_count() and joints.get_subscription_count()
+               and probe.count_publishers('wheel/left/reference'))
+
+    def sample(n, drive):
+        for _ in range(n):
+            if drive:
+                cmd = TwistStamped()
+                cmd.twist.linear.x = 0.3
+                pub.publish(cmd)
+            js = JointState()
+            js.header.stamp = probe.get_clock().now().to_msg()
+            joints.publish(js)
+            for _ in range(6):
+                executor.spin_once(timeout_sec=0.005)
+    spin_until(executor, lambda: sample(1, True) or (got and got[-1] == pytest.approx(3.0)),
+               timeout_s=30)                                   # 0.3 m/s on r = 0.1 m
+    assert twist.set_parameters([Parameter('enabled', value=False)])[0].successful
+    got.clear()
+    spin_until(executor, lambda: sample(1, True) or (got and got[-1] == 0.0), timeout_s=30)
+    assert all(b <= a for a, b in zip(got, got[1:])) and 0.0 < got[0] < 3.0   # ramped down
+    n = len(got)
+    sample(20, True)                                           # commands still come ...
+    assert len(got) == n                                       # ... and nothing goes out
+
+
+@pytest.mark.ros
 def test_only_the_enabled_source_drives_the_wheels(executor):
     """path_planner enabled:=false and twist_to_wheels enabled: every reference on the wheel
     topics is the twist node's; swapped live, the planner plans anew and drives."""

@@ -145,6 +145,7 @@ class PlanSession:
         self._k = 0
         self._last_sample_ns: int | None = None
         self._replan_pending = False
+        self._braking = False                # disabled while driving: to rest first
         self._refs_over_ns: int | None = None  # references 0 for good since
         self._standstill: dict[str, int | None] = {}   # side: since which sample (None: not)
         self._reported_problem = ''
@@ -221,7 +222,7 @@ class PlanSession:
             self.odom_pose = pose            # disabled too: enabled, it plans from here
         elif pose is None and not problem:
             problem = 'no pose'
-        if not self.enabled:
+        if not self.enabled and not self._braking:
             return None
         if not self.start_source:
             self._decide_start(pose if usable else None)
@@ -250,6 +251,8 @@ class PlanSession:
             self._news.status = True
         if out.finished and self._refs_over_ns is None:
             self._refs_over_ns = out_ns
+        if self._braking and out.finished:
+            self._braking = False             # at rest: silent from here on
         self._check_finished()
         return refs
 
@@ -309,7 +312,8 @@ class PlanSession:
     def _note_phase(self) -> None:
         st = self.status
         if st.phase == 'stopped':
-            self._say(ERROR, f'stopping the rover: {st.stop_reason}')
+            # Asked for (disabled) it is news; forced (the tracking's limits) an error.
+            self._say(INFO if not self.enabled else ERROR, f'stopping the rover: {st.stop_reason}')
         elif st.phase == 'done':
             self._say(INFO, 'goal reached within tolerance' if st.goal_reached else
                       'plan over, goal not reached within tolerance' if st.goal_reached is False
@@ -440,6 +444,8 @@ class PlanSession:
         """The level (INFO: all well, WARN, ERROR) and message of the planner's state,
         without numbers (those are values: a new number is not a new state)."""
         st = self.status
+        if not self.enabled:
+            return INFO, 'disabled: coming to rest' if self._braking else 'disabled'
         if self.pose_problem:
             return WARN, f'open loop: {problem_kind(self.pose_problem)}'
         if st.phase == 'stopped':
@@ -544,12 +550,18 @@ class PlanSession:
             self._news.status = True
 
     def set_enabled(self, enabled: bool) -> None:
-        """Disabled, the session answers no sample; enabled again, it plans anew from the
-        rover's pose, at rest."""
+        """Disabled, the session first brings the rover to rest (braking as a stop does,
+        if its references are not 0 already), then answers no sample; enabled again, it
+        plans anew from the rover's pose, at rest."""
         if enabled and not self.enabled:
             self._say(INFO, 'enabled: planning anew from the rover\'s pose, at rest')
-            self.enabled = True
+            self.enabled, self._braking = True, False
             self._replan_now(v0=0.0)
         elif not enabled and self.enabled:
-            self._say(INFO, 'disabled: no wheel references from here on')
             self.enabled = False
+            if self.started and self._refs_over_ns is None:
+                self._braking = True
+                self.tracker.stop('disabled')
+                self._say(INFO, 'disabled: bringing the rover to rest, then no wheel references')
+            else:
+                self._say(INFO, 'disabled: no wheel references from here on')

@@ -88,6 +88,15 @@ class TwistToWheels:
         self._cmd, self._cmd_s = (float(v_m_s), float(w_rad_s)), float(t_s)
         return ''
 
+    def stop(self) -> None:
+        """Forget the command in force: from the next tick the rover comes to rest under
+        the ramps, as after a timeout."""
+        self._cmd_s = None
+
+    @property
+    def at_rest(self) -> bool:
+        return self.twist == (0.0, 0.0)
+
     def step(self, t_s: float, dt_s: float) -> tuple[float, float]:
         """The wheel references ``(omega_L, omega_R)`` for the tick at ``t_s``."""
         lim = self.limits

@@ -20,8 +20,9 @@ fast it runs.
 
 **Who has the wheels.** ``path_planner`` and ``twist_to_wheels`` both publish
 wheel references, so exactly one of them may be ``enabled`` (a live parameter on
-each; a disabled node publishes nothing, but keeps its publishers, so a
-disabled planner and an enabled twist_to_wheels can run side by side).
+each).  Disabled while driving, a node first brings the rover to rest under its
+ramps, then publishes nothing (it keeps its publishers, so a disabled planner and an
+enabled twist_to_wheels can run side by side).
 """
 
 from __future__ import annotations
@@ -122,6 +123,8 @@ class TwistToWheelsNode(Node):
         self._on_twist(msg.twist, age)
 
     def _on_twist(self, msg: Twist, age_s: float | None = None) -> None:
+        if not self.enabled:
+            return                            # disabled: commands are not taken
         why = self.core.command(msg.linear.x, msg.angular.z, self._now_s(), age_s)
         if why and why != self._refused:             # said once per kind, counted
             limits = self.core.limits
@@ -137,7 +140,9 @@ class TwistToWheelsNode(Node):
 
     def _tick(self, stamp_ns: int) -> None:
         """Sample ``stamp_ns``: the references of the next sample."""
-        if not self.enabled or (self._last_tick_ns is not None and stamp_ns <= self._last_tick_ns):
+        braking = not self.enabled and not self.core.at_rest
+        if (not self.enabled and not braking) or (self._last_tick_ns is not None
+                                                  and stamp_ns <= self._last_tick_ns):
             return
         # Nothing goes out until the node is ready (as the planner: a reference reaching
         # one wheel and not the other would turn the rover).
@@ -155,7 +160,7 @@ class TwistToWheelsNode(Node):
 
     def _state(self) -> tuple[int, str]:
         if not self.enabled:
-            return ru.OK, 'disabled'
+            return ru.OK, 'disabled' if self.core.at_rest else 'disabled: coming to rest'
         if self.core.timed_out:
             return ru.WARN, 'cmd_vel timed out: at rest'
         return ru.OK, 'driving from cmd_vel'
@@ -171,7 +176,11 @@ class TwistToWheelsNode(Node):
 
     def _apply(self, limits: TwistLimits, params) -> None:
         self.core.limits = limits
-        self.enabled = bool(self.get_parameter('enabled').value)
+        enabled = bool(self.get_parameter('enabled').value)
+        if self.enabled and not enabled:
+            self.core.stop()                  # to rest under the ramps, then silent
+            self.get_logger().info('disabled: bringing the rover to rest, then no references')
+        self.enabled = enabled
 
     def safe_stop(self) -> None:
         """References of 0 from now on (stamped 0)."""
