@@ -203,7 +203,10 @@ def test_compare_runs_the_same_draws_paired_and_a_run_replays_alone(tmp_path):
 
 
 @pytest.mark.ros
-def test_ctrl_c_stops_cleanly_and_keeps_the_finished_runs(tmp_path):
+@pytest.mark.parametrize('how', ['ctrl_c', 'sigterm'])
+def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_the_finished_runs(tmp_path, how):
+    """Ctrl-C (SIGINT to the group) or SIGTERM to the study alone (as ``timeout`` sends it;
+    it exited -15 with nothing written and left its workers running)."""
     out = tmp_path / 'mc'
     proc = subprocess.Popen([executable('pip_rover_sim', 'robustness'), '--perturb',
                              str(ROOT / 'config' / 'perturb.yaml'), '--runs', '20', '--jobs', '2',
@@ -217,14 +220,17 @@ def test_ctrl_c_stops_cleanly_and_keeps_the_finished_runs(tmp_path):
             if ' 2/20 runs' in line:
                 break
         assert any(' 2/20 runs' in s for s in seen), ''.join(seen)
-        os.killpg(proc.pid, signal.SIGINT)              # what a terminal's Ctrl-C does
+        if how == 'ctrl_c':
+            os.killpg(proc.pid, signal.SIGINT)          # what a terminal's Ctrl-C does
+        else:
+            os.kill(proc.pid, signal.SIGTERM)           # what timeout(1) does
         rest, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    assert proc.returncode == 130, err
-    assert 'interrupted' in err and 'Traceback' not in err
+    assert proc.returncode == (130 if how == 'ctrl_c' else 143), err
+    assert ('interrupted' if how == 'ctrl_c' else 'terminated') in err and 'Traceback' not in err
     rows = list(csv.DictReader(open(out / 'runs.csv')))
     assert 2 <= len(rows) < 20 and all(r['outcome'] in ('pass', 'fail') for r in rows)
     summary = json.loads((out / 'summary.json').read_text())

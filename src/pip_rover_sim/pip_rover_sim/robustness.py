@@ -222,11 +222,12 @@ def run_one(task: dict, stop: threading.Event, out: Path | None = None) -> dict:
 def _worker(domain: int, tasks, results) -> None:
     """A worker process: its own ROS domain; Ctrl-C is the parent's (it sends SIGTERM)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    # Blocked in the parent while this process started: taken from here on.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     while not stop.is_set():
         try:
             task = tasks.get(timeout=0.2)
@@ -294,16 +295,16 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
     for _ in range(jobs):
         tasks.put(None)
     base = int(os.environ.get('ROS_DOMAIN_ID') or os.getpid() % 100 + 1)
-    # Ctrl-C is the parent's: blocked while the workers start (they inherit the mask, and
-    # ignore it once running), so a worker's imports are never interrupted.
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    # Ctrl-C and SIGTERM are the parent's: blocked while the workers start (they inherit the
+    # mask, and ignore SIGINT once running), so a worker's imports are never interrupted.
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         workers = [ctx.Process(target=_worker, args=((base + 1 + j) % 100 + 1, tasks, results),
                                daemon=True) for j in range(jobs)]
         for w in workers:
             w.start()
     finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     rows: dict[str, list[dict]] = {v.name: [] for v in vs}
     tty = sys.stdout.isatty()
     t0 = time.monotonic()
@@ -553,7 +554,18 @@ def run(args: argparse.Namespace) -> int:
           f'{args.jobs} at a time, in {out}/' + (f'; {len(unstable)} draws with an unstable plant '
                                                   'are not run' if unstable else ''), flush=True)
     t0 = time.monotonic()
-    rows, interrupted = run_study(args, spec, vs, unstable, out)
+    # SIGTERM (``timeout``, a service manager) stops the study as Ctrl-C does: the workers
+    # are stopped, the finished runs kept and reported, no process left.
+    terminated = []
+
+    def on_term(*_):
+        terminated.append(True)
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        rows, interrupted = run_study(args, spec, vs, unstable, out)
+    finally:
+        signal.signal(signal.SIGTERM, old)
     wall = time.monotonic() - t0
     tol = Tolerances(args.tol_position, args.tol_heading, args.min_clearance)
     stats = {}
@@ -579,9 +591,9 @@ def run(args: argparse.Namespace) -> int:
     print(f'robustness: {done} of {total} runs in {wall:.0f} s ({wall / max(1, done):.2f} s a run '
           f'with {args.jobs} at a time); wrote {out}/')
     if interrupted:
-        print(f'robustness: interrupted: the {done} finished runs are kept in {out}/',
-              file=sys.stderr)
-        return 130
+        print(f'robustness: {"terminated" if terminated else "interrupted"}: the {done} '
+              f'finished runs are kept in {out}/', file=sys.stderr)
+        return 143 if terminated else 130
     return 0
 
 
