@@ -197,6 +197,26 @@ def test_set_reads_numbers_as_python_does_and_strings_as_given():
             override_value(node, name, text, specs[node])
 
 
+def test_set_refuses_every_ranged_parameter_beyond_its_range_from_the_specs():
+    """From each mission node's spec: a value just beyond either end of a parameter's
+    range is one ValueError naming the range, and its ends are taken."""
+    from pip_rover_sim.mission import node_specs, override_value
+    checked = 0
+    for node, spec in node_specs().items():
+        for p in spec:
+            if p.range is None or isinstance(p.default, (bool, list, str)):
+                continue
+            lo, hi = p.range
+            for end in (lo, hi):
+                assert override_value(node, p.name, repr(end), spec) == end
+            for beyond in (lo - abs(lo) - 1, hi + abs(hi) + 1):
+                text = str(int(beyond)) if isinstance(p.default, int) else repr(float(beyond))
+                with pytest.raises(ValueError, match=rf'^--set {node}:{p.name}=.*must be within'):
+                    override_value(node, p.name, text, spec)
+            checked += 1
+    assert checked > 100
+
+
 def test_a_graph_that_does_not_start_says_who_waits_for_what(tmp_path, monkeypatch):
     """Two right controllers and no left one: rover_sim never finds the left wheel's, and
     the mission ends on its start limit naming what each node waits for (it sat at sim
