@@ -345,7 +345,12 @@ def test_record_refuses_bad_arguments_in_one_line(tmp_path):
     for args, says in ((['-o', tmp_path / 'there.mcap', '/odom'], 'it exists'),
                        (['-o', tmp_path / 'x.mcap'], 'give the topics to record, or --all'),
                        (['-o', tmp_path / 'x.bag', '/odom'], 'one .mcap file'),
-                       (['-o', tmp_path / 'no' / 'x.mcap', '/odom'], 'no folder')):
+                       (['-o', tmp_path / 'no' / 'x.mcap', '/odom'], 'no folder'),
+                       # These were tracebacks, exit 1:
+                       (['-o', '/proc/x.mcap', '/odom'], 'cannot write it'),
+                       (['-o', tmp_path / 'y.mcap', ''], 'must not be empty'),
+                       (['-o', tmp_path / 'y.mcap', 'bad//topic'], "must not contain repeated '/'"),
+                       (['-o', tmp_path / 'y.mcap', '9abc'], 'must not start with a number')):
         out = subprocess.run([executable('pip_rover_sim', 'record'), *map(str, args)],
                              capture_output=True, text=True, env=own_domain_env(87), timeout=60)
         assert out.returncode == 2 and says in out.stderr, out.stderr

@@ -139,8 +139,17 @@ class RecordNode(Node):
         super().__init__('record', **kwargs)
         self.out = out
         self.all_topics = all_topics
-        self.wanted = [self.resolve_topic_name(t) for t in topics]
-        self.writer = BagWriter(out)
+        self.wanted = []
+        for t in topics:
+            try:
+                self.wanted.append(self.resolve_topic_name(t))
+            except RuntimeError as exc:       # rcl's RCLError: not a valid topic name
+                reason = str(exc).split('failed to resolve name: ')[-1].split(', at ')[0]
+                raise ValueError(f'topic {t!r} is not a valid name: {reason}') from None
+        try:
+            self.writer = BagWriter(out)
+        except OSError as exc:
+            raise ValueError(f'-o {out}: cannot write it ({exc.strerror})') from None
         self.recorder = Recorder(self, self.writer,
                                  clock=lambda: self.get_clock().now().nanoseconds)
         self._refused: set[str] = set()
