@@ -54,6 +54,20 @@ def test_exact_arc_integration_closed_form():
     assert wrap_angle(3 * math.pi) == pytest.approx(math.pi)
 
 
+def test_odometry_counts_the_samples_missing_in_a_gap():
+    """rover_sim stopped publishing for 250 ms on a loaded host: odometry integrated across
+    the gap, 2.2 deg off, and said nothing. The missing samples are counted; an on-time
+    stream and a small jitter count none; a gap beyond max_dt_s restarts (skipped)."""
+    odo = OdometryIntegrator(OdometryConfig(geometry=G, sample_time_s=0.05))
+    for k in range(10):
+        odo.update(3.0, 3.0, k * 0.05 + (0.004 if k % 2 else 0.0))
+    assert odo.missed == 0 and odo.skipped == 0
+    odo.update(3.0, 3.0, 0.45 + 0.25)                 # 4 samples missing
+    assert odo.missed == 4
+    odo.update(3.0, 3.0, 0.70 + 5.0)                  # beyond max_dt_s: restarted
+    assert odo.missed == 4 and odo.skipped == 1
+
+
 def test_odometry_exact_on_arcs_and_covariance():
     odo = OdometryIntegrator(OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.05))
     wl, wr = wheel_speeds(0.4, 2.0, G)

@@ -27,8 +27,10 @@ class OdometryConfig:
     wheel_speed_noise_std_rad_s: float = 0.05
     max_dt_s: float = 1.0
     max_wheel_speed_rad_s: float = 20.0
+    sample_time_s: float = 0.05               # the I/O node's: gaps are counted against it
 
     def __post_init__(self) -> None:
+        v.real_scalar('sample_time_s', self.sample_time_s, positive=True)
         v.real_scalar('wheel_speed_noise_std_rad_s', self.wheel_speed_noise_std_rad_s,
                       nonnegative=True)
         v.real_scalar('max_dt_s', self.max_dt_s, positive=True)
@@ -51,6 +53,7 @@ class OdometryIntegrator:
         self._last: tuple[float, float, float] | None = None
         self.skipped = 0
         self.rejected = 0
+        self.missed = 0                      # samples missing between two that came
 
     def twist_variance(self) -> tuple[float, float]:
         """(var V, var Omega) from the per-wheel speed noise."""
@@ -64,7 +67,10 @@ class OdometryIntegrator:
         A sample that is not finite, or whose speed is beyond ``max_wheel_speed_rad_s``
         (no motor turns that fast: a corrupt reading), is counted in ``rejected`` and
         left out: the next good one integrates from the last good one, or, after more
-        than ``max_dt_s`` or out of order, starts afresh (counted in ``skipped``).
+        than ``max_dt_s`` or out of order, starts afresh (counted in ``skipped``).  Samples
+        missing between two that came (a spacing of more than 1.5 sample times) are
+        counted in ``missed``: the pose is integrated across the gap from its two ends'
+        speeds, which is all there is, and so less sure than it says.
         """
         top = self.config.max_wheel_speed_rad_s
         if not (math.isfinite(omega_l) and math.isfinite(omega_r) and math.isfinite(t_s)
@@ -78,6 +84,9 @@ class OdometryIntegrator:
             if dt <= 0 or dt > self.config.max_dt_s:
                 self.skipped += 1          # out of order or a gap: restart from here
             else:
+                T = self.config.sample_time_s
+                if dt > 1.5 * T:
+                    self.missed += int(round(dt / T)) - 1
                 v, w = body_velocity(0.5 * (wl0 + omega_l), 0.5 * (wr0 + omega_r), g)
                 yaw = self.pose.yaw
                 self.pose = integrate_pose(self.pose, v, w, dt)

@@ -24,7 +24,9 @@ of the odom frame), and
   each applied at its own stamp, outliers gated;
 * pub ``pose`` (nav_msgs/Odometry, frame ``map_frame``, child ``base_frame``): the
   fused pose with its covariance, once per wheel sample;
-* pub ``diagnostics``: fixes applied, outliers, too old, rejected (not finite, a
+* pub ``diagnostics``: wheel samples rejected, and missing between two that came
+  (``missed_samples``, WARN while it rises: the pose is integrated across the gap);
+  fixes applied, outliers, too old, rejected (not finite, a
   covariance that is not positive semi-definite, another frame), and the wheel radii
   and track estimated from the fixes with their standard errors; WARN, then ERROR,
   when every fix has been gated as an outlier for 5 s, then 15 s.
@@ -106,7 +108,8 @@ class OdometryNode(Node):
         self.core = OdometryIntegrator(OdometryConfig(
             geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
             wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
-            max_wheel_speed_rad_s=v['max_wheel_speed_rad_s']))
+            max_wheel_speed_rad_s=v['max_wheel_speed_rad_s'],
+            sample_time_s=1.0 / v['sample_rate_hz']))
         self.initial = Pose2D(v['initial_pose.x'], v['initial_pose.y'], v['initial_pose.yaw'])
         self.core.reset(self.initial)
         self.rest = RestDetector(v['rest_after_s'], 1.0 / v['sample_rate_hz'])
@@ -149,6 +152,8 @@ class OdometryNode(Node):
         self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
         self._rejected_seen = 0
         self._last_reject_ns = -(1 << 62)
+        self._missed_seen = 0
+        self._last_missed_ns = -(1 << 62)
         self.readiness = Readiness(self, v['wait_for_nodes'] or [])
         self._rejecting = False
 
@@ -229,6 +234,10 @@ class OdometryNode(Node):
         if time.monotonic_ns() - self._last_reject_ns < DIAG_PERIOD_S * 1e9:
             return ru.WARN, ('wheel samples rejected (not finite or beyond '
                              'max_wheel_speed_rad_s)')
+        if self.core.missed != self._missed_seen:
+            self._missed_seen, self._last_missed_ns = self.core.missed, time.monotonic_ns()
+        if time.monotonic_ns() - self._last_missed_ns < DIAG_PERIOD_S * 1e9:
+            return ru.WARN, 'samples missing from joint_states: integrated across the gap'
         if self.fusion is None:
             return ru.OK, 'integrating wheel speeds'
         st = self.fusion.stats
@@ -253,6 +262,7 @@ class OdometryNode(Node):
         core = self.core
         level, message = self._state()
         values = {'rejected_samples': core.rejected, 'skipped_samples': core.skipped,
+                  'missed_samples': core.missed,
                   'rest_samples': self.rest.rest_samples}
         rejecting = level == ru.WARN and message.startswith('wheel samples rejected')
         if rejecting != self._rejecting:
