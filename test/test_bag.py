@@ -493,3 +493,42 @@ def test_a_fast_mode_record_with_lost_samples_is_refused():
     with pytest.raises(ValueError, match='lost the messages of 3 samples'):
         report(log, meta)
     report(log, meta | {'fast': 'false'})          # in real time a missed sample can be real
+
+
+def test_a_flipped_bit_anywhere_gives_the_same_report_or_a_one_line_refusal(tmp_path, monkeypatch):
+    """mission_report read without CRC checks: one flipped bit changed speed_right at 25.3 s
+    and the summary, with exit 0, and others ended in ZstdError, RMWError, OverflowError or
+    struct.error. Every CRC of the bag is checked: a flip anywhere gives the same report
+    (no flip here does) or one line that says the bag is damaged."""
+    import numpy as np
+
+    from helpers import own_domain_env
+    from pip_rover_sim import mission
+    from pip_rover_sim.mission_report import read_bag, report
+    monkeypatch.setenv('ROS_DOMAIN_ID', own_domain_env(57)['ROS_DOMAIN_ID'])
+    setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, tmp_path)
+    bag = tmp_path / 'small.mcap'
+    mission.run_mission(setup, in_process=True, out=tmp_path, bag=bag, max_sim_time=1.0)
+    data = bag.read_bytes()
+    rec0, summary0 = report(*read_bag(bag))
+    rng = np.random.default_rng(8)
+    outcomes = {'same': 0, 'refused': 0}
+    flipped = tmp_path / 'flipped.mcap'
+    # Every region: the head, the data, the summary and the footer, and random bits.
+    positions = sorted({0, 3, 8, 20, len(data) - 1, len(data) - 9, len(data) - 12,
+                        len(data) - 20, len(data) // 2, *rng.integers(0, len(data), 60)})
+    for pos in positions:
+        b = bytearray(data)
+        b[pos] ^= 1 << int(rng.integers(8))
+        flipped.write_bytes(bytes(b))
+        try:
+            rec, summary = report(*read_bag(flipped))
+        except ValueError as exc:
+            text = str(exc)
+            assert '\n' not in text and ('damaged' in text or 'not a complete' in text), (pos, text)
+            outcomes['refused'] += 1
+            continue
+        assert np.array_equal(rec.rows, rec0.rows, equal_nan=True), pos
+        assert summary == summary0, pos
+        outcomes['same'] += 1
+    assert outcomes["refused"] >= len(positions) - 2, outcomes

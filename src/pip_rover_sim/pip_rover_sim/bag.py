@@ -217,9 +217,11 @@ class BagWriter:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] | None = open(self.path, 'wb')
+        # Every CRC MCAP has: the chunks', the summary's and the data section's (off by
+        # default in mcap-python), so that a reader can tell a damaged bag from a good one.
         self._writer = Writer(self._file, chunk_size=chunk_size,
                               compression=CompressionType.ZSTD if compressed
-                              else CompressionType.NONE)
+                              else CompressionType.NONE, enable_crcs=True, enable_data_crcs=True)
         self._writer.start(profile='ros2', library='pip_rover_sim.bag (mcap-python)')
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
@@ -336,6 +338,52 @@ class BagTopic:
     offers: str                 # offered_qos_profiles, as written
 
 
+def check_crcs(fh: IO[bytes]) -> None:
+    """Read the whole bag once and check every CRC it carries: each chunk's, the data
+    section's and the summary's (the footer's).  ValueError (one line: the bag is damaged,
+    and near which byte) for a mismatch, or for anything that does not parse; a CRC
+    written as 0 (an older writer) is not checked."""
+    import struct
+    import zlib
+
+    from mcap.records import Footer
+    from mcap.stream_reader import StreamReader
+    name = getattr(fh, 'name', 'bag')
+    fh.seek(0)
+    footer = None
+    try:
+        for record in StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30).records:
+            if isinstance(record, Footer):
+                footer = record
+    except Exception as exc:  # noqa: BLE001 - any failure to parse is damage, said as such
+        where = fh.tell() if not fh.closed else 0
+        raise ValueError(f'{name} is damaged near byte {where}: {type(exc).__name__}: '
+                         f'{str(exc).splitlines()[0] if str(exc) else "unreadable"}') from None
+    if footer is not None and footer.summary_crc != 0:
+        fh.seek(0, 2)
+        end = fh.tell()
+        start = footer.summary_start or end - 8 - struct.calcsize('<BQQQI')
+        fh.seek(start)
+        covered = fh.read(end - 8 - 4 - start)
+        if zlib.crc32(covered) != footer.summary_crc:
+            raise ValueError(f'{name} is damaged: its summary (from byte {start}) fails its CRC')
+    fh.seek(0)
+
+
+def check_bag(path: str | Path) -> None:
+    """A bag fit to read: complete (closed, with its summary) and undamaged (every CRC
+    right, see :func:`check_crcs`); ValueError (one line) if not."""
+    with open(path, 'rb') as fh:
+        try:
+            _reader(fh)
+        except ValueError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a summary that does not parse is damage
+            raise ValueError(f'{path} is damaged: its summary does not parse '
+                             f'({type(exc).__name__})') from None
+        check_crcs(fh)
+
+
 def _reader(fh: IO[bytes]):
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
@@ -343,8 +391,8 @@ def _reader(fh: IO[bytes]):
         reader = make_reader(fh)
         summary = reader.get_summary()
     except (McapError, EOFError, ValueError) as exc:
-        raise ValueError(f'{getattr(fh, "name", "bag")} is not a complete MCAP file ({exc})') \
-            from None
+        raise ValueError(f'{getattr(fh, "name", "bag")} is damaged or not a complete MCAP file '
+                         f'({exc})') from None
     if summary is None:
         raise ValueError(f'{getattr(fh, "name", "bag")} has no summary: it was not closed '
                          '(the recorder was killed?)')

@@ -504,8 +504,9 @@ def read_bag(path: Path) -> tuple[MissionLog, dict[str, str]]:
     ValueError (one line) if it is not a complete mission bag."""
     from rclpy.serialization import deserialize_message
 
-    from .bag import read_messages, read_metadata, read_topics
+    from .bag import check_bag, read_messages, read_metadata, read_topics
     from .record import message_class
+    check_bag(path)                     # complete, and every CRC right: else one line
     meta = read_metadata(path).get(MISSION_METADATA)
     if meta is None:
         raise ValueError(f'{path} has no {MISSION_METADATA} record: it is not a mission\'s bag '
