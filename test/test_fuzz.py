@@ -423,7 +423,7 @@ def test_sim_command_topics(executor):
     prop()
 
 
-def test_fusion_survives_any_fix(executor):   # noqa: ARG001 - a core test; the fixture is unused
+def test_fusion_survives_any_fix():
     """Fixes of any position (NaN, inf, huge) and any covariance (negative, asymmetric,
     indefinite, NaN): each is refused at construction or fused, and the filter's state
     and covariance stay finite, symmetric and positive semi-definite."""

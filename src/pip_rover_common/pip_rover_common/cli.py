@@ -16,19 +16,16 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
 
 
-def _real(text: str, *, low: float | None, strict: bool, what: str) -> float:
+def _real(text: str, *, low: float, strict: bool, what: str) -> float:
+    """``text`` as Python's float reads it (``1e1``, ``0.5``), finite and above ``low``
+    (``strict``) or at least ``low``; else argparse's one-line error."""
     try:
         x = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
-    if not math.isfinite(x) or (low is not None and (x <= low if strict else x < low)):
+    if not math.isfinite(x) or (x <= low if strict else x < low):
         raise argparse.ArgumentTypeError(f'{text!r} must be {what}')
     return x
-
-
-def finite_float(text: str) -> float:
-    """An argparse type: a finite number (Python's float syntax: 1e1, 0.5, -3)."""
-    return _real(text, low=None, strict=False, what='a finite number')
 
 
 def positive_float(text: str) -> float:

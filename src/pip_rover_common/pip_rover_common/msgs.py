@@ -35,11 +35,6 @@ def pose(p: Pose2D) -> Pose:
     return msg
 
 
-def pose2d(msg: Pose) -> Pose2D:
-    """geometry_msgs/Pose as a planar pose (its yaw)."""
-    return Pose2D(msg.position.x, msg.position.y, quaternion_to_yaw(msg.orientation))
-
-
 def pose_stamped(pose: Pose2D, stamp: Time, frame_id: str) -> PoseStamped:
     msg = PoseStamped()
     msg.header.stamp = stamp

@@ -393,13 +393,19 @@ class WheelController:
 
     def reference_rad_s(self, stamp_ns: int) -> float:
         """The reference paired with a sample stamped ``stamp_ns`` (0 once timed out)."""
+        return self._paired(stamp_ns)[0]
+
+    def _paired(self, stamp_ns: int) -> tuple[float, bool]:
+        """The reference paired with sample ``stamp_ns``, and whether it is the one
+        stamped for that very sample."""
         got = self.references.at(stamp_ns)
         if got is None:
-            return 0.0
+            return 0.0, False
         value, since = got
         timeout = self.config.reference_timeout_s
         self.status.reference_stale = timeout > 0 and (stamp_ns - since) * 1e-9 > timeout
-        return 0.0 if self.status.reference_stale else value
+        own = since == stamp_ns and not self.references.by_hand
+        return (0.0 if self.status.reference_stale else value), own
 
     def _answer(self, stamp_ns: int, y_rad_s: float, now_ns: int) -> list[Command]:
         if self.status.stale:
@@ -409,11 +415,9 @@ class WheelController:
             self._check_period(stamp_ns - self._answered_ns)
         self._answered_ns = stamp_ns
         self._last_sample_ns = now_ns
-        r = self.reference_rad_s(stamp_ns)
+        r, own = self._paired(stamp_ns)
         self.status.samples += 1
-        got = self.references.at(stamp_ns)
-        self.status.own_references += int(got is not None and got[1] == stamp_ns
-                                          and not self.references.by_hand)
+        self.status.own_references += int(own)
         if self._standstill(r, stamp_ns):
             self.status.last_u = 0.0
             return [Command(stamp_ns, 0.0)]

@@ -150,10 +150,7 @@ class OdometryNode(Node):
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: odometry', 'odometry',
                                            DIAG_PERIOD_S)
         self.create_timer(DIAG_PERIOD_S, self._publish_diagnostics, clock=ru.steady_clock())
-        self._rejected_seen = 0
-        self._last_reject_ns = -(1 << 62)
-        self._missed_seen = 0
-        self._last_missed_ns = -(1 << 62)
+        self._rises: dict[str, tuple[int, int]] = {}   # counter: (value seen, since when)
         self.readiness = Readiness(self, v['wait_for_nodes'] or [])
         self._rejecting = False
 
@@ -227,16 +224,13 @@ class OdometryNode(Node):
 
     def _state(self) -> tuple[int, str]:
         """The level and message of the odometry's state (no numbers: those are values).
-        Rejecting wheel samples is a state from the first rejection until a report period
-        has gone without one."""
-        if self.core.rejected != self._rejected_seen:
-            self._rejected_seen, self._last_reject_ns = self.core.rejected, time.monotonic_ns()
-        if time.monotonic_ns() - self._last_reject_ns < DIAG_PERIOD_S * 1e9:
+        Rejecting wheel samples, or missing some, is a state from the first one until a
+        report period has gone without another."""
+        now = time.monotonic_ns()
+        if self._rose_recently('rejected', self.core.rejected, now):
             return ru.WARN, ('wheel samples rejected (not finite or beyond '
                              'max_wheel_speed_rad_s)')
-        if self.core.missed != self._missed_seen:
-            self._missed_seen, self._last_missed_ns = self.core.missed, time.monotonic_ns()
-        if time.monotonic_ns() - self._last_missed_ns < DIAG_PERIOD_S * 1e9:
+        if self._rose_recently('missed', self.core.missed, now):
             return ru.WARN, 'samples missing from joint_states: integrated across the gap'
         if self.fusion is None:
             return ru.OK, 'integrating wheel speeds'
@@ -249,6 +243,14 @@ class OdometryNode(Node):
         if gated >= GATED_WARN_S:
             return ru.WARN, f'every fix gated as an outlier for over {GATED_WARN_S:g} s'
         return ru.OK, 'fusing fixes' + (' (outliers gated)' if st.outliers else '')
+
+    def _rose_recently(self, name: str, count: int, now_ns: int) -> bool:
+        """Whether the counter ``name`` rose within the last report period."""
+        seen, when = self._rises.get(name, (0, -(1 << 62)))
+        if count != seen:
+            self._rises[name] = (count, now_ns)
+            return True
+        return now_ns - when < DIAG_PERIOD_S * 1e9
 
     def _report_change(self) -> None:
         """On every sample: report at once if the state changed, with one log line when

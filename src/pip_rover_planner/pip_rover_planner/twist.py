@@ -48,9 +48,10 @@ class TwistLimits:
 
     def __post_init__(self) -> None:
         for name in ('max_linear_m_s', 'max_angular_rad_s', 'max_linear_accel_m_s2',
-                     'max_angular_accel_rad_s2', 'max_wheel_speed_rad_s', 'cmd_vel_timeout_s',
-                     'cmd_vel_stamp_tolerance_s'):
+                     'max_angular_accel_rad_s2', 'max_wheel_speed_rad_s', 'cmd_vel_timeout_s'):
             v.real_scalar(name, getattr(self, name), positive=True)
+        v.real_scalar('cmd_vel_stamp_tolerance_s', self.cmd_vel_stamp_tolerance_s,
+                      nonnegative=True)
         v.real_scalar('min_wheel_speed_rad_s', self.min_wheel_speed_rad_s)
         if self.min_wheel_speed_rad_s >= self.max_wheel_speed_rad_s:
             raise ValueError('min_wheel_speed_rad_s must be below max_wheel_speed_rad_s, found '

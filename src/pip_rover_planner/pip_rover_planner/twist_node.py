@@ -140,9 +140,9 @@ class TwistToWheelsNode(Node):
 
     def _tick(self, stamp_ns: int) -> None:
         """Sample ``stamp_ns``: the references of the next sample."""
-        braking = not self.enabled and not self.core.at_rest
-        if (not self.enabled and not braking) or (self._last_tick_ns is not None
-                                                  and stamp_ns <= self._last_tick_ns):
+        # Disabled, it still ticks until the rover is at rest, then publishes nothing.
+        if (not self.enabled and self.core.at_rest) or (self._last_tick_ns is not None
+                                                        and stamp_ns <= self._last_tick_ns):
             return
         # Nothing goes out until the node is ready (as the planner: a reference reaching
         # one wheel and not the other would turn the rover).

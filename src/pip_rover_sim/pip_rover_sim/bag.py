@@ -356,8 +356,7 @@ def check_crcs(fh: IO[bytes]) -> None:
             if isinstance(record, Footer):
                 footer = record
     except Exception as exc:  # noqa: BLE001 - any failure to parse is damage, said as such
-        where = fh.tell() if not fh.closed else 0
-        raise ValueError(f'{name} is damaged near byte {where}: {type(exc).__name__}: '
+        raise ValueError(f'{name} is damaged near byte {fh.tell()}: {type(exc).__name__}: '
                          f'{str(exc).splitlines()[0] if str(exc) else "unreadable"}') from None
     if footer is not None and footer.summary_crc != 0:
         fh.seek(0, 2)

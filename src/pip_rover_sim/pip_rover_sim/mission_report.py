@@ -23,7 +23,7 @@ from pip_rover_common.fileio import atomic_open, node_parameters
 from pip_rover_common.kinematics import DriveGeometry, body_velocity, quaternion_to_yaw, wrap_angle
 from pip_rover_planner.planner import Obstacle
 
-SIDES = ('left', 'right')
+from .plant import SIDES
 
 COLUMNS = ('t', 'true_x', 'true_y', 'true_yaw', 'true_v', 'true_w', 'odom_x', 'odom_y',
            'odom_yaw', 'ref_left', 'ref_right', 'speed_left', 'speed_right', 'cmd_left',
@@ -56,7 +56,6 @@ LOG_TOPICS = {
     '/pose': 'nav_msgs/msg/Odometry',
     '/plan/wheel_reference': 'sensor_msgs/msg/JointState',
     '/plan/status': 'pip_rover_interfaces/msg/PlanStatus',
-    '/plan/finished': 'std_msgs/msg/Bool',
     '/planned_path': 'nav_msgs/msg/Path',
     '/wheel/left/closed_loop': 'pip_rover_interfaces/msg/ClosedLoop',
     '/wheel/right/closed_loop': 'pip_rover_interfaces/msg/ClosedLoop',
@@ -94,7 +93,6 @@ class MissionLog:
         self.first_stamp: int | None = None
         self.plan_status: dict | None = None
         self.planned_path = np.zeros((0, 3))
-        self.plan_finished = False
         self.finished_stamp: int | None = None
         self.settling_samples: dict[str, int] = {}
         self.lock_step_timeouts: int | None = None
@@ -103,7 +101,7 @@ class MissionLog:
             '/sim/ground_truth': self._on_truth, '/joint_states': self._on_joints,
             '/odom': self._on_odom, '/pose': self._on_fused,
             '/plan/wheel_reference': self._on_ref, '/plan/status': self._on_status,
-            '/plan/finished': self._on_finished, '/planned_path': self._on_path,
+            '/planned_path': self._on_path,
             '/wheel/left/closed_loop': self._on_loop, '/wheel/right/closed_loop': self._on_loop,
             '/sim/lock_step': self._on_lock_step}
         assert set(self.handlers) == set(LOG_TOPICS)
@@ -143,9 +141,6 @@ class MissionLog:
         self.plan_status = plan_status_dict(msg)
         if msg.finished and self.finished_stamp is None:
             self.finished_stamp = _ns(msg.header.stamp)
-
-    def _on_finished(self, msg) -> None:
-        self.plan_finished = bool(msg.data)
 
     def _on_path(self, msg) -> None:
         self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
@@ -290,7 +285,7 @@ def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[s
                         sample_time_s=1.0 / rate_hz,
                         geometry=geometry)
     limits = {s: (param(data, f'{s}_pip', 'limits.u_min', 0.0),
-                  param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in ('left', 'right')}
+                  param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in SIDES}
     # Ticks that went on without a command (rover_sim) or without their pose (the planner).
     timeouts = (log.lock_step_timeouts + log.plan_status['pose_wait_timeouts']
                 if fast and log.lock_step_timeouts is not None else None)
