@@ -50,7 +50,7 @@ def mission(bag: bool) -> dict:
             path = out / 'mission.mcap'
             row['bag_mb'] = path.stat().st_size / 1e6
             t = time.monotonic()
-            log, meta = read_bag(path)
+            log, meta, _lost = read_bag(path)
             _rec, summary = report(log, meta)
             row['report_s'] = time.monotonic() - t
             row['same_summary'] = summary == o.summary

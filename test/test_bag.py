@@ -495,22 +495,35 @@ def test_a_fast_mode_record_with_lost_samples_is_refused():
     report(log, meta | {'fast': 'false'})          # in real time a missed sample can be real
 
 
-def test_a_flipped_bit_anywhere_gives_the_same_report_or_a_one_line_refusal(tmp_path, monkeypatch):
+@pytest.fixture(scope='module')
+def small_mission_bag(tmp_path_factory):
+    """A 1 s in-process mission's bag, its chunks flushed every 2 ms (so that it has
+    many), and its report."""
+    from helpers import own_domain_env
+    from pip_rover_sim import bag as bag_module
+    from pip_rover_sim import mission
+    from pip_rover_sim.mission_report import read_bag, report
+    tmp = tmp_path_factory.mktemp('small_mission')
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv('ROS_DOMAIN_ID', own_domain_env(57)['ROS_DOMAIN_ID'])
+        mp.setattr(bag_module, 'FLUSH_EVERY_S', 0.002)
+        setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, tmp)
+        path = tmp / 'small.mcap'
+        mission.run_mission(setup, in_process=True, out=tmp, bag=path, max_sim_time=1.0)
+    return path, report(*read_bag(path)[:2])
+
+
+def test_a_flipped_bit_anywhere_gives_the_same_report_or_a_one_line_refusal(
+        tmp_path, small_mission_bag):
     """mission_report read without CRC checks: one flipped bit changed speed_right at 25.3 s
     and the summary, with exit 0, and others ended in ZstdError, RMWError, OverflowError or
     struct.error. Every CRC of the bag is checked: a flip anywhere gives the same report
     (no flip here does) or one line that says the bag is damaged."""
     import numpy as np
 
-    from helpers import own_domain_env
-    from pip_rover_sim import mission
     from pip_rover_sim.mission_report import read_bag, report
-    monkeypatch.setenv('ROS_DOMAIN_ID', own_domain_env(57)['ROS_DOMAIN_ID'])
-    setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, tmp_path)
-    bag = tmp_path / 'small.mcap'
-    mission.run_mission(setup, in_process=True, out=tmp_path, bag=bag, max_sim_time=1.0)
+    bag, (rec0, summary0) = small_mission_bag
     data = bag.read_bytes()
-    rec0, summary0 = report(*read_bag(bag))
     rng = np.random.default_rng(8)
     outcomes = {'same': 0, 'refused': 0}
     flipped = tmp_path / 'flipped.mcap'
@@ -522,7 +535,7 @@ def test_a_flipped_bit_anywhere_gives_the_same_report_or_a_one_line_refusal(tmp_
         b[pos] ^= 1 << int(rng.integers(8))
         flipped.write_bytes(bytes(b))
         try:
-            rec, summary = report(*read_bag(flipped))
+            rec, summary = report(*read_bag(flipped)[:2])
         except ValueError as exc:
             text = str(exc)
             assert '\n' not in text and ('damaged' in text or 'not a complete' in text), (pos, text)
@@ -532,3 +545,146 @@ def test_a_flipped_bit_anywhere_gives_the_same_report_or_a_one_line_refusal(tmp_
         assert summary == summary0, pos
         outcomes['same'] += 1
     assert outcomes["refused"] >= len(positions) - 2, outcomes
+
+
+def test_a_mission_bag_cut_short_is_refused_then_recovered_up_to_its_last_chunk(
+        tmp_path, small_mission_bag):
+    """A bag whose recorder was killed (or whose disk filled) has no summary: the report
+    refuses it in one line that names --recover, and --recover reads every message of its
+    whole chunks, says what was lost, and reports the mission as cut short."""
+    from pip_rover_sim.bag import read_messages, salvage
+    from pip_rover_sim.mission_report import CUT_SHORT
+    bag, (rec0, _summary0) = small_mission_bag
+    data = bag.read_bytes()
+    every = list(read_messages(bag))
+    from mcap.reader import make_reader
+    with open(bag, 'rb') as fh:
+        data_end = make_reader(fh).get_summary().chunk_indexes[-1].chunk_start_offset
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(data[:int(data_end * 0.6)])                # in the middle of the data
+    saved = salvage(cut)
+    assert 0 < len(saved.messages) < len(every)
+    assert saved.messages == every[:len(saved.messages)]        # a prefix, nothing altered
+    assert 'ends without its summary' in saved.why and saved.intact_bytes <= data_end * 0.6
+    out = subprocess.run([executable('pip_rover_sim', 'mission_report'), str(cut)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and '--recover' in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+    out = subprocess.run([executable('pip_rover_sim', 'mission_report'), str(cut), '--recover',
+                          '--out', str(tmp_path / 'report')], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert f'read {len(saved.messages)} messages' in out.stderr and 'the rest is lost' in out.stderr
+    summary = json.loads((tmp_path / 'report' / 'summary.json').read_text())
+    assert summary['ended'] == CUT_SHORT and summary['wall_time_s'] is None
+    rows = sum(1 for _ in open(tmp_path / 'report' / 'mission.csv')) - 1
+    assert 2 <= rows < rec0.rows.shape[0]
+
+
+def test_a_bag_that_cannot_be_written_says_so_and_keeps_what_was_flushed(tmp_path):
+    """A write error (a full disk: /dev/full gives ENOSPC) is one line, after which the
+    writer refuses more and ``close`` only closes the file; a bag killed between flushes
+    holds, whole, every message flushed before."""
+    from pip_rover_sim.bag import BagWriteError, BagWriter, salvage
+    w = BagWriter('/dev/full', flush_every_s=0.0)
+    w.add_topic('/odom', 'nav_msgs/msg/Odometry')
+    with pytest.raises(BagWriteError, match='No space left on device') as caught:
+        w.write('/odom', b'\x00\x01\x00\x00', 1)
+    assert '\n' not in str(caught.value) and str(caught.value).startswith('cannot write /dev/full')
+    with pytest.raises(BagWriteError):
+        w.write('/odom', b'\x00\x01\x00\x00', 2)
+    w.close()
+    w = BagWriter(tmp_path / 'killed.mcap', flush_every_s=3600.0)
+    w.add_topic('/odom', 'nav_msgs/msg/Odometry')
+    for k in range(5):
+        w.write('/odom', bytes([0, 1, 0, 0, k]), k)
+    w.flush()
+    w.write('/odom', bytes([0, 1, 0, 0, 9]), 9)           # held in the open chunk: lost
+    w._file.flush()                                        # as if killed here
+    saved = salvage(tmp_path / 'killed.mcap')
+    assert [m[3] for m in saved.messages] == [0, 1, 2, 3, 4]
+    w.close()
+    assert [m[3] for m in salvage(tmp_path / 'killed.mcap').messages] == [0, 1, 2, 3, 4, 9]
+
+
+def _publish_until(ex, pub, make, stop, period_s):
+    sent = []
+    while not stop(sent):
+        msg = make(len(sent))
+        pub.publish(msg)
+        sent.append((time.monotonic(), msg))
+        ex.spin_once(timeout_sec=period_s)
+    return sent
+
+
+@pytest.mark.processes
+def test_record_puts_data_on_disk_as_it_goes_and_a_full_disk_exits_1(tmp_path):
+    """``record`` killed with SIGKILL after 4 s keeps, readable, what it heard up to about
+    a second before (it held everything in memory, and left 0 bytes).  A ``record`` that
+    cannot write (its file-size limit stands for a full disk) stops by itself with one
+    line and exit 1 (it was exit 0 and a bag that could not be read)."""
+    import resource
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+
+    from pip_rover_sim.bag import salvage
+    env = own_domain_env(91)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+    ex = SingleThreadedExecutor(context=ctx)
+    node = Node('record_disk_probe', context=ctx)
+    ex.add_node(node)
+    killed, full = tmp_path / 'killed.mcap', tmp_path / 'full.mcap'
+    procs = []
+    try:
+        pub = node.create_publisher(String, 'disk_probe', 100)
+        procs.append(start_record(tmp_path / 'k', env, '-o', killed, '/disk_probe'))
+        spin_until(ex, lambda: pub.get_subscription_count() == 1, timeout_s=20)
+        time.sleep(0.5)                          # the recorder's subscription is matched
+        t0 = time.monotonic()
+        sent = _publish_until(ex, pub, lambda k: String(data=f'message {k}'),
+                              lambda s: time.monotonic() - t0 > 4.0, 0.02)
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(timeout=20)
+        t_kill = time.monotonic()
+        saved = salvage(killed)
+        got = [deserialize_message(d, String).data for _t, _ty, d, _lt in saved.messages]
+        assert got == [m.data for _t, m in sent[:len(got)]]
+        before = [m for t, m in sent if t < t_kill - 1.6]
+        assert len(got) >= len(before) > 100, (len(got), len(before))
+
+        def limited():
+            resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
+        full.parent.mkdir(exist_ok=True)
+        log = open(tmp_path / 'full.log', 'w')
+        procs.append(subprocess.Popen([executable('pip_rover_sim', 'record'), '-o', str(full),
+                                       '/disk_probe'], stdout=log, stderr=subprocess.STDOUT,
+                                      env=env, start_new_session=True, preexec_fn=limited))
+        log.close()
+        spin_until(ex, lambda: pub.get_subscription_count() == 1, timeout_s=20)
+        rng = __import__('random').Random(3)
+        _publish_until(ex, pub, lambda k: String(data=''.join(
+            rng.choice('abcdefghijklmnopqrstuvwxyz') for _ in range(4000))),
+            lambda s: procs[1].poll() is not None or len(s) > 3000, 0.005)
+        assert procs[1].wait(timeout=30) == 1
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+        node.destroy_node()
+        ex.shutdown(timeout_sec=1.0)
+        ctx.try_shutdown()
+    text = (tmp_path / 'full.log').read_text()
+    # (Fast DDS says it cannot make its shared-memory segments under that limit, and talks
+    # over the loopback instead: not the recorder's lines.)
+    ours = [line for line in text.splitlines() if line.startswith('record:') or 'ERROR' in line]
+    assert len(ours) == 1 and ours[0].startswith(f'record: error: cannot write {full}: File too '
+                                                 'large'), text
+    assert 'Traceback' not in text
+    assert salvage(full).messages

@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import IO, Any, Iterator, Mapping, Sequence
@@ -48,6 +50,8 @@ ROS_DISTRO = 'jazzy'
 BAG_METADATA_VERSION = 9
 PRIMITIVES = frozenset({'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
                         'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'})
+#: How often (wall time, steady clock) a writer hands what it holds to the file.
+FLUSH_EVERY_S = 1.0
 #: rmw's "infinite" duration, as rosbag2 writes it ({sec, nsec}).
 INFINITE_NS = 9_223_372_036_854_775_807
 
@@ -200,6 +204,11 @@ def adapt_request(offers: Sequence[QoS], depth: int = 1000) -> QoS:
                durability='transient_local' if latched else 'volatile', depth=depth)
 
 
+class BagWriteError(OSError):
+    """The bag could not be written (a full disk, a lost mount): one line that says so.
+    What was flushed before stays readable (:func:`salvage`)."""
+
+
 class BagWriter:
     """An MCAP file in rosbag2's layout, written as messages come (zstd chunks, unless
     ``compressed`` is false: rosbag2's own default, 9 times larger here).
@@ -209,14 +218,25 @@ class BagWriter:
     is not in the bag.  ``close`` writes the final ``rosbag2`` record and the
     summary that makes the file complete (indexes, statistics).  A closed writer
     refuses more messages.
+
+    The data goes to disk as it comes: a chunk is closed and flushed to the file when
+    it reaches ``chunk_size`` bytes or when ``flush_every_s`` of wall time (steady
+    clock, :data:`FLUSH_EVERY_S` by default) have passed since the last flush, so a
+    recorder that is killed loses at most that last second, and the file up to its last complete chunk stays readable
+    (:func:`salvage`).  The file is not fsync'ed: a killed process loses nothing the
+    kernel holds; a power cut may.  Any failure to write raises :class:`BagWriteError`,
+    after which the writer refuses everything and ``close`` only closes the file.
     """
 
     def __init__(self, path: str | Path, *, compressed: bool = True,
-                 chunk_size: int = 1 << 20) -> None:
+                 chunk_size: int = 1 << 20, flush_every_s: float | None = None) -> None:
         from mcap.writer import CompressionType, Writer
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: IO[bytes] | None = open(self.path, 'wb')
+        self.flush_every_s = FLUSH_EVERY_S if flush_every_s is None else flush_every_s
+        self._flushed = time.monotonic()
+        self.error: str | None = None           # why writing failed, once it has
         # Every CRC MCAP has: the chunks', the summary's and the data section's (off by
         # default in mcap-python), so that a reader can tell a damaged bag from a good one.
         self._writer = Writer(self._file, chunk_size=chunk_size,
@@ -263,17 +283,40 @@ class BagWriter:
 
     def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
         self._open()
-        self._writer.add_message(self._channel(topic), log_time=log_time_ns, data=data,
-                                 publish_time=log_time_ns)
+        with self._writing():
+            self._writer.add_message(self._channel(topic), log_time=log_time_ns, data=data,
+                                     publish_time=log_time_ns)
+            if time.monotonic() - self._flushed >= self.flush_every_s:
+                self.flush()
         self.counts[topic] += 1
         if self._first_ns is None or log_time_ns < self._first_ns:
             self._first_ns = log_time_ns
         if self._last_ns is None or log_time_ns > self._last_ns:
             self._last_ns = log_time_ns
 
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the file."""
+        self._open()
+        with self._writing():
+            self._writer.flush()
+        self._flushed = time.monotonic()
+
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._open()
-        self._writer.add_metadata(name, dict(data))
+        with self._writing():
+            self._writer.add_metadata(name, dict(data))
+
+    @contextmanager
+    def _writing(self) -> Iterator[None]:
+        """Any OSError of the file, as one :class:`BagWriteError` (and the writer stops)."""
+        try:
+            yield
+        except BagWriteError:
+            raise
+        except OSError as exc:
+            self.error = (f'cannot write {self.path}: {exc.strerror or exc}; it holds what '
+                          'was flushed before')
+            raise BagWriteError(self.error) from None
 
     def bag_metadata(self) -> dict[str, Any]:
         """The bag's metadata as rosbag2_storage's ``BagMetadata`` (version 9) encodes it:
@@ -309,17 +352,26 @@ class BagWriter:
 
     def close(self) -> None:
         """Write the final ``rosbag2`` record and the summary, and close the file (once;
-        later calls do nothing)."""
+        later calls do nothing).  After a write error only the file is closed (what was
+        flushed stays); a failure here raises :class:`BagWriteError`."""
         if self._file is None:
             return
         try:
-            self._write_rosbag2_metadata()
-            self._writer.finish()
+            if self.error is None:
+                with self._writing():
+                    self._write_rosbag2_metadata()
+                    self._writer.finish()
+                    self._file.flush()
         finally:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError:
+                pass              # its buffer could not be written: the error said so
             self._file = None
 
     def _open(self) -> None:
+        if self.error is not None:
+            raise BagWriteError(self.error)
         if self._file is None:
             raise ValueError(f'bag {self.path} is closed')
 
@@ -396,6 +448,62 @@ def _reader(fh: IO[bytes]):
         raise ValueError(f'{getattr(fh, "name", "bag")} has no summary: it was not closed '
                          '(the recorder was killed?)')
     return reader, summary
+
+
+@dataclass
+class Salvage:
+    """What a bag that was not closed (or is damaged) still holds: every message of its
+    complete, undamaged chunks, in the order written, and its metadata records (the
+    last of each name)."""
+
+    messages: list[tuple[str, str, bytes, int]] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    intact_bytes: int = 0        # the bag up to the end of the last record read whole
+    size: int = 0
+    why: str = ''                # what ended the read ('' if the bag is complete)
+
+    def lost(self, path: str | Path) -> str:
+        """One line on what was read and what was lost."""
+        if not self.why:
+            return f'{path} is complete'
+        last = max((m[3] for m in self.messages), default=None)
+        upto = '' if last is None else f', log time up to {last / 1e9:.3f} s'
+        return (f'{path} {self.why}: read {len(self.messages)} messages from its first '
+                f'{self.intact_bytes} of {self.size} bytes{upto}; the rest is lost')
+
+
+def salvage(path: str | Path) -> Salvage:
+    """Read a bag front to back, CRCs checked, up to the first record that is cut short
+    or damaged (as ``ros2 bag reindex`` would keep it: MCAP chunks are whole or not at
+    all).  Never raises for a bad bag: :attr:`Salvage.why` says where it ended."""
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    out = Salvage(size=Path(path).stat().st_size)
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str]] = {}
+    with open(path, 'rb') as fh:
+        try:
+            for record in StreamReader(fh, validate_crcs=True, record_size_limit=1 << 30).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    topic, type_name = channels[record.channel_id]
+                    out.messages.append((topic, type_name, record.data, record.log_time))
+                elif isinstance(record, Metadata):
+                    out.metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Footer):
+                    out.intact_bytes = out.size
+                    return out
+                out.intact_bytes = fh.tell()
+        except Exception as exc:  # noqa: BLE001 - any failure to parse ends the salvage
+            out.why = ('ends without its summary (it was not closed: the recorder was killed, '
+                       'or its disk filled)' if fh.tell() >= out.size else
+                       f'is damaged near byte {fh.tell()} ({type(exc).__name__})')
+            return out
+    out.why = 'ends without its summary'
+    return out
 
 
 def read_topics(path: str | Path) -> list[BagTopic]:

@@ -116,9 +116,6 @@ def check_config(path: Path) -> dict:
     return data
 
 
-def _spec_default(spec, name: str):
-    return next(p.default for p in spec if p.name == name)
-
 
 def node_specs() -> dict[str, list]:
     """Each mission node's parameter spec."""
@@ -178,34 +175,23 @@ def cross_check(data: dict) -> list[str]:
     returns one note per wheel whose controller's model is not rover_sim's true
     motor (a reality gap may be meant, so it is said, not refused).
     """
-    from pip_rover_control import controller_node
-    from pip_rover_hw.io_node import WheelIONode
-    from pip_rover_planner import planner_node
-
-    from . import sim_node
-    specs = {'rover_sim': WheelIONode.PARAMETERS, 'left_pip': controller_node.PARAMETERS,
-             'right_pip': controller_node.PARAMETERS, 'path_planner': planner_node.PARAMETERS}
-    rates = {n: float(_param(data, n, 'sample_rate_hz', _spec_default(spec, 'sample_rate_hz')))
-             for n, spec in specs.items()}
+    rates = {n: float(_param(data, n, 'sample_rate_hz'))
+             for n in ('rover_sim', 'left_pip', 'right_pip', 'path_planner')}
     if len(set(rates.values())) > 1:
         raise ValueError('the nodes would sample at different rates ('
                          + ', '.join(f'{n} {r:g} Hz' for n, r in rates.items())
                          + '): set sample_rate_hz once, in the /** section')
-    if _param(data, 'path_planner', 'enabled', True) is False:
+    if _param(data, 'path_planner', 'enabled') is False:
         raise ValueError('path_planner:enabled is false: no node would send the wheels a '
                          'reference, so the mission could not move; enable the planner')
     notes = []
     for side in ('left', 'right'):
         ctrl = f'{side}_pip'
-        if _param(data, ctrl, 'model_file', ''):
+        if _param(data, ctrl, 'model_file'):
             continue                          # the controller reads and checks it itself
-        model = {k: _param(data, ctrl, f'model.{k}', _spec_default(controller_node.PARAMETERS,
-                                                                    f'model.{k}'))
-                 for k in ('a', 'b', 'delay')}
-        true = {k: _param(data, 'rover_sim', f'{side}.{k}',
-                          _spec_default(sim_node.PARAMETERS, f'{side}.{k}'))
-                for k in ('a', 'b', 'delay')}
-        gaps = {k: _param(data, 'rover_sim', f'{side}.{k}', 1.0)
+        model = {k: _param(data, ctrl, f'model.{k}') for k in ('a', 'b', 'delay')}
+        true = {k: _param(data, 'rover_sim', f'{side}.{k}') for k in ('a', 'b', 'delay')}
+        gaps = {k: _param(data, 'rover_sim', f'{side}.{k}')
                 for k in ('gain_mismatch', 'pole_mismatch')}
         if model != true or gaps != {'gain_mismatch': 1.0, 'pole_mismatch': 1.0}:
             notes.append(f'{ctrl}\'s model (a={model["a"]}, b={model["b"]}, delay={model["delay"]}) '
@@ -330,11 +316,20 @@ class Monitor:
         """The topics the graph carries now, as this node sees them."""
         return {name for name, _types in self.node.get_topic_names_and_types()}
 
+    def begin(self, metadata: dict[str, str]) -> None:
+        """The mission's record as it starts, flushed to the bag at once (the reader takes
+        the last record of the name: the one ``close`` adds, when it does)."""
+        from .mission_report import MISSION_METADATA
+        w = self.recorder.writer
+        if w is not None:
+            w.add_metadata(MISSION_METADATA, metadata)
+            w.flush()
+
     def close(self, metadata: dict[str, str] | None) -> None:
         """Stop recording; with ``metadata``, add the mission's record to the bag first."""
         from .mission_report import MISSION_METADATA
         w = self.recorder.writer
-        if w is not None and metadata is not None and not w.closed:
+        if w is not None and metadata is not None and not w.closed and w.error is None:
             w.add_metadata(MISSION_METADATA, metadata)
         self.recorder.close()
 
@@ -519,8 +514,11 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
     rclpy.init(context=ctx, domain_id=domain)
     ex = make_executor(ctx)
     mon = Monitor(ctx, bag=bag, fast=fast,
-                  with_fixes=bool(_param(data, 'odometry', 'fix_topic', '')))
+                  with_fixes=bool(_param(data, 'odometry', 'fix_topic')))
     log = mon.log
+    # The mission's record as it starts (ended: not yet), so that a bag cut short holds it.
+    mon.begin(mission_metadata(params=data, config=setup.label, ended='', end_stamp_ns=None,
+                               wall_time_s=None, fast=fast))
     ex.add_node(mon.node)
     graph = (InProcessGraph if in_process else ProcessGraph)(setup, fast, logs)
     metadata = None
@@ -537,6 +535,8 @@ def run_mission(setup: Setup, *, in_process: bool = False, fast: bool = True,
             if first_sample_wall is None and log.first_stamp is not None:
                 first_sample_wall = wall
             graph.check()
+            if mon.recorder.error is not None:
+                raise MissionError(f'the bag: {mon.recorder.error}')
             travelled += math.hypot(log.truth[0] - last_xy[0], log.truth[1] - last_xy[1])
             last_xy = log.truth[:2]
             if progress is not None and wall - last_print >= (0.5 if tty else 2.0):

@@ -63,6 +63,8 @@ LOG_TOPICS = {
 }
 #: The bag's metadata record of the mission: what its summary needs beyond the messages.
 MISSION_METADATA = 'pip_rover_mission'
+#: How a mission ended whose bag ends before it did (``mission_report --recover``).
+CUT_SHORT = 'cut short (the bag ends before the mission did)'
 
 
 def _ns(stamp) -> int:
@@ -251,18 +253,25 @@ def plan_status_dict(msg) -> dict[str, Any]:
     }
 
 
-def param(data: dict, node: str, name: str, default):
-    """A node's parameter from a params file's contents, else ``default``."""
-    return node_parameters(data, node).get(name, default)
+def param(data: dict, node: str, name: str):
+    """A mission node's parameter from a params file's contents, else its spec's default
+    (never a default of its own)."""
+    given = node_parameters(data, node)
+    if name in given:
+        return given[name]
+    from .mission import node_specs
+    return next(p.default for p in node_specs()[node] if p.name == name)
 
 
 def mission_metadata(*, params: dict, config: str, ended: str, end_stamp_ns: int | None,
-                     wall_time_s: float, fast: bool) -> dict[str, str]:
+                     wall_time_s: float | None, fast: bool) -> dict[str, str]:
     """The bag's :data:`MISSION_METADATA` record: the params every node had, and how the
-    run went (what :func:`report` needs beyond the messages)."""
+    run went (what :func:`report` needs beyond the messages).  The mission writes it as
+    it starts, ``ended`` empty and no wall time, and again when it ends."""
     return {'params': yaml.safe_dump(params, sort_keys=False), 'config': config, 'ended': ended,
             'end_stamp_ns': '' if end_stamp_ns is None else str(end_stamp_ns),
-            'wall_time_s': repr(float(wall_time_s)), 'fast': 'true' if fast else 'false'}
+            'wall_time_s': '' if wall_time_s is None else repr(float(wall_time_s)),
+            'fast': 'true' if fast else 'false'}
 
 
 def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[str, Any]]:
@@ -274,24 +283,28 @@ def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[s
     rows = trim_idle_tail(log.rows(until_ns=end_stamp))
     if log.plan_status is None or len(rows) < 2 or set(log.settling_samples) != set(SIDES):
         raise ValueError('the mission recorded too little')
-    rate_hz = param(data, 'rover_sim', 'sample_rate_hz', 20.0)
+    rate_hz = param(data, 'rover_sim', 'sample_rate_hz')
     lost = log.lost_samples(end_stamp, round(1e9 / rate_hz)) if fast else 0
     if lost:
         raise ValueError(f'the recorder lost the messages of {lost} samples (it fell behind the '
                          'lock step), so the record would have gaps')
-    geometry = DriveGeometry(param(data, 'rover_sim', 'wheel_radius_m', 0.1),
-                             param(data, 'rover_sim', 'track_m', 0.5))
+    geometry = DriveGeometry(param(data, 'rover_sim', 'wheel_radius_m'),
+                             param(data, 'rover_sim', 'track_m'))
     rec = MissionRecord(rows=rows, plan_status=log.plan_status, planned_path=log.planned_path,
                         sample_time_s=1.0 / rate_hz,
                         geometry=geometry)
-    limits = {s: (param(data, f'{s}_pip', 'limits.u_min', 0.0),
-                  param(data, f'{s}_pip', 'limits.u_max', 100.0)) for s in SIDES}
+    limits = {s: (param(data, f'{s}_pip', 'limits.u_min'),
+                  param(data, f'{s}_pip', 'limits.u_max')) for s in SIDES}
     # Ticks that went on without a command (rover_sim) or without their pose (the planner).
     timeouts = (log.lock_step_timeouts + log.plan_status['pose_wait_timeouts']
                 if fast and log.lock_step_timeouts is not None else None)
+    tolerance = (param(data, 'path_planner', 'tracking.xy_goal_tolerance_m'),
+                 param(data, 'path_planner', 'tracking.yaw_goal_tolerance_rad'))
     summary = summarize(rec, settling_samples=log.settling_samples, limits=limits,
-                        wall_time_s=float(meta['wall_time_s']), fused=log.fused(end_stamp),
-                        config=meta['config'], ended=meta['ended'], lock_step_timeouts=timeouts)
+                        goal_tolerance=tolerance,
+                        wall_time_s=float(meta['wall_time_s']) if meta['wall_time_s'] else None,
+                        fused=log.fused(end_stamp), config=meta['config'],
+                        ended=meta['ended'] or CUT_SHORT, lock_step_timeouts=timeouts)
     assert tuple(summary) == SUMMARY_KEYS
     return rec, summary
 
@@ -307,13 +320,15 @@ def trim_idle_tail(rows: np.ndarray, *, keep: int = 20, eps: float = 1e-4) -> np
 
 
 def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
-              limits: dict[str, tuple[float, float]], wall_time_s: float,
-              config: str, ended: str = 'at rest', lock_step_timeouts: int | None = None,
+              limits: dict[str, tuple[float, float]], wall_time_s: float | None,
+              config: str, goal_tolerance: tuple[float, float],
+              ended: str = 'at rest', lock_step_timeouts: int | None = None,
               fused: tuple[float, float, float] | None = None) -> dict[str, Any]:
     """The summary.json of the mission (exactly ``SUMMARY_KEYS``).
 
     ``ended`` says how the run ended: ``'at rest'`` (the plan finished and the
-    rover stopped) or ``'max sim time'`` (cut short by ``--max-sim-time``).
+    rover stopped), ``'max sim time'`` (cut short by ``--max-sim-time``) or
+    :data:`CUT_SHORT` (the bag ends before the mission did; its wall time is None).
     ``lock_step_timeouts`` is rover_sim's count of ticks that went on without a
     command (fast mode; None in real time): a run with any is not reproducible.
 
@@ -323,7 +338,10 @@ def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
     controller reports it.  ``fused`` is the final fused pose (odometry with pose
     fixes), whose errors against the goal are reported like the odometry's (None
     without fixes).  ``cross_track_error_*`` are the true pose's distances to the
-    planned path; ``goal_reached`` and ``tracking_mode`` are the planner's.
+    planned path.  ``goal_reached`` says whether the rover's own final pose estimate
+    (fused if there are fixes, else odometry's) is within ``goal_tolerance`` (metres,
+    radians: the planner's) of the goal, as the reported errors are; the true errors say
+    how far the rover really is.  ``tracking_mode`` is the planner's.
     """
     # The goal: where the plan is meant to end (its references end short of it when they
     # are trimmed for the wheel loops' lag).
@@ -338,6 +356,10 @@ def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
 
     pos, head = errors('odom')
     tpos, thead = errors('true')
+    fpos, fhead = ((None, None) if fused is None else
+                   (float(math.hypot(fused[0] - end[0], fused[1] - end[1])),
+                    float(abs(math.degrees(wrap_angle(fused[2] - end[2]))))))
+    own_pos, own_head = (pos, head) if fused is None else (fpos, fhead)
     clearance = None
     if rec.plan_status.get('obstacle'):
         obs = Obstacle(tuple(tuple(v) for v in rec.plan_status['obstacle']))
@@ -365,19 +387,19 @@ def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
         'wheel_speed_iae': iae,
         'peak_command': float(np.nanmax(np.r_[rec.col('cmd_left'), rec.col('cmd_right')])),
         'saturation_count': saturated,
-        'wall_time_s': float(wall_time_s),
-        'real_time_factor': float(sim_time / wall_time_s) if wall_time_s > 0 else None,
+        'wall_time_s': None if wall_time_s is None else float(wall_time_s),
+        'real_time_factor': (float(sim_time / wall_time_s) if wall_time_s is not None
+                             and wall_time_s > 0 else None),
         'ended': ended,
         'lock_step_timeouts': lock_step_timeouts,
         'config': config,
         'cross_track_error_max_m': None if cross is None else float(np.max(cross)),
         'cross_track_error_rms_m': None if cross is None else float(np.sqrt(np.mean(cross ** 2))),
-        'goal_reached': tracking.get('goal_reached'),
+        'goal_reached': bool(own_pos <= goal_tolerance[0]
+                             and math.radians(own_head) <= goal_tolerance[1]),
         'tracking_mode': tracking.get('mode'),
-        'fused_final_position_error_m': (None if fused is None else
-                                         float(math.hypot(fused[0] - end[0], fused[1] - end[1]))),
-        'fused_final_heading_error_deg': (None if fused is None else
-                                          float(abs(math.degrees(wrap_angle(fused[2] - end[2]))))),
+        'fused_final_position_error_m': fpos,
+        'fused_final_heading_error_deg': fhead,
     }
 
 
@@ -493,29 +515,38 @@ def plot_all(out: Path, rec: MissionRecord) -> list[Path]:
     return paths
 
 
-def read_bag(path: Path) -> tuple[MissionLog, dict[str, str]]:
+def read_bag(path: Path, recover: bool = False) -> tuple[MissionLog, dict[str, str], str]:
     """A mission bag's messages, fed to a :class:`MissionLog` in the order they were
-    written (so in the order the mission heard them), and its mission metadata.
-    ValueError (one line) if it is not a complete mission bag."""
+    written (so in the order the mission heard them), its mission metadata, and a line
+    on what was lost ('' for a complete bag).  ValueError (one line) if it is not a
+    complete mission bag; with ``recover``, a bag that was not closed or is damaged is
+    read up to its last whole, undamaged chunk (:func:`~pip_rover_sim.bag.salvage`)."""
     from rclpy.serialization import deserialize_message
 
-    from .bag import check_bag, read_messages, read_metadata, read_topics
+    from .bag import check_bag, read_messages, read_metadata, salvage
     from .record import message_class
-    check_bag(path)                     # complete, and every CRC right: else one line
-    meta = read_metadata(path).get(MISSION_METADATA)
+    lost = ''
+    try:
+        check_bag(path)                 # complete, and every CRC right: else one line
+        meta = read_metadata(path).get(MISSION_METADATA)
+        messages = read_messages(path, topics=list(LOG_TOPICS))
+    except ValueError as exc:
+        if not recover:
+            raise ValueError(f'{exc}; --recover reads what it holds') from None
+        saved = salvage(path)
+        meta, lost = saved.metadata.get(MISSION_METADATA), saved.lost(path)
+        messages = iter([m for m in saved.messages if m[0] in LOG_TOPICS])
     if meta is None:
         raise ValueError(f'{path} has no {MISSION_METADATA} record: it is not a mission\'s bag '
                          '(scripts/mission writes one)')
-    for topic in read_topics(path):
-        want = LOG_TOPICS.get(topic.name)
-        if want is not None and topic.type_name != want:
-            raise ValueError(f'{path}: {topic.name} is {topic.type_name}, expected {want}')
     log = MissionLog()
     classes: dict[str, Any] = {}
-    for topic, type_name, data, _log_time in read_messages(path, topics=list(LOG_TOPICS)):
+    for topic, type_name, data, _log_time in messages:
+        if type_name != LOG_TOPICS[topic]:
+            raise ValueError(f'{path}: {topic} is {type_name}, expected {LOG_TOPICS[topic]}')
         cls = classes.get(type_name) or classes.setdefault(type_name, message_class(type_name))
         log.feed(topic, deserialize_message(data, cls))
-    return log, meta
+    return log, meta, lost
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -530,10 +561,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.add_argument('bag', type=Path, help="a mission's bag (results/mission.mcap)")
         p.add_argument('--out', type=Path, default=None,
                        help='where to write (default: the bag\'s folder)')
+        p.add_argument('--recover', action='store_true',
+                       help='read a bag that was not closed (killed, disk full) or is damaged '
+                       'up to its last whole chunk, and say what was lost')
         args = p.parse_args(a)
         if not args.bag.is_file():
             p.error(f'{args.bag}: no such file')
-        log, meta = read_bag(args.bag)
+        log, meta, lost = read_bag(args.bag, recover=args.recover)
+        if lost:
+            print(f'mission_report: warning: {lost}', file=sys.stderr)
         rec, summary = report(log, meta)
         files = write_outputs(args.out or args.bag.parent, rec, summary)
         print(f'mission_report: {args.bag}, {rec.rows.shape[0]} samples, ended {summary["ended"]}')

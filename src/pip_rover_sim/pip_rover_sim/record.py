@@ -10,7 +10,9 @@ every topic that appears, hidden ones aside.  Messages are written as the
 middleware delivered them (never decoded), stamped with the receive time on
 the node's clock (``--ros-args -p use_sim_time:=true`` for sim time).
 SIGINT or SIGTERM closes the bag complete (its summary written) and prints
-what it holds.  The bag is :mod:`pip_rover_sim.bag`'s rosbag2 layout:
+what it holds.  The data reaches the file at least once a second (see
+:class:`~pip_rover_sim.bag.BagWriter`), so a SIGKILL loses at most the last second; a
+write error (a full disk) ends the recording with one line and exit 1.  The bag is :mod:`pip_rover_sim.bag`'s rosbag2 layout:
 ``ros2 bag info``/``play`` and Foxglove open it.
 
 :class:`Recorder` is the one recorder: this command and the mission use it.
@@ -29,7 +31,7 @@ from rclpy.serialization import deserialize_message
 
 from pip_rover_common import ros_util as ru
 
-from .bag import BagWriter, QoS, adapt_request
+from .bag import BagWriteError, BagWriter, QoS, adapt_request
 
 
 def message_class(type_name: str) -> Any:
@@ -106,23 +108,36 @@ class Recorder:
         """The subscription that records ``topic`` (its full name)."""
         return self._subs[topic]
 
+    @property
+    def error(self) -> str | None:
+        """Why the bag could not be written (None while it can): the recording is over."""
+        return None if self.writer is None else self.writer.error
+
     def _on_message(self, topic: str, data: bytes) -> None:
         """A raw message (only with a writer): written, then decoded for its tap."""
         w = self.writer
-        if not w.has_topic(topic):
-            w.add_topic(topic, self.types[topic], self.offers(topic))
-        w.write(topic, data, self.clock())
+        if w.error is None:
+            try:
+                if not w.has_topic(topic):
+                    w.add_topic(topic, self.types[topic], self.offers(topic))
+                w.write(topic, data, self.clock())
+            except BagWriteError:
+                pass              # self.error says why; the recorder's owner stops on it
         tap = self.taps.get(topic)
         if tap is not None:
             tap(deserialize_message(data, self._classes[topic]))
 
     def close(self) -> None:
-        """Stop listening and close the bag complete (again: nothing more happens)."""
+        """Stop listening and close the bag complete (again: nothing more happens).  After
+        a write error the file is only closed: it holds what was flushed before."""
         for sub in self._subs.values():
             self.node.destroy_subscription(sub)
         self._subs.clear()
         if self.writer is not None:
-            self.writer.close()       # a topic that never had a message is not in the bag
+            try:
+                self.writer.close()   # a topic that never had a message is not in the bag
+            except BagWriteError:
+                pass              # self.error says why, for the owner to say
 
 
 def hidden(topic: str) -> bool:
@@ -157,6 +172,9 @@ class RecordNode(Node):
         self._discover()
 
     def _discover(self) -> None:
+        if self.recorder.error is not None and not getattr(self, 'finished', False):
+            self.finished, self.exit_code = True, 1      # run_node stops, and exits 1
+            return
         types = dict(self.get_topic_names_and_types())
         names = ([t for t in types if not hidden(t)] if self.all_topics else self.wanted)
         for name in names:
@@ -179,6 +197,10 @@ class RecordNode(Node):
 
     def safe_stop(self) -> None:
         self.recorder.close()
+        if self.recorder.error is not None:
+            print(f'record: error: {self.recorder.error} (mission_report --recover reads a '
+                  'mission\'s; pip_rover_sim.bag.salvage any bag\'s)', file=sys.stderr, flush=True)
+            return
         counts = {t: n for t, n in self.writer.counts.items() if n}
         print(f'record: {sum(counts.values())} messages on {len(counts)} topics in {self.out}',
               flush=True)
