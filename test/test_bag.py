@@ -688,3 +688,30 @@ def test_record_puts_data_on_disk_as_it_goes_and_a_full_disk_exits_1(tmp_path):
                                                  'large'), text
     assert 'Traceback' not in text
     assert salvage(full).messages
+
+
+def test_goal_reached_is_the_own_final_estimate_within_the_planners_tolerance():
+    """The planner said "goal reached" at the end of its plan, and the run ended 0.72 m
+    from the goal while the summary's goal_reached still said true.  It is now what the
+    summary states: the final estimate (fused if there are fixes, else odometry's) within
+    the planner's tolerance, whatever the planner said earlier."""
+    import numpy as np
+
+    from pip_rover_common.kinematics import DriveGeometry
+    from pip_rover_sim.mission_report import COLUMNS, MissionRecord, summarize
+    rows = np.zeros((3, len(COLUMNS)))
+    rows[:, COLUMNS.index('odom_x')] = [0.0, 9.0, 9.97]             # 3 cm short
+    rows[:, COLUMNS.index('true_x')] = [0.0, 9.0, 9.28]             # 0.72 m short
+    rec = MissionRecord(rows=rows, plan_status={'goal': [10.0, 0.0, 0.0], 'obstacle': None,
+                                                'tracking': {'goal_reached': True,
+                                                             'mode': 'closed_loop'}},
+                        planned_path=np.zeros((0, 3)), sample_time_s=0.05,
+                        geometry=DriveGeometry(0.1, 0.5))
+
+    def reached(tolerance_m, fused=None):
+        return summarize(rec, settling_samples={'left': 1, 'right': 1},
+                         limits={'left': (0.0, 100.0), 'right': (0.0, 100.0)}, wall_time_s=1.0,
+                         config='x', goal_tolerance=(tolerance_m, 0.01), fused=fused)['goal_reached']
+    assert reached(0.05) is True and reached(0.02) is False
+    assert reached(0.05, fused=(9.5, 0.0, 0.0)) is False      # fixes say it is 0.5 m short
+    assert reached(0.05, fused=(10.0, 0.01, 0.0)) is True
