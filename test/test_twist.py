@@ -1,6 +1,7 @@
 """cmd_vel to the wheel loops: the limits against closed forms, and the sim driven by twists."""
 
 import math
+import time
 
 import pytest
 
@@ -238,10 +239,66 @@ def test_only_the_enabled_source_drives_the_wheels(executor):
         return done()
     spin_until(executor, lambda: sample(lambda: len(got) >= 40), timeout_s=20)
     assert all(value == 0.0 for _, value in got)          # the twist node, timed out: at rest
-    ok = twist.set_parameters([Parameter('enabled', value=False)])
-    ok += planner.set_parameters([Parameter('enabled', value=True)])
-    assert all(r.successful for r in ok)
+    assert twist.set_parameters([Parameter('enabled', value=False)])[0].successful
+    # The hand-over: the planner may drive once the twist node has been silent for 0.5 s.
+    (early,) = planner.set_parameters([Parameter('enabled', value=True)])
+    assert not early.successful and '/twist_to_wheels drives the wheels' in early.reason
+    silent_from = time.monotonic()
+    spin_until(executor, lambda: sample(lambda: time.monotonic() - silent_from > 0.6),
+               timeout_s=20)
+    assert planner.set_parameters([Parameter('enabled', value=True)])[0].successful
     got.clear()
     spin_until(executor, lambda: sample(lambda: any(value > 0.0 for _, value in got)),
                timeout_s=20)
     assert planner.session.enabled and not twist.enabled
+
+
+@pytest.mark.ros
+def test_two_sources_at_once_the_controller_takes_one_and_refuses_the_other(executor, capfd):
+    """Both path_planner and twist_to_wheels enabled: the wheels got 0 and the plan in
+    turn, at 40 Hz.  A reference names its source, and a controller takes the first
+    source heard and refuses the other's, counted, said once, and an ERROR on its
+    diagnostics; once the holder is silent for 0.5 s the other takes the wheel."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from helpers import ROOT
+    from pip_rover_common import ros_util as ru
+    from pip_rover_control.controller_node import PIPControllerNode
+    from pip_rover_planner.planner_node import PathPlannerNode
+    from pip_rover_planner.twist_node import TwistToWheelsNode
+    left = make_node(executor, PIPControllerNode, 'left_pip',
+                     load_params(ROOT / 'config' / 'rover.yaml', 'left_pip'))
+    twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {})
+    give_paper_wheel_loops(planner)
+    probe = Node('samples', context=executor.context)
+    executor.add_node(probe)
+    joints = probe.create_publisher(JointState, 'joint_states', 10)
+    speed = probe.create_publisher(JointState, 'wheel/left/speed', 10)
+    spin_until(executor, lambda: speed.get_subscription_count() > 0)
+
+    def sample(done):
+        js = JointState(name=['left_wheel_joint'], velocity=[0.0])
+        js.header.stamp = probe.get_clock().now().to_msg()
+        joints.publish(js)
+        speed.publish(js)
+        for _ in range(8):
+            executor.spin_once(timeout_sec=0.005)
+        return done()
+    st = left.core.status
+    spin_until(executor, lambda: sample(lambda: st.foreign_references >= 20), timeout_s=30)
+    holder = left.core.sources.holder
+    assert holder in ('/path_planner', '/twist_to_wheels')
+    assert left._state()[0] == ru.ERROR and 'two sources' in left._state()[1]
+    taken = st.references
+    refused = st.foreign_references
+    assert taken >= refused - 2                         # one of the two, every sample
+    err = capfd.readouterr().err
+    rival = ({'/path_planner', '/twist_to_wheels'} - {holder}).pop()
+    assert err.count(f'{rival} sends references while {holder} drives') == 1, err
+    # The holder goes quiet (disabled, at rest): the other takes the wheel.
+    from rclpy.parameter import Parameter
+    (planner if holder == '/path_planner' else twist).set_parameters(
+        [Parameter('enabled', value=False)])
+    spin_until(executor, lambda: sample(lambda: left.core.sources.holder == rival), timeout_s=30)

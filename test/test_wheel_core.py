@@ -397,3 +397,24 @@ def test_limits_that_exclude_the_stop_command_are_refused():
     with pytest.raises(ValueError, match='exclude 0'):
         config_from_parameters(_node_values(**{'limits.u_max': -10.0, 'limits.u_min': -50.0}))
     config_from_parameters(_node_values(**{'limits.u_min': -50.0}))     # contains 0: fine
+
+
+def test_one_source_at_a_time_holds_the_wheel():
+    """The first source heard holds the wheel while it sends; another's references are
+    refused and counted until the holder has been silent for RELEASE_S."""
+    from pip_rover_common.sources import RELEASE_S
+    c = make()
+    release = int(RELEASE_S * 1e9)
+    c.on_reference(1.0, 0, 0, '/path_planner')
+    assert c.on_reference(2.0, 0, T_NS, '/twist_to_wheels') == []
+    assert c.status.foreign_references == 1 and c.sources.holder == '/path_planner'
+    c.on_reference(1.5, 0, 2 * T_NS, '/path_planner')
+    c.on_reference(2.0, 0, 3 * T_NS, '')                      # typed by hand: a source too
+    assert c.status.foreign_references == 2 and c.sources.contested(3 * T_NS)
+    assert c.sources.new_rival('') and not c.sources.new_rival('')
+    # Silent for just under the release time: still held.  Then the other takes it.
+    c.on_reference(2.0, 0, 2 * T_NS + release - 1, '/twist_to_wheels')
+    assert c.status.foreign_references == 3
+    c.on_reference(2.0, 0, 2 * T_NS + release, '/twist_to_wheels')
+    assert c.sources.holder == '/twist_to_wheels' and c.status.foreign_references == 3
+    assert c.status.references == 3

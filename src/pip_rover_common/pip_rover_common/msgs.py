@@ -124,8 +124,9 @@ class WheelMessage:
     serializes a message inside ``publish``, so one object per publisher serves.
     """
 
-    def __init__(self, joint: str, field: str) -> None:
+    def __init__(self, joint: str, field: str, source: str = '') -> None:
         self.msg = JointState(name=[joint])
+        self.msg.header.frame_id = source          # a reference's source (see sources.py)
         setattr(self.msg, field, [0.0])
         self._values = getattr(self.msg, field)       # the message's own array
         self._stamp = self.msg.header.stamp

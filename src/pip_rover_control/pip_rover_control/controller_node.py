@@ -6,7 +6,8 @@ Topics (relative, so ``__ns`` moves a whole rover; sensor_msgs/JointState, one j
   instant): each sample triggers one command at once (event driven: constant
   delay from sampling to actuation);
 * sub ``wheel/<wheel>/reference`` (``velocity``, rad/s, stamped with the tick it is
-  for; stamped 0: from the next sample on);
+  for; stamped 0: from the next sample on; ``header.frame_id`` names the source, and
+  one source at a time drives the wheel: :mod:`pip_rover_common.sources`);
 * pub ``wheel/<wheel>/command`` (``effort``, percent of drive voltage, stamped with
   the sample it answers);
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): right after a
@@ -37,6 +38,7 @@ from sensor_msgs.msg import JointState
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
+from pip_rover_common.sources import RELEASE_S, describe
 
 from .tdc import ActuatorLimits, PIPDesign, TransferFunction, closed_loop_tf, load_model
 from .wheel import ControllerConfig, DesignSpec, WheelController, check_design
@@ -163,7 +165,17 @@ class PIPControllerNode(Node):
             self.core.status.rejected_references += 1
             return
         _joint, stamp, value = got
-        self._publish(self.core.on_reference(value, stamp, self._now_ns()))
+        source = msg.header.frame_id
+        commands = self.core.on_reference(value, stamp, self._now_ns(), source)
+        sources = self.core.sources
+        if sources.holder != source and sources.new_rival(source):
+            self.get_logger().error(
+                f'wheel/{self.core.config.wheel}/reference: {describe(source)} sends references '
+                f'while {describe(sources.holder)} drives: its references are refused until '
+                f'{describe(sources.holder)} is silent for {RELEASE_S:g} s (said once per source; '
+                'counted as foreign_references)')
+            self._publish_diagnostics()
+        self._publish(commands)
 
     def _on_speed(self, msg: JointState) -> None:
         got = msgs.wheel_value(msg, 'velocity')
@@ -210,6 +222,10 @@ class PIPControllerNode(Node):
                                         f'sample time {self.core.config.model.sample_time_s:g} s')
         elif st.stale:
             level, message = ru.WARN, 'no speed samples (stale input)'
+        elif self.core.sources.contested(self._now_ns()):
+            level, message = ru.ERROR, (f'two sources send references: '
+                                        f'{describe(self.core.sources.holder)} drives, '
+                                        'the others are refused')
         elif st.reference_stale:
             level, message = ru.WARN, 'reference timed out: holding 0'
         elif (not st.standstill and st.saturated_samples
@@ -226,6 +242,9 @@ class PIPControllerNode(Node):
                   'sample_period_mismatch_s': st.sample_period_mismatch_s,
                   'rejected_references': st.rejected_references,
                   'own_references': st.own_references,
+                  'foreign_references': st.foreign_references,
+                  'reference_source': ('none' if self.core.sources.holder is None
+                                       else describe(self.core.sources.holder)),
                   'saturated_samples': st.saturated_samples, 'stale_events': st.stale_events,
                   'command': st.last_u, 'gains': list(self.core.design.k.round(6)),
                   'settling_samples': self.core.design.metrics.settling_samples}

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from pip_rover_common import validate as v
+from pip_rover_common.sources import ReferenceSources
 
 from .tdc import (
     ActuatorLimits,
@@ -238,6 +239,8 @@ class WheelStatus:
     #: Samples answered with the reference stamped for that very sample (the others had
     #: an older one, one typed by hand, or none): how often the graph's one clock held.
     own_references: int = 0
+    #: References refused because another source holds the wheel.
+    foreign_references: int = 0
 
 
 class Command(NamedTuple):
@@ -322,6 +325,8 @@ class WheelController:
         self.law = PIPLaw(self.design.k, config.model.n, limits=config.limits)
         self.status = WheelStatus()
         self.references = ReferenceBook()
+        #: Who sends the references: one source at a time (:mod:`pip_rover_common.sources`).
+        self.sources = ReferenceSources()
         self._answered_ns = -1                   # stamp of the newest sample answered
         self._held: tuple[int, float, int] | None = None     # (stamp, y, now) waiting
         self._last_sample_ns: int | None = None
@@ -357,10 +362,16 @@ class WheelController:
         return design
 
     # --- inputs ----------------------------------------------------------
-    def on_reference(self, r_rad_s: float, stamp_ns: int, now_ns: int) -> list[Command]:
-        """File a reference (rad/s); returns the commands of a sample it releases."""
+    def on_reference(self, r_rad_s: float, stamp_ns: int, now_ns: int,
+                     source: str = '') -> list[Command]:
+        """File a reference (rad/s) from ``source``; returns the commands of a sample it
+        releases.  A reference from a source other than the one that holds the wheel is
+        refused and counted (:class:`~pip_rover_common.sources.ReferenceSources`)."""
         if not math.isfinite(r_rad_s) or abs(r_rad_s) > self.config.max_reference_rad_s:
             self.status.rejected_references += 1
+            return []
+        if not self.sources.accept(source, int(now_ns)):
+            self.status.foreign_references += 1
             return []
         self.references.add(float(r_rad_s), int(stamp_ns), int(now_ns), self._answered_ns)
         self.status.references += 1

@@ -38,6 +38,7 @@ from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
+from pip_rover_common.sources import SourceGuard
 
 from .cascade import TrackingConfig
 from .messages import plan_markers, plan_status
@@ -149,7 +150,8 @@ class PathPlannerNode(Node):
         self.session.set_enabled(bool(v['enabled']))
         self._ref_pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference',
                                                    ru.SAMPLE_DEPTH) for s in SIDES}
-        self._ref_msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in self.joints.items()}
+        self._ref_msgs = {s: msgs.WheelMessage(j, 'velocity', self.get_fully_qualified_name())
+                          for s, j in self.joints.items()}
         self._path_pub = self.create_publisher(Path, 'planned_path', ru.LATCHED)
         self._obstacle_pub = self.create_publisher(PolygonStamped, 'obstacle/current', ru.LATCHED)
         self._markers_pub = self.create_publisher(MarkerArray, 'plan/markers', ru.LATCHED)
@@ -174,6 +176,7 @@ class PathPlannerNode(Node):
         self.create_timer(POSE_CHECK_PERIOD_S, self._pose_watchdog, clock=ru.steady_clock())
         self.create_timer(1.0, self._publish_diagnostics, clock=ru.steady_clock())
         ru.validated_parameters(self, PARAMETERS, self._check, self._apply_parameters)
+        self._sources = SourceGuard(self, SIDES, lambda: self.session.enabled)
         self._flush()
 
     # --- the sample clock -------------------------------------------------
@@ -333,6 +336,7 @@ class PathPlannerNode(Node):
         self.session.apply(change, start_changed=any(p.name.startswith('start.') for p in params),
                            replan=not enabling and not all(p.name in TRACKING_ONLY for p in params))
         self.session.set_enabled(enabled)
+        self._sources.update()
         self._flush()
 
     def safe_stop(self) -> None:

@@ -19,10 +19,12 @@ under a lock-step sim (``use_sim_time``), so a lock-step run does not depend on 
 fast it runs.
 
 **Who has the wheels.** ``path_planner`` and ``twist_to_wheels`` both publish
-wheel references, so exactly one of them may be ``enabled`` (a live parameter on
-each).  Disabled while driving, a node first brings the rover to rest under its
-ramps, then publishes nothing (it keeps its publishers, so a disabled planner and an
-enabled twist_to_wheels can run side by side).
+wheel references, so one of them at a time may drive (``enabled``, a live parameter
+on each; :mod:`pip_rover_common.sources`).  Disabled while driving, a node first
+brings the rover to rest under its ramps, then publishes nothing (it keeps its
+publishers, so a disabled planner and an enabled twist_to_wheels can run side by
+side).  Enabling one is refused while the other still sends references; if both
+are enabled, the controllers take the first one heard and refuse the other's.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
+from pip_rover_common.sources import SourceGuard
 
 from .twist import TwistLimits, TwistToWheels
 
@@ -92,7 +95,8 @@ class TwistToWheelsNode(Node):
         self._pubs = {s: self.create_publisher(JointState, f'wheel/{s}/reference',
                                                      ru.SAMPLE_DEPTH)
                       for s in joints}
-        self._msgs = {s: msgs.WheelMessage(j, 'velocity') for s, j in joints.items()}
+        self._msgs = {s: msgs.WheelMessage(j, 'velocity', self.get_fully_qualified_name())
+                      for s, j in joints.items()}
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: twist to wheels', 'cmd_vel')
         self._refused = ''                   # why the last command was refused ('' taken)
         if v['use_stamped']:
@@ -108,6 +112,7 @@ class TwistToWheelsNode(Node):
                                  ru.SAMPLE_DEPTH)
         self.create_timer(1.0, self._check, clock=ru.steady_clock())
         ru.validated_parameters(self, PARAMETERS, limits_from_parameters, self._apply)
+        self._sources = SourceGuard(self, joints, lambda: self.enabled)
 
     def _now_s(self) -> float:
         """The time a command's age is measured on: the sample clock under a lock-step
@@ -181,6 +186,7 @@ class TwistToWheelsNode(Node):
             self.core.stop()                  # to rest under the ramps, then silent
             self.get_logger().info('disabled: bringing the rover to rest, then no references')
         self.enabled = enabled
+        self._sources.update()
 
     def safe_stop(self) -> None:
         """References of 0 from now on (stamped 0)."""
