@@ -155,7 +155,10 @@ def test_a_cross_track_error_beyond_the_budget_replans_from_the_pose():
     rover.pose = pushed
     out = rover.step()
     assert s.plan_id == 3 and s.plan_start_source == START_REPLAN and s.status.replans == 1
-    np.testing.assert_allclose(s.plan.poses[0][:2], [pushed.x, pushed.y], atol=1e-12)
+    # From where the rover will be at the new plan's sample 0, two samples on at 0.4 m/s.
+    np.testing.assert_allclose(s.plan.poses[0][:2], [pushed.x + 2 * T * s.plan.v[0], pushed.y],
+                               atol=1e-12)
+    assert s.plan.v[0] == pytest.approx(0.4)
     assert any('replanning from the pose' in text for _, text in logged(s))
     assert out.omega_left > 0                               # this sample: the old plan's
     rover.run(until=lambda: s.status.phase == 'done')
@@ -324,3 +327,74 @@ def test_the_state_says_a_lost_pose_and_a_stop_without_numbers():
     s.stop('asked to')
     rover.step()
     assert s.state() == ('error', 'stopped: asked to')
+
+
+def paper_loop(side, q=None, r=None, a=None):
+    """The closed loop of ``side``'s paper model and gains (eq. 16), or of the design
+    (``q``, ``r``) or the model's ``a`` a live redesign gives it."""
+    from pip_rover_control.tdc import TransferFunction, closed_loop_tf, lq_design
+    from pip_rover_sim.plant import PAPER_MODELS
+    q0, r0 = {'left': ([50, 1], 1), 'right': ([700, 1], 10)}[side]
+    model = PAPER_MODELS[side]
+    if a is not None:
+        model = TransferFunction(a=a, b=model.b, delay=model.delay,
+                                 sample_time_s=model.sample_time_s, y_unit=model.y_unit,
+                                 u_unit=model.u_unit)
+    return closed_loop_tf(lq_design(model, q or q0, r or r0))
+
+
+class LoopRover(Rover):
+    """A rover whose wheels follow their closed loops (the controllers' own), not ideal
+    ones; a wheel's loop changed in flight carries its speed across (as the
+    controller's bumpless redesign does)."""
+
+    def __init__(self, s: PlanSession, loops) -> None:
+        super().__init__(s)
+        from pip_rover_planner.wheel_loops import StreamFilter
+        self.loops = {w: StreamFilter(*loops[w]) for w in ('left', 'right')}
+
+    def change(self, side, loop) -> None:
+        from pip_rover_planner.wheel_loops import StreamFilter
+        self.loops[side] = StreamFilter(*loop, initial=self.speeds[('left', 'right').index(side)])
+
+    def step(self, **kw):
+        stamp = T0 + self.k * T_NS
+        out = self.s.on_sample(stamp, self.pose)
+        if out is not None:
+            self.refs[out.stamp_ns] = (out.omega_left, out.omega_right)
+        r = self.refs.get(stamp + T_NS, (0.0, 0.0))
+        nxt = (self.loops['left'](r[0]), self.loops['right'](r[1]))
+        self.pose = advance_wheels(self.pose, (self.speeds[0], nxt[0]), (self.speeds[1], nxt[1]),
+                                   T, G)
+        self.speeds = nxt
+        self.k += 1
+        return out
+
+
+@pytest.mark.parametrize('side, change', [('right', {'q': [50.0, 1.0]}),     # the README's
+                                          ('left', {'a': [-0.5]})])
+def test_a_live_redesign_while_driving_is_bumpless_for_the_rover(side, change):
+    """``ros2 param set /right_pip design.q "[50.0, 1.0]"`` (the README's example) stepped
+    ref_left from 4.12 to 2.32 rad/s in one sample, and ``/left_pip model.a "[-0.5]"``
+    from 3.80 to 1.05: the new equaliser started from rest.  It now starts where the
+    old one's output was, so the references move by no more than the plan's own ramp
+    does (plus the correction), and the rover keeps its line."""
+    s = PlanSession(PlannerConfig(geometry=G, tracking_budget_m=0.2), Pose2D(), None,
+                    TrackingConfig())
+    loops = {w: paper_loop(w) for w in ('left', 'right')}
+    for w in ('left', 'right'):
+        s.set_wheel_loop(w, *loops[w], T, math.inf)
+    rover = LoopRover(s, loops)
+    rover.run(300)                                   # 15 s: cruising on the straight
+    before = rover.refs[max(rover.refs)]
+    assert min(before) > 2.0 and s.tracker.status.phase == 'plan'
+    new = paper_loop(side, **change)
+    s.set_wheel_loop(side, *new, T, math.inf)
+    rover.change(side, new)
+    assert any('replan' in text or 'plan:' in text for _, text in logged(s))
+    rover.run(100)
+    refs = np.array([rover.refs[k] for k in sorted(rover.refs)])
+    steps = np.abs(np.diff(refs, axis=0))[295:]
+    ramp = s.cfg.max_accel_m_s2 * T / G.wheel_radius_m          # 0.1 rad/s per sample
+    assert steps.max() < 2 * ramp, steps.max()
+    assert abs(rover.pose.y) < 0.05 and abs(rover.pose.yaw) < math.radians(2.0)

@@ -45,6 +45,7 @@ class ExpectedPath:
     omega_right: NDArray[np.float64]
     v: NDArray[np.float64]
     poses: NDArray[np.float64]
+    sample_time_s: float
 
     @classmethod
     def of(cls, plan: Plan, target: WheelLoop, geometry: DriveGeometry,
@@ -65,15 +66,21 @@ class ExpectedPath:
             pose = advance_wheels(pose, (wl[k], wl[k + 1]), (wr[k], wr[k + 1]), T, geometry)
             poses[k + 1] = (pose.x, pose.y, pose.yaw)
         speed = np.array([body_velocity(a, b, geometry)[0] for a, b in zip(wl, wr, strict=True)])
-        return cls(omega_left=wl, omega_right=wr, v=speed, poses=poses)
+        return cls(omega_left=wl, omega_right=wr, v=speed, poses=poses, sample_time_s=float(T))
 
     @property
     def samples(self) -> int:
         return int(self.v.size)
 
     def at(self, j: float) -> tuple[Pose2D, float]:
-        """Pose and speed at the (fractional) sample ``j``, linear between samples."""
-        j = min(max(j, 0.0), self.samples - 1.0)
+        """Pose and speed at the (fractional) sample ``j``, linear between samples; before
+        sample 0 (the pose a replan's first sample brings is one sample older than the
+        plan) the rover drives into the plan along its start heading at its first speed."""
+        if j < 0.0:
+            x, y, yaw = self.poses[0]
+            back = j * float(self.v[0]) * self.sample_time_s
+            return Pose2D(x + back * math.cos(yaw), y + back * math.sin(yaw), yaw), float(self.v[0])
+        j = min(j, self.samples - 1.0)
         i = min(int(math.floor(j)), self.samples - 2) if self.samples > 1 else 0
         f = j - i if self.samples > 1 else 0.0
         p0 = self.poses[i]

@@ -55,6 +55,11 @@ REACH_HEADROOM = 0.9
 CRUISE_HEADROOM = 0.8
 #: A cross-track replan starts parallel to the original line: only from within this heading.
 REPLAN_MAX_HEADING_RAD = math.radians(10.0)
+#: A replan from within this of the original line (m) plans along the line itself, and the
+#: pose loop takes the offset out: an S-curve back for a few millimetres is two arcs at the
+#: smallest radius, which step the wheel references for a sample or two (a new wheel loop
+#: replans with the rover on its line).
+ON_LINE_M = 0.02
 
 
 def within_reach(cfg: PlannerConfig, reachable: dict[str, float]) -> PlannerConfig:
@@ -234,7 +239,7 @@ class PlanSession:
         self._k = int(round((out_ns - self._t0_ns) / self.period_ns))
         if self._replan_pending and self._on_straight():
             self._replan_pending = False
-            self._replan_now()
+            self._replan_now(ahead=1)
             self._t0_ns, self._k = out_ns, 0
         sample = PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns) if usable else None
         out = self.tracker.step(self._k, sample, problem)
@@ -376,9 +381,14 @@ class PlanSession:
                      if math.isfinite(plan.min_clearance_m) else '')
                   + (f'; {plan.message}' if plan.message else ''))
 
-    def _replan_now(self, pose: Pose2D | None = None, v0: float | None = None) -> None:
+    def _replan_now(self, pose: Pose2D | None = None, v0: float | None = None, *,
+                    ahead: int = 2) -> None:
         """Plan anew from ``pose`` (default: the newest usable pose, else the plan's own) at
-        the speed ``v0`` (default: the plan's at this sample); it starts at the next sample."""
+        the speed ``v0`` (default: the plan's at this sample).  The plan's sample 0 comes
+        ``ahead`` samples after the pose's (2 from between samples or from a sample's own
+        cross-track replan, 1 from a sample's pending replan), so it starts where the rover
+        will be by then, ``v0`` further along the line: started at the pose itself, the
+        pose loop would see the rover that far behind and pull its speed down."""
         k = min(self._k, len(self.plan.t) - 1)
         if v0 is None:
             v0, initial = float(self.plan.v[k]), self.tracker.expected_wheels(self._k)
@@ -388,8 +398,11 @@ class PlanSession:
         # Lateral offset from the original line; the heading is taken as the line's.
         c, s = math.cos(self.origin.yaw), math.sin(self.origin.yaw)
         offset = -(pose.x - self.origin.x) * s + (pose.y - self.origin.y) * c
-        self._start_plan(Pose2D(pose.x, pose.y, self.origin.yaw), offset, v0, initial,
-                         replan=True)
+        run = v0 * ahead * self.cfg.sample_time_s
+        x, y = pose.x + run * c, pose.y + run * s
+        if abs(offset) < ON_LINE_M:            # on the line: start on it (see ON_LINE_M)
+            x, y, offset = x + offset * s, y - offset * c, 0.0
+        self._start_plan(Pose2D(x, y, self.origin.yaw), offset, v0, initial, replan=True)
         self._t0_ns = None
         self._k = 0
 

@@ -167,13 +167,16 @@ class PlanTracker:
         self._turn: float | None = None
 
     def reconfigure(self, design: TrackingDesign | None, config: TrackingConfig) -> None:
-        """New gains or settings; the prefilters restart only if they changed (bumpless
-        otherwise, and a new prefilter starts in the steady state of its last input)."""
-        if design is not None and (self.design is None or any(
-                not (np.array_equal(design.prefilters[s][0], self.design.prefilters[s][0])
-                     and np.array_equal(design.prefilters[s][1], self.design.prefilters[s][1]))
-                for s in SIDES)):
-            self._filters = {s: StreamFilter(*design.prefilters[s]) for s in SIDES}
+        """New gains or settings.  A prefilter that changes (new wheel loops: a live
+        redesign of a controller) is replaced bumplessly: the new one starts where the
+        old one's output was, so the references do not step."""
+        if design is not None:
+            self._filters = {
+                s: (f if self.design is not None
+                    and np.array_equal(design.prefilters[s][0], self.design.prefilters[s][0])
+                    and np.array_equal(design.prefilters[s][1], self.design.prefilters[s][1])
+                    else f.replaced_by(*design.prefilters[s]))
+                for s, f in self._filters.items()}
         self.design = design
         self.config = config
         self.status.mode = config.mode

@@ -123,9 +123,25 @@ class StreamFilter:
         n = max(self.num.size, self.den.size) - 1
         self._zi = (scipy.signal.lfilter_zi(self.num, self.den) * value if n > 0
                     else np.zeros(0))
+        self.last_out = self.dc_gain * value
+
+    @property
+    def dc_gain(self) -> float:
+        return float(self.num.sum() / self.den.sum())
+
+    def replaced_by(self, num: ArrayLike, den: ArrayLike) -> StreamFilter:
+        """A new filter in place of this one, bumpless: it starts in the steady state that
+        gives this one's last output, so its first output moves from there by no more
+        than its input does."""
+        new = StreamFilter(num, den)
+        gain = new.dc_gain
+        new.reset(self.last_out / gain if gain != 0.0 else 0.0)
+        return new
 
     def __call__(self, x: float) -> float:
         if self._zi.size == 0:
-            return float(self.num[0] / self.den[0] * x)
+            self.last_out = float(self.num[0] / self.den[0] * x)
+            return self.last_out
         y, self._zi = scipy.signal.lfilter(self.num, self.den, [x], zi=self._zi)
-        return float(y[0])
+        self.last_out = float(y[0])
+        return self.last_out
