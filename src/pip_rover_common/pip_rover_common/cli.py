@@ -38,6 +38,17 @@ def nonnegative_float(text: str) -> float:
     return _real(text, low=0.0, strict=False, what='a finite number >= 0')
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f'{text!r} must be an integer >= 1')
+    return n
+
+
 def run(prog: str, body: Callable[[Sequence[str] | None], int],
         argv: Sequence[str] | None = None) -> int:
     """Run ``body(argv)``; a user mistake (ValueError, TypeError, OSError) is one line, exit 2.

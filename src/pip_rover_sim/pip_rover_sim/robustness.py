@@ -65,15 +65,15 @@ def allowed() -> dict[str, dict[str, Allowed]]:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    from pip_rover_common.cli import OneLineParser, nonnegative_float, positive_float
+    from pip_rover_common.cli import OneLineParser, nonnegative_float, positive_float, positive_int
     p = OneLineParser(prog='robustness', description=__doc__.splitlines()[0])
     p.add_argument('--config', default=None, help='the mission\'s params file (default: as mission)')
     p.add_argument('--compare', nargs='+', metavar='CONFIG', default=None,
                    help='run the same draws on each of these configurations, tracking on and off')
     p.add_argument('--perturb', required=True, metavar='SPEC', help='the distributions (YAML)')
-    p.add_argument('--runs', type=int, default=100, help='missions per configuration (default 100)')
+    p.add_argument('--runs', type=positive_int, default=100, help='missions per configuration (default 100)')
     p.add_argument('--seed', type=int, default=0, help='the study\'s seed (default 0)')
-    p.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
+    p.add_argument('--jobs', type=positive_int, default=os.cpu_count() or 1,
                    help='missions at a time, each in a process and ROS domain of its own '
                         '(default: the number of cores)')
     p.add_argument('--out', default='results/mc', help='output folder (default results/mc)')
@@ -92,8 +92,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help='a draw that makes a motor unstable is reported as "unstable plant" '
                         '(not run) instead of refusing the spec')
     args = p.parse_args(argv)
-    if args.runs < 1 or args.jobs < 1:
-        p.error('--runs and --jobs must be >= 1')
     if args.run is not None and not 0 <= args.run < args.runs:
         p.error(f'--run must be in [0, {args.runs - 1}]')
     return args

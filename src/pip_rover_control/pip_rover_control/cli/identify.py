@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pip_rover_common.cli import OneLineParser, run
+from pip_rover_common.cli import OneLineParser, positive_float, positive_int, run
 from pip_rover_common.fileio import writable_dir
 
 from ..ident import ConvergenceWarning, Estimate, IdentificationError, SearchEntry, search
@@ -37,7 +37,7 @@ def build_parser() -> OneLineParser:
     p.add_argument('--output', required=True, help='output column (y)')
     p.add_argument('--orders', nargs=3, required=True, metavar=('NA', 'NB', 'DELAY'),
                    help='each an integer or an inclusive range lo:hi, e.g. 1:3 1:3 0:3')
-    p.add_argument('--sample-time', type=float, metavar='S',
+    p.add_argument('--sample-time', type=positive_float, metavar='S',
                    help='sampling interval in s (needed when the CSV has no time column)')
     p.add_argument('--time-column', help='name of the time column (default: t, time, time_s or stamp)')
     p.add_argument('--y-unit', choices=('rpm', 'rad/s'),
@@ -45,8 +45,8 @@ def build_parser() -> OneLineParser:
     p.add_argument('--out', metavar='FILE', help='write the best controller-ready model (YAML)')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
     p.add_argument('--plot', metavar='PNG', help='plot the data against the best model\'s output')
-    p.add_argument('--tol', type=float, default=1e-8, help='SRIV convergence tolerance')
-    p.add_argument('--max-iter', type=int, default=50, help='SRIV iteration limit')
+    p.add_argument('--tol', type=positive_float, default=1e-8, help='SRIV convergence tolerance')
+    p.add_argument('--max-iter', type=positive_int, default=50, help='SRIV iteration limit')
     return p
 
 
