@@ -13,6 +13,7 @@ CORE_MODULES = [
     'pip_rover_common.fileio',
     'pip_rover_common.cli',
     'pip_rover_common.procs',
+    'pip_rover_common.sources',
     'pip_rover_control.tdc',
     'pip_rover_control.tdc.model',
     'pip_rover_control.tdc.nmss',

@@ -35,6 +35,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from . import sources
+
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
@@ -350,3 +352,54 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None, *,
         for s, h in previous.items():
             signal.signal(s, h)
     return code
+
+
+class SourceGuard:
+    """A wheel-reference source's side of :mod:`pip_rover_common.sources`: while
+    disabled it listens to its reference topics, and an ``enabled`` change to true is
+    refused while another source drives.
+
+    ``is_enabled()`` is the node's state; call :meth:`update` after it changes (the
+    listening starts or stops: an enabled source does not hear its own references).
+    """
+
+    def __init__(self, node: Node, sides: Iterable[str], is_enabled: Callable[[], bool]) -> None:
+        self.node, self.sides, self.is_enabled = node, list(sides), is_enabled
+        self.name = node.get_fully_qualified_name()
+        self.sources = sources.ReferenceSources()
+        self._subs: list[Any] = []
+        node.add_on_set_parameters_callback(self._on_set)
+        self.update()
+
+    def _now_ns(self) -> int:
+        return self.node.get_clock().now().nanoseconds
+
+    def _on_reference(self, msg: Any) -> None:
+        if msg.header.frame_id != self.name:
+            self.sources.hear(msg.header.frame_id, self._now_ns())
+
+    def driving(self) -> list[str]:
+        """The other sources that drive the wheels now."""
+        return [s for s in self.sources.active(self._now_ns()) if s != self.name]
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        turning_on = any(p.name == 'enabled' and p.value is True for p in params)
+        others = self.driving() if turning_on and not self.is_enabled() else []
+        if others:
+            return rejected(
+                f'{", ".join(sources.describe(s) for s in others)} drives the wheels (wheel '
+                f'references within the last {sources.RELEASE_S:g} s): disable it first, wait '
+                'for the rover to stop, then enable this one')
+        return accepted()
+
+    def update(self) -> None:
+        """Listen while disabled, not while enabled."""
+        from sensor_msgs.msg import JointState      # only the sources need it
+        if self.is_enabled():
+            for sub in self._subs:
+                self.node.destroy_subscription(sub)
+            self._subs.clear()
+        elif not self._subs:
+            self._subs = [self.node.create_subscription(
+                JointState, f'wheel/{s}/reference', self._on_reference, SAMPLE_DEPTH)
+                for s in self.sides]

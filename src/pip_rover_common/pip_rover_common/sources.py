@@ -17,13 +17,12 @@ The rule, in :class:`ReferenceSources`, is the same on both ends:
   one first).  A source disabled while driving brings the rover to rest, then goes
   silent, so the hand-over is: disable one, wait for it to stop, enable the other.
 
-Times are the node's clock (sim time under a lock-step sim), in ns.  The core below
-imports nothing of rclpy; :class:`SourceGuard` is the sources' adapter.
+Times are the node's clock (sim time under a lock-step sim), in ns.  This module is
+a core (no rclpy); the sources' adapter is :class:`pip_rover_common.ros_util.SourceGuard`.
 """
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable
 
 #: A holder silent this long (s) lets another source take the wheels.
 RELEASE_S = 0.5
@@ -72,57 +71,3 @@ class ReferenceSources:
 
 def describe(source: str) -> str:
     return source or 'a publisher without a name (typed by hand?)'
-
-
-class SourceGuard:
-    """A source node's side of the rule: while disabled it listens to its reference
-    topics, and an ``enabled`` change to true is refused while another source drives.
-
-    ``is_enabled()`` is the node's state; call :meth:`update` after it changes (the
-    listening starts or stops: an enabled source does not hear its own references).
-    """
-
-    def __init__(self, node: Any, sides: Iterable[str], is_enabled: Callable[[], bool]) -> None:
-        from rcl_interfaces.msg import SetParametersResult
-        self.node, self.sides, self.is_enabled = node, list(sides), is_enabled
-        self.name = node.get_fully_qualified_name()
-        self.sources = ReferenceSources()
-        self._subs: list[Any] = []
-        self._result = SetParametersResult
-        node.add_on_set_parameters_callback(self._on_set)
-        self.update()
-
-    def _now_ns(self) -> int:
-        return self.node.get_clock().now().nanoseconds
-
-    def _on_reference(self, msg: Any) -> None:
-        if msg.header.frame_id != self.name:
-            self.sources.hear(msg.header.frame_id, self._now_ns())
-
-    def driving(self) -> list[str]:
-        """The other sources that drive the wheels now."""
-        return [s for s in self.sources.active(self._now_ns()) if s != self.name]
-
-    def _on_set(self, params: list[Any]) -> Any:
-        turning_on = any(p.name == 'enabled' and p.value is True for p in params)
-        others = self.driving() if turning_on and not self.is_enabled() else []
-        if others:
-            return self._result(successful=False, reason=(
-                f'{", ".join(describe(s) for s in others)} drives the wheels (wheel references '
-                f'within the last {RELEASE_S:g} s): disable it first, wait for the rover to '
-                'stop, then enable this one'))
-        return self._result(successful=True)
-
-    def update(self) -> None:
-        """Listen while disabled, not while enabled."""
-        from sensor_msgs.msg import JointState
-
-        from . import ros_util as ru
-        if self.is_enabled():
-            for sub in self._subs:
-                self.node.destroy_subscription(sub)
-            self._subs.clear()
-        elif not self._subs:
-            self._subs = [self.node.create_subscription(
-                JointState, f'wheel/{s}/reference', self._on_reference, ru.SAMPLE_DEPTH)
-                for s in self.sides]

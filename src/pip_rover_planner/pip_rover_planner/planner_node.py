@@ -38,7 +38,6 @@ from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, Pose2D
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
-from pip_rover_common.sources import SourceGuard
 
 from .cascade import TrackingConfig
 from .messages import plan_markers, plan_status
@@ -176,7 +175,7 @@ class PathPlannerNode(Node):
         self.create_timer(POSE_CHECK_PERIOD_S, self._pose_watchdog, clock=ru.steady_clock())
         self.create_timer(1.0, self._publish_diagnostics, clock=ru.steady_clock())
         ru.validated_parameters(self, PARAMETERS, self._check, self._apply_parameters)
-        self._sources = SourceGuard(self, SIDES, lambda: self.session.enabled)
+        self._sources = ru.SourceGuard(self, SIDES, lambda: self.session.enabled)
         self._flush()
 
     # --- the sample clock -------------------------------------------------

@@ -40,7 +40,6 @@ from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
-from pip_rover_common.sources import SourceGuard
 
 from .twist import TwistLimits, TwistToWheels
 
@@ -112,7 +111,7 @@ class TwistToWheelsNode(Node):
                                  ru.SAMPLE_DEPTH)
         self.create_timer(1.0, self._check, clock=ru.steady_clock())
         ru.validated_parameters(self, PARAMETERS, limits_from_parameters, self._apply)
-        self._sources = SourceGuard(self, joints, lambda: self.enabled)
+        self._sources = ru.SourceGuard(self, joints, lambda: self.enabled)
 
     def _now_s(self) -> float:
         """The time a command's age is measured on: the sample clock under a lock-step
