@@ -6,6 +6,7 @@ from nothing but the schemas in it (as Foxglove does), and the type hash the
 middleware advertises for a live publisher.
 """
 
+import contextlib
 import json
 import math
 import signal
@@ -261,15 +262,44 @@ def test_an_unclosed_bag_is_refused_in_one_line(tmp_path):
         BagWriter(tmp_path / 'x.mcap').add_topic('/x', 'no_such_msgs/msg/X')
 
 
-def start_record(where, env, *args):
+def start_record(where, env, *args, preexec_fn=None):
+    """``record ARGS`` in a process of its own, its output in ``where/record.log``."""
     where.mkdir(exist_ok=True)
     log = open(where / 'record.log', 'w')
     try:
         return subprocess.Popen([executable('pip_rover_sim', 'record'), *map(str, args)],
                                 stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=preexec_fn)
     finally:
         log.close()
+
+
+@contextlib.contextmanager
+def probe_node(offset, name):
+    """A node of this process on a ROS domain of its own (``own_domain_env(offset)``),
+    with its executor: ``(env, executor, node)``; every process in ``procs`` (a list
+    the caller fills) is killed at the end, then the context shut down."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    env = own_domain_env(offset)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
+    ex = SingleThreadedExecutor(context=ctx)
+    node = Node(name, context=ctx)
+    ex.add_node(node)
+    procs = []
+    try:
+        yield env, ex, node, procs
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+        node.destroy_node()
+        ex.shutdown(timeout_sec=1.0)
+        ctx.try_shutdown()
 
 
 @pytest.mark.processes
@@ -278,31 +308,20 @@ def test_record_keeps_every_message_and_closes_the_bag_on_sigint(tmp_path):
     200 messages at 1 kHz; SIGINT; the bag is complete (summary, counts) and holds every
     message sent, in order.  A second recorder with ``--all`` has them too, and no hidden
     topic."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.node import Node
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
     from pip_rover_common.ros_util import LATCHED
     from pip_rover_sim.bag import read_messages, read_topics
-    env = own_domain_env(86)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
-    from rclpy.executors import SingleThreadedExecutor
-    ex = SingleThreadedExecutor(context=ctx)
-    node = Node('record_probe', context=ctx)
-    ex.add_node(node)
     bag, every = tmp_path / 'run.mcap', tmp_path / 'all.mcap'
-    proc = proc_all = None
-    try:
+    with probe_node(86, 'record_probe') as (env, ex, node, procs):
         latched = node.create_publisher(String, 'status_probe', LATCHED)
         pub = node.create_publisher(JointState, 'speed_probe', 1000)
         node.create_publisher(String, '_hidden_probe', 10).publish(String(data='hidden'))
         latched.publish(String(data='before the recorder'))
-        proc = start_record(tmp_path, env, '-o', bag, '/speed_probe', 'status_probe')
-        proc_all = start_record(tmp_path / 'all', env, '-o', every, '--all')
+        procs.append(start_record(tmp_path, env, '-o', bag, '/speed_probe', 'status_probe'))
+        procs.append(start_record(tmp_path / 'all', env, '-o', every, '--all'))
         spin_until(ex, lambda: pub.get_subscription_count() == 2
                    and latched.get_subscription_count() == 2, timeout_s=20)
         sent = []
@@ -313,16 +332,9 @@ def test_record_keeps_every_message_and_closes_the_bag_on_sigint(tmp_path):
             sent.append(msg)
             time.sleep(0.001)
         time.sleep(1.0)                      # the last messages reach the recorders
-        for p, where in ((proc, tmp_path), (proc_all, tmp_path / 'all')):
+        for p, where in zip(procs, (tmp_path, tmp_path / 'all'), strict=True):
             p.send_signal(signal.SIGINT)
             assert p.wait(timeout=20) == 0, (where / 'record.log').read_text()
-    finally:
-        for p in (proc, proc_all):
-            if p is not None and p.poll() is None:
-                p.kill()
-        node.destroy_node()
-        ex.shutdown(timeout_sec=1.0)
-        ctx.try_shutdown()
     log = (tmp_path / 'record.log').read_text()
     assert f'record: 201 messages on 2 topics in {bag}' in log, log
     topics = {t.name: t for t in read_topics(bag)}
@@ -623,25 +635,15 @@ def test_record_puts_data_on_disk_as_it_goes_and_a_full_disk_exits_1(tmp_path):
     a second before (it held everything in memory, and left 0 bytes).  A ``record`` that
     cannot write (its file-size limit stands for a full disk) stops by itself with one
     line and exit 1 (it was exit 0 and a bag that could not be read)."""
+    import random
     import resource
 
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
     from pip_rover_sim.bag import salvage
-    env = own_domain_env(91)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=int(env['ROS_DOMAIN_ID']))
-    ex = SingleThreadedExecutor(context=ctx)
-    node = Node('record_disk_probe', context=ctx)
-    ex.add_node(node)
     killed, full = tmp_path / 'killed.mcap', tmp_path / 'full.mcap'
-    procs = []
-    try:
+    with probe_node(91, 'record_disk_probe') as (env, ex, node, procs):
         pub = node.create_publisher(String, 'disk_probe', 100)
         procs.append(start_record(tmp_path / 'k', env, '-o', killed, '/disk_probe'))
         spin_until(ex, lambda: pub.get_subscription_count() == 1, timeout_s=20)
@@ -660,27 +662,15 @@ def test_record_puts_data_on_disk_as_it_goes_and_a_full_disk_exits_1(tmp_path):
 
         def limited():
             resource.setrlimit(resource.RLIMIT_FSIZE, (400_000, 400_000))
-        full.parent.mkdir(exist_ok=True)
-        log = open(tmp_path / 'full.log', 'w')
-        procs.append(subprocess.Popen([executable('pip_rover_sim', 'record'), '-o', str(full),
-                                       '/disk_probe'], stdout=log, stderr=subprocess.STDOUT,
-                                      env=env, start_new_session=True, preexec_fn=limited))
-        log.close()
+        procs.append(start_record(tmp_path / 'f', env, '-o', full, '/disk_probe',
+                                  preexec_fn=limited))
         spin_until(ex, lambda: pub.get_subscription_count() == 1, timeout_s=20)
-        rng = __import__('random').Random(3)
+        rng = random.Random(3)
         _publish_until(ex, pub, lambda k: String(data=''.join(
             rng.choice('abcdefghijklmnopqrstuvwxyz') for _ in range(4000))),
             lambda s: procs[1].poll() is not None or len(s) > 3000, 0.005)
         assert procs[1].wait(timeout=30) == 1
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait(timeout=10)
-        node.destroy_node()
-        ex.shutdown(timeout_sec=1.0)
-        ctx.try_shutdown()
-    text = (tmp_path / 'full.log').read_text()
+    text = (tmp_path / 'f' / 'record.log').read_text()
     # (Fast DDS says it cannot make its shared-memory segments under that limit, and talks
     # over the loopback instead: not the recorder's lines.)
     ours = [line for line in text.splitlines() if line.startswith('record:') or 'ERROR' in line]
