@@ -28,17 +28,11 @@ from typing import Callable, Iterable
 
 from pip_rover_interfaces.msg import NodeReady
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from . import ros_util as ru
+from .params import WAIT_FOR_NODES  # noqa: F401 - every node's, re-exported here
 
-#: Every node's ``wait_for_nodes`` parameter, stated once.
-WAIT_FOR_NODES = ru.Param(
-    'wait_for_nodes', [], 'ready (graph/ready) only once these nodes subscribe to this node\'s '
-    'topics: the planner and twist_to_wheels publish no reference before, and a lock-step '
-    'rover_sim steps only once they say ready too (pip_rover_common.readiness)', fixed=True,
-    empty_type=Parameter.Type.STRING_ARRAY)
 #: The topic every node says its readiness on.
 TOPIC = 'graph/ready'
 #: graph/ready as its readers take it: every writer's last message (one per node).

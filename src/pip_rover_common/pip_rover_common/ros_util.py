@@ -21,7 +21,6 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import rclpy
@@ -36,6 +35,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from . import sources
+from .params import Param
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
@@ -65,40 +65,26 @@ def steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
-@dataclass(frozen=True)
-class Param:
-    """One parameter of a node's spec.
-
-    ``default`` gives the type; an empty-list default takes ``empty_type``.
-    ``range`` is inclusive, checked by rclpy on every set.  ``fixed`` parameters
-    are read-only: set at start (params file, ``-p``), a change needs a restart.
-    """
-
-    name: str
-    default: Any
-    description: str
-    range: tuple[float, float] | None = None
-    fixed: bool = False
-    empty_type: Parameter.Type = Parameter.Type.DOUBLE_ARRAY
-
-    def descriptor(self) -> ParameterDescriptor:
-        text = self.description + (' (fixed at start)' if self.fixed else '')
-        desc = ParameterDescriptor(description=text, read_only=self.fixed)
-        if self.range is not None and not isinstance(self.default, bool):
-            lo, hi = self.range
-            if isinstance(self.default, int):
-                desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
-            elif isinstance(self.default, float):
-                desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
-                                                                to_value=float(hi), step=0.0)]
-        return desc
+def descriptor(p: Param) -> ParameterDescriptor:
+    """The ROS descriptor of a spec row: its description, read-only if fixed, its range."""
+    text = p.description + (' (fixed at start)' if p.fixed else '')
+    desc = ParameterDescriptor(description=text, read_only=p.fixed)
+    if p.range is not None and not isinstance(p.default, bool):
+        lo, hi = p.range
+        if isinstance(p.default, int):
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        elif isinstance(p.default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                            to_value=float(hi), step=0.0)]
+    return desc
 
 
 def declare_spec(node: Node, spec: Sequence[Param]) -> dict[str, Any]:
     """Declare every parameter of ``spec`` on ``node``; return their values by name."""
     for p in spec:
         empty = isinstance(p.default, (list, tuple)) and len(p.default) == 0
-        node.declare_parameter(p.name, p.empty_type if empty else p.default, p.descriptor())
+        node.declare_parameter(p.name, Parameter.Type[p.empty_type.upper()] if empty else p.default,
+                               descriptor(p))
     return parameter_values(node, [p.name for p in spec])
 
 

@@ -37,6 +37,7 @@ from multiprocessing.connection import Connection
 from typing import Any, Callable, Protocol
 
 from pip_rover_common import validate as v
+from pip_rover_common.params import Param
 
 from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats, Tick, loop_figures
 
@@ -90,6 +91,42 @@ class LoopConfig:
         Backoff(initial_s=self.retry_initial_s, max_s=self.retry_max_s)
         v.real_scalar('command_wait_s', self.command_wait_s, nonnegative=True)
         v.integer('thread_priority', self.thread_priority, minimum=0)
+
+
+#: The loop's parameters, shared by both I/O nodes (and the headless mission); all fixed
+#: at start.
+LOOP_PARAMETERS: list[Param] = [
+    Param('sample_rate_hz', 20.0, 'sampling rate of the wheel loop in Hz', (1.0, 1000.0),
+          fixed=True),
+    Param('command_timeout_samples', 2, 'drive a motor at 0 after this many sample '
+          'periods without a valid command', (1, 1000), fixed=True),
+    Param('command_min', 0.0, 'lowest valid command in percent', (-100.0, 100.0), fixed=True),
+    Param('command_max', 100.0, 'highest valid command in percent', (-100.0, 100.0),
+          fixed=True),
+    Param('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
+          'JointState names of the left and right wheel', fixed=True),
+    Param('spin_s', 0.001, 'busy-wait this long before each deadline (sampling precision)',
+          (0.0, 0.01), fixed=True),
+    Param('command_wait_s', 0.015, 'after publishing a sample, wait this long at most for '
+          'both commands before the rest of the sample (joint states; wheel_io: the drive '
+          'write)', (0.0, 1.0), fixed=True),
+    Param('thread_priority', 50, 'SCHED_FIFO priority of the real-time device loop (as '
+          'ros2_control\'s thread_priority; 0: the default scheduler)', (0, 99), fixed=True),
+    Param('retry_initial_s', 0.1, 'first retry delay after a device error', (0.001, 60.0),
+          fixed=True),
+    Param('retry_max_s', 2.0, 'longest retry delay after device errors', (0.001, 600.0),
+          fixed=True),
+]
+
+
+def loop_config(values: dict[str, Any]) -> LoopConfig:
+    """The loop's settings from :data:`LOOP_PARAMETERS` values (ValueError if invalid)."""
+    return LoopConfig(
+        period_s=1.0 / values['sample_rate_hz'], spin_s=values['spin_s'],
+        command_wait_s=values['command_wait_s'], timeout_samples=values['command_timeout_samples'],
+        u_min=values['command_min'], u_max=values['command_max'],
+        thread_priority=values['thread_priority'], retry_initial_s=values['retry_initial_s'],
+        retry_max_s=values['retry_max_s'])
 
 
 def set_realtime_priority(priority: int) -> str | None:

@@ -39,7 +39,8 @@ from sensor_msgs.msg import JointState
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 
-from .device_proc import Device, DeviceLoop, DeviceProcess, DeviceUnavailable, LockStep, LoopConfig, Sample
+from .device_proc import (LOOP_PARAMETERS, Device, DeviceLoop, DeviceProcess, DeviceUnavailable,
+                          LockStep, Sample, loop_config)
 from .io_core import LoopStats, RisingCounters, percentiles_ms
 
 SIDES = ('left', 'right')
@@ -49,28 +50,7 @@ class WheelIONode(Node):
     """Base of the two I/O nodes."""
 
     #: The loop's parameters, shared by both I/O nodes; all fixed at start.
-    PARAMETERS: list[ru.Param] = [
-        ru.Param('sample_rate_hz', 20.0, 'sampling rate of the wheel loop in Hz', (1.0, 1000.0),
-                 fixed=True),
-        ru.Param('command_timeout_samples', 2, 'drive a motor at 0 after this many sample '
-                 'periods without a valid command', (1, 1000), fixed=True),
-        ru.Param('command_min', 0.0, 'lowest valid command in percent', (-100.0, 100.0), fixed=True),
-        ru.Param('command_max', 100.0, 'highest valid command in percent', (-100.0, 100.0),
-                 fixed=True),
-        ru.Param('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
-                 'JointState names of the left and right wheel', fixed=True),
-        ru.Param('spin_s', 0.001, 'busy-wait this long before each deadline (sampling precision)',
-                 (0.0, 0.01), fixed=True),
-        ru.Param('command_wait_s', 0.015, 'after publishing a sample, wait this long at most for '
-                 'both commands before the rest of the sample (joint states; wheel_io: the drive '
-                 'write)', (0.0, 1.0), fixed=True),
-        ru.Param('thread_priority', 50, 'SCHED_FIFO priority of the real-time device loop (as '
-                 'ros2_control\'s thread_priority; 0: the default scheduler)', (0, 99), fixed=True),
-        ru.Param('retry_initial_s', 0.1, 'first retry delay after a device error', (0.001, 60.0),
-                 fixed=True),
-        ru.Param('retry_max_s', 2.0, 'longest retry delay after device errors', (0.001, 600.0),
-                 fixed=True),
-    ]
+    PARAMETERS: list[ru.Param] = LOOP_PARAMETERS
 
     def __init__(self, node_name: str, spec: list[ru.Param], **kwargs: Any) -> None:
         """Declare the node's one spec, the loop's :attr:`PARAMETERS` and the node's own
@@ -85,11 +65,7 @@ class WheelIONode(Node):
             raise ValueError(f'joint_names must have 2 entries, found {len(self.joint_names)}')
         self.period_s = 1.0 / self.sample_rate_hz
         self._cond = threading.Condition()
-        self.loop_config = LoopConfig(
-            period_s=self.period_s, spin_s=v['spin_s'], command_wait_s=self.command_wait_s,
-            timeout_samples=v['command_timeout_samples'], u_min=v['command_min'],
-            u_max=v['command_max'], thread_priority=v['thread_priority'],
-            retry_initial_s=v['retry_initial_s'], retry_max_s=v['retry_max_s'])
+        self.loop_config = loop_config(v)
         #: The node's side of the loop: its publish of a sample to the command's arrival.
         self.stats = LoopStats()
         self._angles = {s: 0.0 for s in SIDES}

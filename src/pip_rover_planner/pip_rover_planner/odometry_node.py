@@ -45,56 +45,18 @@ from std_srvs.srv import Trigger
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, frame_between
-from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
+from pip_rover_common.kinematics import Pose2D, frame_between
+from pip_rover_common.readiness import Readiness
 
 try:                                    # apt's, or the one scripts/setup builds on path (b)
     from tf2_msgs.msg import TFMessage
 except ImportError:                     # pragma: no cover - only without either
     TFMessage = None
 
-from .fusion import GATED_ERROR_S, GATED_WARN_S, Fix, FusionConfig, PoseFusion
-from .odometry import OdometryConfig, OdometryIntegrator, RestDetector
+from .fusion import GATED_ERROR_S, GATED_WARN_S, Fix, PoseFusion
+from .odometry import OdometryIntegrator, RestDetector
+from .odometry_spec import PARAMETERS, setup_from_parameters
 
-P = ru.Param
-#: The node's one parameter spec (all fixed at start).
-PARAMETERS: list[ru.Param] = [
-    P('wheel_radius_m', 0.1, 'wheel radius r in m', (1e-3, 10.0), fixed=True),
-    P('track_m', 0.5, 'track H between the driven wheels in m', (1e-3, 100.0), fixed=True),
-    P('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed noise for the covariance',
-      (0.0, 100.0), fixed=True),
-    P('left_joint', 'left_wheel_joint', 'JointState name of the left wheel', fixed=True),
-    P('right_joint', 'right_wheel_joint', 'JointState name of the right wheel', fixed=True),
-    P('odom_frame', 'odom', 'frame of the pose', fixed=True),
-    P('base_frame', 'base_link', 'child frame (of the twist)', fixed=True),
-    P('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6), fixed=True),
-    P('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6), fixed=True),
-    P('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0), fixed=True),
-    WAIT_FOR_NODES,
-    P('trajectory_every', 20, 'publish trajectory every this many samples', (1, 100000), fixed=True),
-    P('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
-     '10 min at 20 Hz), so that a long run neither grows without bound nor slows down',
-     (1, 10_000_000), fixed=True),
-    P('max_wheel_speed_rad_s', 20.0, 'a wheel speed beyond this (no motor turns so fast: a '
-      'corrupt reading) is rejected and counted', (0.01, 1e4), fixed=True),
-    P('rest_after_s', 0.5, 'wheels with exactly 0 drive (JointState effort) for this long are at '
-      'rest: their tachometer noise is not integrated (0: off)', (0.0, 60.0), fixed=True),
-    P('sample_rate_hz', 20.0, 'the wheel loop\'s sampling rate (for rest_after_s; shared in the '
-      'params file)', (1.0, 1000.0), fixed=True),
-    P('fix_topic', '', 'absolute pose fixes to fuse (geometry_msgs/PoseWithCovarianceStamped); '
-      'empty: none', fixed=True),
-    P('map_frame', 'map', 'frame of the fixes and of the fused pose', fixed=True),
-    P('enable_odom_tf', True, 'publish odom -> base_link on /tf (false: another node owns it)',
-      fixed=True),
-    P('enable_map_tf', True, 'with fixes, publish map -> odom on /tf (false: another node, '
-      'e.g. robot_localization, owns it)', fixed=True),
-    P('fusion.calibrate', True, 'estimate the wheel radii and the track from the fixes',
-      fixed=True),
-    P('fusion.gate_probability', 0.999, 'a fix whose innovation lies beyond this chi-square '
-      'quantile is an outlier', (0.6, 0.999999), fixed=True),
-    P('fusion.history_s', 5.0, 'how late a fix may come (its stamp against the newest sample)',
-      (0.1, 120.0), fixed=True),
-]
 DIAG_PERIOD_S = 1.0
 #: joint_states queue: a lock-step sim can run ahead of this node for a moment (another
 #: process takes the core), and every sample dropped from the queue is distance lost.
@@ -105,14 +67,11 @@ class OdometryNode(Node):
     def __init__(self, node_name: str = 'odometry', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         v = ru.declare_spec(self, PARAMETERS)
-        self.core = OdometryIntegrator(OdometryConfig(
-            geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
-            wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
-            max_wheel_speed_rad_s=v['max_wheel_speed_rad_s'],
-            sample_time_s=1.0 / v['sample_rate_hz']))
-        self.initial = Pose2D(v['initial_pose.x'], v['initial_pose.y'], v['initial_pose.yaw'])
+        setup = setup_from_parameters(v)
+        self.core = OdometryIntegrator(setup.odometry)
+        self.initial = setup.initial
         self.core.reset(self.initial)
-        self.rest = RestDetector(v['rest_after_s'], 1.0 / v['sample_rate_hz'])
+        self.rest = RestDetector(setup.rest_after_s, setup.sample_time_s)
         self.joints = (v['left_joint'], v['right_joint'])
         self.frames = (v['odom_frame'], v['base_frame'])
         self.every = int(v['trajectory_every'])
@@ -129,12 +88,8 @@ class OdometryNode(Node):
         self.rejected_fixes = 0
         self._warned_frame = False
         self._fix_problem = ''
-        if v['fix_topic']:
-            self.fusion = PoseFusion(FusionConfig(
-                geometry=self.core.config.geometry,
-                wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
-                calibrate=v['fusion.calibrate'], gate_probability=v['fusion.gate_probability'],
-                history_s=v['fusion.history_s']), self.initial)
+        if setup.fusion is not None:
+            self.fusion = PoseFusion(setup.fusion, self.initial)
             self._pose_pub = self.create_publisher(Odometry, 'pose', ru.SAMPLE_DEPTH)
             self._pose_msg = Odometry()
             self.create_subscription(PoseWithCovarianceStamped, v['fix_topic'], self._on_fix, 50)
