@@ -9,7 +9,9 @@ plan has finished and both controllers report standstill (or until
 ``--max-sim-time``, reported as cut short), stops every process cleanly and
 writes summary.json, mission.csv, trajectory.png, wheels.png and velocity.png
 to ``--out``, built from the messages the bag holds (``mission_report
-mission.mcap`` builds them again from the bag).
+mission.mcap`` builds them again from the bag).  ``--headless`` runs the same cores
+in the same lock step without ROS (:mod:`.headless`): the same mission.csv and summary,
+no bag.
 """
 
 from __future__ import annotations
@@ -58,6 +60,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--in-process', action='store_true',
                    help='run every node in this process, on one executor (the same nodes and '
                         'parameters; the same mission.csv, faster)')
+    p.add_argument('--headless', action='store_true',
+                   help='run the nodes\' cores in the lock step without ROS (the same '
+                        'mission.csv and summary as --in-process, no bag; fast)')
     p.add_argument('--timeout', type=positive_float, default=300.0,
                    help='wall-clock limit in s (default 300)')
     p.add_argument('--max-sim-time', type=positive_float, default=None, metavar='S',
@@ -70,6 +75,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         '(sets rover_sim pose_fix.rate_hz, odometry fix_topic, path_planner '
                         'pose_topic pose and frame_id map)')
     args = p.parse_args(argv)
+    if args.headless and (args.realtime or args.in_process):
+        p.error('--headless runs the lock step without ROS: not with --realtime or --in-process')
     if args.config is None:
         args.config = str(default_config())
     if args.pose_fixes:
@@ -118,15 +125,15 @@ def check_config(path: Path) -> dict:
 
 
 def node_specs() -> dict[str, list]:
-    """Each mission node's parameter spec."""
-    from pip_rover_control import controller_node
-    from pip_rover_hw.io_node import WheelIONode
-    from pip_rover_planner import odometry_node, planner_node
+    """Each mission node's parameter spec (the modules that state them import no ROS)."""
+    from pip_rover_control import controller_spec
+    from pip_rover_hw.device_proc import LOOP_PARAMETERS
+    from pip_rover_planner import odometry_spec, planner_spec
 
-    from . import sim_node
-    return {'rover_sim': WheelIONode.PARAMETERS + sim_node.PARAMETERS,
-            'left_pip': controller_node.PARAMETERS, 'right_pip': controller_node.PARAMETERS,
-            'path_planner': planner_node.PARAMETERS, 'odometry': odometry_node.PARAMETERS}
+    from . import sim_spec
+    return {'rover_sim': LOOP_PARAMETERS + sim_spec.PARAMETERS,
+            'left_pip': controller_spec.PARAMETERS, 'right_pip': controller_spec.PARAMETERS,
+            'path_planner': planner_spec.PARAMETERS, 'odometry': odometry_spec.PARAMETERS}
 
 
 def override_value(node: str, name: str, text: str, spec) -> object:
@@ -626,6 +633,8 @@ def run(args: argparse.Namespace) -> int:
             key, _, text = assignment.partition('=')
             overrides.setdefault(node, {})[key] = override_value(node, key, text, specs[node])
     setup = prepare(Path(args.config), overrides, out, ''.join(f' --set {x}' for x in args.set))
+    if args.headless:
+        return run_headless_command(setup, out, args)
     fast = not args.realtime
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -666,6 +675,40 @@ def run(args: argparse.Namespace) -> int:
         print(f'mission: warning: the lock step went on without a command or a pose '
               f'{timeouts} time(s) (lock-step timeout), so this run is not reproducible; see '
               f'{logs}', file=sys.stderr)
+    return 0
+
+
+def run_headless_command(setup: Setup, out: Path, args: argparse.Namespace) -> int:
+    """``mission --headless``: the same outputs as the graph's, but the bag."""
+    from .headless import run_headless
+    from .mission_report import report, table, write_outputs
+    print(f'mission: {setup.config.name}' + (f' with {", ".join(args.set)}' if args.set else '')
+          + ', headless lock step (no ROS, no bag)', flush=True)
+    for note in setup.notes:
+        print(f'mission: note: {note}', flush=True)
+    tty = sys.stdout.isatty()
+
+    def progress(log, wall: float) -> None:
+        line = (f'mission: sim {log.sim_time_s:6.1f} s, wall {wall:5.1f} s, pose '
+                f'({log.truth[0]:6.2f}, {log.truth[1]:5.2f})')
+        print(('\r' + line) if tty else line, end='' if tty else '\n', flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        result = run_headless(setup.data, config=setup.label, max_sim_time=args.max_sim_time,
+                              progress=progress, wall_timeout_s=args.timeout)
+    except RuntimeError as exc:
+        raise MissionError(str(exc)) from None
+    finally:
+        if tty:
+            print()
+    rec, summary = report(result.log, result.metadata)
+    files = write_outputs(out, rec, summary)
+    status = result.log.plan_status
+    print(f'mission: plan {status["status"]}, {status["length_m"]:.2f} m, {rec.rows.shape[0]} '
+          f'samples' + ('' if summary['ended'] == 'at rest' else
+                        f'; cut short at {args.max_sim_time:g} s of sim time'))
+    print(table(summary))
+    print('mission: wrote ' + ', '.join(str(f) for f in files))
     return 0
 
 
