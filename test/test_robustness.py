@@ -203,13 +203,36 @@ def test_compare_runs_the_same_draws_paired_and_a_run_replays_alone(tmp_path):
 
 
 @pytest.mark.ros
+def test_a_headless_study_is_verified_in_the_graph(tmp_path):
+    """Runs are headless by default; --verify N runs N of them again in the in-process
+    graph and finds the same mission.csv (its digest) and summary; --graph runs the study
+    in the graph, and its figures are the headless ones to the last digit."""
+    spec = ROOT / 'config' / 'perturb.yaml'
+    res = robustness('--perturb', spec, '--runs', 3, '--jobs', 2, '--out', tmp_path / 'h',
+                     '--verify', 2, offset=76)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert 'headless' in res.stdout and 'verified: 2 runs give the same mission.csv' in res.stdout
+    res = robustness('--perturb', spec, '--runs', 3, '--jobs', 2, '--out', tmp_path / 'g',
+                     '--graph', offset=77)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert 'in the graph' in res.stdout
+    figures = ('true_final_position_error_m', 'true_final_heading_error_deg',
+               'min_obstacle_clearance_m', 'cross_track_error_max_m', 'peak_command')
+    h, g = (list(csv.DictReader(open(tmp_path / d / 'runs.csv'))) for d in ('h', 'g'))
+    assert [{k: r[k] for k in figures} for r in h] == [{k: r[k] for k in figures} for r in g]
+    res = robustness('--perturb', spec, '--runs', 3, '--graph', '--verify', 1,
+                     '--out', tmp_path / 'x')
+    assert res.returncode == 2 and 'not with --graph' in res.stderr
+
+
+@pytest.mark.ros
 @pytest.mark.parametrize('how', ['ctrl_c', 'sigterm'])
 def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_the_finished_runs(tmp_path, how):
     """Ctrl-C (SIGINT to the group) or SIGTERM to the study alone (as ``timeout`` sends it;
     it exited -15 with nothing written and left its workers running)."""
     out = tmp_path / 'mc'
     proc = subprocess.Popen([executable('pip_rover_sim', 'robustness'), '--perturb',
-                             str(ROOT / 'config' / 'perturb.yaml'), '--runs', '20', '--jobs', '2',
+                             str(ROOT / 'config' / 'perturb.yaml'), '--runs', '60', '--jobs', '2',
                              '--out', str(out)], env=own_domain_env(74), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
@@ -217,9 +240,9 @@ def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_the_finished_runs(tmp_path, h
         seen = []
         for line in proc.stdout:
             seen.append(line)
-            if ' 2/20 runs' in line:
+            if ' 2/60 runs' in line:
                 break
-        assert any(' 2/20 runs' in s for s in seen), ''.join(seen)
+        assert any(' 2/60 runs' in s for s in seen), ''.join(seen)
         if how == 'ctrl_c':
             os.killpg(proc.pid, signal.SIGINT)          # what a terminal's Ctrl-C does
         else:
@@ -232,7 +255,7 @@ def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_the_finished_runs(tmp_path, h
     assert proc.returncode == (130 if how == 'ctrl_c' else 143), err
     assert ('interrupted' if how == 'ctrl_c' else 'terminated') in err and 'Traceback' not in err
     rows = list(csv.DictReader(open(out / 'runs.csv')))
-    assert 2 <= len(rows) < 20 and all(r['outcome'] in ('pass', 'fail') for r in rows)
+    assert 2 <= len(rows) < 60 and all(r['outcome'] in ('pass', 'fail') for r in rows)
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['interrupted'] is True and summary['ran'] == len(rows)
     # Nothing of the study is left running: its whole process group has gone (the workers

@@ -1,7 +1,10 @@
 """``robustness``: Monte Carlo missions over the true plant, in parallel, with plots.
 
-Each run is the whole mission (:func:`pip_rover_sim.mission.run_mission`, in one
-process, fast lock step) with rover_sim's reality gaps (and, if asked, the
+Each run is the whole mission, headless (:mod:`pip_rover_sim.headless`: the nodes'
+cores in the graph's lock step, without ROS; ``--graph``: the in-process graph of
+:func:`pip_rover_sim.mission.run_mission`, fast lock step; ``--verify N`` runs N of
+the study's draws again in the graph and checks that they give the same mission.csv
+and summary) with rover_sim's reality gaps (and, if asked, the
 obstacle's placement and size) drawn from ``--perturb SPEC``
 (:mod:`pip_rover_sim.montecarlo`); the controllers keep their models.  ``--jobs``
 worker processes, each on a ROS domain of its own, run the missions; run ``i``
@@ -88,10 +91,17 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument('--tol-position', type=positive_float, default=0.05, metavar='M')
     p.add_argument('--tol-heading', type=positive_float, default=0.5, metavar='DEG')
     p.add_argument('--min-clearance', type=nonnegative_float, default=0.3, metavar='M')
+    p.add_argument('--graph', action='store_true',
+                   help='run each mission in the in-process ROS graph instead of headless')
+    p.add_argument('--verify', type=int, default=0, metavar='N',
+                   help='run N of the draws again in the graph and check that they give the '
+                        'same mission.csv and summary (exit 1 if not)')
     p.add_argument('--allow-unstable', action='store_true',
                    help='a draw that makes a motor unstable is reported as "unstable plant" '
                         '(not run) instead of refusing the spec')
     args = p.parse_args(argv)
+    if args.verify < 0 or (args.verify and args.graph):
+        p.error('--verify N checks N headless runs in the graph: N >= 0, and not with --graph')
     if args.run is not None and not 0 <= args.run < args.runs:
         p.error(f'--run must be in [0, {args.runs - 1}]')
     return args
@@ -178,9 +188,31 @@ def check_draws(args: argparse.Namespace, spec: PerturbSpec,
 
 # --- one run ------------------------------------------------------------------------
 
+def _mission(task: dict, setup, where: Path, out: Path | None, stop: threading.Event):
+    """One mission's record and summary: headless, or in the in-process graph."""
+    from .mission import MissionError, run_mission
+    if not task.get('graph'):
+        from .headless import run_headless
+        from .mission_report import report
+        try:
+            r = run_headless(setup.data, config=setup.label, max_sim_time=task['max_sim_time'],
+                             wall_timeout_s=task['timeout'])
+        except RuntimeError as exc:
+            raise MissionError(str(exc)) from None
+        return report(r.log, r.metadata)
+    # A replayed run (--run I) writes the mission's outputs, its bag with them.
+    o = run_mission(setup, in_process=True, out=where, timeout_s=task['timeout'],
+                    bag=None if out is None else out / 'mission.mcap',
+                    max_sim_time=task['max_sim_time'], stop=stop)
+    return o.record, o.summary
+
+
 def run_one(task: dict, stop: threading.Event, out: Path | None = None) -> dict:
-    """One mission of a study, in this process; a row of runs.csv (plus its trajectory)."""
-    from .mission import MissionError, prepare, run_mission
+    """One mission of a study, in this process; a row of runs.csv (plus its trajectory,
+    and the digest of its record, by which ``--verify`` compares)."""
+    import hashlib
+
+    from .mission import MissionError, prepare
     row: dict[str, Any] = {'variant': task['variant'], 'run': task['run'],
                            'seed': f'{task["seed"]}:{task["run"]}'}
     row.update({f'{n}:{k}': v for n, vals in task['draw'].items() for k, v in vals.items()})
@@ -192,24 +224,21 @@ def run_one(task: dict, stop: threading.Event, out: Path | None = None) -> dict:
         try:
             setup = prepare(Path(task['config']), task['overrides'], where,
                             f' (robustness run {row["seed"]})')
-            # A replayed run (--run I) writes the mission's outputs, its bag with them.
-            o = run_mission(setup, in_process=True, out=where, timeout_s=task['timeout'],
-                            bag=None if out is None else out / 'mission.mcap',
-                            max_sim_time=task['max_sim_time'], stop=stop)
+            rec, summary = _mission(task, setup, where, out, stop)
         except (MissionError, ValueError) as exc:
             outcome = 'interrupted' if stop.is_set() else 'error'
             return row | {'outcome': outcome, 'error': str(exc).splitlines()[0],
                           'wall_s': time.monotonic() - t}
         if out is not None:
             from .mission_report import write_outputs
-            write_outputs(out, o.record, o.summary)
+            write_outputs(out, rec, summary)
     tol = Tolerances(**task['tolerances'])
-    ok = tol.judge(o.summary)
+    ok = tol.judge(summary)
     row.update({f'ok_{k}': v for k, v in ok.items()})
     row['outcome'] = 'pass' if all(ok.values()) else 'fail'
-    row.update(flatten(o.summary))
+    row.update(flatten(summary))
     row['wall_s'] = time.monotonic() - t
-    rec = o.record
+    row['_digest'] = hashlib.sha256(rec.rows.tobytes()).hexdigest()
     step = max(1, rec.rows.shape[0] // 400)
     row['_trajectory'] = np.column_stack([rec.col('true_x'), rec.col('true_y')])[::step].tolist()
     row['_plan'] = rec.planned_path[::max(1, rec.planned_path.shape[0] // 400), :2].tolist()
@@ -271,20 +300,21 @@ def progress_bar(done: int, total: int, passed: int, ran: int, elapsed: float, t
     return ('\r' + line) if tty else line
 
 
+def task(args: argparse.Namespace, spec: PerturbSpec, v: Variant, i: int,
+         unstable: dict[int, str]) -> dict:
+    """Run ``i`` of variant ``v``: everything a worker needs to run it."""
+    draw = spec.draw(args.seed, i)
+    return {'variant': v.name, 'config': str(v.config), 'run': i, 'seed': args.seed,
+            'draw': draw, 'overrides': overrides_for(args, v, draw), 'unstable': unstable.get(i),
+            'timeout': args.timeout, 'max_sim_time': args.max_sim_time, 'graph': args.graph,
+            'tolerances': {'position_m': args.tol_position, 'heading_deg': args.tol_heading,
+                           'clearance_m': args.min_clearance}}
+
+
 def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
               unstable: dict[int, str], out: Path) -> tuple[dict[str, list[dict]], bool]:
     """Every run of every variant on ``--jobs`` workers; (rows by variant, interrupted)."""
-    tol = {'position_m': args.tol_position, 'heading_deg': args.tol_heading,
-           'clearance_m': args.min_clearance}
-    tasks_list = []
-    for i in range(args.runs):
-        draw = spec.draw(args.seed, i)
-        for v in vs:
-            tasks_list.append({'variant': v.name, 'config': str(v.config), 'run': i,
-                               'seed': args.seed, 'draw': draw,
-                               'overrides': overrides_for(args, v, draw),
-                               'unstable': unstable.get(i), 'timeout': args.timeout,
-                               'max_sim_time': args.max_sim_time, 'tolerances': tol})
+    tasks_list = [task(args, spec, v, i, unstable) for i in range(args.runs) for v in vs]
     ctx = mp.get_context('spawn')
     tasks, results = ctx.Queue(), ctx.Queue()
     for t in tasks_list:
@@ -507,29 +537,65 @@ def compare(rows: dict[str, list[dict]], stats: dict[str, dict], out: Path,
 def replay(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
            unstable: dict[int, str], out: Path) -> int:
     """``--run I``: run I of each variant again, alone, with the mission's outputs."""
-    draw = spec.draw(args.seed, args.run)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         for v in vs:
             folder = out / (f'{v.name}_run_{args.run}' if len(vs) > 1 else f'run_{args.run}')
-            task = {'variant': v.name, 'config': str(v.config), 'run': args.run, 'seed': args.seed,
-                    'draw': draw, 'overrides': overrides_for(args, v, draw),
-                    'unstable': unstable.get(args.run), 'timeout': args.timeout,
-                    'max_sim_time': args.max_sim_time,
-                    'tolerances': {'position_m': args.tol_position, 'heading_deg': args.tol_heading,
-                                   'clearance_m': args.min_clearance}}
-            row = run_one(task, stop, out=folder)
+            row = run_one(task(args, spec, v, args.run, unstable), stop, out=folder)
             if row['outcome'] == 'interrupted':
                 raise KeyboardInterrupt
             what = row.get('error') or (f'{row["true_final_position_error_m"]:.4g} m, '
                                         f'{row["true_final_heading_error_deg"]:.4g} deg')
             print(f'robustness: run {row["seed"]} ({v.name}): {row["outcome"]}, {what}; draw '
                   + ', '.join(f'{k}={row[k]:.6g}' for k in spec.keys)
-                  + (f'; wrote {folder}/' if row['outcome'] in ('pass', 'fail') else ''))
+                  + (f'; wrote {folder}/' + ('' if args.graph else ' (headless: no bag; '
+                                             '--graph writes one)')
+                     if row['outcome'] in ('pass', 'fail') else ''))
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+    return 0
+
+
+#: What a run's wall clock says: left out of --verify's comparison.
+WALL_FIGURES = ('wall_s', 'wall_time_s', 'real_time_factor')
+
+
+def verify(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
+           unstable: dict[int, str], rows: dict[str, list[dict]]) -> int:
+    """``--verify N``: N of the study's runs (spread over its draws) again, in the
+    in-process graph, one at a time; each must give the same record (its digest) and
+    summary as its headless run.  0 if all do, 1 (and which differ) if not."""
+    ran = {(r['variant'], r['run']): r for v in vs for r in rows[v.name]
+           if r['outcome'] in ('pass', 'fail')}
+    keys = sorted(ran, key=lambda k: (k[1], [v.name for v in vs].index(k[0])))
+    picks = [keys[round(j * (len(keys) - 1) / max(1, args.verify - 1))]
+             for j in range(min(args.verify, len(keys)))] if keys else []
+    picks = list(dict.fromkeys(picks))
+    print(f'robustness: verifying {len(picks)} of the runs in the in-process graph', flush=True)
+    graph = argparse.Namespace(**{**vars(args), 'graph': True})
+    stop = threading.Event()
+    differ = []
+    for name, i in picks:
+        v = next(x for x in vs if x.name == name)
+        again = run_one(task(graph, spec, v, i, unstable), stop)
+        mine = ran[(name, i)]
+        diff = sorted(k for k in set(mine) | set(again)
+                      if k not in WALL_FIGURES and not k.startswith('_') and k != 'error'
+                      and mine.get(k) != again.get(k))
+        if mine['_digest'] != again.get('_digest'):
+            diff.append('mission.csv')
+        print(f'robustness: verify run {mine["seed"]} ({name}): '
+              + ('the same' if not diff else f'differs in {", ".join(diff)}'), flush=True)
+        if diff:
+            differ.append(f'{mine["seed"]} ({name})')
+    if differ:
+        print(f'robustness: error: {len(differ)} of {len(picks)} runs differ in the graph: '
+              f'{", ".join(differ)}', file=sys.stderr)
+        return 1
+    print(f'robustness: verified: {len(picks)} runs give the same mission.csv and summary in '
+          'the graph')
     return 0
 
 
@@ -587,7 +653,10 @@ def run(args: argparse.Namespace) -> int:
         print((out / 'compare.md').read_text(), end='')
     done = sum(len(r) for r in rows.values())
     print(f'robustness: {done} of {total} runs in {wall:.0f} s ({wall / max(1, done):.2f} s a run '
-          f'with {args.jobs} at a time); wrote {out}/')
+          f'with {args.jobs} at a time, {"in the graph" if args.graph else "headless"}); wrote '
+          f'{out}/')
+    if args.verify and not interrupted:
+        return verify(args, spec, vs, unstable, rows)
     if interrupted:
         print(f'robustness: {"terminated" if terminated else "interrupted"}: the {done} '
               f'finished runs are kept in {out}/', file=sys.stderr)
