@@ -50,6 +50,7 @@ CORE_MODULES = [
     'pip_rover_sim.device',
     'pip_rover_sim.bag',
     'pip_rover_sim.montecarlo',
+    'pip_rover_sim.headless',
     'pip_rover_sim.mission_report',
 ]
 #: Every other module of the packages, and why it is not a core: nodes, the message

@@ -1,0 +1,118 @@
+#!/usr/bin/env python3
+"""Headless speed benchmark: run with ``scripts/bench headless [--rounds N]``.
+
+In one run, on this host:
+
+* the default job, alternating, ``--rounds`` times each: headless
+  (:func:`pip_rover_sim.headless.run_headless`, in this process) and in the
+  in-process graph (``mission.run_mission``, in this process): the steady real-time
+  factor of each (sim time over the wall time from the first sample to the end) and
+  their ratio in each round; and that the two give the same record;
+* the studies: ``robustness`` from the command line, a 200-run study of
+  ``config/perturb.yaml`` on 2 jobs, and the 50-draw paired comparison of
+  docs/robustness.md (``--compare config/rover.yaml config/rover_matched.yaml``, 200
+  missions), each wall time with the host's load average (1 min) before it;
+* a profile of one headless mission: where its time goes, by module.
+
+Real-time factors are ratios within the run (this host is shared and noisy); the study
+times are absolute, with the load recorded.  Writes results/bench_headless.json.
+"""
+
+import argparse
+import cProfile
+import os
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import ROOT, profile_shares, write_result  # noqa: E402  (the network rule)
+
+from pip_rover_common.procs import executable_path  # noqa: E402
+
+
+def headless(setup) -> tuple[float, float, object]:
+    """(real-time factor from the first sample, whole wall time, record rows)."""
+    from pip_rover_sim.headless import HeadlessMission
+    from pip_rover_sim.mission_report import report
+    t0 = time.monotonic()
+    m = HeadlessMission(setup.data)
+    t1 = time.monotonic()
+    k = 0
+    while not m.log.at_rest() or m.log.last_stamp < m.log.finished_stamp:
+        m.tick(k)
+        k += 1
+    t2 = time.monotonic()
+    from pip_rover_sim.mission_report import mission_metadata
+    meta = mission_metadata(params=setup.data, config=setup.label, ended='at rest',
+                            end_stamp_ns=m.log.finished_stamp, wall_time_s=t2 - t0, fast=True)
+    m.log.lock_step_timeouts = 0
+    rec, _summary = report(m.log, meta)
+    return k * m.period_s / (t2 - t1), t2 - t0, rec.rows
+
+
+def graph(setup) -> tuple[float, float, object]:
+    from pip_rover_sim.mission import run_mission
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.monotonic()
+        o = run_mission(setup, in_process=True, out=Path(tmp))
+        wall = time.monotonic() - t0
+    sim = o.samples * 0.05
+    return sim / (wall - o.start_wall_s), wall, o.record.rows
+
+
+def study(*args: str) -> dict:
+    load = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        t = time.monotonic()
+        subprocess.run([str(executable_path('pip_rover_sim', 'robustness')), '--perturb',
+                        str(ROOT / 'config' / 'perturb.yaml'), '--jobs', '2', '--out', tmp,
+                        *args], check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+        wall = time.monotonic() - t
+    return {'wall_s': round(wall, 2), 'load_1min_before': round(load, 2)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--rounds', type=int, default=3)
+    args = ap.parse_args()
+    from pip_rover_sim import mission
+    setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, Path(tempfile.mkdtemp()))
+    rounds = []
+    same = True
+    for r in range(args.rounds):
+        h_rtf, h_wall, h_rows = headless(setup)
+        g_rtf, g_wall, g_rows = graph(setup)
+        same &= bool(np.array_equal(h_rows, g_rows, equal_nan=True))
+        rounds.append({'headless_rtf': round(h_rtf, 1), 'graph_rtf': round(g_rtf, 1),
+                       'ratio': round(h_rtf / g_rtf, 1), 'headless_wall_s': round(h_wall, 3),
+                       'graph_wall_s': round(g_wall, 3)})
+        print(f'round {r}: headless {h_rtf:.0f}x, graph {g_rtf:.1f}x real time', flush=True)
+    prof = cProfile.Profile()
+    prof.enable()
+    headless(setup)
+    prof.disable()
+
+    def group(path: str, _func: str) -> str:
+        for part in ('pip_rover_planner', 'pip_rover_control', 'pip_rover_hw', 'pip_rover_sim',
+                     'pip_rover_common', 'scipy', 'numpy'):
+            if part in path:
+                return part
+        return 'other'
+    print('studies ...', flush=True)
+    result = {
+        'date': time.strftime('%Y-%m-%d'), 'cores': os.cpu_count(),
+        'rounds': rounds, 'same_record': same,
+        'median_headless_rtf': float(np.median([r['headless_rtf'] for r in rounds])),
+        'median_ratio': float(np.median([r['ratio'] for r in rounds])),
+        'profile': profile_shares(prof, group),
+        'study_200_runs': study('--runs', '200'),
+        'compare_50_draws': study('--runs', '50', '--compare', 'config/rover.yaml',
+                                  'config/rover_matched.yaml'),
+    }
+    write_result('headless', result)
+
+
+if __name__ == '__main__':
+    main()
