@@ -509,7 +509,7 @@ def test_a_fast_mode_record_with_lost_samples_is_refused():
 
 @pytest.fixture(scope='module')
 def small_mission_bag(tmp_path_factory):
-    """A 1 s in-process mission's bag, its chunks flushed every 2 ms (so that it has
+    """A 1 s in-process mission's bag, a chunk for every message (so that it has
     many), and its report."""
     from helpers import own_domain_env
     from pip_rover_sim import bag as bag_module
@@ -518,7 +518,7 @@ def small_mission_bag(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('small_mission')
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv('ROS_DOMAIN_ID', own_domain_env(57)['ROS_DOMAIN_ID'])
-        mp.setattr(bag_module, 'FLUSH_EVERY_S', 0.002)
+        mp.setattr(bag_module, 'FLUSH_EVERY_S', 0.0)
         setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, tmp)
         path = tmp / 'small.mcap'
         mission.run_mission(setup, in_process=True, out=tmp, bag=path, max_sim_time=1.0)
@@ -571,13 +571,18 @@ def test_a_mission_bag_cut_short_is_refused_then_recovered_up_to_its_last_chunk(
     every = list(read_messages(bag))
     from mcap.reader import make_reader
     with open(bag, 'rb') as fh:
-        data_end = make_reader(fh).get_summary().chunk_indexes[-1].chunk_start_offset
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    # In the middle of the chunk that holds the mission 0.6 s in (most of the bag's bytes
+    # are the graph's start, before the first sample).
+    t_cut = chunks[-1].message_end_time - 400_000_000
+    chunk = next(c for c in chunks if c.message_start_time >= t_cut)
+    at = chunk.chunk_start_offset + chunk.chunk_length // 2
     cut = tmp_path / 'cut.mcap'
-    cut.write_bytes(data[:int(data_end * 0.6)])                # in the middle of the data
+    cut.write_bytes(data[:at])
     saved = salvage(cut)
     assert 0 < len(saved.messages) < len(every)
     assert saved.messages == every[:len(saved.messages)]        # a prefix, nothing altered
-    assert 'ends without its summary' in saved.why and saved.intact_bytes <= data_end * 0.6
+    assert 'ends without its summary' in saved.why and saved.intact_bytes <= at
     out = subprocess.run([executable('pip_rover_sim', 'mission_report'), str(cut)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and '--recover' in out.stderr, out.stderr

@@ -69,7 +69,9 @@ def run_mission(config, out, offset, *extra):
 
 
 def test_mission_matched_configuration_meets_its_targets(tmp_path):
-    summary, stdout = run_mission(MATCHED, tmp_path, 37)
+    """The matched configuration's figures, headless (the graph gives the same: the
+    headless tests, and the process-per-node one below)."""
+    summary, stdout = run_mission(MATCHED, tmp_path, 37, '--headless')
     assert list(summary) == ['final_position_error_m', 'final_heading_error_deg',
                              'true_final_position_error_m', 'true_final_heading_error_deg',
                              'min_obstacle_clearance_m', 'settling_samples', 'wheel_speed_iae',
@@ -100,8 +102,8 @@ def test_mission_matched_configuration_meets_its_targets(tmp_path):
 
 def test_mission_paper_configuration_reaches_the_goal_with_tracking(tmp_path):
     """The default job: the paper's gains, pose tracking on, ends within 5 cm and 0.5 deg
-    in ground truth with the clearance kept."""
-    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 53)
+    in ground truth with the clearance kept (headless: the cores' figures)."""
+    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 53, '--headless')
     assert summary['settling_samples'] == {'left': 28, 'right': 104}
     assert summary['tracking_mode'] == 'closed_loop' and summary['goal_reached'] is True
     assert summary['true_final_position_error_m'] <= 0.05
@@ -132,8 +134,8 @@ def test_mission_paper_configuration_open_loop_is_the_paper(tmp_path):
     loop has unit DC gain, so each wheel would in time turn exactly as far as its reference
     in all; but standstill stops the integral once a zero reference has lasted the settling
     time, and the slow right wheel (104 samples, pole 0.963) still has a little to catch up
-    then: about half a degree of heading."""
-    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 54,
+    then: about half a degree of heading.  Headless: the cores' figures."""
+    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 54, '--headless',
                              '--set', 'path_planner:tracking.mode=open_loop')
     assert summary['tracking_mode'] == 'open_loop'
     assert summary['true_final_position_error_m'] > 10.0
