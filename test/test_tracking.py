@@ -581,3 +581,23 @@ def test_a_closed_loop_that_overflows_when_normalised_is_refused():
     warning, then infinities); now a TrackingError that says so."""
     with pytest.raises(TrackingError, match='overflow once divided by the leading'):
         WheelLoop(np.array([0.0, 1e10]), np.array([1e-300, 0.5]), 0.05)
+
+
+@pytest.mark.parametrize('num, den, initial', [
+    ([0.9114907, -0.79458292, 0.00244587, 0.0], [1.0, -0.91962442, 0.03897807, 0.0], 3.0),
+    ([0.0, 0.9572], [1.0, -0.2507], 0.0),
+    ([2.0, 0.5], [4.0, -1.0, 0.25], 1.5),              # den[0] != 1: normalised first
+    ([0.3], [1.0], 2.0),                               # a gain
+])
+def test_the_stream_filter_is_lfilter_to_the_bit(num, den, initial):
+    """One sample at a time, from the steady state of ``initial``: the same outputs as
+    scipy's lfilter over the whole signal, bit for bit (the same recursion)."""
+    from pip_rover_planner.wheel_loops import StreamFilter
+    x = np.random.default_rng(3).normal(2.0, 1.0, 500)
+    f = StreamFilter(num, den, initial)
+    got = np.array([f(v) for v in x])
+    if max(len(num), len(den)) > 1:
+        want, _ = scipy.signal.lfilter(num, den, x, zi=scipy.signal.lfilter_zi(num, den) * initial)
+    else:
+        want = num[0] / den[0] * x
+    assert got.tobytes() == want.tobytes()

@@ -184,7 +184,13 @@ class PlanSession:
         e = self.tracker.expected
         if e is None or self.obstacle is None:
             return None
-        return float(np.min(self.obstacle.distance(e.poses[:, :2]))) - self.cfg.rover_half_width_m
+        key = (e, self.obstacle, self.cfg.rover_half_width_m)
+        cached = getattr(self, '_clearance', None)
+        if cached is None or cached[0][0] is not e or cached[0][1:] != key[1:]:
+            # Once per expected path: every status reports it.
+            self._clearance = cached = (key, float(np.min(self.obstacle.distance(e.poses[:, :2])))
+                                        - self.cfg.rover_half_width_m)
+        return cached[1]
 
     @property
     def plan_start_source(self) -> str:

@@ -111,7 +111,7 @@ def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_fr
         return 'pose is not finite'
     if max(abs(pose.x), abs(pose.y)) > v.MAX_MAGNITUDE:
         return f'pose is beyond +-{v.MAX_MAGNITUDE:g} m'
-    if covariance is not None and not np.all(np.isfinite(np.asarray(covariance, dtype=float))):
+    if covariance is not None and not np.isfinite(np.asarray(covariance, dtype=float)).all():
         return 'pose covariance is not finite'
     if frame and frame != want_frame:
         return f'pose in frame {frame!r}, expected {want_frame!r}'

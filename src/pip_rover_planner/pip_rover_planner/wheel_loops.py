@@ -111,18 +111,30 @@ def equaliser(slow: WheelLoop, fast: WheelLoop) -> tuple[NDArray[np.float64], ND
 
 
 class StreamFilter:
-    """``scipy.signal.lfilter`` one sample at a time, its state carried between calls."""
+    """``scipy.signal.lfilter`` one sample at a time, its state carried between calls.
+
+    The recursion is lfilter's own (its direct form II transposed, coefficients
+    normalised by ``den[0]`` first, the same operations in the same order), written
+    out in Python floats: called once a sample, scipy's per-call overhead was most of
+    its cost.  A test checks it against lfilter to the bit.
+    """
 
     def __init__(self, num: ArrayLike, den: ArrayLike, initial: float = 0.0) -> None:
         self.num = np.asarray(num, dtype=float)
         self.den = np.asarray(den, dtype=float)
+        n = max(self.num.size, self.den.size)
+        b = np.zeros(n)
+        a = np.zeros(n)
+        b[:self.num.size], a[:self.den.size] = self.num, self.den
+        self._b = [float(x) for x in b / a[0]]
+        self._a = [float(x) for x in a / a[0]]
         self.reset(initial)
 
     def reset(self, value: float = 0.0) -> None:
         """Start at rest at the steady state of a constant input ``value``."""
         n = max(self.num.size, self.den.size) - 1
-        self._zi = (scipy.signal.lfilter_zi(self.num, self.den) * value if n > 0
-                    else np.zeros(0))
+        self._zi = [float(z) for z in scipy.signal.lfilter_zi(self.num, self.den) * value] \
+            if n > 0 else []
         self.last_out = self.dc_gain * value
 
     @property
@@ -139,9 +151,15 @@ class StreamFilter:
         return new
 
     def __call__(self, x: float) -> float:
-        if self._zi.size == 0:
+        z, b, a = self._zi, self._b, self._a
+        if not z:
             self.last_out = float(self.num[0] / self.den[0] * x)
             return self.last_out
-        y, self._zi = scipy.signal.lfilter(self.num, self.den, [x], zi=self._zi)
-        self.last_out = float(y[0])
-        return self.last_out
+        x = float(x)
+        y = z[0] + b[0] * x
+        last = len(z) - 1
+        for i in range(last):
+            z[i] = z[i + 1] + x * b[i + 1] - y * a[i + 1]
+        z[last] = x * b[last + 1] - y * a[last + 1]
+        self.last_out = y
+        return y
