@@ -130,6 +130,7 @@ class RoverPlant:
         self.pose = config.initial_pose
         self.k = 0
         self.applied = {s: 0.0 for s in SIDES}
+        self._slip: tuple | None = None          # (k, config, slip) of the sample last asked
         self.measured = self._measure()
 
     def reconfigure(self, config: SimConfig) -> None:
@@ -153,13 +154,19 @@ class RoverPlant:
 
     def slip(self, k: int) -> tuple[float, float]:
         """Each wheel's slip over sample ``k``: its constant part plus noise drawn from
-        ``(seed, k, 1)``, within [0, 0.99]."""
+        ``(seed, k, 1)``, within [0, 0.99] (kept for the sample: both the step and the
+        twist ask for it)."""
+        cached = self._slip
+        if cached is not None and cached[0] == k and cached[1] is self.config:
+            return cached[2]
         out = [getattr(self.config, s).slip for s in SIDES]
         std = self.config.slip_noise_std
         if std > 0:
             out = [a + b for a, b in zip(out, np.random.default_rng((self.config.seed, k, 1))
                                          .normal(0.0, std, size=2), strict=True)]
-        return tuple(min(max(float(x), 0.0), 0.99) for x in out)
+        value = tuple(min(max(float(x), 0.0), 0.99) for x in out)
+        self._slip = (k, self.config, value)
+        return value
 
     def ground_speed_m_s(self, side: str, slip: float) -> float:
         """The wheel's contact point's speed over the ground: ``r_true omega (1 - slip)``."""
