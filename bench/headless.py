@@ -12,7 +12,9 @@ In one run, on this host:
   ``config/perturb.yaml`` on 2 jobs, and the 50-draw paired comparison of
   docs/robustness.md (``--compare config/rover.yaml config/rover_matched.yaml``, 200
   missions), each wall time with the host's load average (1 min) before it;
-* a profile of one headless mission: where its time goes, by module.
+* a profile of one headless mission: where its time goes, by module;
+* with ``--suite``, the test suite's wall times: ``scripts/test --quick`` (no DDS) and,
+  with ``--full``, the whole ``scripts/test``, each with the load before it.
 
 Real-time factors are ratios within the run (this host is shared and noisy); the study
 times are absolute, with the load recorded.  Writes results/bench_headless.json.
@@ -73,9 +75,21 @@ def study(*args: str) -> dict:
     return {'wall_s': round(wall, 2), 'load_1min_before': round(load, 2)}
 
 
+def suite(*args: str) -> dict:
+    """``scripts/test ARGS``: its wall time, the load before it, and its last line."""
+    load = os.getloadavg()[0]
+    t = time.monotonic()
+    res = subprocess.run([str(ROOT / 'scripts' / 'test'), '-q', '-p', 'no:cacheprovider', *args],
+                         cwd=ROOT, capture_output=True, text=True)
+    return {'wall_s': round(time.monotonic() - t, 1), 'load_1min_before': round(load, 2),
+            'returncode': res.returncode, 'result': res.stdout.strip().splitlines()[-1]}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--rounds', type=int, default=3)
+    ap.add_argument('--suite', action='store_true', help='time scripts/test --quick too')
+    ap.add_argument('--full', action='store_true', help='with --suite: the whole suite too')
     args = ap.parse_args()
     from pip_rover_sim import mission
     setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, Path(tempfile.mkdtemp()))
@@ -111,6 +125,10 @@ def main() -> None:
         'compare_50_draws': study('--runs', '50', '--compare', 'config/rover.yaml',
                                   'config/rover_matched.yaml'),
     }
+    if args.suite:
+        result['suite'] = {'quick': suite('--quick')}
+        if args.full:
+            result['suite']['full'] = suite()
     write_result('headless', result)
 
 

@@ -47,3 +47,13 @@ def executor(ros_context):
             node.destroy_node()
         ex.shutdown(timeout_sec=1.0)
 
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """A test that takes an rclpy context (``ros_context``, ``executor``) needs DDS: it is
+    marked ``ros`` whatever its module says, so ``scripts/test --quick`` (not ros, not
+    processes) never starts DDS."""
+    for item in items:
+        if 'ros_context' in getattr(item, 'fixturenames', ()):
+            item.add_marker(pytest.mark.ros)

@@ -254,6 +254,7 @@ def test_wheel_io_without_device_exits_with_one_line():
     assert 'Exodriver' in lines[0] or 'LabJack' in lines[0]
 
 
+@pytest.mark.processes
 def test_killed_node_leaves_the_motors_at_zero(tmp_path):
     """kill -9 of the process that owns a device loop: the loop writes 0 and exits."""
     import sys
