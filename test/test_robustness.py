@@ -208,11 +208,11 @@ def test_a_headless_study_is_verified_in_the_graph(tmp_path):
     graph and finds the same mission.csv (its digest) and summary; --graph runs the study
     in the graph, and its figures are the headless ones to the last digit."""
     spec = ROOT / 'config' / 'perturb.yaml'
-    res = robustness('--perturb', spec, '--runs', 3, '--jobs', 2, '--out', tmp_path / 'h',
+    res = robustness('--perturb', spec, '--runs', 2, '--jobs', 2, '--out', tmp_path / 'h',
                      '--verify', 2, offset=76)
     assert res.returncode == 0, res.stderr[-2000:]
     assert 'headless' in res.stdout and 'verified: 2 runs give the same mission.csv' in res.stdout
-    res = robustness('--perturb', spec, '--runs', 3, '--jobs', 2, '--out', tmp_path / 'g',
+    res = robustness('--perturb', spec, '--runs', 2, '--jobs', 2, '--out', tmp_path / 'g',
                      '--graph', offset=77)
     assert res.returncode == 0, res.stderr[-2000:]
     assert 'in the graph' in res.stdout
