@@ -31,6 +31,25 @@ def _nan(x: float | None) -> float:
     return math.nan if x is None else float(x)
 
 
+def session_status(session, frame_id: str, stamp_ns: int) -> PlanStatus:
+    """The PlanStatus of a :class:`~.session.PlanSession` now, stamped ``stamp_ns`` (its
+    finishing sample once it has finished)."""
+    s = session
+    return plan_status(
+        stamp_ns=s.finished_ns if s.finished else stamp_ns, frame_id=frame_id,
+        plan_id=s.plan_id, plan=s.plan, start=s.plan.start, start_source=s.plan_start_source,
+        goal=s.goal, obstacle=s.obstacle.vertices if s.obstacle else (),
+        rover_half_width_m=s.cfg.rover_half_width_m, clearance_m=s.cfg.clearance_m,
+        expected_min_clearance_m=s.expected_min_clearance_m, tracking=s.status,
+        finished=s.finished, design=s.design, pose_wait_timeouts=s.pose_timeouts)
+
+
+def path_poses(rows) -> list[Pose2D]:
+    """The poses ``planned_path`` carries of a path's rows (x, y, yaw): about 400, and
+    the last."""
+    return [Pose2D(*row) for row in rows[:: max(1, len(rows) // 400)]] + [Pose2D(*rows[-1])]
+
+
 def plan_status(*, stamp_ns: int, frame_id: str, plan_id: int, plan: Plan, start: Pose2D,
                 start_source: str, goal: Pose2D, obstacle: Sequence[Sequence[float]],
                 rover_half_width_m: float, clearance_m: float,

@@ -39,7 +39,7 @@ from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import Pose2D
 from pip_rover_common.readiness import Readiness
 
-from .messages import plan_markers, plan_status
+from .messages import path_poses, plan_markers, session_status
 from .planner_spec import (PARAMETERS, TRACKING_ONLY, config_from_parameters,
                            tracking_from_parameters)
 from .session import ERROR, INFO, WARN, PlanSession
@@ -177,25 +177,14 @@ class PathPlannerNode(Node):
             return                  # sim time before the first sample: it goes out at its start
         s = self.session
         stamp = msgs.ns_to_stamp(ns)
-        rows = s.expected_path
-        poses = [Pose2D(*row) for row in rows[:: max(1, len(rows) // 400)]] + [Pose2D(*rows[-1])]
+        poses = path_poses(s.expected_path)
         self._path_pub.publish(msgs.path(poses, stamp, self.frame_id))
         vertices = list(s.obstacle.vertices) if s.obstacle else []
         self._obstacle_pub.publish(msgs.polygon(vertices, stamp, self.frame_id))
         self._markers_pub.publish(plan_markers(vertices, poses, s.goal, stamp, self.frame_id))
 
     def _publish_status(self) -> None:
-        s = self.session
-        ns = self._stamp_ns()
-        if s.finished:
-            ns = s.finished_ns
-        self._status_pub.publish(plan_status(
-            stamp_ns=ns, frame_id=self.frame_id, plan_id=s.plan_id, plan=s.plan,
-            start=s.plan.start, start_source=s.plan_start_source, goal=s.goal,
-            obstacle=s.obstacle.vertices if s.obstacle else (),
-            rover_half_width_m=s.cfg.rover_half_width_m, clearance_m=s.cfg.clearance_m,
-            expected_min_clearance_m=s.expected_min_clearance_m, tracking=s.status,
-            finished=s.finished, design=s.design, pose_wait_timeouts=s.pose_timeouts))
+        self._status_pub.publish(session_status(self.session, self.frame_id, self._stamp_ns()))
 
     def _publish_references(self, stamp_ns: int, wl: float, wr: float) -> None:
         """Both wheels' references for the sample stamped ``stamp_ns``, and the two-wheel

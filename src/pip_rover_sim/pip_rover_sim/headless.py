@@ -178,25 +178,18 @@ class HeadlessMission:
 
     def _plan_out(self) -> None:
         from pip_rover_common import msgs
+        from pip_rover_planner.messages import path_poses
         ns = self._stamp_ns()
         if ns == 0:
             return
-        rows = self.session.expected_path
-        poses = [Pose2D(*row) for row in rows[:: max(1, len(rows) // 400)]] + [Pose2D(*rows[-1])]
-        self.log.feed('/planned_path', msgs.path(poses, msgs.ns_to_stamp(ns), self.frame_id))
+        self.log.feed('/planned_path', msgs.path(path_poses(self.session.expected_path),
+                                                 msgs.ns_to_stamp(ns), self.frame_id))
 
     def _status_out(self) -> None:
-        from pip_rover_planner.messages import plan_status
         import numpy as np
-        s = self.session
-        ns = s.finished_ns if s.finished else self._stamp_ns()
-        msg = plan_status(
-            stamp_ns=ns, frame_id=self.frame_id, plan_id=s.plan_id, plan=s.plan,
-            start=s.plan.start, start_source=s.plan_start_source, goal=s.goal,
-            obstacle=s.obstacle.vertices if s.obstacle else (),
-            rover_half_width_m=s.cfg.rover_half_width_m, clearance_m=s.cfg.clearance_m,
-            expected_min_clearance_m=s.expected_min_clearance_m, tracking=s.status,
-            finished=s.finished, design=s.design, pose_wait_timeouts=s.pose_timeouts)
+
+        from pip_rover_planner.messages import session_status
+        msg = session_status(self.session, self.frame_id, self._stamp_ns())
         for point in msg.obstacle.points:       # geometry_msgs/Point32: float32 on the wire
             point.x, point.y = float(np.float32(point.x)), float(np.float32(point.y))
         self.log.feed('/plan/status', msg)
@@ -264,17 +257,13 @@ class HeadlessMission:
         takes it as its message gives it."""
         if not self.takes_fixes:
             return
-        from pip_rover_common.kinematics import NO_HEADING_VARIANCE
         from pip_rover_planner.fusion import Fix
         fc = self.fix_config
         if k % fc.every(self.period_s) == 0:
             pose, heading_std = fc.fix(k, truth, self.sim_config.seed)
-            cov = [0.0] * 36
-            cov[0] = cov[7] = fc.noise_std_m ** 2
-            cov[14] = cov[21] = cov[28] = 1e-9
-            cov[35] = NO_HEADING_VARIANCE if heading_std is None else heading_std ** 2
             self._fixes.append((k + int(round(fc.latency_s / self.period_s)),
-                                (stamp_ns, Pose2D(pose.x, pose.y, carried_yaw(pose.yaw)), cov)))
+                                (stamp_ns, Pose2D(pose.x, pose.y, carried_yaw(pose.yaw)),
+                                 fc.covariance(heading_std))))
         while self._fixes and self._fixes[0][0] <= k:
             fix_stamp, pose, cov = self._fixes.pop(0)[1]
             if self.fix_frame != self.map_frame:

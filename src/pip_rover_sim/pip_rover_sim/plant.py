@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pip_rover_common import validate as v
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_pose
+from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D, integrate_pose
 from pip_rover_control.tdc import TransferFunction
 from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
 
@@ -240,6 +240,16 @@ class PoseFixConfig:
         if self.rate_hz <= 0:
             return 0
         return max(1, int(round(1.0 / (self.rate_hz * sample_time_s))))
+
+    def covariance(self, heading_std: float | None) -> list[float]:
+        """The fix's 6x6 pose covariance as its message carries it (row-major): the
+        position's variance, 1e-9 on z, roll and pitch (planar), and the heading's
+        variance (``NO_HEADING_VARIANCE`` when the fix has no heading)."""
+        cov = [0.0] * 36
+        cov[0] = cov[7] = self.noise_std_m ** 2
+        cov[14] = cov[21] = cov[28] = 1e-9
+        cov[35] = NO_HEADING_VARIANCE if heading_std is None else heading_std ** 2
+        return cov
 
     def fix(self, k: int, pose: Pose2D, seed: int) -> tuple[Pose2D, float | None]:
         """The fix of sample ``k``: the pose with noise drawn from ``(seed, k, 2)``, and the

@@ -31,7 +31,6 @@ from collections import deque
 from functools import partial
 from typing import Any, Sequence
 
-import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from pip_rover_interfaces.msg import LockStep
@@ -41,7 +40,7 @@ from rosgraph_msgs.msg import Clock
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.readiness import Readiness
-from pip_rover_common.kinematics import NO_HEADING_VARIANCE, Pose2D
+from pip_rover_common.kinematics import Pose2D
 from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
 
@@ -136,11 +135,7 @@ class RoverSimNode(WheelIONode):
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
             p.x, p.y = pose.x, pose.y
             q.z, q.w = math.sin(pose.yaw / 2.0), math.cos(pose.yaw / 2.0)
-            cov = np.zeros(36)
-            cov[0] = cov[7] = fc.noise_std_m ** 2
-            cov[14] = cov[21] = cov[28] = 1e-9               # planar
-            cov[35] = NO_HEADING_VARIANCE if heading_std is None else heading_std ** 2
-            msg.pose.covariance = cov.tolist()
+            msg.pose.covariance = fc.covariance(heading_std)
             self._fixes.append((k + int(round(fc.latency_s / self.period_s)), msg))
         while self._fixes and self._fixes[0][0] <= k:
             self._fix_pub.publish(self._fixes.popleft()[1])
