@@ -114,6 +114,11 @@ class HeadlessMission:
             self.controllers[side] = WheelController(controller_config(v), lock_step=True)
 
         odo = values('odometry', ODOMETRY)
+        if [odo['left_joint'], odo['right_joint']] != list(sim['joint_names']):
+            # The graph's odometry would take no sample: say so rather than run another graph.
+            raise ValueError(f'odometry\'s joints {[odo["left_joint"], odo["right_joint"]]} are '
+                             f'not rover_sim\'s joint_names {list(sim["joint_names"])}: odometry '
+                             'would hear no wheel speeds')
         os_ = setup_from_parameters(odo)
         self.odometry = OdometryIntegrator(os_.odometry)
         self.odometry.reset(os_.initial)
@@ -129,7 +134,6 @@ class HeadlessMission:
         self.session.set_enabled(bool(pl['enabled']))
         self.frame_id = pl['frame_id']
         self.pose_topic = pl['pose_topic']
-        self.planner_values = pl
 
         from .mission_report import MissionLog
         self.log = MissionLog()
