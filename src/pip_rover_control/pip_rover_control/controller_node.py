@@ -40,7 +40,7 @@ from pip_rover_common.readiness import Readiness
 from pip_rover_common.sources import RELEASE_S, describe
 
 from .controller_spec import DIAG_PERIOD_S, PARAMETERS, check, config_from_parameters
-from .tdc import PIPDesign, closed_loop_tf
+from .tdc import PIPDesign
 from .wheel import ControllerConfig, WheelController
 
 class PIPControllerNode(Node):
@@ -193,14 +193,12 @@ class PIPControllerNode(Node):
                                    list(map(float, self.core.design.k)))])
 
     def _publish_closed_loop(self, stamp_ns: int) -> None:
-        d = self.core.design
-        num, den = closed_loop_tf(d)
-        self._loop_standstill = self.core.status.standstill
+        r = self.core.loop_report()
+        self._loop_standstill = r.standstill
         self._loop_pub.publish(msgs.closed_loop(
-            self.core.config.wheel, num, den, d.model.sample_time_s,
-            settling_samples=d.metrics.settling_samples, gains=d.k,
-            max_speed_rad_s=self.core.reachable_speed_rad_s(),
-            standstill=self._loop_standstill, stamp_ns=stamp_ns))
+            self.core.config.wheel, r.num, r.den, r.sample_time_s,
+            settling_samples=r.settling_samples, gains=r.gains,
+            max_speed_rad_s=r.max_speed_rad_s, standstill=r.standstill, stamp_ns=stamp_ns))
 
     def _describe(self) -> str:
         d = self.core.design

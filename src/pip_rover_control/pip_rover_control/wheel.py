@@ -34,6 +34,7 @@ from .tdc import (
     PIPDesign,
     PIPLaw,
     TransferFunction,
+    closed_loop_tf,
     gains_design,
     lq_design,
     matched_design,
@@ -243,6 +244,19 @@ class WheelStatus:
     foreign_references: int = 0
 
 
+class LoopReport(NamedTuple):
+    """A wheel's closed loop as the controller reports it (its ``ClosedLoop`` message):
+    reference to speed in powers of z^-1, and what the outer loop needs of it."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+    sample_time_s: float
+    settling_samples: int
+    gains: tuple[float, ...]
+    max_speed_rad_s: float            # inf: no finite limit
+    standstill: bool
+
+
 class Command(NamedTuple):
     """A command and the stamp of the sample it answers."""
 
@@ -337,6 +351,15 @@ class WheelController:
         """The highest steady wheel speed the drive limits allow: the model's DC gain times
         ``u_max`` (rad/s; inf for a model with a pole at 1)."""
         return float(self.config.model.dc_gain * self.config.limits.u_max * self.config.rad_s_per_y)
+
+    def loop_report(self) -> LoopReport:
+        """The loop in force now, as its ``ClosedLoop`` message says it."""
+        d = self.design
+        num, den = closed_loop_tf(d)
+        return LoopReport(tuple(float(x) for x in num), tuple(float(x) for x in den),
+                          float(d.model.sample_time_s), int(d.metrics.settling_samples),
+                          tuple(float(x) for x in d.k), self.reachable_speed_rad_s(),
+                          bool(self.status.standstill))
 
     @property
     def waiting(self) -> bool:

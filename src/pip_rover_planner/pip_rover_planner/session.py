@@ -130,6 +130,7 @@ class PlanSession:
         self.loops: dict[str, WheelLoop] = {}
         self._loop_data: dict[str, tuple] = {}
         self.design: TrackingDesign | None = None
+        self._clearance: tuple | None = None      # (expected path, obstacle, width), value
         self.tracker = PlanTracker(None, tracking, planning.geometry, planning.sample_time_s,
                                    planning.max_wheel_speed_rad_s, planning.max_accel_m_s2)
         self.enabled = True
@@ -185,7 +186,7 @@ class PlanSession:
         if e is None or self.obstacle is None:
             return None
         key = (e, self.obstacle, self.cfg.rover_half_width_m)
-        cached = getattr(self, '_clearance', None)
+        cached = self._clearance
         if cached is None or cached[0][0] is not e or cached[0][1:] != key[1:]:
             # Once per expected path: every status reports it.
             self._clearance = cached = (key, float(np.min(self.obstacle.distance(e.poses[:, :2])))

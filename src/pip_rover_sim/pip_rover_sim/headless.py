@@ -40,6 +40,11 @@ from typing import Any, Callable
 from pip_rover_common.fileio import node_parameters
 from pip_rover_common.kinematics import Pose2D, quaternion_to_yaw
 from pip_rover_common.params import resolve
+from pip_rover_hw.io_core import Tick
+from pip_rover_planner.fusion import Fix
+from pip_rover_planner.tracking import pose_problem
+
+from .device import EXTRA
 
 #: The planner's fully qualified name, as its references name their source.
 PLANNER = '/path_planner'
@@ -89,7 +94,7 @@ class HeadlessMission:
         from pip_rover_planner.session import PlanSession
 
         from .device import SimDevice
-        from .plant import SIDES
+        from .plant import SIDES, PoseFixSource
         from .sim_spec import PARAMETERS as SIM
         from .sim_spec import config_from_parameters as sim_config
         from .sim_spec import fix_config_from_parameters
@@ -102,7 +107,8 @@ class HeadlessMission:
         self.period_s = 1.0 / sim['sample_rate_hz']
         self.period_ns = int(round(self.period_s * 1e9))
         self.sim_config = sim_config(sim, self.period_s)
-        self.fix_config = fix_config_from_parameters(sim)
+        fix_config = fix_config_from_parameters(sim)
+        self.fixes = PoseFixSource(fix_config, self.period_s, self.sim_config.seed)
         self.fix_frame = sim['pose_fix.frame_id']
         device = SimDevice(self.sim_config)
         device.open()
@@ -126,7 +132,7 @@ class HeadlessMission:
         self.fusion = PoseFusion(os_.fusion, os_.initial) if os_.fusion is not None else None
         self.map_frame, self.odom_frame = odo['map_frame'], odo['odom_frame']
         self.takes_fixes = (self.fusion is not None and odo['fix_topic'] == 'sim/pose_fix'
-                            and self.fix_config.every(self.period_s) > 0)
+                            and fix_config.every(self.period_s) > 0)
 
         pl = values('path_planner', PLANNER_SPEC)
         planning, origin, obstacle = config_from_parameters(pl)
@@ -137,7 +143,6 @@ class HeadlessMission:
 
         from .mission_report import MissionLog
         self.log = MissionLog()
-        self._fixes: list[tuple[int, Any]] = []
         self._standstill: dict[str, bool] = {}
         # Each controller's loop as its ClosedLoop says it at start (stamp 0).
         for side in SIDES:
@@ -146,17 +151,11 @@ class HeadlessMission:
 
     # --- the wheel loops, as their ClosedLoop messages say them -----------------------
     def _tell_loop(self, side: str, stamp_ns: int) -> None:
-        from pip_rover_control.tdc import closed_loop_tf
-        c = self.controllers[side]
-        d = c.design
-        num, den = closed_loop_tf(d)
-        self.log.settling_samples[side] = int(d.metrics.settling_samples)
-        self.session.set_standstill(side, bool(c.status.standstill), stamp_ns)
-        self.session.set_wheel_loop(side, tuple(float(x) for x in num),
-                                    tuple(float(x) for x in den),
-                                    float(d.model.sample_time_s),
-                                    float(c.reachable_speed_rad_s()))
-        self._standstill[side] = c.status.standstill
+        r = self.controllers[side].loop_report()
+        self.log.settling_samples[side] = r.settling_samples
+        self.session.set_standstill(side, r.standstill, stamp_ns)
+        self.session.set_wheel_loop(side, r.num, r.den, r.sample_time_s, r.max_speed_rad_s)
+        self._standstill[side] = r.standstill
 
     def _commands(self, side: str, commands) -> None:
         """A controller's commands: to the device loop; a change of standstill to the
@@ -200,9 +199,6 @@ class HeadlessMission:
 
     # --- one tick -----------------------------------------------------------------------
     def tick(self, k: int) -> None:
-        from pip_rover_hw.io_core import Tick
-
-        from .device import EXTRA
         sample = self.loop.sample(Tick(k=k, deadline=0.0, lateness=0.0, missed=0))
         stamp = sample.stamp_ns
         extra = dict(zip(EXTRA, sample.extra, strict=True))
@@ -241,7 +237,6 @@ class HeadlessMission:
         if planner_pose is None:
             refs = self.session.on_sample(stamp, None, f'no publisher of {self.pose_topic}')
         else:
-            from pip_rover_planner.tracking import pose_problem
             p, cov, frame = planner_pose
             refs = self.session.on_sample(
                 stamp, p, pose_problem(p, cov, frame, self.frame_id, 0.0, math.inf))
@@ -257,23 +252,15 @@ class HeadlessMission:
         self.loop.actuate(k)
 
     def _fix(self, k: int, truth: Pose2D, stamp_ns: int) -> None:
-        """The sim's fix of sample ``k``, if one is due, out after its latency; odometry
-        takes it as its message gives it."""
+        """The sim's fixes out at sample ``k``; odometry takes each as its message gives it
+        (the yaw through its quaternion; another frame refused, as a bad covariance)."""
         if not self.takes_fixes:
             return
-        from pip_rover_planner.fusion import Fix
-        fc = self.fix_config
-        if k % fc.every(self.period_s) == 0:
-            pose, heading_std = fc.fix(k, truth, self.sim_config.seed)
-            self._fixes.append((k + int(round(fc.latency_s / self.period_s)),
-                                (stamp_ns, Pose2D(pose.x, pose.y, carried_yaw(pose.yaw)),
-                                 fc.covariance(heading_std))))
-        while self._fixes and self._fixes[0][0] <= k:
-            fix_stamp, pose, cov = self._fixes.pop(0)[1]
+        for fix_stamp, pose, covariance in self.fixes.step(k, truth, stamp_ns):
             if self.fix_frame != self.map_frame:
-                continue                            # odometry refuses another frame
+                continue
             try:
-                fix = Fix.from_pose_covariance(fix_stamp * 1e-9, pose, cov)
+                fix = Fix.from_pose_covariance(fix_stamp * 1e-9, carried(pose), covariance)
             except ValueError:
                 continue
             self.fusion.add_fix(fix)

@@ -260,3 +260,28 @@ class PoseFixConfig:
         yaw = pose.yaw + (n[2] * heading if heading else 0.0)
         return (Pose2D(pose.x + self.noise_std_m * n[0], pose.y + self.noise_std_m * n[1], yaw),
                 heading)
+
+
+class PoseFixSource:
+    """The sim's fixes, sample by sample: the fix of sample ``k`` when one is due (every
+    :meth:`PoseFixConfig.every` samples), out ``latency_s`` later, counted in samples so
+    that a lock-step run is deterministic.  ``config`` may be replaced in flight."""
+
+    def __init__(self, config: PoseFixConfig, sample_time_s: float, seed: int) -> None:
+        from collections import deque
+        self.config, self.sample_time_s, self.seed = config, sample_time_s, seed
+        self._queue: deque[tuple[int, tuple[int, Pose2D, list[float]]]] = deque()
+
+    def step(self, k: int, truth: Pose2D, stamp_ns: int) -> list[tuple[int, Pose2D, list[float]]]:
+        """Sample ``k`` (its true pose and stamp): the fixes out now, each as (the stamp of
+        the sample it is of, the noisy pose, its 6x6 covariance as a message carries it)."""
+        fc = self.config
+        every = fc.every(self.sample_time_s)
+        if every and k % every == 0:
+            pose, heading_std = fc.fix(k, truth, self.seed)
+            self._queue.append((k + int(round(fc.latency_s / self.sample_time_s)),
+                                (stamp_ns, pose, fc.covariance(heading_std))))
+        out = []
+        while self._queue and self._queue[0][0] <= k:
+            out.append(self._queue.popleft()[1])
+        return out

@@ -27,7 +27,6 @@ statistics, under one of two clocks.
 from __future__ import annotations
 
 import math
-from collections import deque
 from functools import partial
 from typing import Any, Sequence
 
@@ -45,7 +44,7 @@ from pip_rover_hw.device_proc import Sample
 from pip_rover_hw.io_node import SIDES, WheelIONode
 
 from .device import EXTRA, SimDevice
-from .plant import PoseFixConfig, RoverPlant, SimConfig
+from .plant import PoseFixConfig, PoseFixSource, RoverPlant, SimConfig
 from .sim_spec import PARAMETERS, config_from_parameters, fix_config_from_parameters
 
 class RoverSimNode(WheelIONode):
@@ -63,11 +62,11 @@ class RoverSimNode(WheelIONode):
         self._sim_k = 0
         self._truth_pub = self.create_publisher(Odometry, 'sim/ground_truth', ru.SAMPLE_DEPTH)
         self._truth_msg = Odometry()                  # filled in place every sample
-        self.fix_config = fix_config_from_parameters(values)
+        self.fixes = PoseFixSource(fix_config_from_parameters(values), self.period_s,
+                                   self.sim_config.seed)
         self.fix_frame = values['pose_fix.frame_id']
         self._fix_pub = self.create_publisher(PoseWithCovarianceStamped, 'sim/pose_fix',
                                              ru.SAMPLE_DEPTH)
-        self._fixes: deque[tuple[int, PoseWithCovarianceStamped]] = deque()
         ru.validated_parameters(self, self.spec,
                                 lambda values: (config_from_parameters(values, self.period_s),
                                                 fix_config_from_parameters(values)),
@@ -93,12 +92,17 @@ class RoverSimNode(WheelIONode):
             self.get_logger().info(f'real time at {self.sample_rate_hz:g} Hz')
 
     @property
+    def fix_config(self) -> PoseFixConfig:
+        """The pose fixes' configuration in force."""
+        return self.fixes.config
+
+    @property
     def plant(self) -> RoverPlant | None:
         """Fast mode: the plant, in this process (in real time it is in the device process)."""
         return self.lock_step.loop.device.plant if self.lock_step is not None else None
 
     def _reconfigure(self, configs: tuple[SimConfig, PoseFixConfig], _params) -> None:
-        config, self.fix_config = configs
+        config, self.fixes.config = configs
         self.sim_config = config
         if self.lock_step is not None:
             self.lock_step.loop.device.configure(config)
@@ -123,22 +127,16 @@ class RoverSimNode(WheelIONode):
         self._pose_fix(self._sim_k, pose, sample.stamp_ns)
 
     def _pose_fix(self, k: int, truth: Pose2D, stamp_ns: int) -> None:
-        """Queue the fix of sample ``k`` if one is due, and publish those whose latency
-        has passed (counted in samples, so that fast mode is deterministic)."""
-        fc = self.fix_config
-        every = fc.every(self.period_s)
-        if every and k % every == 0:
-            pose, heading_std = fc.fix(k, truth, self.sim_config.seed)
+        """Publish the fixes due at sample ``k`` (:class:`~.plant.PoseFixSource`)."""
+        for fix_stamp, pose, covariance in self.fixes.step(k, truth, stamp_ns):
             msg = PoseWithCovarianceStamped()
-            msg.header.stamp = msgs.ns_to_stamp(stamp_ns)
+            msg.header.stamp = msgs.ns_to_stamp(fix_stamp)
             msg.header.frame_id = self.fix_frame
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
             p.x, p.y = pose.x, pose.y
             q.z, q.w = math.sin(pose.yaw / 2.0), math.cos(pose.yaw / 2.0)
-            msg.pose.covariance = fc.covariance(heading_std)
-            self._fixes.append((k + int(round(fc.latency_s / self.period_s)), msg))
-        while self._fixes and self._fixes[0][0] <= k:
-            self._fix_pub.publish(self._fixes.popleft()[1])
+            msg.pose.covariance = covariance
+            self._fix_pub.publish(msg)
 
     def _diagnose(self, stamp_ns: int | None) -> None:
         """Once a second of wall time (real time: when the device loop reports; fast
