@@ -156,8 +156,8 @@ def main() -> int:
             return False
         c, s = math.cos(pose.yaw), math.sin(pose.yaw)
         future = planner.set_parameters_atomically([
-            Parameter('start.x', value=float(pose.x)), Parameter('start.y', value=float(pose.y)),
-            Parameter('start.yaw', value=float(pose.yaw)),
+            Parameter('initial_pose.x', value=float(pose.x)), Parameter('initial_pose.y', value=float(pose.y)),
+            Parameter('initial_pose.yaw', value=float(pose.yaw)),
             Parameter('obstacle.x', value=float(pose.x + 10.0 * c - 0.3 * s)),
             Parameter('obstacle.y', value=float(pose.y + 10.0 * s + 0.3 * c))])
         end = time.monotonic() + 10.0

@@ -1,4 +1,14 @@
-# pip-rover: the paper's configuration.
+# pip-rover's default job: the paper's wheel controllers on a rover of the project's making.
+#
+# The paper's (tdc-ground-vehicle paper, sections 3 and 7): the motor models (eq. 14, the
+# defaults of rover_sim's left.*/right.* and of each controller's model.*), the LQ gains
+# of section 7, the 20 Hz rate, the 0-100 % drive (0-55 rpm) and an obstacle of at most 3 m.
+# The project's (the paper gives none of them): the geometry (r 0.1 m, H 0.5 m), the
+# speeds and ramps, the obstacle's placement and size, the goal, and the pose tracking
+# (tracking.*).  Every value below differs from its parameter's default, or says why it is
+# stated anyway ("= default:"); the rest are the defaults, each node's listed in
+# docs/nodes/<node>.md.
+#
 # Run each node with:  ros2 run <pkg> <exe> --ros-args -r __node:=<name> --params-file config/rover.yaml
 # The /**/ keys match a node of that name in any namespace (-r __ns:=/rover1 works).
 # Models in the eq. (7) convention A = 1 + a1 z^-1 (so a1 = -0.2507 is y_k = 0.2507 y_k-1 + ...),
@@ -7,69 +17,24 @@
 # Shared by every node (a node takes only the parameters it declares).
 /**:
   ros__parameters:
-    sample_rate_hz: 20.0
-    wheel_radius_m: 0.1
-    track_m: 0.5
+    sample_rate_hz: 20.0      # = default: the paper's rate; changed here, every node follows
 
 /**/rover_sim:
-  ros__parameters:
-    seed: 0
-    left.a: [-0.25]          # eq. (14), left motor
-    left.b: [1.2639]
-    right.a: [-0.2507]       # eq. (14), right motor
-    right.b: [0.9572]
-    tach_noise_std_rad_s: 0.0
-    command_timeout_samples: 2
+  ros__parameters: {}         # the paper's motors, no noise: the defaults
 
 /**/left_pip:
-  ros__parameters:
-    wheel: left
-    model.a: [-0.25]
-    model.b: [1.2639]
-    model.y_unit: rpm
-    design.method: lq
-    design.q: [50.0, 1.0]     # section 7: Q = diag[50 1], R = 1  ->  k = [0.1957 -0.1036]
-    design.r: 1.0
-    limits.u_min: 0.0
-    limits.u_max: 100.0
+  ros__parameters: {}         # the paper's left motor, LQ with Q = diag[50 1], R = 1: the defaults
 
 /**/right_pip:
   ros__parameters:
     wheel: right
-    model.a: [-0.2507]
+    model.a: [-0.2507]        # eq. (14), the right motor
     model.b: [0.9572]
-    model.y_unit: rpm
-    design.method: lq
     design.q: [700.0, 1.0]    # section 7: Q = diag[700 1], R = 10  ->  k = [0.2580 -0.0384]
     design.r: 10.0
-    limits.u_min: 0.0
-    limits.u_max: 100.0
-
-/**/wheel_io:
-  ros__parameters:
-    command_timeout_samples: 2
-    labjack.left_ai: 0
-    labjack.right_ai: 1
-    labjack.left_ao: 0
-    labjack.right_ao: 1
-    # Tachometer 0-12 V reduced to 0-5 V at the U12 (paper section 3.2); 55 rpm full scale.
-    tach.left_gain_rad_s_per_v: 1.152
-    tach.right_gain_rad_s_per_v: 1.152
-    drive.volts_per_percent: 0.05
 
 /**/path_planner:
-  ros__parameters:
-    obstacle.x: 10.0          # a 2 m cube, centre 0.3 m left of the line, 10 m ahead
-    obstacle.y: 0.3
-    obstacle.size: 2.0
-    clearance_m: 0.3
-    rover_half_width_m: 0.3
-    cruise_speed_m_s: 0.4     # 4 rad/s = 38 rpm at the wheels on the straights
-    max_accel_m_s2: 0.2
-    max_wheel_speed_rad_s: 5.76   # 55 rpm, the top of the paper's range
-    min_turn_radius_m: 1.0
-    goal_distance_m: 20.0
+  ros__parameters: {}         # a 2 m cube 10 m ahead, 0.3 m left of the line; goal 20 m: the defaults
 
 /**/odometry:
-  ros__parameters:
-    wheel_speed_noise_std_rad_s: 0.05
+  ros__parameters: {}

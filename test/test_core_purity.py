@@ -72,6 +72,7 @@ NOT_CORE = {
     'pip_rover_sim.record': 'node (the record command)',
     'pip_rover_sim.mission': 'starts the graph',
     'pip_rover_sim.robustness': 'starts missions',
+    'pip_rover_sim.node_docs': 'starts every node, to read their topics (scripts/docs)',
 }
 #: The core modules whose docstrings hold examples; each is run as a doctest.
 DOCTESTED = ['pip_rover_common.kinematics', 'pip_rover_control.tdc.model',

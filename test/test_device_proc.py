@@ -20,9 +20,12 @@ def fifo_allowed() -> bool:
 
 
 def sim_device(priority: int) -> DeviceProcess:
-    """The simulated plant's device process at ``priority``, open and sampling."""
-    dev = DeviceProcess(LoopConfig(period_s=0.05, thread_priority=priority),
-                        partial(SimDevice, SimConfig()), 'dev')
+    """The simulated plant's device process at ``priority``, open and sampling.  A
+    priority beyond the parameter's range (0..99) is put past the config's check, to
+    reach the kernel's refusal in the child."""
+    config = LoopConfig(period_s=0.05, thread_priority=min(priority, 99))
+    object.__setattr__(config, 'thread_priority', priority)
+    dev = DeviceProcess(config, partial(SimDevice, SimConfig()), 'dev')
     dev.wait_ready()
     return dev
 
@@ -84,12 +87,14 @@ def test_a_priority_the_kernel_refuses_warns_and_the_loop_keeps_sampling():
 
 @pytest.mark.parametrize('kwargs, words', [
     (dict(period_s=0.0), 'period_s must be > 0'),
-    (dict(spin_s=0.05), r'spin_s must be in \[0, period_s\)'),
-    (dict(command_wait_s=-1.0), 'command_wait_s must be >= 0'),
+    (dict(spin_s=0.05), r'spin_s must be in \[0, 0.01\] s'),
+    (dict(period_s=0.005, spin_s=0.006), r'spin_s must be in \[0, period_s\)'),
+    (dict(command_wait_s=-1.0), r'command_wait_s must be in \[0, 1\] s'),
     (dict(timeout_samples=0), 'timeout_samples'),
     (dict(u_min=10.0, u_max=5.0), 'u_min must be < u_max'),
     (dict(retry_initial_s=5.0, retry_max_s=1.0), 'need 0 < initial_s <= max_s'),
     (dict(thread_priority=-1), 'thread_priority'),
+    (dict(thread_priority=100), r'thread_priority must be in \[0, 99\]'),
 ])
 def test_loop_config_refuses_bad_values_by_name(kwargs, words):
     with pytest.raises(ValueError, match=words):

@@ -73,10 +73,10 @@ def test_device_errors_become_labjack_io_errors_and_close():
 
 
 @pytest.mark.parametrize('kwargs, words', [
-    (dict(left_ai=8), 'channel 0-7'),
+    (dict(left_ai=8), 'labjack.left_ai must be in [0, 7]'),
     (dict(left_ai=1, right_ai=1), 'must differ'),
     (dict(left_ao=0, right_ao=0), 'AO0 and AO1'),
-    (dict(drive_v_per_percent=0.1), 'into (0, 5.0] V'),
+    (dict(drive_v_per_percent=0.1), 'drive.volts_per_percent must be in [1e-06, 0.05] V/%'),
     (dict(left_tach_gain_rad_s_per_v=float('nan')), 'must be finite'),
 ])
 def test_calibration_validation(kwargs, words):

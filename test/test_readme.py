@@ -7,7 +7,9 @@ run here; ``# path (a)`` and ``# U12`` blocks cannot (no apt ROS, no LabJack), b
 path (a) block must be followed by a path (b) block that has its ``ros2 run`` lines as
 executables run by name. A ``yaml`` block whose first line is ``# <file>.yaml`` is that
 file, written before the blocks after it run. A console block's printed output is checked
-against what the command prints (a line ending in ``...`` is a prefix).
+against what the command prints (a line ending in ``...`` is a prefix); a bash block
+says with ``# expect: TEXT`` lines what its output (stdout and stderr) must hold, so
+that every block that runs checks what it printed, not only how it exited.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ README = ROOT / 'README.md'
 #: The documents whose blocks run, in the order they run (each doc's files, such as a
 #: model file a later block reads, are written before its later blocks).
 DOCUMENTS = [README] + [ROOT / 'docs' / f'{name}.md' for name in (
-    'nodes', 'bags', 'tracking', 'tdc', 'robustness', 'figures', 'labjack', 'limits')]
+    'design', 'nodes', 'bags', 'tracking', 'tdc', 'robustness', 'figures', 'labjack', 'limits')]
 MARKERS = ('# path (a)', '# path (b)', '# both paths', '# U12')
 RUNNABLE = ('# path (b)', '# both paths')
 BLOCK_TIMEOUT_S = 300
@@ -97,6 +99,22 @@ def logical_lines(block: Block) -> list[str]:
 def test_the_readme_has_runnable_blocks():
     runnable = [b for b in COMMAND_BLOCKS if b.marker in RUNNABLE]
     assert len(runnable) >= 6, [b.label for b in runnable]
+
+
+def expected_output(block: Block) -> list[str]:
+    """The ``# expect: TEXT`` lines of a bash block: what its output must contain."""
+    return [line.strip()[len('# expect:'):].strip() for line in block.lines[1:]
+            if line.strip().startswith('# expect:')]
+
+
+@pytest.mark.parametrize('block', [b for b in COMMAND_BLOCKS if b.marker in RUNNABLE],
+                         ids=lambda b: block_id(b))
+def test_every_block_that_runs_checks_what_it_prints(block):
+    if block.lang == 'bash':
+        assert expected_output(block), f'{block.label}: no `# expect: TEXT` line'
+    else:
+        assert any(printed for _, printed in console_commands(block)), \
+            f'{block.label}: no command of it shows its output'
 
 
 def block_id(b: Block) -> str:
@@ -194,7 +212,7 @@ def runnable_steps() -> list[tuple[Block, str, list[str]]]:
         if b.lang == 'yaml' and b.lines and re.match(r'^# [\w.-]+\.ya?ml$', b.lines[0]):
             steps.append((b, 'file', list(b.lines)))
         elif b.lang == 'bash' and b.marker in RUNNABLE:
-            steps.append((b, '\n'.join(b.lines[1:]), []))
+            steps.append((b, '\n'.join(b.lines[1:]), expected_output(b)))
         elif b.lang == 'console' and b.marker in RUNNABLE:
             steps.extend((b, cmd, printed) for cmd, printed in console_commands(b))
     return steps
@@ -214,6 +232,12 @@ def test_the_readme_runs_on_path_b(step, workdir):
     done = run_shell(script, workdir)
     assert done.returncode == 0, (f'{block.label}: `{script}` exited {done.returncode}\n'
                                   f'{done.stderr[-3000:]}')
+    if block.lang == 'bash':
+        output = done.stdout + done.stderr
+        for text in printed:
+            assert text in output, (f'{block.label}: expected {text!r} in the output:\n'
+                                    f'{output[-3000:]}')
+        return
     for line in printed:
         assert printed_line_found(line, done.stdout), (
             f'{block.label}: the README prints {line!r}, the command printed:\n{done.stdout}')

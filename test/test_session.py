@@ -141,7 +141,7 @@ def test_no_pose_at_the_first_sample_plans_from_start_and_says_so():
     s.take_news()
     s.on_sample(T0, None)
     assert s.start_source == START_PARAMETERS
-    assert any('no pose at the first sample: planning from start.* (0.00, 0.00, 0.0 deg)' in text
+    assert any('no pose at the first sample: planning from initial_pose.* (0.00, 0.00, 0.0 deg)' in text
                for _, text in logged(s))
 
 

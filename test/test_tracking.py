@@ -523,7 +523,7 @@ def _odometry(x, y, yaw, stamp, frame='odom'):
 
 def test_a_restarted_planner_plans_from_where_the_rover_is(executor):
     """A restarted path_planner planned to (20, 0) from the origin while odometry had the
-    rover at (14.6, -18.3). The first sample's pose, away from start.*, is the start: the
+    rover at (14.6, -18.3). The first sample's pose, away from initial_pose.*, is the start: the
     plan starts at the pose, along its heading."""
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
@@ -551,7 +551,7 @@ def test_a_restarted_planner_plans_from_where_the_rover_is(executor):
 
 def test_without_a_pose_the_planner_says_it_plans_from_start(executor, capfd):
     """No publisher of the pose: the first sample's joint states start the plan at
-    start.*, and the log says so."""
+    initial_pose.*, and the log says so."""
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
@@ -573,7 +573,7 @@ def test_without_a_pose_the_planner_says_it_plans_from_start(executor, capfd):
     assert planner.session.start_source == 'parameters'
     np.testing.assert_allclose(planner.session.plan.poses[0][:2], [0.0, 0.0])
     err = capfd.readouterr().err
-    assert 'no pose at the first sample: planning from start.* (0.00, 0.00, 0.0 deg)' in err
+    assert 'no pose at the first sample: planning from initial_pose.* (0.00, 0.00, 0.0 deg)' in err
 
 
 def test_a_closed_loop_that_overflows_when_normalised_is_refused():

@@ -1,9 +1,8 @@
 """The workspace: an interface package and five ament_python packages that ``ros2 run``
 can find, in one dependency order.
 
-The README's order, ``pip_rover_interfaces -> pip_rover_common -> pip_rover_control ->
-pip_rover_hw -> pip_rover_planner -> pip_rover_sim``: each package imports only packages
-to its left, and its package.xml names exactly the ones it imports.
+The order docs/design.md states (its layout): each package imports only packages to its
+left, and its package.xml names exactly the ones it imports.
 """
 
 import ast
@@ -16,9 +15,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: The dependency order (README, *Layout*): each package may import only those before it.
-ORDER = ['pip_rover_interfaces', 'pip_rover_common', 'pip_rover_control', 'pip_rover_hw',
-         'pip_rover_planner', 'pip_rover_sim']
+#: The dependency line docs/design.md states (its layout), which the tests below hold the
+#: package.xml files and the imports to.
+ORDER = re.search(r'pip_rover_\w+(?: -> pip_rover_\w+)+',
+                  (ROOT / 'docs' / 'design.md').read_text()).group(0).split(' -> ')
 #: The messages (ament_cmake, rosidl); the rest are Python.
 INTERFACES = 'pip_rover_interfaces'
 PACKAGES = sorted(set(ORDER) - {INTERFACES})
@@ -123,8 +123,16 @@ def test_dependencies_point_one_way_and_package_xml_says_so(pkg):
     assert declared == used
 
 
-def test_the_readme_states_the_order():
-    assert ' -> '.join(ORDER) in (ROOT / 'README.md').read_text()
+def test_the_stated_order_is_the_one_the_package_xml_files_allow():
+    """The layout's dependency line (docs/design.md, read into ORDER) names every package
+    once, and each package's package.xml depends only on packages to its left."""
+    from catkin_pkg.package import parse_package
+    assert sorted(ORDER) == sorted(p.parent.name for p in (ROOT / 'src').glob('*/package.xml'))
+    for i, pkg in enumerate(ORDER):
+        xml = parse_package(ROOT / 'src' / pkg / 'package.xml')
+        deps = {d.name for d in xml.build_depends + xml.exec_depends
+                if d.name.startswith('pip_rover_')}
+        assert deps <= set(ORDER[:i]), f'{pkg} depends on {sorted(deps - set(ORDER[:i]))}' 
 
 
 def test_the_project_stands_alone():

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 from pip_rover_common import validate as v
+from pip_rover_common.params import check, setting
 
 #: A pose covariance's heading variance (rad^2) at or above which the pose carries no
 #: heading: what rover_sim puts in a fix without one, and what the fusion reads so.
@@ -31,12 +32,14 @@ class Pose2D:
 class DriveGeometry:
     """Wheel radius r and track H (distance between the driven wheels), in metres."""
 
-    wheel_radius_m: float = 0.1
-    track_m: float = 0.5
+    wheel_radius_m: float = setting(0.1, 'wheel radius r (the planner, twist_to_wheels, '
+                                    'odometry and the sim take the same value)',
+                                    unit='m', range=(1e-3, 10.0))
+    track_m: float = setting(0.5, 'track H, the distance between the driven wheels',
+                             unit='m', range=(1e-3, 100.0))
 
     def __post_init__(self) -> None:
-        for name in ('wheel_radius_m', 'track_m'):
-            v.real_scalar(name, getattr(self, name), positive=True)
+        check(self)
 
 
 def wheel_speeds(v_m_s: float, radius_m: float, geom: DriveGeometry) -> tuple[float, float]:

@@ -35,7 +35,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from . import sources
-from .params import Param
+from .params import Param, Renamed, apply_renamed, kind_of
 
 OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
@@ -79,13 +79,40 @@ def descriptor(p: Param) -> ParameterDescriptor:
     return desc
 
 
-def declare_spec(node: Node, spec: Sequence[Param]) -> dict[str, Any]:
-    """Declare every parameter of ``spec`` on ``node``; return their values by name."""
+def declare_spec(node: Node, spec: Sequence[Param],
+                 renamed: Sequence[Renamed] = ()) -> dict[str, Any]:
+    """Declare every parameter of ``spec`` on ``node``; return their values by name.
+
+    An old name (``renamed``) given at start is read as its new name, with one warning;
+    it stays declared, read-only, so that a later set of it is refused rather than lost.
+    """
+    given = {}
+    for r in renamed:
+        node.declare_parameter(r.old, None, ParameterDescriptor(
+            description=f'renamed {r.new}', dynamic_typing=True, read_only=True))
+        value = node.get_parameter(r.old).value
+        if value is not None:
+            given[r.old] = list(value) if isinstance(value, (list, tuple)) else value
+    defaults = {p.name: p.default for p in spec}
+    start = apply_renamed(renamed, given, defaults, node.get_logger().warning)
     for p in spec:
-        empty = isinstance(p.default, (list, tuple)) and len(p.default) == 0
-        node.declare_parameter(p.name, Parameter.Type[p.empty_type.upper()] if empty else p.default,
+        default = start.get(p.name, p.default)
+        if p.name in start and kind_of(default) != p.kind:
+            raise ValueError(f'parameter {p.name} is {p.kind}, found {kind_of(default)} '
+                             f'({default!r}, given as {", ".join(r.old for r in renamed if r.new == p.name)})')
+        empty = isinstance(default, (list, tuple)) and len(default) == 0
+        node.declare_parameter(p.name, Parameter.Type[p.empty_type.upper()] if empty else default,
                                descriptor(p))
-    return parameter_values(node, [p.name for p in spec])
+    values = parameter_values(node, [p.name for p in spec])
+    for name, value in start.items():      # the new names the old ones gave
+        held = values[name]
+        if isinstance(value, list):
+            value, held = list(value), list(held or [])
+        if held != value:                 # the new name was given at start too
+            old = [r.old for r in renamed if r.new == name]
+            raise ValueError(f'parameters {" and ".join(old)} and {name} are given both: '
+                             f'give only {name}')
+    return values
 
 
 def names(spec: Sequence[Param], *, fixed: bool | None = None) -> list[str]:

@@ -36,12 +36,13 @@ from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
+from pip_rover_common.params import JOINT_NAMES
 from pip_rover_common.readiness import Readiness
 from pip_rover_common.sources import RELEASE_S, describe
 
 from .controller_spec import DIAG_PERIOD_S, PARAMETERS, check, config_from_parameters
 from .tdc import PIPDesign
-from .wheel import ControllerConfig, WheelController
+from .wheel import WHEELS, ControllerConfig, WheelController
 
 class PIPControllerNode(Node):
     """Thin adapter over :class:`~pip_rover_control.wheel.WheelController`."""
@@ -60,7 +61,8 @@ class PIPControllerNode(Node):
 
         side = config.wheel
         self._pub = self.create_publisher(JointState, f'wheel/{side}/command', ru.SAMPLE_DEPTH)
-        self._command = msgs.WheelMessage(f'{side}_wheel_joint', 'effort')   # renamed by samples
+        # The command carries its wheel's joint name; the samples' name replaces the default.
+        self._command = msgs.WheelMessage(JOINT_NAMES.default[WHEELS.index(side)], 'effort')
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: PIP wheel controller',
                                            f'wheel/{side}', DIAG_PERIOD_S)
         self._loop_pub = self.create_publisher(ClosedLoop, f'wheel/{side}/closed_loop', ru.LATCHED)

@@ -6,46 +6,47 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from pip_rover_common.params import WAIT_FOR_NODES, Param
+from pip_rover_common.params import SAMPLE_RATE_HZ, WAIT_FOR_NODES, Param, build, rows
 
-from .tdc import ActuatorLimits, PIPDesign, TransferFunction, load_model
-from .wheel import ControllerConfig, DesignSpec, check_design
+from .tdc import PAPER_MODELS, ActuatorLimits, PIPDesign, TransferFunction, load_model
+from .tdc.model import U_UNITS, Y_UNITS_TO_RAD_S
+from .wheel import METHODS, ControllerConfig, DesignSpec, check_design
 
 P = Param
-#: The node's one parameter spec.
+_OWN, _OTHER, _LIMITS = PAPER_MODELS['left'], PAPER_MODELS['right'], ActuatorLimits()
+#: The node's one parameter spec: its own rows here, the rest stated by
+#: :class:`~.wheel.ControllerConfig` and the shared quantities.
 PARAMETERS: list[Param] = [
-    P('wheel', 'left', 'which wheel: left or right', fixed=True),
+    *(p for p in rows(ControllerConfig) if p.name == 'wheel'),
     P('lock_step', False, 'lock-step simulation (needs use_sim_time): a sample waits for the '
       'reference stamped for its own tick', fixed=True),
     WAIT_FOR_NODES,
-    P('sample_rate_hz', 20.0, 'the wheel loop\'s sampling rate (the I/O node\'s, shared in the '
-      'params file): model.sample_time_s must match it', (1.0, 1000.0), fixed=True),
+    SAMPLE_RATE_HZ,
     P('model_file', '', 'YAML model file written by identify; when set it replaces model.*'),
-    P('model.a', [-0.25], 'a1 .. an of A(z^-1) = 1 + a1 z^-1 + ... (eq. 7 convention)'),
-    P('model.b', [1.2639], 'b_delta ..: B(z^-1) from its first non-zero coefficient'),
-    P('model.delay', 1, 'pure time delay delta in samples', (1, 50)),
-    P('model.sample_time_s', 0.05, 'sampling interval of the model in s', (0.001, 10.0)),
-    P('model.y_unit', 'rpm', 'unit of the model output: rpm or rad/s'),
-    P('model.u_unit', 'percent', 'unit of the model input: percent of drive voltage'),
-    P('model.allow_unstable', False, 'accept an open-loop unstable model (these motors are '
-      'stable, so one is refused as a mistake unless this is true)'),
-    P('design.method', 'lq', 'lq, poles, gains or matched'),
+    P('model.a', _OWN.a.tolist(), 'a1 .. an of A(z^-1) = 1 + a1 z^-1 + ... (eq. 7 convention; '
+      'default: the paper\'s left motor)'),
+    P('model.b', _OWN.b.tolist(), 'b_delta ..: B(z^-1) from its first non-zero coefficient'),
+    P('model.delay', _OWN.delay, 'pure time delay delta', (1, 50), unit='samples'),
+    P('model.sample_time_s', _OWN.sample_time_s, 'sampling interval of the model (must be the '
+      'loop\'s, 1 / sample_rate_hz)', (0.001, 10.0), unit='s'),
+    P('model.y_unit', _OWN.y_unit, 'unit of the model output', choices=tuple(Y_UNITS_TO_RAD_S)),
+    P('model.u_unit', _OWN.u_unit, 'unit of the model input: percent of drive voltage',
+      choices=U_UNITS),
+    *(p for p in rows(ControllerConfig) if p.name == 'model.allow_unstable'),
+    P('design.method', 'lq', 'how the gains are made', choices=METHODS),
     P('design.q', [50.0, 1.0], 'LQ: diagonal of Q, n + m entries [q_y.., q_u.., q_z]'),
     P('design.r', 1.0, 'LQ: input weight R > 0', (1e-9, 1e12)),
     P('design.poles', [0.8, 0.8], 'poles: real parts of the n + m closed-loop poles'),
     P('design.poles_imag', [0.0, 0.0], 'poles: imaginary parts (conjugate pairs)'),
     P('design.gains', [0.1957, -0.1036], 'gains: explicit k = [f0.., g1.., -k_I]'),
-    P('match.a', [-0.2507], 'matched: the other wheel\'s a'),
-    P('match.b', [0.9572], 'matched: the other wheel\'s b'),
-    P('match.delay', 1, 'matched: the other wheel\'s delay', (1, 50)),
-    P('limits.u_min', 0.0, 'lowest drive command in percent', (-100.0, 100.0)),
-    P('limits.u_max', 100.0, 'highest drive command in percent', (-100.0, 100.0)),
-    P('stale_timeout_s', 0.15, 'no speed sample for this long: stop and report', (0.001, 60.0)),
-    P('reference_timeout_s', 2.0, 'a reference older than this decays to 0 (0: never)', (0.0, 3600.0)),
-    P('max_reference_rad_s', 50.0, 'references beyond +-this are rejected', (0.0, 1e6)),
-    P('standstill_after_s', 0.0, 'a reference of exactly 0 held this long puts the wheel in '
-      'standstill: command 0, nothing integrates, until the reference leaves 0 (0: the '
-      'design\'s 2 % settling time; < 0: never)', (-1.0, 3600.0)),
+    P('match.a', _OTHER.a.tolist(), 'matched: the other wheel\'s a (default: the paper\'s '
+      'right motor)'),
+    P('match.b', _OTHER.b.tolist(), 'matched: the other wheel\'s b'),
+    P('match.delay', _OTHER.delay, 'matched: the other wheel\'s delay', (1, 50),
+      unit='samples'),
+    P('limits.u_min', _LIMITS.u_min, 'lowest drive command', (-100.0, 100.0), unit='%'),
+    P('limits.u_max', _LIMITS.u_max, 'highest drive command', (-100.0, 100.0), unit='%'),
+    *rows(ControllerConfig, exclude=('wheel', 'allow_unstable_model')),
     P('gains', [], 'the gains in force, k = [f0.., g1.., -k_I] (set by the node: a set from '
       'outside is refused)'),
 ]
@@ -78,14 +79,8 @@ def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
                              sample_time_s=model.sample_time_s, y_unit=model.y_unit)
     spec = DesignSpec(method=method, q=tuple(values['design.q'] or ()), r=values['design.r'],
                       poles=poles, gains=tuple(values['design.gains'] or ()), match_model=match)
-    return ControllerConfig(
-        wheel=values['wheel'], model=model, design=spec,
-        limits=ActuatorLimits(values['limits.u_min'], values['limits.u_max']),
-        stale_timeout_s=values['stale_timeout_s'],
-        reference_timeout_s=values['reference_timeout_s'],
-        max_reference_rad_s=values['max_reference_rad_s'],
-        standstill_after_s=values['standstill_after_s'],
-        allow_unstable_model=values['model.allow_unstable'])
+    return build(ControllerConfig, values, model=model, design=spec,
+                 limits=ActuatorLimits(values['limits.u_min'], values['limits.u_max']))
 
 
 def check(values: dict[str, Any]) -> tuple[ControllerConfig, PIPDesign]:

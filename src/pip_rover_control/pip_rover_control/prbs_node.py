@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.fileio import writable_dir
+from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, build, rows
 
 from .ident import PRBSSpec, prbs
 from .ident.data import write_csv_atomic
@@ -34,13 +35,8 @@ P = ru.Param
 #: The node's one parameter spec (all fixed at start: the experiment is planned once).
 PARAMETERS: list[ru.Param] = [
     P('wheels', ['left', 'right'], 'wheels to excite', fixed=True),
-    P('sample_rate_hz', 20.0, 'sampling rate of the I/O node (for the t column)', (0.1, 1000.0), fixed=True),
-    P('prbs.nbits', 7, 'shift-register length: 2^nbits - 1 bits per period', (2, 20), fixed=True),
-    P('prbs.clock_period', 2, 'samples per PRBS bit', (1, 1000), fixed=True),
-    P('prbs.operating_points', [40.0], 'centre drive levels in percent, one segment each', fixed=True),
-    P('prbs.amplitude', 15.0, 'half the PRBS step in percent', (0.0, 100.0), fixed=True),
-    P('prbs.periods', 1, 'PRBS periods per operating point', (1, 1000), fixed=True),
-    P('prbs.settle_samples', 40, 'samples held at each operating point first', (0, 100000), fixed=True),
+    SAMPLE_RATE_HZ,
+    *rows(PRBSSpec, 'prbs.'),
     P('output_csv', 'prbs.csv', 'where the record is written (its directory must exist)',
       fixed=True),
 ]
@@ -55,10 +51,7 @@ class PRBSExperimentNode(Node):
         self.wheels = list(v['wheels'])
         if not self.wheels or any(w not in ('left', 'right') for w in self.wheels):
             raise ValueError(f'wheels must be a non-empty list of left/right, found {self.wheels}')
-        self.spec = PRBSSpec(nbits=v['prbs.nbits'], clock_period=v['prbs.clock_period'],
-                             operating_points=tuple(v['prbs.operating_points']),
-                             amplitude=v['prbs.amplitude'], periods=v['prbs.periods'],
-                             settle_samples=v['prbs.settle_samples'])
+        self.spec = build(PRBSSpec, v, 'prbs.')
         base = prbs(self.spec)
         # The right wheel gets the same sequence a quarter of a period later: both are
         # equally exciting, and the rover does not just drive straight.
@@ -72,7 +65,8 @@ class PRBSExperimentNode(Node):
         self.finished = False
         self._pubs = {w: self.create_publisher(JointState, f'wheel/{w}/command', 10)
                       for w in self.wheels}
-        self._commands = {w: msgs.WheelMessage(f'{w}_wheel_joint', 'effort') for w in self.wheels}
+        joints = dict(zip(('left', 'right'), JOINT_NAMES.default, strict=True))
+        self._commands = {w: msgs.WheelMessage(joints[w], 'effort') for w in self.wheels}
         self._last = {w: 0 for w in self.wheels}            # stamp of the newest sample
         for w in self.wheels:
             self.create_subscription(JointState, f'wheel/{w}/speed',

@@ -27,9 +27,11 @@ from typing import NamedTuple
 import numpy as np
 
 from pip_rover_common import validate as v
+from pip_rover_common.params import check, setting
 from pip_rover_common.sources import ReferenceSources
 
 from .tdc import (
+    PAPER_MODELS,
     ActuatorLimits,
     PIPDesign,
     PIPLaw,
@@ -86,23 +88,28 @@ class DesignSpec:
 class ControllerConfig:
     """Validated configuration of one wheel's controller."""
 
-    wheel: str
-    model: TransferFunction
+    wheel: str = setting('left', 'which wheel', choices=WHEELS, fixed=True)
+    model: TransferFunction = PAPER_MODELS['left']
     design: DesignSpec = field(default_factory=DesignSpec)
     limits: ActuatorLimits = field(default_factory=ActuatorLimits)
-    stale_timeout_s: float = 0.15
-    reference_timeout_s: float = 2.0
-    max_reference_rad_s: float = 50.0
-    #: A reference of exactly 0 held this long puts the wheel in standstill (0: the
-    #: design's 2 % settling time; negative: never).
-    standstill_after_s: float = 0.0
+    stale_timeout_s: float = setting(0.15, 'no speed sample for this long: stop and report',
+                                     unit='s', range=(0.001, 60.0))
+    reference_timeout_s: float = setting(2.0, 'a reference older than this decays to 0 (0: '
+                                         'never)', unit='s', range=(0.0, 3600.0))
+    max_reference_rad_s: float = setting(50.0, 'references beyond +-this are rejected',
+                                         unit='rad/s', range=(0.0, 1e6))
+    standstill_after_s: float = setting(
+        0.0, 'a reference of exactly 0 held this long puts the wheel in standstill: command '
+        '0, nothing integrates, until the reference leaves 0 (0: the design\'s 2 % settling '
+        'time; < 0: never)', unit='s', range=(-1.0, 3600.0))
     #: These motors are open-loop stable: an unstable model is taken as a mistake
     #: unless this says it is meant.
-    allow_unstable_model: bool = False
+    allow_unstable_model: bool = setting(False, 'accept an open-loop unstable model (these '
+                                         'motors are stable, so one is refused as a mistake '
+                                         'unless this is true)', name='model.allow_unstable')
 
     def __post_init__(self) -> None:
-        if self.wheel not in WHEELS:
-            raise ValueError(f'wheel must be one of {list(WHEELS)}, found {self.wheel!r}')
+        check(self)
         if not self.allow_unstable_model:
             for name, model in (('model', self.model), ('match', self.design.match_model)):
                 if model is not None and not model.is_stable:
@@ -124,10 +131,6 @@ class ControllerConfig:
                     f'{name} has {len(values)} entries; the model (n = {self.model.n}, '
                     f'm = {self.model.m}) needs n + m = {size} (every design parameter is '
                     f'checked, used or not: change the model and them in one atomic set)')
-        v.real_scalar('standstill_after_s', self.standstill_after_s)
-        v.real_scalar('stale_timeout_s', self.stale_timeout_s, positive=True)
-        v.real_scalar('reference_timeout_s', self.reference_timeout_s, nonnegative=True)
-        v.real_scalar('max_reference_rad_s', self.max_reference_rad_s, positive=True)
 
     @property
     def rad_s_per_y(self) -> float:

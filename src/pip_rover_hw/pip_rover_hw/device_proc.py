@@ -37,7 +37,7 @@ from multiprocessing.connection import Connection
 from typing import Any, Callable, Protocol
 
 from pip_rover_common import validate as v
-from pip_rover_common.params import Param
+from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, Param, build, check, rows, setting
 
 from .io_core import Backoff, CommandGate, DeadlineLoop, LoopStats, Tick, loop_figures
 
@@ -66,67 +66,51 @@ class Device(Protocol):
 class LoopConfig:
     """The loop's fixed settings (from the I/O node's parameters)."""
 
-    period_s: float
-    spin_s: float = 0.001
-    command_wait_s: float = 0.015
-    timeout_samples: int = 2
-    u_min: float = 0.0
-    u_max: float = 100.0
-    retry_initial_s: float = 0.1
-    retry_max_s: float = 2.0
-    #: SCHED_FIFO priority of the loop (0 keeps the default scheduler).  Only >= 0 is
-    #: checked here: the kernel's range is the authority (1..99 on Linux), and a
-    #: priority it refuses is a warning, not an error (:func:`set_realtime_priority`).
-    thread_priority: int = 0
+    period_s: float = 1.0 / SAMPLE_RATE_HZ.default    # from sample_rate_hz
+    timeout_samples: int = setting(2, 'drive a motor at 0 after this many sample periods '
+                                   'without a valid command', range=(1, 1000), fixed=True,
+                                   name='command_timeout_samples')
+    u_min: float = setting(0.0, 'lowest valid command', unit='%', range=(-100.0, 100.0),
+                           fixed=True, name='command_min')
+    u_max: float = setting(100.0, 'highest valid command', unit='%', range=(-100.0, 100.0),
+                           fixed=True, name='command_max')
+    spin_s: float = setting(0.001, 'busy-wait this long before each deadline (sampling '
+                            'precision)', unit='s', range=(0.0, 0.01), fixed=True)
+    command_wait_s: float = setting(0.015, 'after publishing a sample, wait this long at most '
+                                    'for both commands before the rest of the sample (joint '
+                                    'states; wheel_io: the drive write)', unit='s',
+                                    range=(0.0, 1.0), fixed=True)
+    #: The kernel's range is the authority (1..99 on Linux), and a priority it refuses is
+    #: a warning, not an error (:func:`set_realtime_priority`).
+    thread_priority: int = setting(50, 'SCHED_FIFO priority of the real-time device loop (as '
+                                   'ros2_control\'s thread_priority; 0: the default '
+                                   'scheduler)', range=(0, 99), fixed=True)
+    retry_initial_s: float = setting(0.1, 'first retry delay after a device error', unit='s',
+                                     range=(0.001, 60.0), fixed=True)
+    retry_max_s: float = setting(2.0, 'longest retry delay after device errors', unit='s',
+                                 range=(0.001, 600.0), fixed=True)
     #: Whether the motors take commands from the start (a lifecycle node starts held at 0
     #: and enables them on ``activate``: the ``('enable', bool)`` record).
     start_enabled: bool = True
 
     def __post_init__(self) -> None:
+        check(self)
         # Checked here, in the node, so that a bad value is a one-line error before
         # the device process starts, not a dead child.  The loop's own parts check
         # their settings: building them once is the check.
         DeadlineLoop(self.period_s, spin_s=self.spin_s)
         CommandGate(u_min=self.u_min, u_max=self.u_max, timeout_samples=self.timeout_samples)
         Backoff(initial_s=self.retry_initial_s, max_s=self.retry_max_s)
-        v.real_scalar('command_wait_s', self.command_wait_s, nonnegative=True)
-        v.integer('thread_priority', self.thread_priority, minimum=0)
 
 
 #: The loop's parameters, shared by both I/O nodes (and the headless mission); all fixed
 #: at start.
-LOOP_PARAMETERS: list[Param] = [
-    Param('sample_rate_hz', 20.0, 'sampling rate of the wheel loop in Hz', (1.0, 1000.0),
-          fixed=True),
-    Param('command_timeout_samples', 2, 'drive a motor at 0 after this many sample '
-          'periods without a valid command', (1, 1000), fixed=True),
-    Param('command_min', 0.0, 'lowest valid command in percent', (-100.0, 100.0), fixed=True),
-    Param('command_max', 100.0, 'highest valid command in percent', (-100.0, 100.0),
-          fixed=True),
-    Param('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
-          'JointState names of the left and right wheel', fixed=True),
-    Param('spin_s', 0.001, 'busy-wait this long before each deadline (sampling precision)',
-          (0.0, 0.01), fixed=True),
-    Param('command_wait_s', 0.015, 'after publishing a sample, wait this long at most for '
-          'both commands before the rest of the sample (joint states; wheel_io: the drive '
-          'write)', (0.0, 1.0), fixed=True),
-    Param('thread_priority', 50, 'SCHED_FIFO priority of the real-time device loop (as '
-          'ros2_control\'s thread_priority; 0: the default scheduler)', (0, 99), fixed=True),
-    Param('retry_initial_s', 0.1, 'first retry delay after a device error', (0.001, 60.0),
-          fixed=True),
-    Param('retry_max_s', 2.0, 'longest retry delay after device errors', (0.001, 600.0),
-          fixed=True),
-]
+LOOP_PARAMETERS: list[Param] = [SAMPLE_RATE_HZ, *rows(LoopConfig), JOINT_NAMES]
 
 
 def loop_config(values: dict[str, Any]) -> LoopConfig:
     """The loop's settings from :data:`LOOP_PARAMETERS` values (ValueError if invalid)."""
-    return LoopConfig(
-        period_s=1.0 / values['sample_rate_hz'], spin_s=values['spin_s'],
-        command_wait_s=values['command_wait_s'], timeout_samples=values['command_timeout_samples'],
-        u_min=values['command_min'], u_max=values['command_max'],
-        thread_priority=values['thread_priority'], retry_initial_s=values['retry_initial_s'],
-        retry_max_s=values['retry_max_s'])
+    return build(LoopConfig, values, period_s=1.0 / values['sample_rate_hz'])
 
 
 def set_realtime_priority(priority: int) -> str | None:
@@ -144,7 +128,7 @@ def set_realtime_priority(priority: int) -> str | None:
     except (OSError, AttributeError) as exc:
         reason = getattr(exc, 'strerror', None) or str(exc)
         return (f'could not run the device loop at real-time priority {priority} '
-                f'({reason}): grant an rtprio limit (see docs/nodes.md, Timing) or set thread_priority:=0; '
+                f'({reason}): grant an rtprio limit (see docs/design.md, Timing) or set thread_priority:=0; '
                 f'continuing under the default scheduler')
     return None
 

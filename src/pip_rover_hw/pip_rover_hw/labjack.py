@@ -20,7 +20,7 @@ import io
 from dataclasses import dataclass
 from typing import Any, Callable
 
-from pip_rover_common import validate as v
+from pip_rover_common.params import check, setting
 
 from .device_proc import DeviceIOError, DeviceUnavailable
 
@@ -28,6 +28,9 @@ from .device_proc import DeviceIOError, DeviceUnavailable
 AO_MAX_V = 5.0
 #: Single-ended AI channels 0-7 are MUX codes 8-15 (U12 User's Guide, section 5.1).
 SINGLE_ENDED_MUX_OFFSET = 8
+#: The tachometer gain until the rover is calibrated: the drive's top speed (55 rpm,
+#: 5.76 rad/s) at the U12's 5 V.
+TACH_PLACEHOLDER_GAIN = 1.152
 
 
 class LabJackUnavailable(DeviceUnavailable):
@@ -46,33 +49,39 @@ class Calibration:
     Drive: ``volts = drive_v_per_percent * percent`` (100 % -> full scale).
     """
 
-    left_ai: int = 0
-    right_ai: int = 1
-    left_ao: int = 0
-    right_ao: int = 1
-    left_tach_gain_rad_s_per_v: float = 1.6
-    right_tach_gain_rad_s_per_v: float = 1.6
-    left_tach_offset_rad_s: float = 0.0
-    right_tach_offset_rad_s: float = 0.0
-    drive_v_per_percent: float = AO_MAX_V / 100.0
+    left_ai: int = setting(0, 'U12 single-ended AI channel of the left tachometer',
+                           range=(0, 7), name='labjack.left_ai')
+    right_ai: int = setting(1, 'U12 single-ended AI channel of the right tachometer',
+                            range=(0, 7), name='labjack.right_ai')
+    left_ao: int = setting(0, 'U12 analog output (0 or 1) driving the left motor',
+                           range=(0, 1), name='labjack.left_ao')
+    right_ao: int = setting(1, 'U12 analog output (0 or 1) driving the right motor',
+                            range=(0, 1), name='labjack.right_ao')
+    left_tach_gain_rad_s_per_v: float = setting(
+        TACH_PLACEHOLDER_GAIN, 'left tachometer gain at the U12 (a placeholder, 55 rpm at '
+        '5 V: calibrate it, docs/labjack.md)', unit='rad/s/V', range=(-1e4, 1e4),
+        name='tach.left_gain_rad_s_per_v')
+    right_tach_gain_rad_s_per_v: float = setting(
+        TACH_PLACEHOLDER_GAIN, 'right tachometer gain at the U12 (a placeholder, as the '
+        'left\'s)', unit='rad/s/V', range=(-1e4, 1e4), name='tach.right_gain_rad_s_per_v')
+    left_tach_offset_rad_s: float = setting(0.0, 'left tachometer offset', unit='rad/s',
+                                            range=(-1e4, 1e4), name='tach.left_offset_rad_s')
+    right_tach_offset_rad_s: float = setting(0.0, 'right tachometer offset', unit='rad/s',
+                                             range=(-1e4, 1e4), name='tach.right_offset_rad_s')
+    drive_v_per_percent: float = setting(AO_MAX_V / 100.0, 'U12 AO volts per percent of drive '
+                                         '(0.05: 100 % = 5 V)', unit='V/%',
+                                         range=(1e-6, AO_MAX_V / 100.0),
+                                         name='drive.volts_per_percent')
 
     def __post_init__(self) -> None:
-        for name in ('left_ai', 'right_ai'):
-            ch = getattr(self, name)
-            if not (isinstance(ch, int) and 0 <= ch <= 7):
-                raise ValueError(f'{name} must be a single-ended U12 channel 0-7, found {ch!r}')
+        check(self)
         if self.left_ai == self.right_ai:
-            raise ValueError(f'left_ai and right_ai must differ, both are {self.left_ai}')
+            raise ValueError(f'labjack.left_ai and labjack.right_ai must differ, both are '
+                             f'{self.left_ai}')
         if {self.left_ao, self.right_ao} != {0, 1}:
-            raise ValueError('left_ao and right_ao must be 0 and 1 (AO0 and AO1), found '
+            raise ValueError('labjack.left_ao and labjack.right_ao must be 0 and 1 (AO0 and AO1), '
+                             'found '
                              f'{self.left_ao} and {self.right_ao}')
-        for name in ('left_tach_gain_rad_s_per_v', 'right_tach_gain_rad_s_per_v',
-                     'left_tach_offset_rad_s', 'right_tach_offset_rad_s',
-                     'drive_v_per_percent'):
-            v.real_scalar(name, getattr(self, name))
-        if not 0 < self.drive_v_per_percent * 100.0 <= AO_MAX_V + 1e-9:
-            raise ValueError(f'drive_v_per_percent must map 100 % into (0, {AO_MAX_V}] V, '
-                             f'found {self.drive_v_per_percent * 100.0:g} V')
 
 
 def load_u12() -> Any:

@@ -37,6 +37,7 @@ from typing import Any, Callable, Sequence
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from pip_rover_common import ros_util as ru
+from pip_rover_common.params import build, rows
 
 from .device_proc import Sample
 from .io_node import SIDES, WheelIONode
@@ -45,29 +46,14 @@ from .labjack import Calibration, U12Backend
 P = ru.Param
 #: wheel_io's own parameters (beyond the loop's): the calibration, changeable while running.
 PARAMETERS: list[ru.Param] = [
-    P('labjack.left_ai', 0, 'U12 single-ended AI channel of the left tachometer', (0, 7)),
-    P('labjack.right_ai', 1, 'U12 single-ended AI channel of the right tachometer', (0, 7)),
-    P('labjack.left_ao', 0, 'U12 analog output (0 or 1) driving the left motor', (0, 1)),
-    P('labjack.right_ao', 1, 'U12 analog output (0 or 1) driving the right motor', (0, 1)),
-    P('tach.left_gain_rad_s_per_v', 1.6, 'left tachometer: rad/s per volt at the U12', (-1e4, 1e4)),
-    P('tach.right_gain_rad_s_per_v', 1.6, 'right tachometer: rad/s per volt at the U12', (-1e4, 1e4)),
-    P('tach.left_offset_rad_s', 0.0, 'left tachometer offset in rad/s', (-1e4, 1e4)),
-    P('tach.right_offset_rad_s', 0.0, 'right tachometer offset in rad/s', (-1e4, 1e4)),
-    P('drive.volts_per_percent', 0.05, 'U12 AO volts per percent of drive (0.05: 100 % = 5 V)',
-      (1e-6, 0.05)),
+    *rows(Calibration),
     P('autostart', True, 'configure and activate at start (false: wait, unconfigured, for '
       'the lifecycle transitions)', fixed=True),
 ]
 
 
 def calibration_from_parameters(v: dict[str, Any]) -> Calibration:
-    return Calibration(left_ai=v['labjack.left_ai'], right_ai=v['labjack.right_ai'],
-                       left_ao=v['labjack.left_ao'], right_ao=v['labjack.right_ao'],
-                       left_tach_gain_rad_s_per_v=v['tach.left_gain_rad_s_per_v'],
-                       right_tach_gain_rad_s_per_v=v['tach.right_gain_rad_s_per_v'],
-                       left_tach_offset_rad_s=v['tach.left_offset_rad_s'],
-                       right_tach_offset_rad_s=v['tach.right_offset_rad_s'],
-                       drive_v_per_percent=v['drive.volts_per_percent'])
+    return build(Calibration, v)
 
 
 class WheelIONodeU12(WheelIONode, LifecycleNode):

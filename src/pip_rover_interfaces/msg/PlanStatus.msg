@@ -16,7 +16,7 @@ geometry_msgs/Pose start
 string START_PARAMETERS=parameters
 string START_POSE=pose
 string START_REPLAN=replan
-string start_source         # START_*: start.*, the pose topic at start (a restarted planner), or the pose at a replan
+string start_source         # START_*: initial_pose.*, the pose topic at start (a restarted planner), or the pose at a replan
 
 geometry_msgs/Pose goal     # where the plan is meant to end
 geometry_msgs/Pose end      # where its references end (short of the goal by the wheel loops' lag)

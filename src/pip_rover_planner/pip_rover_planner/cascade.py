@@ -25,6 +25,7 @@ import scipy.signal
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
+from pip_rover_common.params import MIN_WHEEL_SPEED_RAD_S, check, setting, shared
 
 from .wheel_loops import SIDES, TrackingError, WheelLoop, equaliser
 
@@ -142,30 +143,35 @@ class TrackingConfig:
     the rover's pose (``max_replans`` times at most; then the rover is stopped).
     """
 
-    mode: str = 'closed_loop'
-    equalise: bool = True
-    bandwidth_rad_s: float = 0.0
-    damping: float = 1.0
-    blend_s: float = 1.0
-    xy_goal_tolerance_m: float = 0.05
-    yaw_goal_tolerance_rad: float = math.radians(0.5)
-    max_cross_track_m: float = 0.2
-    max_replans: int = 3
-    max_pose_age_s: float = 0.25
-    approach_timeout_s: float = 20.0
-    goal_settle_s: float = 2.0
-    min_wheel_speed_rad_s: float = 0.0
+    mode: str = setting('closed_loop', 'closed_loop: track the pose; open_loop: the plan\'s '
+                        'references alone (the paper)', choices=MODES)
+    equalise: bool = setting(True, 'pass the faster wheel\'s reference through G_slow/G_fast')
+    bandwidth_rad_s: float = setting(0.0, 'the pose loop\'s bandwidth (0: half the slower '
+                                     'wheel loop\'s)', unit='rad/s', range=(0.0, 100.0))
+    damping: float = setting(1.0, 'the lateral error\'s damping ratio', range=(0.05, 10.0))
+    blend_s: float = setting(1.0, 'fade time of a mode switch or a lost pose', unit='s',
+                             range=(0.05, 60.0))
+    xy_goal_tolerance_m: float = setting(0.05, 'goal reached within this distance', unit='m',
+                                         range=(1e-4, 100.0))
+    yaw_goal_tolerance_rad: float = setting(0.00873, 'goal reached within this heading '
+                                            '(0.5 deg)', unit='rad', range=(1e-5, 3.2))
+    max_cross_track_m: float = setting(0.2, 'cross-track error budgeted in the corridor; '
+                                       'beyond it the plan is made anew from the rover\'s pose',
+                                       unit='m', range=(0.001, 10.0))
+    max_replans: int = setting(3, 'replans for the cross-track error; one more stops the rover',
+                               range=(0, 1000))
+    max_pose_age_s: float = setting(0.25, 'wall time a sample\'s pose may come after its joint '
+                                    'states; later, the sample is answered without it (open '
+                                    'loop)', unit='s', range=(0.001, 60.0))
+    approach_timeout_s: float = setting(20.0, 'after the plan, time to settle on the goal '
+                                        'before stopping short', unit='s', range=(0.05, 3600.0))
+    goal_settle_s: float = setting(2.0, 'the final approach holds within half the goal '
+                                   'tolerances this long before it ends', unit='s',
+                                   range=(0.0, 600.0))
+    min_wheel_speed_rad_s: float = shared(MIN_WHEEL_SPEED_RAD_S)
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f'tracking.mode must be one of {list(MODES)}, found {self.mode!r}')
-        v.real_scalar('tracking.bandwidth_rad_s', self.bandwidth_rad_s, nonnegative=True)
-        for name in ('damping', 'blend_s', 'xy_goal_tolerance_m', 'yaw_goal_tolerance_rad',
-                     'max_cross_track_m', 'max_pose_age_s', 'approach_timeout_s'):
-            v.real_scalar(f'tracking.{name}', getattr(self, name), positive=True)
-        v.real_scalar('tracking.goal_settle_s', self.goal_settle_s, nonnegative=True)
-        v.integer('tracking.max_replans', self.max_replans, minimum=0)
-        v.real_scalar('tracking.min_wheel_speed_rad_s', self.min_wheel_speed_rad_s)
+        check(self, 'tracking.')
 
 
 AUTO_BANDWIDTH_FRACTION = 0.5

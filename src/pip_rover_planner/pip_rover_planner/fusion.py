@@ -49,7 +49,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from pip_rover_common import validate as v
 from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D, wrap_angle
+from pip_rover_common.params import check, setting, shared
 
+from .odometry import WHEEL_SPEED_NOISE
 
 #: A run of gated fixes spanning this long (s of fix time) is reported as WARN ...
 GATED_WARN_S = 5.0
@@ -63,28 +65,28 @@ RESET_HEADING_STD_RAD = math.pi
 @dataclass(frozen=True)
 class FusionConfig:
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
-    wheel_speed_noise_std_rad_s: float = 0.05
-    calibrate: bool = True
+    wheel_speed_noise_std_rad_s: float = shared(WHEEL_SPEED_NOISE)
+    calibrate: bool = setting(True, 'estimate the wheel radii and the track from the fixes',
+                              fixed=True)
     initial_pose_std_m: float = 0.01
     initial_heading_std_rad: float = 0.01
     initial_radius_std_rel: float = 0.02
     initial_radius_difference_std_rel: float = 0.02
     initial_track_std_rel: float = 0.02
     calibration_walk_rel: float = 1e-5        # relative random walk of r and H, per sqrt(s)
-    gate_probability: float = 0.999
-    history_s: float = 5.0
+    gate_probability: float = setting(0.999, 'a fix whose innovation lies beyond this '
+                                      'chi-square quantile is an outlier',
+                                      range=(0.6, 1.0 - 1e-12), fixed=True)
+    history_s: float = setting(5.0, 'how late a fix may come (its stamp against the newest '
+                               'sample)', unit='s', range=(0.1, 120.0), fixed=True)
     max_dt_s: float = 1.0
 
     def __post_init__(self) -> None:
-        v.real_scalar('wheel_speed_noise_std_rad_s', self.wheel_speed_noise_std_rad_s,
-                      nonnegative=True)
+        check(self, 'fusion.')
         for name in ('initial_pose_std_m', 'initial_heading_std_rad', 'initial_radius_std_rel',
                      'initial_radius_difference_std_rel', 'initial_track_std_rel',
                      'calibration_walk_rel'):
             v.real_scalar(name, getattr(self, name), nonnegative=True)
-        if not 0.5 < self.gate_probability < 1.0:
-            raise ValueError(f'gate_probability must be in (0.5, 1), found {self.gate_probability}')
-        v.real_scalar('history_s', self.history_s, positive=True)
         v.real_scalar('max_dt_s', self.max_dt_s, positive=True)
 
 

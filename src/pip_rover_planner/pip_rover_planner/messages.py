@@ -22,7 +22,7 @@ from .cascade import TrackingDesign
 from .planner import Plan
 from .tracking import TrackingStatus
 
-#: The plan's start as PlanStatus says it: start.*, the pose topic at start, or a replan.
+#: The plan's start as PlanStatus says it: initial_pose.*, the pose topic at start, or a replan.
 START_SOURCES = (PlanStatus.START_PARAMETERS, PlanStatus.START_POSE, PlanStatus.START_REPLAN)
 _GOAL = {None: PlanStatus.GOAL_UNKNOWN, False: PlanStatus.GOAL_MISSED, True: PlanStatus.GOAL_REACHED}
 

@@ -15,8 +15,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
+from pip_rover_common.params import SAMPLE_RATE_HZ, Param, check, setting, shared
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
 
+#: The per-wheel speed noise the covariances assume (the odometry's and the fusion's).
+WHEEL_SPEED_NOISE = Param('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed noise '
+                          'standard deviation, for the covariance', (0.0, 100.0), fixed=True,
+                          unit='rad/s')
 #: Variance given to the directions a planar differential drive cannot move in.
 PLANAR_VARIANCE = 1e-9
 
@@ -24,17 +29,17 @@ PLANAR_VARIANCE = 1e-9
 @dataclass(frozen=True)
 class OdometryConfig:
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
-    wheel_speed_noise_std_rad_s: float = 0.05
+    wheel_speed_noise_std_rad_s: float = shared(WHEEL_SPEED_NOISE)
     max_dt_s: float = 1.0
-    max_wheel_speed_rad_s: float = 20.0
-    sample_time_s: float = 0.05               # the I/O node's: gaps are counted against it
+    reject_wheel_speed_rad_s: float = setting(
+        20.0, 'a wheel speed beyond this (no motor turns so fast: a corrupt reading) is '
+        'rejected and counted', unit='rad/s', range=(0.01, 1e4), fixed=True)
+    sample_time_s: float = 1.0 / SAMPLE_RATE_HZ.default   # gaps are counted against it
 
     def __post_init__(self) -> None:
+        check(self)
         v.real_scalar('sample_time_s', self.sample_time_s, positive=True)
-        v.real_scalar('wheel_speed_noise_std_rad_s', self.wheel_speed_noise_std_rad_s,
-                      nonnegative=True)
         v.real_scalar('max_dt_s', self.max_dt_s, positive=True)
-        v.real_scalar('max_wheel_speed_rad_s', self.max_wheel_speed_rad_s, positive=True)
 
 
 class OdometryIntegrator:
@@ -64,7 +69,7 @@ class OdometryIntegrator:
     def update(self, omega_l: float, omega_r: float, t_s: float) -> Pose2D:
         """Add the sample taken at ``t_s``; the first sample (and any after a gap) only starts.
 
-        A sample that is not finite, or whose speed is beyond ``max_wheel_speed_rad_s``
+        A sample that is not finite, or whose speed is beyond ``reject_wheel_speed_rad_s``
         (no motor turns that fast: a corrupt reading), is counted in ``rejected`` and
         left out: the next good one integrates from the last good one, or, after more
         than ``max_dt_s`` or out of order, starts afresh (counted in ``skipped``).  Samples
@@ -72,7 +77,7 @@ class OdometryIntegrator:
         counted in ``missed``: the pose is integrated across the gap from its two ends'
         speeds, which is all there is, and so less sure than it says.
         """
-        top = self.config.max_wheel_speed_rad_s
+        top = self.config.reject_wheel_speed_rad_s
         if not (math.isfinite(omega_l) and math.isfinite(omega_r) and math.isfinite(t_s)
                 and abs(omega_l) <= top and abs(omega_r) <= top):
             self.rejected += 1

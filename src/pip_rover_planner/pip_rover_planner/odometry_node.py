@@ -55,7 +55,7 @@ except ImportError:                     # pragma: no cover - only without either
 
 from .fusion import GATED_ERROR_S, GATED_WARN_S, Fix, PoseFusion
 from .odometry import OdometryIntegrator, RestDetector
-from .odometry_spec import PARAMETERS, setup_from_parameters
+from .odometry_spec import PARAMETERS, RENAMED, setup_from_parameters
 
 DIAG_PERIOD_S = 1.0
 #: joint_states queue: a lock-step sim can run ahead of this node for a moment (another
@@ -66,13 +66,13 @@ JOINT_STATES_DEPTH = 1000
 class OdometryNode(Node):
     def __init__(self, node_name: str = 'odometry', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        v = ru.declare_spec(self, PARAMETERS)
+        v = ru.declare_spec(self, PARAMETERS, RENAMED)
         setup = setup_from_parameters(v)
         self.core = OdometryIntegrator(setup.odometry)
         self.initial = setup.initial
         self.core.reset(self.initial)
         self.rest = RestDetector(setup.rest_after_s, setup.sample_time_s)
-        self.joints = (v['left_joint'], v['right_joint'])
+        self.joints = tuple(v['joint_names'])
         self.frames = (v['odom_frame'], v['base_frame'])
         self.every = int(v['trajectory_every'])
         self.max_poses = int(v['trajectory_max_poses'])
@@ -184,7 +184,7 @@ class OdometryNode(Node):
         now = time.monotonic_ns()
         if self._rose_recently('rejected', self.core.rejected, now):
             return ru.WARN, ('wheel samples rejected (not finite or beyond '
-                             'max_wheel_speed_rad_s)')
+                             'reject_wheel_speed_rad_s)')
         if self._rose_recently('missed', self.core.missed, now):
             return ru.WARN, 'samples missing from joint_states: integrated across the gap'
         if self.fusion is None:

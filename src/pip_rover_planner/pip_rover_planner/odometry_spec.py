@@ -7,36 +7,39 @@ from dataclasses import dataclass
 from typing import Any
 
 from pip_rover_common.kinematics import DriveGeometry, Pose2D
-from pip_rover_common.params import WAIT_FOR_NODES, Param
+from pip_rover_common.params import (
+    INITIAL_POSE,
+    JOINT_NAMES,
+    SAMPLE_RATE_HZ,
+    WAIT_FOR_NODES,
+    Param,
+    Renamed,
+    build,
+    rows,
+)
 
 from .fusion import FusionConfig
 from .odometry import OdometryConfig
 
 P = Param
-#: The node's one parameter spec (all fixed at start).
+#: The node's one parameter spec (all fixed at start): its own rows here, the rest
+#: stated by the configurations they make and the shared quantities.
 PARAMETERS: list[Param] = [
-    P('wheel_radius_m', 0.1, 'wheel radius r in m', (1e-3, 10.0), fixed=True),
-    P('track_m', 0.5, 'track H between the driven wheels in m', (1e-3, 100.0), fixed=True),
-    P('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed noise for the covariance',
-      (0.0, 100.0), fixed=True),
-    P('left_joint', 'left_wheel_joint', 'JointState name of the left wheel', fixed=True),
-    P('right_joint', 'right_wheel_joint', 'JointState name of the right wheel', fixed=True),
+    *rows(DriveGeometry, fixed=True),
+    JOINT_NAMES,
     P('odom_frame', 'odom', 'frame of the pose', fixed=True),
     P('base_frame', 'base_link', 'child frame (of the twist)', fixed=True),
-    P('initial_pose.x', 0.0, 'initial x in m', (-1e6, 1e6), fixed=True),
-    P('initial_pose.y', 0.0, 'initial y in m', (-1e6, 1e6), fixed=True),
-    P('initial_pose.yaw', 0.0, 'initial heading in rad', (-10.0, 10.0), fixed=True),
+    *INITIAL_POSE,
     WAIT_FOR_NODES,
     P('trajectory_every', 20, 'publish trajectory every this many samples', (1, 100000), fixed=True),
     P('trajectory_max_poses', 12000, 'trajectory keeps the newest this many poses (12000: '
      '10 min at 20 Hz), so that a long run neither grows without bound nor slows down',
      (1, 10_000_000), fixed=True),
-    P('max_wheel_speed_rad_s', 20.0, 'a wheel speed beyond this (no motor turns so fast: a '
-      'corrupt reading) is rejected and counted', (0.01, 1e4), fixed=True),
+    *rows(OdometryConfig),
     P('rest_after_s', 0.5, 'wheels with exactly 0 drive (JointState effort) for this long are at '
-      'rest: their tachometer noise is not integrated (0: off)', (0.0, 60.0), fixed=True),
-    P('sample_rate_hz', 20.0, 'the wheel loop\'s sampling rate (for rest_after_s; shared in the '
-      'params file)', (1.0, 1000.0), fixed=True),
+      'rest: their tachometer noise is not integrated (0: off)', (0.0, 60.0), fixed=True,
+      unit='s'),
+    SAMPLE_RATE_HZ,
     P('fix_topic', '', 'absolute pose fixes to fuse (geometry_msgs/PoseWithCovarianceStamped); '
       'empty: none', fixed=True),
     P('map_frame', 'map', 'frame of the fixes and of the fused pose', fixed=True),
@@ -44,13 +47,11 @@ PARAMETERS: list[Param] = [
       fixed=True),
     P('enable_map_tf', True, 'with fixes, publish map -> odom on /tf (false: another node, '
       'e.g. robot_localization, owns it)', fixed=True),
-    P('fusion.calibrate', True, 'estimate the wheel radii and the track from the fixes',
-      fixed=True),
-    P('fusion.gate_probability', 0.999, 'a fix whose innovation lies beyond this chi-square '
-      'quantile is an outlier', (0.6, 0.999999), fixed=True),
-    P('fusion.history_s', 5.0, 'how late a fix may come (its stamp against the newest sample)',
-      (0.1, 120.0), fixed=True),
+    *rows(FusionConfig, 'fusion.', exclude=('wheel_speed_noise_std_rad_s',)),
 ]
+#: Old names a params file may still use.
+RENAMED = [Renamed('left_joint', 'joint_names', 0), Renamed('right_joint', 'joint_names', 1),
+           Renamed('max_wheel_speed_rad_s', 'reject_wheel_speed_rad_s')]
 
 
 @dataclass(frozen=True)
@@ -67,17 +68,12 @@ class OdometrySetup:
 
 def setup_from_parameters(v: dict[str, Any]) -> OdometrySetup:
     """Validated configurations from parameter values (ValueError if invalid)."""
-    geometry = DriveGeometry(v['wheel_radius_m'], v['track_m'])
+    geometry = build(DriveGeometry, v)
     T = 1.0 / v['sample_rate_hz']
-    fusion = (FusionConfig(geometry=geometry,
-                           wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
-                           calibrate=v['fusion.calibrate'],
-                           gate_probability=v['fusion.gate_probability'],
-                           history_s=v['fusion.history_s']) if v['fix_topic'] else None)
+    if len(v['joint_names']) != 2:
+        raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
+    fusion = (build(FusionConfig, v, 'fusion.', geometry=geometry) if v['fix_topic'] else None)
     return OdometrySetup(
-        odometry=OdometryConfig(geometry=geometry,
-                                wheel_speed_noise_std_rad_s=v['wheel_speed_noise_std_rad_s'],
-                                max_wheel_speed_rad_s=v['max_wheel_speed_rad_s'],
-                                sample_time_s=T),
+        odometry=build(OdometryConfig, v, geometry=geometry, sample_time_s=T),
         initial=Pose2D(v['initial_pose.x'], v['initial_pose.y'], v['initial_pose.yaw']),
         rest_after_s=v['rest_after_s'], sample_time_s=T, fusion=fusion)

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
+from pip_rover_common.params import MAX_WHEEL_SPEED_RAD_S, SAMPLE_RATE_HZ, check, setting, shared
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_pose, wheels_from_twist
 
 MAX_OBSTACLE_SIDE_M = 3.0       # the paper: the cube's side does not exceed 3 m
@@ -98,25 +99,29 @@ class PlannerConfig:
     """Everything the planner needs besides the start and the obstacle."""
 
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
-    cruise_speed_m_s: float = 0.4
-    max_wheel_speed_rad_s: float = 5.76          # 55 rpm, the paper's top speed
-    min_turn_radius_m: float = 1.0
-    max_arc_angle_deg: float = 45.0
-    max_accel_m_s2: float = 0.2
-    goal_distance_m: float = 20.0
-    clearance_m: float = 0.3
-    rover_half_width_m: float = 0.3
-    sample_time_s: float = 0.05
+    cruise_speed_m_s: float = setting(0.4, 'cruise speed V', unit='m/s', range=(0.001, 10.0))
+    max_wheel_speed_rad_s: float = shared(MAX_WHEEL_SPEED_RAD_S)
+    min_turn_radius_m: float = setting(1.0, 'smallest turn radius', unit='m',
+                                       range=(0.0, 1000.0))
+    max_arc_angle_deg: float = setting(45.0, 'largest angle of each arc of an S-curve',
+                                       unit='deg', range=(1.0, 90.0))
+    max_accel_m_s2: float = setting(0.2, 'start and stop ramps', unit='m/s^2',
+                                    range=(0.001, 100.0))
+    goal_distance_m: float = setting(20.0, 'goal distance along the start heading', unit='m',
+                                     range=(0.01, 1e6))
+    clearance_m: float = setting(0.3, 'gap kept between the rover\'s side and the obstacle',
+                                 unit='m', range=(0.0, 100.0))
+    rover_half_width_m: float = setting(0.3, 'half the rover\'s width', unit='m',
+                                        range=(0.01, 10.0))
+    #: The loop's sample time (from ``sample_rate_hz``).
+    sample_time_s: float = 1.0 / SAMPLE_RATE_HZ.default
+    #: The cross-track error the corridor allows for (``tracking.max_cross_track_m``).
     tracking_budget_m: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ('cruise_speed_m_s', 'max_wheel_speed_rad_s', 'min_turn_radius_m',
-                     'max_accel_m_s2', 'goal_distance_m', 'sample_time_s', 'rover_half_width_m'):
-            v.real_scalar(name, getattr(self, name), positive=True)
-        v.real_scalar('clearance_m', self.clearance_m, nonnegative=True)
+        check(self)
+        v.real_scalar('sample_time_s', self.sample_time_s, positive=True)
         v.real_scalar('tracking_budget_m', self.tracking_budget_m, nonnegative=True)
-        if not 0 < self.max_arc_angle_deg <= 90:
-            raise ValueError(f'max_arc_angle_deg must be in (0, 90], found {self.max_arc_angle_deg}')
         top = self.cruise_speed_m_s / self.geometry.wheel_radius_m
         if top > self.max_wheel_speed_rad_s:
             raise ValueError(f'cruise speed {self.cruise_speed_m_s} m/s needs {top:.3f} rad/s at '

@@ -1,7 +1,7 @@
 """``path_planner``: plans around the obstacle and streams the wheel-speed references.
 
 The policy is the plan session's (:mod:`.session`); this node carries its messages
-(the topics in full: docs/nodes.md).
+(the topics in full: docs/nodes/path_planner.md).
 
 * sub ``pose_topic`` (nav_msgs/Odometry, ``odom``): sample k's pose brings the
   references of sample k+1; sub ``joint_states``: without a publisher of the pose, or
@@ -40,7 +40,7 @@ from pip_rover_common.kinematics import Pose2D
 from pip_rover_common.readiness import Readiness
 
 from .messages import path_poses, plan_markers, session_status
-from .planner_spec import (PARAMETERS, TRACKING_ONLY, config_from_parameters,
+from .planner_spec import (PARAMETERS, RENAMED, START, TRACKING_ONLY, config_from_parameters,
                            tracking_from_parameters)
 from .session import ERROR, INFO, WARN, PlanSession
 from .tracking import pose_problem
@@ -53,7 +53,7 @@ POSE_CHECK_PERIOD_S = 0.02
 class PathPlannerNode(Node):
     def __init__(self, node_name: str = 'path_planner', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        v = ru.declare_spec(self, PARAMETERS)
+        v = ru.declare_spec(self, PARAMETERS, RENAMED)
         self.frame_id = v['frame_id']
         if len(v['joint_names']) != 2:
             raise ValueError(f'joint_names must have 2 entries, found {len(v["joint_names"])}')
@@ -235,7 +235,7 @@ class PathPlannerNode(Node):
         enabled = bool(self.get_parameter('enabled').value)
         enabling = enabled and not self.session.enabled
         self.max_pose_age_ns = int(change.tracking.max_pose_age_s * 1e9)
-        self.session.apply(change, start_changed=any(p.name.startswith('start.') for p in params),
+        self.session.apply(change, start_changed=any(p.name in START for p in params),
                            replan=not enabling and not all(p.name in TRACKING_ONLY for p in params))
         self.session.set_enabled(enabled)
         self._sources.update()

@@ -8,9 +8,9 @@ A :class:`PlanSession` holds the plan and its tracker, and decides everything th
   stamped with k+1's stamp.  The I/O node's sampling instants are the only clock; the
   one sample of latency the pose loop is designed for (:mod:`.cascade`) is what the
   graph does, in real time and in lock step alike;
-* **where a plan starts**: the first sample's pose, if it is away from ``start.*`` (a
+* **where a plan starts**: the first sample's pose, if it is away from ``initial_pose.*`` (a
   planner restarted in a running graph plans from where the rover is), else
-  ``start.*``; a replan starts from the newest usable pose, parallel to the original
+  ``initial_pose.*``; a replan starts from the newest usable pose, parallel to the original
   line, at the plan's speed (or at rest, when the planner is enabled again);
 * **when to replan**: a new obstacle or planning parameter (during a turn: at the next
   straight), new wheel loops, or a cross-track error beyond the corridor's budget
@@ -114,7 +114,7 @@ class PlanSession:
     """The planner's policy (see the module docstring).
 
     ``planning`` is the configuration asked for (the one in force, :attr:`cfg`, is kept
-    within the wheels' reach); ``origin`` is ``start.*``, whose heading is the original
+    within the wheels' reach); ``origin`` is ``initial_pose.*``, whose heading is the original
     line's; ``obstacle`` None: none.
     """
 
@@ -274,9 +274,9 @@ class PlanSession:
 
     def _decide_start(self, pose: Pose2D | None) -> None:
         """Where the first plan starts: the first sample's pose if it is away from
-        ``start.*`` (beyond the goal tolerances), else ``start.*``."""
+        ``initial_pose.*`` (beyond the goal tolerances), else ``initial_pose.*``."""
         o, cfg = self.origin, self.tracking
-        given = f'start.* ({o.x:.2f}, {o.y:.2f}, {math.degrees(o.yaw):.1f} deg)'
+        given = f'initial_pose.* ({o.x:.2f}, {o.y:.2f}, {math.degrees(o.yaw):.1f} deg)'
         if pose is None:
             self._say(WARN, f'no pose at the first sample: planning from {given} as given, the '
                             'rover assumed there')
@@ -552,7 +552,7 @@ class PlanSession:
                       self.design_for(tracking, self.loops, planning))
 
     def apply(self, change: Change, *, start_changed: bool, replan: bool) -> None:
-        """Apply a checked change: a new ``start.*`` if ``start_changed``; a new plan from
+        """Apply a checked change: a new ``initial_pose.*`` if ``start_changed``; a new plan from
         the rover's pose if ``replan`` (parameters of the plan, not only the tracking)."""
         self.asked, self.obstacle, self.tracking = change.planning, change.obstacle, change.tracking
         self._set_cfg()

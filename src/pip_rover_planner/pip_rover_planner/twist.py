@@ -28,7 +28,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from pip_rover_common import validate as v
+from pip_rover_common.params import (
+    MAX_WHEEL_SPEED_RAD_S,
+    MIN_WHEEL_SPEED_RAD_S,
+    check,
+    setting,
+    shared,
+)
 from pip_rover_common.kinematics import DriveGeometry, wheels_from_twist
 
 from .tracking import limit_twist
@@ -37,22 +43,29 @@ from .tracking import limit_twist
 @dataclass(frozen=True)
 class TwistLimits:
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
-    max_linear_m_s: float = 0.4
-    max_angular_rad_s: float = 1.0
-    max_linear_accel_m_s2: float = 0.2
-    max_angular_accel_rad_s2: float = 1.0
-    max_wheel_speed_rad_s: float = 5.76
-    min_wheel_speed_rad_s: float = 0.0
-    cmd_vel_timeout_s: float = 0.5
-    cmd_vel_stamp_tolerance_s: float = 0.1
+    max_linear_m_s: float = setting(0.4, 'top forward speed', unit='m/s', range=(0.001, 10.0),
+                                    name='linear.x.max_velocity')
+    max_angular_rad_s: float = setting(1.0, 'top turn rate', unit='rad/s',
+                                       range=(0.001, 100.0), name='angular.z.max_velocity')
+    max_linear_accel_m_s2: float = setting(0.2, 'forward acceleration limit', unit='m/s^2',
+                                           range=(0.001, 100.0),
+                                           name='linear.x.max_acceleration')
+    max_angular_accel_rad_s2: float = setting(1.0, 'turn-rate acceleration limit',
+                                              unit='rad/s^2', range=(0.001, 1000.0),
+                                              name='angular.z.max_acceleration')
+    max_wheel_speed_rad_s: float = shared(MAX_WHEEL_SPEED_RAD_S)
+    min_wheel_speed_rad_s: float = shared(MIN_WHEEL_SPEED_RAD_S)
+    cmd_vel_timeout_s: float = setting(0.5, 'a command older than this brings the rover to '
+                                       'rest; a TwistStamped older than this by its stamp is '
+                                       'refused', unit='s', range=(0.01, 60.0),
+                                       name='cmd_vel_timeout')
+    cmd_vel_stamp_tolerance_s: float = setting(0.1, 'a TwistStamped stamped more than this '
+                                               'ahead of the node\'s clock is refused',
+                                               unit='s', range=(0.0, 60.0),
+                                               name='cmd_vel_stamp_tolerance')
 
     def __post_init__(self) -> None:
-        for name in ('max_linear_m_s', 'max_angular_rad_s', 'max_linear_accel_m_s2',
-                     'max_angular_accel_rad_s2', 'max_wheel_speed_rad_s', 'cmd_vel_timeout_s'):
-            v.real_scalar(name, getattr(self, name), positive=True)
-        v.real_scalar('cmd_vel_stamp_tolerance_s', self.cmd_vel_stamp_tolerance_s,
-                      nonnegative=True)
-        v.real_scalar('min_wheel_speed_rad_s', self.min_wheel_speed_rad_s)
+        check(self)
         if self.min_wheel_speed_rad_s >= self.max_wheel_speed_rad_s:
             raise ValueError('min_wheel_speed_rad_s must be below max_wheel_speed_rad_s, found '
                              f'{self.min_wheel_speed_rad_s} and {self.max_wheel_speed_rad_s}')

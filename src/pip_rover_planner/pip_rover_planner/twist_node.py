@@ -39,6 +39,7 @@ from sensor_msgs.msg import JointState
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry
+from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, build, rows
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
 from .twist import TwistLimits, TwistToWheels
@@ -49,36 +50,16 @@ PARAMETERS: list[ru.Param] = [
     P('enabled', True, 'publish wheel references (exactly one of path_planner and '
       'twist_to_wheels may be enabled)'),
     P('use_stamped', True, 'cmd_vel is geometry_msgs/TwistStamped (false: Twist)', fixed=True),
-    P('cmd_vel_timeout', 0.5, 'a command older than this (s) brings the rover to rest; a '
-      'TwistStamped older than this by its stamp is refused', (0.01, 60.0)),
-    P('cmd_vel_stamp_tolerance', 0.1, 'a TwistStamped stamped more than this (s) ahead of '
-      'the node\'s clock is refused', (0.0, 60.0)),
-    P('linear.x.max_velocity', 0.4, 'top forward speed in m/s', (0.001, 10.0)),
-    P('linear.x.max_acceleration', 0.2, 'forward acceleration limit in m/s^2', (0.001, 100.0)),
-    P('angular.z.max_velocity', 1.0, 'top turn rate in rad/s', (0.001, 100.0)),
-    P('angular.z.max_acceleration', 1.0, 'turn-rate acceleration limit in rad/s^2',
-      (0.001, 1000.0)),
-    P('max_wheel_speed_rad_s', 5.76, 'wheel-speed limit (55 rpm in the paper)', (0.01, 1000.0)),
-    P('min_wheel_speed_rad_s', 0.0, 'lowest wheel reference (0: the wheels do not reverse)',
-      (-1000.0, 1000.0)),
-    P('wheel_radius_m', 0.1, 'wheel radius r', (1e-3, 10.0)),
-    P('track_m', 0.5, 'track H', (1e-3, 100.0)),
-    P('sample_rate_hz', 20.0, 'the I/O node\'s sample rate', (1.0, 1000.0), fixed=True),
+    *rows(TwistLimits),
+    *rows(DriveGeometry),
+    SAMPLE_RATE_HZ,
     WAIT_FOR_NODES,
-    P('joint_names', ['left_wheel_joint', 'right_wheel_joint'],
-      'JointState names of the left and right wheel', fixed=True),
+    JOINT_NAMES,
 ]
 
 
 def limits_from_parameters(v: dict[str, Any]) -> TwistLimits:
-    return TwistLimits(
-        geometry=DriveGeometry(v['wheel_radius_m'], v['track_m']),
-        max_linear_m_s=v['linear.x.max_velocity'], max_angular_rad_s=v['angular.z.max_velocity'],
-        max_linear_accel_m_s2=v['linear.x.max_acceleration'],
-        max_angular_accel_rad_s2=v['angular.z.max_acceleration'],
-        max_wheel_speed_rad_s=v['max_wheel_speed_rad_s'],
-        min_wheel_speed_rad_s=v['min_wheel_speed_rad_s'], cmd_vel_timeout_s=v['cmd_vel_timeout'],
-        cmd_vel_stamp_tolerance_s=v['cmd_vel_stamp_tolerance'])
+    return build(TwistLimits, v, geometry=build(DriveGeometry, v))
 
 
 class TwistToWheelsNode(Node):

@@ -33,6 +33,7 @@ plan; the per-sample values are not).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -99,8 +100,12 @@ class HeadlessMission:
         from .sim_spec import config_from_parameters as sim_config
         from .sim_spec import fix_config_from_parameters
 
+        from .mission import node_renamed
+        renamed = node_renamed()
+
         def values(node: str, spec) -> dict[str, Any]:
-            return resolve(spec, node_parameters(data, node), node)
+            return resolve(spec, node_parameters(data, node), node, renamed.get(node, ()),
+                           warn=lambda m: print(f'{node}: warning: {m}', file=sys.stderr))
 
         self.sides = SIDES
         sim = values('rover_sim', LOOP_PARAMETERS + SIM)
@@ -120,9 +125,9 @@ class HeadlessMission:
             self.controllers[side] = WheelController(controller_config(v), lock_step=True)
 
         odo = values('odometry', ODOMETRY)
-        if [odo['left_joint'], odo['right_joint']] != list(sim['joint_names']):
+        if list(odo['joint_names']) != list(sim['joint_names']):
             # The graph's odometry would take no sample: say so rather than run another graph.
-            raise ValueError(f'odometry\'s joints {[odo["left_joint"], odo["right_joint"]]} are '
+            raise ValueError(f'odometry\'s joints {odo["joint_names"]} are '
                              f'not rover_sim\'s joint_names {list(sim["joint_names"])}: odometry '
                              'would hear no wheel speeds')
         os_ = setup_from_parameters(odo)

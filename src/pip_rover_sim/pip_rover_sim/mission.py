@@ -136,6 +136,12 @@ def node_specs() -> dict[str, list]:
             'path_planner': planner_spec.PARAMETERS, 'odometry': odometry_spec.PARAMETERS}
 
 
+def node_renamed() -> dict[str, list]:
+    """The old parameter names each mission node still reads (with a warning)."""
+    from pip_rover_planner import odometry_spec, planner_spec
+    return {'path_planner': planner_spec.RENAMED, 'odometry': odometry_spec.RENAMED}
+
+
 def override_value(node: str, name: str, text: str, spec) -> object:
     """``--set NODE:NAME=TEXT`` read as the parameter's own type: a number as Python reads
     one (``1e1``, ``0.5``; an integer for a real one is taken as real), a string as given

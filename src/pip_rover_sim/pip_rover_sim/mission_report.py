@@ -256,11 +256,12 @@ def plan_status_dict(msg) -> dict[str, Any]:
 def param(data: dict, node: str, name: str):
     """A mission node's parameter from a params file's contents, else its spec's default
     (never a default of its own)."""
-    given = node_parameters(data, node)
-    if name in given:
-        return given[name]
-    from .mission import node_specs
-    return next(p.default for p in node_specs()[node] if p.name == name)
+    from pip_rover_common.params import resolve
+
+    from .mission import node_renamed, node_specs
+    values = resolve(node_specs()[node], node_parameters(data, node), node,
+                     node_renamed().get(node, ()), warn=lambda _message: None)
+    return values[name]
 
 
 def mission_metadata(*, params: dict, config: str, ended: str, end_stamp_ns: int | None,

@@ -16,19 +16,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pip_rover_common import validate as v
+from pip_rover_common.params import Param, check, setting, shared
 from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D, integrate_pose
-from pip_rover_control.tdc import TransferFunction
+from pip_rover_control.tdc import PAPER_MODELS, TransferFunction
 from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
 
 SIDES = ('left', 'right')
-
-#: The paper's motor models, eq. (14) in the eq. (7) sign convention.
-PAPER_MODELS = {
-    'left': TransferFunction(a=[-0.25], b=[1.2639], delay=1, sample_time_s=0.05),
-    'right': TransferFunction(a=[-0.2507], b=[0.9572], delay=1, sample_time_s=0.05),
-}
-
+#: The drive's saturation and static friction, the same for both motors.
+DRIVE_MIN = Param('drive_min', 0.0, 'actuator saturation: lowest drive', (-100.0, 100.0),
+                  unit='%')
+DRIVE_MAX = Param('drive_max', 100.0, 'actuator saturation: highest drive', (-100.0, 100.0),
+                  unit='%')
+DEAD_ZONE = Param('dead_zone_percent', 0.0, 'static friction: a motor gets the command less '
+                  'this much (toward 0; nothing below it)', (0.0, 100.0), unit='%')
 
 @dataclass(frozen=True)
 class MotorConfig:
@@ -43,15 +43,18 @@ class MotorConfig:
     """
 
     model: TransferFunction
-    gain_mismatch: float = 1.0
-    pole_mismatch: float = 1.0
-    dead_zone_percent: float = 0.0
-    u_min: float = 0.0
-    u_max: float = 100.0
-    radius_m: float | None = None
-    slip: float = 0.0
-    tach_gain: float = 1.0
-    tach_bias_rad_s: float = 0.0
+    gain_mismatch: float = setting(1.0, 'factor on the motor gain (B)', range=(0.01, 100.0))
+    pole_mismatch: float = setting(1.0, 'factor on the motor a coefficients', range=(0.0, 10.0))
+    dead_zone_percent: float = shared(DEAD_ZONE)
+    u_min: float = shared(DRIVE_MIN)
+    u_max: float = shared(DRIVE_MAX)
+    radius_m: float = setting(0.0, 'true wheel radius (0: wheel_radius_m)', unit='m',
+                              range=(0.0, 10.0))
+    slip: float = setting(0.0, 'fraction of the wheel\'s ground speed lost', range=(0.0, 0.9))
+    tach_gain: float = setting(1.0, 'tachometer gain (reading per true rad/s)',
+                               range=(0.01, 100.0))
+    tach_bias_rad_s: float = setting(0.0, 'tachometer bias', unit='rad/s',
+                                     range=(-100.0, 100.0))
     #: The parameter prefix in messages (``'left'``: ``left.a``); '' for none.
     side: str = ''
 
@@ -59,17 +62,11 @@ class MotorConfig:
         return f'{self.side}.{field_name}' if self.side else field_name
 
     def __post_init__(self) -> None:
-        for name in ('gain_mismatch', 'pole_mismatch', 'tach_gain'):
-            v.real_scalar(self._name(name), getattr(self, name), positive=True)
-        v.real_scalar('dead_zone_percent', self.dead_zone_percent, nonnegative=True)
-        v.real_scalar(self._name('tach_bias_rad_s'), self.tach_bias_rad_s)
-        if self.radius_m is not None:
-            v.real_scalar(self._name('radius_m'), self.radius_m, positive=True)
-        if not 0.0 <= self.slip < 1.0:
-            raise ValueError(f'{self._name("slip")} must be in [0, 1), found {self.slip}')
+        check(self, f'{self.side}.' if self.side else '')
         self.true_model()                       # the true motor must be stable
         if not self.u_min < self.u_max:
-            raise ValueError(f'u_min must be < u_max, found {self.u_min} and {self.u_max}')
+            raise ValueError(f'drive_min must be below drive_max, found {self.u_min} and '
+                             f'{self.u_max}')
 
     def true_model(self) -> TransferFunction:
         m = self.model
@@ -94,15 +91,18 @@ class SimConfig:
     left: MotorConfig = field(default_factory=lambda: MotorConfig(PAPER_MODELS['left']))
     right: MotorConfig = field(default_factory=lambda: MotorConfig(PAPER_MODELS['right']))
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
-    tach_noise_std_rad_s: float = 0.0
-    tach_quantum_rad_s: float = 0.0
-    slip_noise_std: float = 0.0
+    tach_noise_std_rad_s: float = setting(0.0, 'tachometer noise standard deviation',
+                                          unit='rad/s', range=(0.0, 100.0))
+    tach_quantum_rad_s: float = setting(0.0, 'tachometer quantisation step (0: none)',
+                                        unit='rad/s', range=(0.0, 100.0))
+    slip_noise_std: float = setting(0.0, 'standard deviation of each wheel\'s slip from sample '
+                                    'to sample', range=(0.0, 0.5))
     initial_pose: Pose2D = field(default_factory=Pose2D)
-    seed: int = 0
+    seed: int = setting(0, 'random seed of the tachometer noise', range=(0, 2 ** 31 - 1),
+                        fixed=True)
 
     def __post_init__(self) -> None:
-        for name in ('tach_noise_std_rad_s', 'tach_quantum_rad_s', 'slip_noise_std'):
-            v.real_scalar(name, getattr(self, name), nonnegative=True)
+        check(self)
         if not math.isclose(self.left.model.sample_time_s, self.right.model.sample_time_s):
             raise ValueError('both motor models must have the same sample_time_s, found '
                              f'{self.left.model.sample_time_s} and {self.right.model.sample_time_s}')
@@ -112,8 +112,7 @@ class SimConfig:
         return self.left.model.sample_time_s
 
     def radius(self, side: str) -> float:
-        r = getattr(self, side).radius_m
-        return self.geometry.wheel_radius_m if r is None else r
+        return getattr(self, side).radius_m or self.geometry.wheel_radius_m
 
 
 class RoverPlant:
@@ -224,16 +223,18 @@ class PoseFixConfig:
     none), out ``latency_s`` after the sample it is of.  A negative
     ``heading_noise_std_rad`` means the fix has no heading."""
 
-    rate_hz: float = 0.0
-    noise_std_m: float = 0.05
-    heading_noise_std_rad: float = -1.0
-    latency_s: float = 0.0
+    rate_hz: float = setting(0.0, 'absolute pose fixes on sim/pose_fix per second (0: none)',
+                             unit='Hz', range=(0.0, 1000.0))
+    noise_std_m: float = setting(0.05, 'fix position noise standard deviation', unit='m',
+                                 range=(1e-6, 100.0))
+    heading_noise_std_rad: float = setting(-1.0, 'fix heading noise standard deviation (< 0: '
+                                           'the fix has no heading)', unit='rad',
+                                           range=(-1.0, 10.0))
+    latency_s: float = setting(0.0, 'a fix comes out this long after the sample it is of',
+                               unit='s', range=(0.0, 10.0))
 
     def __post_init__(self) -> None:
-        for name in ('rate_hz', 'latency_s'):
-            v.real_scalar(f'pose_fix.{name}', getattr(self, name), nonnegative=True)
-        v.real_scalar('pose_fix.noise_std_m', self.noise_std_m, positive=True)
-        v.real_scalar('pose_fix.heading_noise_std_rad', self.heading_noise_std_rad)
+        check(self, 'pose_fix.')
 
     def every(self, sample_time_s: float) -> int:
         """Samples between fixes (0: no fixes)."""

@@ -16,6 +16,7 @@ import scipy.signal
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
+from pip_rover_common.params import check, setting
 
 
 @dataclass(frozen=True)
@@ -40,24 +41,24 @@ class PRBSSpec:
         Limits the levels must stay within.
     """
 
-    nbits: int = 7
-    clock_period: int = 2
-    operating_points: tuple[float, ...] = (40.0,)
-    amplitude: float = 15.0
-    periods: int = 1
-    settle_samples: int = 40
+    nbits: int = setting(7, 'shift-register length: 2^nbits - 1 bits per period',
+                         range=(2, 20), fixed=True)
+    clock_period: int = setting(2, 'samples per PRBS bit', range=(1, 1000), fixed=True)
+    operating_points: tuple[float, ...] = setting([40.0], 'centre drive levels, one segment '
+                                                  'each', unit='%', fixed=True)
+    amplitude: float = setting(15.0, 'half the PRBS step', unit='%', range=(0.0, 100.0),
+                               fixed=True)
+    periods: int = setting(1, 'PRBS periods per operating point', range=(1, 1000), fixed=True)
+    settle_samples: int = setting(40, 'samples held at each operating point first',
+                                  range=(0, 100000), fixed=True)
     u_min: float = 0.0
     u_max: float = 100.0
 
     def __post_init__(self) -> None:
-        if not 2 <= int(self.nbits) <= 32:
-            raise ValueError(f'nbits must be in 2..32, found {self.nbits}')
-        if int(self.clock_period) < 1 or int(self.periods) < 1 or int(self.settle_samples) < 0:
-            raise ValueError('clock_period and periods must be >= 1 and settle_samples >= 0, '
-                             f'found {self.clock_period}, {self.periods}, {self.settle_samples}')
+        check(self, 'prbs.')
         if not self.operating_points:
-            raise ValueError('operating_points must have at least one level')
-        v.real_scalar('amplitude', self.amplitude, positive=True)
+            raise ValueError('prbs.operating_points must have at least one level')
+        v.real_scalar('prbs.amplitude', self.amplitude, positive=True)
         for op in self.operating_points:
             lo, hi = op - self.amplitude, op + self.amplitude
             if lo < self.u_min or hi > self.u_max:

@@ -16,12 +16,12 @@ from .design import (
                      step_metrics,
 )
 from .law import ActuatorLimits, ControlOutput, PIPLaw
-from .model import Y_UNITS_TO_RAD_S, TransferFunction
+from .model import PAPER_MODELS, Y_UNITS_TO_RAD_S, TransferFunction
 from .modelfile import load_model, save_model
 from .nmss import NMSS, UncontrollableError, check_controllable, nmss
 
 __all__ = [
-    'ActuatorLimits', 'ControlOutput', 'DesignError', 'NMSS', 'PIPDesign', 'PIPLaw',
+    'ActuatorLimits', 'ControlOutput', 'DesignError', 'NMSS', 'PAPER_MODELS', 'PIPDesign', 'PIPLaw',
     'StepMetrics', 'TransferFunction', 'UncontrollableError', 'Y_UNITS_TO_RAD_S',
     'check_controllable', 'closed_loop_tf', 'gains_design', 'load_model', 'lq_design', 'matched_design',
     'nmss', 'pole_design', 'save_model', 'step_metrics',

@@ -206,3 +206,11 @@ class ModelSimulator:
         self._y = [y_next] + self._y[:-1]
         self.y = y_next
         return y_next
+
+
+#: The paper's identified motor models (eqs. 13-14, rpm per percent of drive at 20 Hz):
+#: the controllers' default models and the simulated rover's true motors.
+PAPER_MODELS = {
+    'left': TransferFunction(a=[-0.25], b=[1.2639], delay=1, sample_time_s=0.05),
+    'right': TransferFunction(a=[-0.2507], b=[0.9572], delay=1, sample_time_s=0.05),
+}
