@@ -110,13 +110,15 @@ def relay_floor(ticks: int) -> float:
     its ground truth (Odometry: the recorder); each controller answers its speed with a
     command (rover_sim); odometry answers joint_states with odom (the planner, the
     recorder); the planner answers odom with both references (a controller each, and
-    rover_sim's raw listener) and plan/wheel_reference (the recorder).  The next tick starts
+    rover_sim's raw listener), plan/wheel_reference and plan/sample (the recorder).  The
+    next tick starts
     when both commands are in.
     """
     import rclpy
     from nav_msgs.msg import Odometry
     from rclpy.context import Context
     from rclpy.node import Node
+    from pip_rover_interfaces.msg import PlanSample
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -133,12 +135,14 @@ def relay_floor(ticks: int) -> float:
             'joints': sim.create_publisher(JointState, 'joint_states', 100),
             'truth': sim.create_publisher(Odometry, 'sim/ground_truth', 100),
             'odom': odo.create_publisher(Odometry, 'odom', 100),
-            'plan_ref': plan.create_publisher(JointState, 'plan/wheel_reference', 100)}
+            'plan_ref': plan.create_publisher(JointState, 'plan/wheel_reference', 100),
+            'plan_sample': plan.create_publisher(PlanSample, 'plan/sample', 100)}
     state = {'k': 0, 'answers': 0, 'done': threading.Event()}
     speed_msg = JointState(name=['w'], velocity=[1.0])
     joints_msg = JointState(name=['l', 'r'], position=[0.0, 0.0], velocity=[1.0, 1.0],
                             effort=[1.0, 1.0])
     odom_msg, ref_msg = Odometry(), JointState(name=['l', 'r'], velocity=[1.0, 1.0])
+    sample_msg = PlanSample()
 
     def tick() -> None:
         pubs['clock'].publish(Clock())
@@ -161,6 +165,7 @@ def relay_floor(ticks: int) -> float:
         for s in ('left', 'right'):
             pubs[f'ref_{s}'].publish(speed_msg)
         pubs['plan_ref'].publish(ref_msg)
+        pubs['plan_sample'].publish(sample_msg)
 
     for s in ('left', 'right'):
         ctrl = nodes[s]
@@ -177,7 +182,8 @@ def relay_floor(ticks: int) -> float:
     odo.create_subscription(JointState, 'joint_states', lambda _m: pubs['odom'].publish(odom_msg), 100)
     plan.create_subscription(Odometry, 'odom', on_odom, 100)
     for topic, kind in (('joint_states', JointState), ('sim/ground_truth', Odometry),
-                        ('odom', Odometry), ('plan/wheel_reference', JointState)):
+                        ('odom', Odometry), ('plan/wheel_reference', JointState),
+                        ('plan/sample', PlanSample)):
         mon.create_subscription(kind, topic, lambda _m: None, 100)
     t_end = time.monotonic() + 5.0
     while time.monotonic() < t_end and not all(      # every writer matched its readers

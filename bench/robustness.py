@@ -23,7 +23,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from _common import ROOT, write_result  # noqa: E402  (applies the network rule)
+from _common import ROOT, write_page, write_result  # noqa: E402  (applies the network rule)
 
 from pip_rover_common.procs import executable_path  # noqa: E402
 
@@ -198,7 +198,10 @@ def main() -> int:
                     help='only write the tables and the plot again from a bench_robustness.json')
     args = ap.parse_args()
     if args.tables_from:
-        write_tables(json.loads(Path(args.tables_from).read_text())['rows'])
+        summary = json.loads(Path(args.tables_from).read_text())
+        write_tables(summary['rows'])
+        # The page of the run whose record this is (its figures, its tables).
+        write_page('robustness', summary, (ROOT / 'results' / 'robustness.md').read_text())
         print((ROOT / 'results' / 'robustness.md').read_text())
         return 0
     base = int(os.environ.get('ROS_DOMAIN_ID', '1'))
@@ -232,7 +235,7 @@ def main() -> int:
                'target_cases': len(applies), 'target_met': sum(r['meets'] for r in applies),
                'unsafe_runs': sum(not r['safe'] for r in rows if 'error' not in r),
                'wall_s': round(time.monotonic() - t0, 1), 'rows': rows}
-    write_result('robustness', summary)
+    write_result('robustness', summary, (ROOT / 'results' / 'robustness.md').read_text())
     print(condensed(rows))
     return 0
 

@@ -4,13 +4,13 @@
 rover_sim (real time, 20 Hz), both pip_controllers, odometry and path_planner
 run as the mission runs them, and the planner repeats the mission: each time
 ``plan/finished`` turns true, this runner moves the mission on, with one atomic
-SetParameters call to path_planner (``start.*`` at the rover's pose and the
+SetParameters call to path_planner (``initial_pose.*`` at the rover's pose and the
 obstacle 10 m ahead of it, as in the paper's mission). So the rover drives one
 20 m leg around an obstacle after another, for the whole run. Beside it, the
 baseline of ``bench/wheel_loop.py``: a second rover_sim in ``/relay`` answered
 by two bare rclpy relays.
 
-Every minute it records, into ``results/soak.csv``:
+Every ``--every`` seconds (15) it records, into ``results/soak.csv``:
 
 * missed samples and watchdog stops (rover_sim's io/statistics, both wheels);
 * the measurement -> command latency p99 of the controllers and of the bare
@@ -83,11 +83,14 @@ def slope_per_hour(t_s: list[float], y: list[float]) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--duration', type=float, default=60.0, help='run length in s (default 60)')
-    ap.add_argument('--every', type=float, default=60.0, help='seconds between records (default 60)')
+    ap.add_argument('--every', type=float, default=15.0, help='seconds between records (default 15)')
     ap.add_argument('--warmup', type=float, help='seconds left out of the growth fits (default: 600 '
                     's, the 12 000-sample windows the nodes keep, for runs of 30 min or more; else '
                     'the first record)')
     args = ap.parse_args()
+    if not 0 < args.every <= args.duration / 2:
+        ap.error(f'--every {args.every:g} must be above 0 and at most half of --duration '
+                 f'{args.duration:g}: the growth fits need two records at least')
 
     import rclpy
     from nav_msgs.msg import Odometry

@@ -46,8 +46,18 @@ def main(argv: list[str]) -> int:
     def send(speed: float) -> None:
         pub.publish(JointState(name=[joint], velocity=[speed]))   # stamp 0: from the next sample on
 
-    node.create_timer(0.05, lambda: send(args.speed))
     try:
+        # Wait for the controller and the I/O node (a node started just before may still
+        # be starting), as `ros2 topic pub` waits for a matching subscription.
+        deadline = node.get_clock().now().nanoseconds + 30 * 10**9
+        while not (pub.get_subscription_count()
+                   and node.count_publishers(f'wheel/{args.side}/speed')):
+            if node.get_clock().now().nanoseconds > deadline:
+                print(f'wheel_reference.py: error: no controller of the {args.side} wheel, or no '
+                      'speed samples, within 30 s; is the graph running?', file=sys.stderr)
+                return 1
+            rclpy.spin_once(node, timeout_sec=0.05)
+        node.create_timer(0.05, lambda: send(args.speed))
         end = node.get_clock().now().nanoseconds + int(args.seconds * 1e9)
         while rclpy.ok() and node.get_clock().now().nanoseconds < end:
             rclpy.spin_once(node, timeout_sec=0.05)

@@ -395,9 +395,9 @@ def decodes_as_rclpy_does(bag, prefix: str) -> None:
                 assert same(decoded, deserialize_message(message.data, message_class(schema.name))), \
                     channel.topic
                 types.add(schema.name)
-    assert types == {'pip_rover_interfaces/msg/ClosedLoop', 'pip_rover_interfaces/msg/PlanStatus',
-                     'pip_rover_interfaces/msg/LockStep', 'pip_rover_interfaces/msg/NodeReady',
-                     'pip_rover_interfaces/msg/IOStatistics'}
+    # Every message the interface package defines goes out in a mission, and decodes so.
+    assert types == {f'pip_rover_interfaces/msg/{p.stem}'
+                     for p in (ROOT / 'src' / 'pip_rover_interfaces' / 'msg').glob('*.msg')}
 
 
 def latched_stamps(bag) -> int:
@@ -686,10 +686,9 @@ def test_record_puts_data_on_disk_as_it_goes_and_a_full_disk_exits_1(tmp_path):
 
 
 def test_goal_reached_is_the_own_final_estimate_within_the_planners_tolerance():
-    """The planner said "goal reached" at the end of its plan, and the run ended 0.72 m
-    from the goal while the summary's goal_reached still said true.  It is now what the
-    summary states: the final estimate (fused if there are fixes, else odometry's) within
-    the planner's tolerance, whatever the planner said earlier."""
+    """A planner may say "goal reached" at the end of its plan and the run still end 0.72 m
+    from the goal: the summary's goal_reached is the final estimate (fused if there are
+    fixes, else odometry's) within the planner's tolerance, whatever the planner said."""
     import numpy as np
 
     from pip_rover_common.kinematics import DriveGeometry

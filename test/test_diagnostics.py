@@ -106,7 +106,7 @@ def ru_sim():
 def test_odometry_says_once_that_it_rejects_samples_and_once_that_they_are_back(executor, capfd):
     """60 samples with a non-finite speed, then good ones: one WARN line, one INFO line,
     the WARN state on diagnostics at once, and OK again a second after the last bad one
-    (the old code logged the WARN at every 1 Hz report while it lasted)."""
+    (not a WARN line at every 1 Hz report while it lasts)."""
     from pip_rover_planner.odometry_node import OdometryNode
     odo = make_node(executor, OdometryNode, 'odometry', {})
     listener = make_node(executor, Listener, 'listener')

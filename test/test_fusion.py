@@ -305,8 +305,9 @@ def test_odometry_reset_service_is_private(executor):
     (Pose2D(), np.diag([0.01, 0.01, 0, 0, 0, 1e6]) + np.eye(6, k=1) * 0.5, 'not symmetric'),
 ])
 def test_a_fix_that_is_not_finite_or_not_psd_is_refused(pose, cov, why):
-    """A NaN position was applied and made the fused pose NaN for good; three fixes with
-    a variance of -1 passed the gate with a negative distance and threw the pose 12 m."""
+    """A NaN position would make the fused pose NaN for good, and three fixes with a
+    variance of -1 would pass the gate with a negative distance and throw the pose 12 m:
+    each is refused."""
     with pytest.raises(ValueError, match=why):
         Fix.from_pose_covariance(1.0, pose, cov.ravel())
     C = np.array([[0.01, 0.02], [0.02, 0.01]])                  # symmetric, eigenvalue < 0
@@ -322,9 +323,9 @@ def _moving(f, k0, n, w=4.0):
 
 
 def test_a_reset_while_moving_lets_the_next_fixes_place_the_rover():
-    """~/reset at (9.2, -5.8) while fusing: the fused pose went back to (0, 0) with its
-    initial prior and every correct fix after it was gated, for good. Reset with known
-    false: the next fixes are applied, and the pose is back within a fix's noise."""
+    """~/reset at (9.2, -5.8) while fusing: with the initial prior at (0, 0) every correct
+    fix after it would be gated, for good. Reset with known false: the next fixes are
+    applied, and the pose is back within a fix's noise."""
     rng = np.random.default_rng(5)
     f = PoseFusion(FusionConfig(geometry=G))
     start = Pose2D(9.2, -5.8, 0.0)

@@ -114,3 +114,44 @@ def test_a_params_file_of_the_wrong_type_is_refused_as_rclpy_refuses_it():
                         ({'names': [1, 2]}, 'is string_array, found integer_array')):
         with pytest.raises(ValueError, match=says):
             resolve(spec, given, 'n')
+
+
+def _plan_and_truth(config, overrides=None):
+    import numpy as np
+
+    from pip_rover_sim import mission
+    from pip_rover_sim.mission_report import plan_velocity, true_velocity
+    import tempfile
+    from pathlib import Path
+    setup = mission.prepare(ROOT / 'config' / config, overrides or {}, Path(tempfile.mkdtemp()))
+    rec, summary = _headless(setup, None)
+    (px, py), (tx, ty) = plan_velocity(rec), true_velocity(rec)
+    ok = np.isfinite(px)
+    return rec, summary, float(np.sqrt(np.mean((np.hypot(px - tx, py - ty)[ok]) ** 2)))
+
+
+def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
+    """mission.csv's plan columns are the plan's own pose and twist at each sample: the
+    pose follows the twist (eqs. 1-5, to the sampling), the plan ends at rest on the goal,
+    and in closed loop the achieved velocity follows the plan's, in the world frame.
+
+    Target: 0.05 m/s RMS on the default job. Measured: 0.057 m/s, not met: with the
+    paper's gains the right wheel's loop settles in 104 samples, and the equalised wheels
+    lag the plan on the ramps and round each arc of the S-curve (0.21 m/s at the start
+    ramp, 0.08 m/s on the arcs). The matched configuration meets it (0.021 m/s); open loop
+    (the paper's law) misses it by far."""
+    import numpy as np
+    rec, summary, rms = _plan_and_truth('rover.yaml')
+    T = rec.sample_time_s
+    x, y, yaw, v = (rec.col(c) for c in ('plan_x', 'plan_y', 'plan_yaw', 'plan_v'))
+    ok = np.isfinite(x)
+    assert ok[1:].all() and not ok[0]              # sample 0 is answered at rest, unplanned
+    # The plan's pose follows its twist: exact arcs, so the chord per sample is v T.
+    step = np.hypot(np.diff(x[ok]), np.diff(y[ok]))
+    np.testing.assert_allclose(step, (v[ok][:-1] * T), atol=2e-3)
+    assert v[ok][-1] == 0.0 and rec.col('plan_w')[ok][-1] == 0.0
+    assert abs(x[ok][-1] - 20.0) < 0.15 and abs(y[ok][-1]) < 1e-4   # the goal, less the lag trim
+    assert 0.05 < rms < 0.06, rms
+    assert _plan_and_truth('rover_matched.yaml')[2] < 0.05
+    open_loop = _plan_and_truth('rover.yaml', {'path_planner': {'tracking.mode': 'open_loop'}})
+    assert open_loop[2] > 0.2

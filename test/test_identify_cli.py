@@ -65,7 +65,7 @@ def test_search_json_model_file_plot_and_pip_design(data, tmp_path):
     k = json.loads(design.stdout)['gains']
     np.testing.assert_allclose(k, [0.2580, -0.0384], atol=3e-3)
     # The model file holds the estimate's covariance, whose diagonal is the standard errors'
-    # squares; pip_design's Monte Carlo draws from it (issue 14, section 3).
+    # squares; pip_design's Monte Carlo draws from it.
     cov = np.array(meta['covariance'])
     np.testing.assert_allclose(np.sqrt(np.diag(cov)), se, rtol=1e-9)
     env = tmp_path / 'envelope.png'
@@ -141,8 +141,9 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path):
 
 
 def test_binary_data_out_of_range_values_and_a_missing_out_directory(tmp_path):
-    """Issue 15, defect 7: a binary input named no file, values near 1e300 gave "Array must
-    not contain infs or NaNs", and --out /nonexistent/dir/x.yaml created the directories."""
+    """A binary input is named in one line, values near 1e300 are refused by name (not as
+    "Array must not contain infs or NaNs"), and --out /nonexistent/dir/x.yaml is refused
+    rather than creating the directories."""
     binary = tmp_path / 'binary.csv'
     binary.write_bytes(bytes(range(256)) * 4)
     res = identify(binary, '--input', 'u', '--output', 'y', '--orders', '1', '1', '1', check=False)

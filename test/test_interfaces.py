@@ -43,7 +43,8 @@ def rihs01(type_description_msg: dict) -> str:
 
 
 def test_the_package_has_the_messages_the_graph_uses():
-    assert MESSAGES == ['ClosedLoop', 'IOStatistics', 'LockStep', 'NodeReady', 'PlanStatus']
+    assert MESSAGES == ['ClosedLoop', 'IOStatistics', 'LockStep', 'NodeReady', 'PlanSample',
+                        'PlanStatus']
 
 
 @pytest.mark.parametrize('name', MESSAGES)

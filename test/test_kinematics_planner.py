@@ -87,7 +87,7 @@ def test_odometry_exact_on_arcs_and_covariance():
     assert np.all(np.linalg.eigvalsh(C) >= -1e-15)
     odo.update(math.nan, 1.0, 99.0)
     assert odo.rejected == 1 and odo.skipped == 0
-    # Issue 15, defect 6: absurd speeds (a corrupt reading) are rejected, the pose kept.
+    # Absurd speeds (a corrupt reading) are rejected, the pose kept.
     before = odo.pose
     odo.update(1e30, 1e30, (n + 1) * T)
     odo.update(1e30, -1e30, (n + 2) * T)
@@ -233,7 +233,7 @@ def test_config_validation():
 
 
 def test_a_stop_plan_without_segments_can_be_replanned_from():
-    """Issue 15, defect 1-2: an obstacle too large (or absurdly far out) gives a stop plan;
+    """An obstacle too large (or absurdly far out) gives a stop plan;
     one made at the stop point has no segments, and asking it for its segment (as a replan
     does) must not fail."""
     cfg = PlannerConfig(geometry=G)

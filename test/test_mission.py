@@ -357,7 +357,7 @@ def test_params_files_are_installed_and_found_outside_the_tree(tmp_path, monkeyp
 
 
 def test_a_killed_mission_leaves_no_node_behind(tmp_path):
-    """Issue 15, defect 9: kill -9 the runner mid-run; within 2 s every node it started
+    """kill -9 the runner mid-run; within 2 s every node it started
     (found by the run's own params file on their command lines) has stopped by itself."""
     import os
     import signal

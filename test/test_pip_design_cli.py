@@ -54,8 +54,8 @@ def test_model_file(tmp_path):
     (['--a', -0.2507, '--b', 0.9572, '--gains', 0.258, 2.0], 'unstable'),
     (['--a', -0.2507, '--b', 0.9572], 'exactly one design'),
     (['--model', '/nonexistent/model.yaml', '--poles', 0.5, 0.5], 'cannot read a YAML model file'),
-    # Issue 15, defect 7: six lines of numpy RuntimeWarning came before the error, and
-    # values near 1e300 said "Array must not contain infs or NaNs" or blamed controllability.
+    # Values near 1e300 are refused by name in one line, with no numpy RuntimeWarning before
+    # it, not as "Array must not contain infs or NaNs" nor blamed on controllability.
     (['--a', -0.2507, '--b', 0.9572, '--q', 1e308, 1e308, '--r', 1e-308], 'q must be within +-1e+150'),
     (['--a=-0.25', '--b', 1e300, '--poles', 0.5, 0.5], 'b must be within +-1e+150'),
     (['--a', -0.2507, '--b', 0.9572, '--bogus'], 'unrecognized arguments'),
@@ -84,7 +84,7 @@ def test_bad_model_file_layout(tmp_path):
 
 
 def test_a_binary_model_file_is_named_in_one_line(tmp_path):
-    """Issue 15, defect 7: a binary file gave a UTF-8 decode error that did not name it."""
+    """A binary model file is named in one line, not a UTF-8 decode error."""
     f = tmp_path / 'binary.yaml'
     f.write_bytes(bytes(range(256)) * 4)
     out = pip_design('--model', f, '--poles', 0.5, 0.5, check=False)

@@ -98,8 +98,8 @@ def test_reality_gap_parameters_change_live_and_are_validated(executor):
 
 
 def test_an_unstable_sim_model_is_blamed_on_its_own_parameter():
-    """Issue 15, defect 7: left.a [-3.0] was refused as 'pole_mismatch 1.0 makes the motor
-    unstable', blaming the wrong parameter."""
+    """left.a [-3.0] is refused as left.a's own fault, not as 'pole_mismatch 1.0 makes the
+    motor unstable'."""
     from pip_rover_control.tdc import TransferFunction
     from pip_rover_sim.plant import MotorConfig
     with pytest.raises(ValueError, match=r'^left.a \[-3.0\] has an open-loop pole at 3 '):

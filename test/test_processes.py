@@ -147,9 +147,8 @@ def test_separate_processes_echo_param_set_kill_and_sigterm(executor):
 
 
 def test_a_group_sigterm_is_a_normal_stop_for_rover_sim():
-    """Issue 15, defect 7: a SIGTERM to rover_sim's process group (which reaches its device
-    process as well) logged '[ERROR] the device process ended (exit code None)'. It is a
-    normal stop: no ERROR, exit code 0."""
+    """A SIGTERM to rover_sim's process group (which reaches its device process as well) is
+    a normal stop: no '[ERROR] the device process ended', exit code 0."""
     import os
 
     from helpers import own_domain_env

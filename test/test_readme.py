@@ -29,7 +29,8 @@ README = ROOT / 'README.md'
 #: The documents whose blocks run, in the order they run (each doc's files, such as a
 #: model file a later block reads, are written before its later blocks).
 DOCUMENTS = [README] + [ROOT / 'docs' / f'{name}.md' for name in (
-    'design', 'nodes', 'bags', 'tracking', 'tdc', 'robustness', 'figures', 'labjack', 'limits')]
+    'design', 'nodes', 'bags', 'tracking', 'tdc', 'robustness', 'figures', 'benchmarks',
+    'labjack', 'limits')]
 MARKERS = ('# path (a)', '# path (b)', '# both paths', '# U12')
 RUNNABLE = ('# path (b)', '# both paths')
 BLOCK_TIMEOUT_S = 300
@@ -241,3 +242,21 @@ def test_the_readme_runs_on_path_b(step, workdir):
     for line in printed:
         assert printed_line_found(line, done.stdout), (
             f'{block.label}: the README prints {line!r}, the command printed:\n{done.stdout}')
+
+
+#: Words that tell a history (issue numbers, commit ids, what the code used to do): the
+#: README, docs/, the code and the tests say what the code does (the history is
+#: CHANGELOG.md's).  Built from parts so that this file does not match itself.
+HISTORY = re.compile('|'.join([r'issue [0-9]+', 'the ' + 'card', r'at commit [0-9a-f]{7}',
+                               'no ' + 'longer', 'the old ' + 'code', 'used ' + 'to be']),
+                     re.IGNORECASE)
+
+
+def test_no_history_in_the_readme_docs_code_or_tests():
+    files = [README, *sorted((ROOT / 'docs').rglob('*.md'))] + sorted(
+        p for d in ('src', 'test') for p in (ROOT / d).rglob('*')
+        if p.suffix in ('.py', '.md', '.msg', '.yaml', '.xml', '.txt') and p.is_file())
+    found = [f'{p.relative_to(ROOT)}:{i}: {line.strip()}'
+             for p in files for i, line in enumerate(p.read_text().splitlines(), 1)
+             if HISTORY.search(line)]
+    assert not found, '\n'.join(found)

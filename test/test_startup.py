@@ -1,4 +1,4 @@
-"""Issue 15, defect 5: a bad start-up parameter is refused before the node runs, for every
+"""A bad start-up parameter is refused before the node runs, for every
 node and every ranged parameter of its spec (generated from the spec), and the one main
 of every executable turns that into one line and exit code 2 (a process check)."""
 

@@ -193,7 +193,7 @@ def test_closed_loop_tf_first_order_closed_form(model, q, r, k_paper):
 
 
 def test_monte_carlo_poles_follow_the_closed_form_of_each_drawn_model():
-    """Issue 14, section 3: for a first-order model y+ = -a y + b u with the gains
+    """For a first-order model y+ = -a y + b u with the gains
     k = [f0, -kI] kept, the closed loop's poles are the roots of
     z^2 - (1 - a - b (f0 + kI)) z + (-a - b f0) (from F - g k of the NMSS). Every draw's
     poles, and so the spread reported, must be those of its own (a, b)."""

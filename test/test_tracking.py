@@ -446,7 +446,7 @@ def test_planner_shows_the_obstacle_path_and_goal(executor):
 
 @pytest.mark.ros
 def test_planner_survives_replanning_from_a_stop_plan(executor):
-    """Issue 15, defects 1-2: obstacle.size 50 (a stop plan made at the stop point), then
+    """obstacle.size 50 (a stop plan made at the stop point), then
     obstacle.y 0, and a footprint at +-1e30 on the topic: every change is taken, none
     kills the planner, and the plan stops the rover before the obstacle."""
     from geometry_msgs.msg import Point32, PolygonStamped
@@ -476,8 +476,8 @@ def test_planner_survives_replanning_from_a_stop_plan(executor):
 
 
 def test_bad_obstacle_messages_are_said_once_per_change_and_counted(executor, capfd):
-    """Issue 15, defect 7: 25 bad obstacle messages gave 25 identical WARN lines. One line
-    per change of state, and the count on diagnostics."""
+    """25 bad obstacle messages give one WARN line per change of state, not 25 identical
+    ones, and the count on diagnostics."""
     from geometry_msgs.msg import Point32, PolygonStamped
     from rclpy.node import Node
 

@@ -314,7 +314,7 @@ def test_command_gate_reports_the_stamp_of_the_sample_it_stopped_at():
     ('design.q', [1.0, 1.0, 1.0], 'design.q has 3 entries'),
 ])
 def test_dormant_design_parameters_are_validated_too(name, value, words):
-    """Issue 15, defect 4: while design.method is lq, the gains, poles and the matched
+    """While design.method is lq, the gains, poles and the matched
     model are not used, but a parameter the node holds must still be valid."""
     from pip_rover_control.controller_node import PARAMETERS, config_from_parameters
     values = {p.name: p.default for p in PARAMETERS}
@@ -340,8 +340,8 @@ def _node_values(**changes):
 
 @pytest.mark.parametrize('name', ['model.a', 'match.a'])
 def test_an_unstable_model_is_refused_unless_meant(name):
-    """Issue 15, defect 3: model.a [-2.0] (a pole at 2) was accepted and the wheel swung
-    0/100/0/100 %. Refused by default, naming the parameter, the pole and the override."""
+    """model.a [-2.0] (a pole at 2) would swing the wheel 0/100/0/100 %: it is refused by
+    default, naming the parameter, the pole and the override."""
     from pip_rover_control.controller_node import config_from_parameters
     with pytest.raises(ValueError, match=rf'{name} \[-2.0\] has an open-loop pole at 2 .*'
                                          r'model.allow_unstable'):
@@ -389,8 +389,8 @@ def test_saturated_check_against_the_closed_forms():
 
 
 def test_limits_that_exclude_the_stop_command_are_refused():
-    """Issue 15: limits.u_min 50 was accepted, and the wheel could never be commanded below
-    50 %. Every stop sends 0, so the limits must contain it."""
+    """limits.u_min 50 would keep the wheel from ever being commanded below 50 %. Every stop
+    sends 0, so the limits must contain it."""
     from pip_rover_control.controller_node import config_from_parameters
     with pytest.raises(ValueError, match=r'limits \[50, 100\] % exclude 0'):
         config_from_parameters(_node_values(**{'limits.u_min': 50.0}))

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/LockStep.msg"
   "msg/NodeReady.msg"
   "msg/IOStatistics.msg"
+  "msg/PlanSample.msg"
   DEPENDENCIES std_msgs geometry_msgs
 )
 

@@ -12,7 +12,7 @@ from typing import Sequence
 
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Point32
-from pip_rover_interfaces.msg import PlanStatus
+from pip_rover_interfaces.msg import PlanSample, PlanStatus
 from visualization_msgs.msg import Marker, MarkerArray
 
 from pip_rover_common import msgs
@@ -42,6 +42,17 @@ def session_status(session, frame_id: str, stamp_ns: int) -> PlanStatus:
         rover_half_width_m=s.cfg.rover_half_width_m, clearance_m=s.cfg.clearance_m,
         expected_min_clearance_m=s.expected_min_clearance_m, tracking=s.status,
         finished=s.finished, design=s.design, pose_wait_timeouts=s.pose_timeouts)
+
+
+def plan_sample(stamp_ns: int, frame_id: str, plan_id: int,
+                plan: tuple[float, float, float, float, float]) -> PlanSample:
+    """The plan at one sample, as ``plan/sample`` carries it (see the message)."""
+    m = PlanSample()
+    m.header.stamp = msgs.ns_to_stamp(stamp_ns)
+    m.header.frame_id = frame_id
+    m.plan_id = int(plan_id)
+    m.x, m.y, m.yaw, m.v, m.w = plan
+    return m
 
 
 def path_poses(rows) -> list[Pose2D]:

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from pip_rover_common.kinematics import Pose2D, wrap_angle
+from pip_rover_common.kinematics import Pose2D, body_velocity, wrap_angle
 
 from .cascade import TrackingConfig, TrackingDesign, design_tracking
 from .expected_path import lag_trimmed_plan
@@ -81,11 +81,14 @@ def problem_kind(problem: str) -> str:
 
 @dataclass(frozen=True)
 class References:
-    """The wheel references for the sample stamped ``stamp_ns`` (rad/s)."""
+    """The wheel references for the sample stamped ``stamp_ns`` (rad/s), and the plan at
+    that sample: ``plan`` is ``(x, y, yaw, v, w)``, its pose (m, rad) and its body twist
+    (m/s, rad/s) there (:meth:`PlanSession.plan_at`)."""
 
     stamp_ns: int
     omega_left: float
     omega_right: float
+    plan: tuple[float, float, float, float, float]
 
 
 @dataclass
@@ -251,7 +254,7 @@ class PlanSession:
         sample = PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns) if usable else None
         out = self.tracker.step(self._k, sample, problem)
         self.stamp_ns = out_ns
-        refs = References(out_ns, out.omega_left, out.omega_right)
+        refs = References(out_ns, out.omega_left, out.omega_right, self.plan_at(self._k))
         if out.replan and self._cross_track_replan(out.replan, pose):
             self._t0_ns = out_ns + self.period_ns      # the new plan's sample 0: the next
             return refs
@@ -267,6 +270,19 @@ class PlanSession:
             self._braking = False             # at rest: silent from here on
         self._check_finished()
         return refs
+
+    def plan_at(self, k: int) -> tuple[float, float, float, float, float]:
+        """The plan in force at its sample ``k``: ``(x, y, yaw, v, w)``, its pose and its
+        body twist (from the plan's own wheel references, eqs. 3-4), before any
+        correction; past its end, the end pose at rest."""
+        plan = self.plan
+        if not 0 <= k < len(plan.t):
+            x, y, yaw = plan.poses[0 if k < 0 else -1]
+            return float(x), float(y), float(yaw), 0.0, 0.0
+        x, y, yaw = plan.poses[k]
+        v, w = body_velocity(float(plan.omega_left[k]), float(plan.omega_right[k]),
+                             self.cfg.geometry)
+        return float(x), float(y), float(yaw), float(v), float(w)
 
     def pose_timed_out(self) -> None:
         """The node answers a sample without its pose, which came too late."""

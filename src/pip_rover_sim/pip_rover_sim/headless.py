@@ -247,6 +247,7 @@ class HeadlessMission:
                 stamp, p, pose_problem(p, cov, frame, self.frame_id, 0.0, math.inf))
         if refs is not None:
             log.ref_rows[refs.stamp_ns] = (refs.omega_left, refs.omega_right)
+            log.plan_rows[refs.stamp_ns] = refs.plan
             for side, w in (('left', refs.omega_left), ('right', refs.omega_right)):
                 self._commands(side, self.controllers[side].on_reference(
                     w, refs.stamp_ns, stamp, PLANNER))

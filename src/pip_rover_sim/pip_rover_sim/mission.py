@@ -250,6 +250,7 @@ GRAPH_TOPICS = [
     ('/plan/status', 'pip_rover_interfaces/msg/PlanStatus', True),
     ('/plan/finished', 'std_msgs/msg/Bool', True),
     ('/plan/wheel_reference', 'sensor_msgs/msg/JointState', False),
+    ('/plan/sample', 'pip_rover_interfaces/msg/PlanSample', False),
     ('/graph/ready', 'pip_rover_interfaces/msg/NodeReady', True),
     ('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', False),
     ('/rosout', 'rcl_interfaces/msg/Log', False),

@@ -27,7 +27,7 @@ from .plant import SIDES
 
 COLUMNS = ('t', 'true_x', 'true_y', 'true_yaw', 'true_v', 'true_w', 'odom_x', 'odom_y',
            'odom_yaw', 'ref_left', 'ref_right', 'speed_left', 'speed_right', 'cmd_left',
-           'cmd_right')
+           'cmd_right', 'plan_x', 'plan_y', 'plan_yaw', 'plan_v', 'plan_w')
 SUMMARY_KEYS = ('final_position_error_m', 'final_heading_error_deg', 'true_final_position_error_m',
                 'true_final_heading_error_deg', 'min_obstacle_clearance_m', 'settling_samples',
                 'wheel_speed_iae', 'peak_command', 'saturation_count', 'wall_time_s',
@@ -55,6 +55,7 @@ LOG_TOPICS = {
     '/odom': 'nav_msgs/msg/Odometry',
     '/pose': 'nav_msgs/msg/Odometry',
     '/plan/wheel_reference': 'sensor_msgs/msg/JointState',
+    '/plan/sample': 'pip_rover_interfaces/msg/PlanSample',
     '/plan/status': 'pip_rover_interfaces/msg/PlanStatus',
     '/planned_path': 'nav_msgs/msg/Path',
     '/wheel/left/closed_loop': 'pip_rover_interfaces/msg/ClosedLoop',
@@ -89,6 +90,7 @@ class MissionLog:
         self.joint_rows: dict[int, tuple] = {}
         self.odom_rows: dict[int, tuple] = {}
         self.ref_rows: dict[int, tuple] = {}
+        self.plan_rows: dict[int, tuple] = {}    # the plan at the sample: x, y, yaw, v, w
         self.fused_rows: dict[int, tuple[float, float, float]] = {}
         self.truth = (0.0, 0.0, 0.0, 0.0, 0.0)
         self.last_stamp = 0
@@ -102,7 +104,8 @@ class MissionLog:
         self.handlers: dict[str, Callable[[Any], None]] = {
             '/sim/ground_truth': self._on_truth, '/joint_states': self._on_joints,
             '/odom': self._on_odom, '/pose': self._on_fused,
-            '/plan/wheel_reference': self._on_ref, '/plan/status': self._on_status,
+            '/plan/wheel_reference': self._on_ref, '/plan/sample': self._on_plan_sample,
+            '/plan/status': self._on_status,
             '/planned_path': self._on_path,
             '/wheel/left/closed_loop': self._on_loop, '/wheel/right/closed_loop': self._on_loop,
             '/sim/lock_step': self._on_lock_step}
@@ -118,6 +121,9 @@ class MissionLog:
 
     def _on_ref(self, msg) -> None:
         self.ref_rows[_ns(msg.header.stamp)] = (msg.velocity[0], msg.velocity[1])
+
+    def _on_plan_sample(self, msg) -> None:
+        self.plan_rows[_ns(msg.header.stamp)] = (msg.x, msg.y, msg.yaw, msg.v, msg.w)
 
     def _on_odom(self, msg) -> None:
         p = msg.pose.pose
@@ -202,22 +208,27 @@ class MissionLog:
         """One row per ground-truth sample, the other signals joined by stamp.
 
         Odometry and joint states share the sample's stamp; the command of sample k
-        is the effort reported with sample k + 1; the reference is the one stamped for
-        the sample (the latest at or before it, where one is missing).
+        is the effort reported with sample k + 1; the reference, and the plan, are the
+        ones stamped for the sample (the latest at or before it, where one is missing;
+        NaN for the plan before its first sample).
         """
         stamps = sorted(t for t in self.truth_rows if until_ns is None or t <= until_ns)
         ref_t = np.array(sorted(self.ref_rows), dtype=np.int64)
         ref_v = np.array([self.ref_rows[t] for t in ref_t]) if ref_t.size else np.zeros((0, 2))
+        plan_t = np.array(sorted(self.plan_rows), dtype=np.int64)
         out = []
         nan3 = (math.nan,) * 3
+        nan5 = (math.nan,) * 5
         for i, ns in enumerate(stamps):
             j = int(np.searchsorted(ref_t, ns, side='right')) - 1
             ref = tuple(ref_v[j]) if j >= 0 else (0.0, 0.0)
+            jp = int(np.searchsorted(plan_t, ns, side='right')) - 1
+            plan = self.plan_rows[int(plan_t[jp])] if jp >= 0 else nan5
             js = self.joint_rows.get(ns, (math.nan,) * 4)
             nxt = self.joint_rows.get(stamps[i + 1]) if i + 1 < len(stamps) else None
             cmd = nxt[2:4] if nxt else (math.nan, math.nan)
             out.append([(ns - stamps[0]) * 1e-9, *self.truth_rows[ns], *self.odom_rows.get(ns, nan3),
-                        *ref, js[0], js[1], *cmd])
+                        *ref, js[0], js[1], *cmd, *plan])
         return np.array(out)
 
 
@@ -441,6 +452,18 @@ def write_outputs(out: Path, rec: MissionRecord, summary: dict[str, Any]) -> lis
     return files
 
 
+def plan_velocity(rec: MissionRecord) -> tuple[np.ndarray, np.ndarray]:
+    """The plan's velocity at each sample resolved in the world frame, ``(V_x, V_y)``."""
+    v, yaw = rec.col('plan_v'), rec.col('plan_yaw')
+    return v * np.cos(yaw), v * np.sin(yaw)
+
+
+def true_velocity(rec: MissionRecord) -> tuple[np.ndarray, np.ndarray]:
+    """The rover's true velocity at each sample resolved in the world frame."""
+    v, yaw = rec.col('true_v'), rec.col('true_yaw')
+    return v * np.cos(yaw), v * np.sin(yaw)
+
+
 def plot_all(out: Path, rec: MissionRecord) -> list[Path]:
     import matplotlib
     matplotlib.use('Agg')
@@ -452,7 +475,9 @@ def plot_all(out: Path, rec: MissionRecord) -> list[Path]:
     # Figure 11: planned against achieved trajectory, with the obstacle.
     fig, ax = plt.subplots(figsize=(10, 4.5))
     pp = rec.planned_path
-    ax.plot(pp[:, 0], pp[:, 1], 'k--', lw=1.2, label='planned')
+    ax.plot(rec.col('plan_x'), rec.col('plan_y'), 'k--', lw=1.2, label='planned')
+    ax.plot(pp[:, 0], pp[:, 1], '0.5', lw=0.8, ls=(0, (1, 2)),
+            label='expected (the wheel loops\' lag)')
     ax.plot(rec.col('true_x'), rec.col('true_y'), 'C0', lw=1.5, label='achieved (ground truth)')
     ax.plot(rec.col('odom_x'), rec.col('odom_y'), 'C1:', lw=1.5, label='rebuilt by odometry')
     if rec.plan_status.get('obstacle'):
@@ -493,15 +518,13 @@ def plot_all(out: Path, rec: MissionRecord) -> list[Path]:
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
 
-    # Figure 12: resolved velocity components, reference against achieved.
-    v_ref, w_ref = body_velocity(rec.col('ref_left'), rec.col('ref_right'), rec.geometry)
-    yaw_ref = rec.col('true_yaw')[0] + np.concatenate([[0.0], np.cumsum(w_ref[:-1]) * rec.sample_time_s])
-    v, yaw = rec.col('true_v'), rec.col('true_yaw')
+    # Figure 12: resolved velocity components, the plan's against the achieved.
+    (vx_ref, vy_ref), (vx, vy) = plan_velocity(rec), true_velocity(rec)
     fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(10, 5.5))
-    a1.plot(t, v_ref * np.cos(yaw_ref), 'k--', lw=1, label='reference')
-    a1.plot(t, v * np.cos(yaw), 'C0', lw=1.2, label='achieved')
-    a2.plot(t, v_ref * np.sin(yaw_ref), 'k--', lw=1, label='reference')
-    a2.plot(t, v * np.sin(yaw), 'C3', lw=1.2, label='achieved')
+    a1.plot(t, vx_ref, 'k--', lw=1, label='plan')
+    a1.plot(t, vx, 'C0', lw=1.2, label='achieved')
+    a2.plot(t, vy_ref, 'k--', lw=1, label='plan')
+    a2.plot(t, vy, 'C3', lw=1.2, label='achieved')
     a1.set_ylabel('V_x [m/s]')
     a2.set_ylabel('V_y [m/s]')
     a2.set_xlabel('time [s]')

@@ -56,13 +56,13 @@ TRACKING = ('closed_loop', 'open_loop')
 
 
 def allowed() -> dict[str, dict[str, Allowed]]:
-    from pip_rover_planner import planner_node
+    from pip_rover_planner import planner_spec
 
-    from . import sim_node
-    sim = {p.name: Allowed(p.default, p.range) for p in sim_node.PARAMETERS
+    from . import sim_spec
+    sim = {p.name: Allowed(p.default, p.range) for p in sim_spec.PARAMETERS
            if isinstance(p.default, (int, float)) and not isinstance(p.default, bool)
            and p.name not in SIM_NOT_DRAWN}
-    planner = {p.name: Allowed(p.default, p.range) for p in planner_node.PARAMETERS
+    planner = {p.name: Allowed(p.default, p.range) for p in planner_spec.PARAMETERS
                if p.name in PLANNER_DRAWS}
     return {'rover_sim': sim, 'path_planner': planner}
 
@@ -149,25 +149,25 @@ def check_draws(args: argparse.Namespace, spec: PerturbSpec,
     ``--allow-unstable``; ValueError (one line) for any other draw that cannot run, or an
     unstable one without it."""
     from pip_rover_common.fileio import node_parameters
-    from pip_rover_planner import planner_node
+    from pip_rover_common.params import resolve
+    from pip_rover_planner import planner_spec
 
-    from . import sim_node
-    from .mission import check_config, cross_check
+    from . import sim_spec
+    from .mission import check_config, cross_check, node_renamed, node_specs
     unstable: dict[int, str] = {}
+    specs, renamed = node_specs(), node_renamed()
     for config in configs:
         data = check_config(config)
         cross_check(data)
-        base = {'rover_sim': {p.name: p.default for p in sim_node.PARAMETERS}
-                | {'sample_rate_hz': 20.0},
-                'path_planner': {p.name: p.default for p in planner_node.PARAMETERS}}
-        for node in base:
-            base[node].update(node_parameters(data, node))
+        base = {node: resolve(specs[node], node_parameters(data, node), node,
+                              renamed.get(node, ()), warn=lambda _m: None)
+                for node in ('rover_sim', 'path_planner')}
         for i in range(args.runs):
             draw = spec.draw(args.seed, i)
             sim = base['rover_sim'] | draw.get('rover_sim', {})
             planner = base['path_planner'] | draw.get('path_planner', {})
             try:
-                sim_node.config_from_parameters(sim, 1.0 / float(sim['sample_rate_hz']))
+                sim_spec.config_from_parameters(sim, 1.0 / float(sim['sample_rate_hz']))
             except ValueError as exc:
                 why = str(exc).splitlines()[0]
                 if 'unstable' not in why:
@@ -179,7 +179,7 @@ def check_draws(args: argparse.Namespace, spec: PerturbSpec,
                                      'draws as "unstable plant"') from None
                 unstable[i] = why
             try:
-                planner_node.config_from_parameters(planner)
+                planner_spec.config_from_parameters(planner)
             except ValueError as exc:
                 raise ValueError(f'run {i} (seed {args.seed}:{i}) of {config.name} cannot plan: '
                                  f'{str(exc).splitlines()[0]}') from None
