@@ -302,3 +302,98 @@ def test_two_sources_at_once_the_controller_takes_one_and_refuses_the_other(exec
     (planner if holder == '/path_planner' else twist).set_parameters(
         [Parameter('enabled', value=False)])
     spin_until(executor, lambda: sample(lambda: left.core.sources.holder == rival), timeout_s=30)
+
+
+def test_the_limits_a_command_meets_are_named():
+    """Closed forms: 1 m/s against 0.4 m/s; 2 rad/s against 0.5 rad/s; 0.8 m/s with
+    0.4 rad/s puts the outer wheel at (0.8 + 0.4 * 0.25) / 0.1 = 9 rad/s, above 5; a
+    reverse needs a wheel below 0."""
+    lim = TwistLimits(geometry=G, max_linear_m_s=1.0, max_wheel_speed_rad_s=5.0,
+                      max_linear_accel_m_s2=100.0, max_angular_accel_rad_s2=100.0)
+    for cmd, named in (((0.3, 0.0), ()), ((0.8, 0.4), ('max_wheel_speed_rad_s',)),
+                       ((-0.3, 0.0), ('min_wheel_speed_rad_s',)),
+                       ((0.0, 0.5), ('min_wheel_speed_rad_s',)),        # a turn on the spot
+                       ((2.0, 0.0), ('linear.x.max_velocity', 'max_wheel_speed_rad_s')),
+                       ((0.1, 2.0), ('angular.z.max_velocity', 'min_wheel_speed_rad_s'))):
+        core = TwistToWheels(lim)
+        _run(core, cmd, 2)
+        assert core.limited_by == named, cmd
+        assert list(core.limits_by_name()) == list(named)
+    core = TwistToWheels(TwistLimits(geometry=G))
+    _run(core, (0.5, 0.0), 2)
+    assert core.limits_by_name() == {'linear.x.max_velocity': 0.4} and core.asked == (0.5, 0.0)
+    _run(core, None, 30, t0=1.0)                              # timed out: nothing is asked
+    assert core.limited_by == () and core.asked == (0.0, 0.0)
+
+
+@pytest.mark.ros
+def test_limits_a_reverse_the_motion_and_a_cmd_vel_of_the_other_type_are_said(executor, capfd):
+    """0.5 m/s is said once as limited by linear.x.max_velocity 0.4; a reverse is a WARN;
+    timed out, the diagnostics say 'coming to rest' while the joint states still move and
+    'at rest' once they stop; a Twist publisher against the TwistStamped subscription is
+    one ERROR line that names use_stamped, and an ERROR state until it goes."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import Twist, TwistStamped
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from pip_rover_common import msgs
+    from pip_rover_planner.twist_node import TwistToWheelsNode
+    twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
+    probe = Node('teleop', context=executor.context)
+    executor.add_node(probe)
+    pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
+    joints = probe.create_publisher(JointState, 'joint_states', 10)
+    states = []
+    probe.create_subscription(DiagnosticArray, 'diagnostics',
+                              lambda m: states.extend(s.message for s in m.status), 10)
+    spin_until(executor, lambda: pub.get_subscription_count() and joints.get_subscription_count())
+    k = [1]
+
+    def sample(speed, cmd=None, n=5):
+        """``n`` samples with both wheels at ``speed`` rad/s, each after the command."""
+        for _ in range(n):
+            if cmd is not None:
+                msg = TwistStamped()
+                msg.twist.linear.x = cmd
+                pub.publish(msg)
+            js = JointState(velocity=[speed, speed], effort=[0.0, 0.0])
+            js.header.stamp = msgs.ns_to_stamp(k[0] * 50_000_000)
+            joints.publish(js)
+            k[0] += 1
+            for _ in range(5):
+                executor.spin_once(timeout_sec=0.01)
+
+    sample(3.0, cmd=0.5, n=10)
+    sample(3.0, cmd=-0.2, n=5)
+    err = capfd.readouterr().err
+    assert err.count('is limited by linear.x.max_velocity 0.4') == 1
+    assert 'is limited by min_wheel_speed_rad_s 0: the wheels do not reverse' in err
+    assert 'cmd_vel asks the wheels to reverse: not driven as asked' in states
+    time.sleep(0.6)                                           # the command times out
+    sample(3.0, n=5)                                          # the rover still rolls
+    spin_until(executor, lambda: 'cmd_vel timed out: coming to rest' in states)
+    sample(0.0, n=5)
+    spin_until(executor, lambda: 'cmd_vel timed out: at rest' in states)
+    # A teleop of the other type, as its own participant (one participant cannot hold
+    # two types on one topic).
+    import os
+
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ['ROS_DOMAIN_ID']))
+    try:
+        teleop = rclpy.create_node('teleop_twist_keyboard', context=ctx)
+        other = teleop.create_publisher(Twist, 'cmd_vel', 10)
+        spin_until(executor, lambda: twist.mismatched, timeout_s=5.0)
+        assert twist.mismatched == {'/teleop_twist_keyboard': 'geometry_msgs/msg/Twist'}
+        spin_until(executor, lambda: any('another type' in s for s in states), timeout_s=5.0)
+        err = capfd.readouterr().err
+        assert err.count('/teleop_twist_keyboard publishes geometry_msgs/msg/Twist, but this '
+                         'node takes geometry_msgs/msg/TwistStamped') == 1
+        assert '-p use_stamped:=false' in err and 'stamped:=true' in err
+        teleop.destroy_publisher(other)
+        spin_until(executor, lambda: not twist.mismatched, timeout_s=5.0)
+    finally:
+        ctx.try_shutdown()

@@ -21,6 +21,8 @@ diff_drive_controller refuses a command older than its timeout; a stamp of 0 mea
 These are the limits of ros2_control's diff_drive_controller
 (``linear.x.max_velocity``, ``linear.x.max_acceleration``,
 ``angular.z.max_velocity``, ``angular.z.max_acceleration``, ``cmd_vel_timeout``).
+:attr:`TwistToWheels.limited_by` names the limits the command in force meets (steps
+2 and 4), so that the node can say when a command is not driven as asked.
 """
 
 from __future__ import annotations
@@ -83,6 +85,12 @@ class TwistToWheels:
         self.rejected = 0                       # not finite
         self.stale = 0                          # older by their stamp than the timeout
         self.future = 0                         # stamped ahead of the clock
+        #: The limits the command in force meets, by their parameters' names, in the
+        #: order they apply: ``linear.x.max_velocity``, ``angular.z.max_velocity``,
+        #: ``max_wheel_speed_rad_s`` (scaled, the curvature kept) and
+        #: ``min_wheel_speed_rad_s`` (a wheel asked below it: a reverse, or a turn on the
+        #: spot, that wheels which do not reverse cannot drive).
+        self.limited_by: tuple[str, ...] = ()
 
     def command(self, v_m_s: float, w_rad_s: float, t_s: float,
                 age_s: float | None = None) -> str:
@@ -108,6 +116,20 @@ class TwistToWheels:
         self._cmd_s = None
 
     @property
+    def asked(self) -> tuple[float, float]:
+        """The command in force as it was given ((0, 0) once it has timed out)."""
+        return (0.0, 0.0) if self.timed_out else self._cmd
+
+    def limits_by_name(self) -> dict[str, float]:
+        """:attr:`limited_by`, each with its limit's value."""
+        lim = self.limits
+        values = {'linear.x.max_velocity': lim.max_linear_m_s,
+                  'angular.z.max_velocity': lim.max_angular_rad_s,
+                  'max_wheel_speed_rad_s': lim.max_wheel_speed_rad_s,
+                  'min_wheel_speed_rad_s': lim.min_wheel_speed_rad_s}
+        return {name: values[name] for name in self.limited_by}
+
+    @property
     def at_rest(self) -> bool:
         return self.twist == (0.0, 0.0)
 
@@ -118,7 +140,16 @@ class TwistToWheels:
         v_c, w_c = (0.0, 0.0) if self.timed_out else self._cmd
         scale = min(1.0, lim.max_linear_m_s / abs(v_c) if v_c else 1.0,
                     lim.max_angular_rad_s / abs(w_c) if w_c else 1.0)
+        limited = [name for name, asked, top in (
+            ('linear.x.max_velocity', abs(v_c), lim.max_linear_m_s),
+            ('angular.z.max_velocity', abs(w_c), lim.max_angular_rad_s)) if asked > top]
         v_c, w_c = v_c * scale, w_c * scale
+        wheels = wheels_from_twist(v_c, w_c, lim.geometry)
+        if max(wheels) > lim.max_wheel_speed_rad_s:
+            limited.append('max_wheel_speed_rad_s')
+        if min(wheels) < lim.min_wheel_speed_rad_s:
+            limited.append('min_wheel_speed_rad_s')
+        self.limited_by = tuple(limited)
         v0, w0 = self.twist
         dv, dw = v_c - v0, w_c - w0
         frac = min(1.0, lim.max_linear_accel_m_s2 * dt_s / abs(dv) if dv else 1.0,

@@ -9,7 +9,14 @@
   one joint): sample k's joint states bring the references of sample k+1, stamped for
   it, as the planner's.  Nothing goes out before the node is ready
   (:mod:`pip_rover_common.readiness`, with ``wait_for_nodes``);
-* pub ``diagnostics``: whether the command timed out, commands rejected.
+* pub ``diagnostics``: what the rover is doing (driving, coming to rest, at rest, by the
+  joint states' own wheel speeds), the limits a command meets, commands rejected, and
+  publishers of ``cmd_vel`` of the other type.
+
+A command that a limit changes is said once (and again when that changes): which limit,
+and its value; a reverse, for wheels that do not reverse, is a WARN. A publisher of
+``cmd_vel`` with the type this node does not take is found on the graph and said once
+at ERROR, with the parameter to change.
 
 The limits (:mod:`.twist`) are diff_drive_controller's, under its parameter names:
 velocity saturation keeps the curvature; a command older than
@@ -29,6 +36,7 @@ are enabled, the controllers take the first one heard and refuse the other's.
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, Sequence
 
@@ -38,11 +46,14 @@ from sensor_msgs.msg import JointState
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
-from pip_rover_common.kinematics import DriveGeometry
+from pip_rover_common.kinematics import DriveGeometry, body_velocity
 from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, build, rows
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
 from .twist import TwistLimits, TwistToWheels
+
+#: Below these the joint states' wheel speeds say the rover is at rest.
+MOVING_M_S, MOVING_RAD_S = 0.02, 0.05
 
 P = ru.Param
 #: The node's one parameter spec.
@@ -79,6 +90,11 @@ class TwistToWheelsNode(Node):
                       for s, j in joints.items()}
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: twist to wheels', 'cmd_vel')
         self._refused = ''                   # why the last command was refused ('' taken)
+        self._limited: tuple[str, ...] = ()  # the limits said last
+        self._moving = (0.0, 0.0)            # the body twist the joint states measure
+        self.cmd_vel_type = 'geometry_msgs/msg/' + ('TwistStamped' if v['use_stamped'] else 'Twist')
+        self.use_stamped = bool(v['use_stamped'])
+        self.mismatched: dict[str, str] = {}  # publisher -> its cmd_vel type, said once each
         if v['use_stamped']:
             self.create_subscription(TwistStamped, 'cmd_vel', self._on_stamped, 10)
         else:
@@ -87,9 +103,7 @@ class TwistToWheelsNode(Node):
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
         self._last_tick_ns: int | None = None
         self.readiness = Readiness(self, v['wait_for_nodes'] or [])
-        self.create_subscription(JointState, 'joint_states',
-                                 lambda m: self._tick(msgs.stamp_to_ns(m.header.stamp)),
-                                 ru.SAMPLE_DEPTH)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, ru.SAMPLE_DEPTH)
         self.create_timer(1.0, self._check, clock=ru.steady_clock())
         ru.validated_parameters(self, PARAMETERS, limits_from_parameters, self._apply)
         self._sources = ru.SourceGuard(self, joints, lambda: self.enabled)
@@ -123,6 +137,12 @@ class TwistToWheelsNode(Node):
                 }[why] + ' (said once until it changes; counted on diagnostics)')
         self._refused = why
 
+    def _on_joints(self, msg: JointState) -> None:
+        if len(msg.velocity) >= 2 and all(math.isfinite(w) for w in msg.velocity[:2]):
+            self._moving = body_velocity(msg.velocity[0], msg.velocity[1],
+                                         self.core.limits.geometry)
+        self._tick(msgs.stamp_to_ns(msg.header.stamp))
+
     def _tick(self, stamp_ns: int) -> None:
         """Sample ``stamp_ns``: the references of the next sample."""
         # Disabled, it still ticks until the rover is at rest, then publishes nothing.
@@ -140,24 +160,74 @@ class TwistToWheelsNode(Node):
                                 min(dt, 10 * self.period_s))
         for side, w in (('left', wl), ('right', wr)):
             self._pubs[side].publish(self._msgs[side](out_ns, w))
+        self._say_limits()
         if self._diag.changed(*self._state()):
             self._check()
 
+    def _say_limits(self) -> None:
+        """The limits the command meets, said once per change."""
+        limited = {} if self.core.timed_out else self.core.limits_by_name()
+        if tuple(limited) == self._limited:
+            return
+        self._limited = tuple(limited)
+        if not limited:
+            self.get_logger().info('cmd_vel is driven as asked again (within every limit)')
+            return
+        v, w = self.core.asked
+        text = (f'cmd_vel ({v:g} m/s, {w:g} rad/s) is limited by '
+                + ', '.join(f'{name} {value:g}' for name, value in limited.items()))
+        if 'min_wheel_speed_rad_s' in limited:
+            self.get_logger().warn(text + ': the wheels do not reverse, so a reverse stops the '
+                                   'rover and a turn on the spot pivots on the inner wheel')
+        else:
+            self.get_logger().info(text)
+
     def _state(self) -> tuple[int, str]:
+        moving = abs(self._moving[0]) > MOVING_M_S or abs(self._moving[1]) > MOVING_RAD_S
+        if self.mismatched:
+            return ru.ERROR, f'cmd_vel publishers of another type than {self.cmd_vel_type}'
         if not self.enabled:
             return ru.OK, 'disabled' if self.core.at_rest else 'disabled: coming to rest'
         if self.core.timed_out:
-            return ru.WARN, 'cmd_vel timed out: at rest'
+            return ru.WARN, ('cmd_vel timed out: coming to rest' if moving
+                             else 'cmd_vel timed out: at rest')
+        if 'min_wheel_speed_rad_s' in self.core.limited_by:
+            return ru.WARN, 'cmd_vel asks the wheels to reverse: not driven as asked'
+        if self.core.limited_by:
+            return ru.OK, 'driving from cmd_vel, limited'
         return ru.OK, 'driving from cmd_vel'
 
+    def _find_mismatched(self) -> None:
+        """Publishers of cmd_vel with the other type, each said once at ERROR."""
+        topic = self.resolve_topic_name('cmd_vel')
+        found = {f'{i.node_namespace.rstrip("/")}/{i.node_name}': i.topic_type
+                 for i in self.get_publishers_info_by_topic(topic)
+                 if i.topic_type != self.cmd_vel_type}
+        for who, kind in found.items():
+            if self.mismatched.get(who) != kind:
+                self.get_logger().error(
+                    f'{topic}: {who} publishes {kind}, but this node takes {self.cmd_vel_type} '
+                    f'(use_stamped {str(self.use_stamped).lower()}), so its commands are not '
+                    f'heard: start twist_to_wheels with -p use_stamped:='
+                    f'{str(not self.use_stamped).lower()}, or have the publisher send '
+                    f'{self.cmd_vel_type} (teleop_twist_keyboard: -p stamped:='
+                    f'{str(self.use_stamped).lower()})')
+        self.mismatched = found
+
     def _check(self) -> None:
-        """Diagnostics: once a second, and at once on a change of state (each tick)."""
+        """Diagnostics: once a second, and at once on a change of state (each tick); the
+        graph's cmd_vel publishers are looked at once a second, outside the sample path."""
+        self._find_mismatched()
         self._diag.publish(
             self.get_clock().now().to_msg(), *self._state(),
             {'enabled': self.enabled, 'timed_out': self.core.timed_out,
              'rejected': self.core.rejected, 'stale': self.core.stale,
              'future': self.core.future, 'linear_m_s': self.core.twist[0],
-             'angular_rad_s': self.core.twist[1]})
+             'angular_rad_s': self.core.twist[1], 'measured_linear_m_s': self._moving[0],
+             'measured_angular_rad_s': self._moving[1],
+             'limited_by': ', '.join(self.core.limited_by),
+             'mismatched_publishers': ', '.join(f'{w} ({t})'
+                                                for w, t in self.mismatched.items())})
 
     def _apply(self, limits: TwistLimits, params) -> None:
         self.core.limits = limits
