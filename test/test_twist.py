@@ -85,8 +85,10 @@ def test_a_stamped_command_too_old_or_from_the_future_is_refused():
 @pytest.mark.ros
 def test_cmd_vel_drives_the_simulated_rover(executor):
     """twist_to_wheels, the two PIP controllers (the paper's gains) and rover_sim in fast
-    mode: after the wheels settle the true body velocity is the commanded twist, and once
-    the commands stop the rover comes to rest."""
+    mode: equalised on the controllers' closed loops, a straight command from rest holds
+    the heading within 1 deg over 6 s (unequalised it ends near -45 deg); after the wheels
+    settle the true body velocity is the commanded twist, and once the commands stop the
+    rover comes to rest."""
     from geometry_msgs.msg import TwistStamped
     from rclpy.node import Node
 
@@ -107,7 +109,8 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     probe = Node('teleop', context=executor.context)
     executor.add_node(probe)
     pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
-    spin_until(executor, lambda: pub.get_subscription_count() > 0)
+    spin_until(executor, lambda: pub.get_subscription_count() > 0 and twist.core.filters)
+    assert twist.core.slow == 'right'                # 104 samples to settle against 28
 
     def drive(v, w, seconds):
         k_end = sim.plant.k + int(seconds / T)
@@ -119,7 +122,9 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
             return sim.plant.k >= k_end
         spin_until(executor, go, timeout_s=60)
         return sim.plant.twist()
-    V, W = drive(0.3, 0.0, 15.0)
+    drive(0.3, 0.0, 6.0)
+    assert abs(math.degrees(sim.plant.pose.yaw)) < 1.0, sim.plant.pose
+    V, W = drive(0.3, 0.0, 9.0)
     assert V == pytest.approx(0.3, abs=2e-3) and W == pytest.approx(0.0, abs=2e-3)
     V, W = drive(0.2, 0.3, 15.0)
     assert V == pytest.approx(0.2, abs=2e-3) and W == pytest.approx(0.3, abs=5e-3)
@@ -397,3 +402,30 @@ def test_limits_a_reverse_the_motion_and_a_cmd_vel_of_the_other_type_are_said(ex
         spin_until(executor, lambda: not twist.mismatched, timeout_s=5.0)
     finally:
         ctx.try_shutdown()
+
+
+def test_equalised_references_drive_both_wheels_alike():
+    """The oracle: scipy's lfilter through each wheel's own closed loop (the paper's
+    gains). Equalised, the two wheels' speeds under equal references are the same to
+    1e-9 rad/s and the heading stays 0; unequalised, the faster left wheel pulls ahead and
+    the rover turns right by tens of degrees in 6 s."""
+    import numpy as np
+    import scipy.signal
+
+    from pip_rover_control.tdc import PAPER_MODELS, closed_loop_tf, lq_design
+    from pip_rover_planner.wheel_loops import WheelLoop
+    designs = {'left': lq_design(PAPER_MODELS['left'], [50, 1], 1),
+               'right': lq_design(PAPER_MODELS['right'], [700, 1], 10)}
+    loops = {s: WheelLoop(*closed_loop_tf(d), T) for s, d in designs.items()}
+    headings = {}
+    for equalise in (True, False):
+        core = TwistToWheels(TwistLimits(geometry=G, equalise=equalise))
+        core.set_loops(loops)
+        refs = np.array(_run(core, (0.3, 0.0), 120))          # 6 s from rest
+        speed = {s: scipy.signal.lfilter(loops[s].num, loops[s].den, refs[:, i])
+                 for i, s in enumerate(('left', 'right'))}
+        omega = (speed['right'] - speed['left']) * G.wheel_radius_m / G.track_m
+        headings[equalise] = math.degrees(float(np.sum(omega) * T))
+        if equalise:
+            np.testing.assert_allclose(speed['left'], speed['right'], atol=1e-9)
+    assert abs(headings[True]) < 1e-6 and headings[False] < -20.0, headings

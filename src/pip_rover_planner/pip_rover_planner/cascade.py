@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from pip_rover_common import validate as v
 from pip_rover_common.params import MIN_WHEEL_SPEED_RAD_S, check, setting, shared
 
-from .wheel_loops import SIDES, TrackingError, WheelLoop, equaliser
+from .wheel_loops import SIDES, TrackingError, WheelLoop, equalising_prefilters
 
 
 MODES = ('closed_loop', 'open_loop')
@@ -211,15 +211,8 @@ def design_tracking(loops: dict[str, WheelLoop], config: TrackingConfig,
     T = {loops[s].sample_time_s for s in SIDES}
     if len(T) != 1:
         raise TrackingError(f'the wheel loops have different sample times {sorted(T)}')
-    slow = max(SIDES, key=lambda s: (loops[s].settling_samples(), s == 'right'))
-    fast = 'left' if slow == 'right' else 'right'
-    if config.equalise:
-        prefilters = {slow: (np.array([1.0]), np.array([1.0])),
-                      fast: equaliser(loops[slow], loops[fast])}
-        target = loops[slow]
-    else:
-        prefilters = {s: (np.array([1.0]), np.array([1.0])) for s in SIDES}
-        target = loops[slow]
+    slow, prefilters = equalising_prefilters(loops, config.equalise)
+    target = loops[slow]
     bw = config.bandwidth_rad_s or AUTO_BANDWIDTH_FRACTION * target.bandwidth_rad_s()
     gains = gains_from_spec(bw, config.damping, speed_m_s)
     rho = cascade_check(gains, target, speed_m_s, POSE_LATENCY_SAMPLES)

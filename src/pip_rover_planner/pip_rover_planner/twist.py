@@ -16,7 +16,13 @@ diff_drive_controller refuses a command older than its timeout; a stamp of 0 mea
    line from the old twist to the new one);
 4. the wheel-speed limits of :func:`.tracking.limit_twist` (curvature kept above
    the top speed; the turn kept at the bottom, for wheels that do not reverse);
-5. eqs. (3)-(4): the wheel speeds.
+5. eqs. (3)-(4): the wheel speeds;
+6. with the wheels' closed loops known (:meth:`TwistToWheels.set_loops`, from the
+   controllers' ``ClosedLoop``) and ``equalise``, the faster wheel's reference through
+   ``G_slow / G_fast``, the planner's equaliser
+   (:func:`.wheel_loops.equalising_prefilters`): both wheels then answer as the slower
+   one does, so equal references drive straight and the body follows the twist asked,
+   not a turn that two unequal loops would add.
 
 These are the limits of ros2_control's diff_drive_controller
 (``linear.x.max_velocity``, ``linear.x.max_acceleration``,
@@ -40,6 +46,10 @@ from pip_rover_common.params import (
 from pip_rover_common.kinematics import DriveGeometry, wheels_from_twist
 
 from .tracking import limit_twist
+from .wheel_loops import StreamFilter, WheelLoop, equalising_prefilters
+
+#: Below this an equalised reference is taken as 0 once the twist is (its filter's tail).
+REST_RAD_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -65,6 +75,9 @@ class TwistLimits:
                                                'ahead of the node\'s clock is refused',
                                                unit='s', range=(0.0, 60.0),
                                                name='cmd_vel_stamp_tolerance')
+    equalise: bool = setting(True, 'pass the faster wheel\'s reference through G_slow/G_fast '
+                             '(the planner\'s equaliser, from the controllers\' closed loops), '
+                             'so that equal references drive straight')
 
     def __post_init__(self) -> None:
         check(self)
@@ -80,6 +93,7 @@ class TwistToWheels:
         self.limits = limits
         self.twist = (0.0, 0.0)                 # the twist of the last tick, limited
         self._cmd: tuple[float, float] = (0.0, 0.0)
+        self._out = {'left': 0.0, 'right': 0.0}   # the references sent last
         self._cmd_s: float | None = None
         self.timed_out = True
         self.rejected = 0                       # not finite
@@ -91,6 +105,23 @@ class TwistToWheels:
         #: ``min_wheel_speed_rad_s`` (a wheel asked below it: a reverse, or a turn on the
         #: spot, that wheels which do not reverse cannot drive).
         self.limited_by: tuple[str, ...] = ()
+        #: The wheels' reference prefilters, once both loops are known (None: none).
+        self.filters: dict[str, StreamFilter] | None = None
+        self.slow = ''
+
+    def set_loops(self, loops: dict[str, WheelLoop] | None) -> None:
+        """Equalise on these wheel loops (None, or ``equalise`` false: not at all).  A new
+        pair takes over bumplessly: each prefilter starts where the last one's output was.
+        Raises TrackingError if the faster loop cannot be inverted."""
+        if loops is None or not self.limits.equalise:
+            self.filters, self.slow = None, ''
+            return
+        slow, prefilters = equalising_prefilters(loops)
+        old = self.filters
+        self.filters = {s: (old[s].replaced_by(*prefilters[s]) if old else
+                            StreamFilter(*prefilters[s], initial=self._out[s]))
+                        for s in prefilters}
+        self.slow = slow
 
     def command(self, v_m_s: float, w_rad_s: float, t_s: float,
                 age_s: float | None = None) -> str:
@@ -131,7 +162,8 @@ class TwistToWheels:
 
     @property
     def at_rest(self) -> bool:
-        return self.twist == (0.0, 0.0)
+        """The twist is 0 and so are the references sent (the equaliser's included)."""
+        return self.twist == (0.0, 0.0) and self._out == {'left': 0.0, 'right': 0.0}
 
     def step(self, t_s: float, dt_s: float) -> tuple[float, float]:
         """The wheel references ``(omega_L, omega_R)`` for the tick at ``t_s``."""
@@ -158,4 +190,12 @@ class TwistToWheels:
         v1, w1, _ = limit_twist(v1, w1, lim.geometry, lim.min_wheel_speed_rad_s,
                                 lim.max_wheel_speed_rad_s)
         self.twist = (v1, w1)
-        return wheels_from_twist(v1, w1, lim.geometry)
+        wl, wr = wheels_from_twist(v1, w1, lim.geometry)
+        if self.filters is not None:
+            wl, wr = self.filters['left'](wl), self.filters['right'](wr)
+            if self.twist == (0.0, 0.0) and max(abs(wl), abs(wr)) < REST_RAD_S:
+                wl = wr = 0.0                 # at rest: exactly (standstill), filters too
+                for f in self.filters.values():
+                    f.reset(0.0)
+        self._out = {'left': wl, 'right': wr}
+        return wl, wr

@@ -110,6 +110,19 @@ def equaliser(slow: WheelLoop, fast: WheelLoop) -> tuple[NDArray[np.float64], ND
     return num / den[0], den / den[0]
 
 
+def equalising_prefilters(loops: dict[str, WheelLoop], equalise: bool = True
+                          ) -> tuple[str, dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]]:
+    """The slower wheel (the one that settles last; the right on a tie) and each wheel's
+    reference prefilter ``(num, den)``: 1 for the slower, ``G_slow / G_fast``
+    (:func:`equaliser`) for the faster when ``equalise``, so that both wheels answer a
+    reference as the slower does, and the rover drives the twist it is given.  The one
+    rule for the planner's pose loop and for twist_to_wheels."""
+    slow = max(SIDES, key=lambda s: (loops[s].settling_samples(), s == 'right'))
+    fast = 'left' if slow == 'right' else 'right'
+    one = (np.array([1.0]), np.array([1.0]))
+    return slow, {slow: one, fast: equaliser(loops[slow], loops[fast]) if equalise else one}
+
+
 class StreamFilter:
     """``scipy.signal.lfilter`` one sample at a time, its state carried between calls.
 
