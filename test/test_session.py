@@ -237,12 +237,9 @@ def test_disabled_it_answers_nothing_and_enabled_it_plans_anew_at_rest():
     rover = Rover(s)
     rover.run(100)
     s.set_enabled(False)
-    assert s.state() == ('info', 'disabled: coming to rest')
-    braking = []
-    while (out := rover.step()) is not None:   # to rest first, as a stop brakes ...
-        braking.append(out.omega_left + out.omega_right)
-    assert len(braking) > 10 and braking[-1] == 0.0 and braking[0] > 0.0
-    assert all(b <= a + 1e-12 for a, b in zip(braking, braking[1:]))
+    assert s.state() == ('info', 'disabled: stopping')
+    out = rover.step()                         # one stop (the controllers drive 0 at once) ...
+    assert out.stop and (out.omega_left, out.omega_right) == (0.0, 0.0)
     assert s.state() == ('info', 'disabled')
     rover.run(5)
     seen = rover.pose

@@ -52,17 +52,19 @@ def test_wheel_speed_limit_and_wheels_that_do_not_reverse():
     assert (wl, wr) == (0.0, 0.0)
 
 
-def test_timeout_brings_the_rover_to_rest_under_the_ramp():
+def test_a_timeout_is_a_stop_at_once_and_a_new_command_ramps_up_from_rest():
     core = TwistToWheels(TwistLimits(geometry=G, cmd_vel_timeout_s=0.5))
     _run(core, (0.3, 0.0), 60)                               # 3 s: at 0.3 m/s
-    assert core.twist[0] == pytest.approx(0.3)
+    assert core.twist[0] == pytest.approx(0.3) and not core.stopped
     out = _run(core, None, 60, t0=60 * T)                    # silence from t = 3 s
     v = [body_velocity(a, b, G)[0] for a, b in out]
-    assert all(x == pytest.approx(0.3) for x in v[:10])      # 0.5 s of grace
-    assert core.timed_out and v[-1] == 0.0
-    steps = [a - b for a, b in zip(v, v[1:], strict=False)]
-    assert all(-1e-12 <= d <= 0.01 + 1e-12 for d in steps)   # down at 0.01 m/s per tick at most
-    assert sum(d > 0.01 - 1e-9 for d in steps) == 30          # 0.3 m/s in 30 full steps
+    first = v.index(0.0)                # 0.5 s after the last command (at t = 2.95 s)
+    assert 9 <= first <= 10 and all(x == pytest.approx(0.3) for x in v[:first])
+    assert v[first:] == [0.0] * (60 - first) and core.timed_out and core.stopped
+    assert core.at_rest
+    out = _run(core, (0.3, 0.0), 3, t0=10.0)                 # a new command: from rest
+    assert [body_velocity(a, b, G)[0] for a, b in out] == pytest.approx([0.01, 0.02, 0.03])
+    assert not core.stopped
     assert core.command(math.nan, 0.0, 10.0) == 'not finite' and core.rejected == 1
 
 
@@ -87,8 +89,9 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     """twist_to_wheels, the two PIP controllers (the paper's gains) and rover_sim in fast
     mode: equalised on the controllers' closed loops, a straight command from rest holds
     the heading within 1 deg over 6 s (unequalised it ends near -45 deg); after the wheels
-    settle the true body velocity is the commanded twist, and once the commands stop the
-    rover comes to rest."""
+    settle the true body velocity is the commanded twist; and when the commands stop, or
+    the node is disabled, the rover is below 0.02 m/s within 1 s (a stop: the controllers
+    drive 0 at once)."""
     from geometry_msgs.msg import TwistStamped
     from rclpy.node import Node
 
@@ -97,10 +100,9 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     from pip_rover_planner.twist_node import TwistToWheelsNode
     from pip_rover_sim.sim_node import RoverSimNode
     cfg = ROOT / 'config' / 'rover.yaml'
-    for side in ('left', 'right'):
-        p = load_params(cfg, f'{side}_pip')
-        make_node(executor, PIPControllerNode, f'{side}_pip',
-                  dict(p, lock_step=True, use_sim_time=True))
+    controllers = [make_node(executor, PIPControllerNode, f'{side}_pip',
+                             dict(load_params(cfg, f'{side}_pip'), lock_step=True,
+                                  use_sim_time=True)) for side in ('left', 'right')]
     twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels',
                       {'use_sim_time': True, 'angular.z.max_velocity': 1.0})
     sim = make_node(executor, RoverSimNode, 'rover_sim',
@@ -128,12 +130,27 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     assert V == pytest.approx(0.3, abs=2e-3) and W == pytest.approx(0.0, abs=2e-3)
     V, W = drive(0.2, 0.3, 15.0)
     assert V == pytest.approx(0.2, abs=2e-3) and W == pytest.approx(0.3, abs=5e-3)
-    # Commands stop: after the timeout the references ramp to 0 and the rover stops.
-    k_end = sim.plant.k + int(15.0 / T)
-    spin_until(executor, lambda: sim.plant.k >= k_end, timeout_s=60)
+    # Commands stop (at 0.25 m/s and 0.2 rad/s): 0.5 s later the command times out, the
+    # references go out as stops, the controllers drive 0 at once, and within 1 s of the
+    # timeout the rover is below 0.02 m/s.
+    drive(0.25, 0.2, 10.0)
+    stops = [n.core.status.stops for n in controllers]      # 1 each: at rest at the start
+    k_last = sim.plant.k
+    spin_until(executor, lambda: sim.plant.k >= k_last + int(1.5 / T), timeout_s=60)
     V, W = sim.plant.twist()
-    assert abs(V) < 1e-4 and abs(W) < 1e-4 and twist.core.timed_out
+    assert abs(V) < 0.02 and twist.core.timed_out
+    assert [n.core.status.stops for n in controllers] == [x + 1 for x in stops]
     assert sim.lock_step.timeouts == 0
+    # Disabled while driving: the same stop, at once. (Then no source sends references,
+    # so each lock-step tick waits its fast_timeout_s for them.)
+    drive(0.3, 0.0, 10.0)
+    from rclpy.parameter import Parameter
+    assert twist.set_parameters([Parameter('enabled', value=False)])[0].successful
+    k_off = sim.plant.k
+    spin_until(executor, lambda: sim.plant.k >= k_off + int(1.0 / T), timeout_s=60)
+    V, W = sim.plant.twist()
+    assert abs(V) < 0.02 and abs(W) < 0.05
+    assert [n.core.status.stops for n in controllers] == [x + 2 for x in stops]
 
 
 @pytest.mark.ros
@@ -172,9 +189,10 @@ def test_twist_to_wheels_refuses_stale_and_future_stamps_and_says_so_once(execut
 
 
 @pytest.mark.ros
-def test_disabled_while_driving_it_brings_the_rover_to_rest_then_goes_silent(executor):
-    """Disabled mid-motion, twist_to_wheels sent nothing more and the wheels kept their
-    last reference until the controllers' timeout: now it ramps them to 0, then stops."""
+def test_disabled_while_driving_it_sends_a_stop_then_goes_silent(executor):
+    """Disabled mid-motion, twist_to_wheels sends one stop (references 0, effort 0: the
+    controllers drive 0 at once), then nothing while commands still come (not the last
+    reference, which the wheels would keep until the controllers' timeout)."""
     from geometry_msgs.msg import TwistStamped
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -184,9 +202,10 @@ def test_disabled_while_driving_it_brings_the_rover_to_rest_then_goes_silent(exe
     twist = make_node(executor, TwistToWheelsNode, 'twist_to_wheels', {})
     probe = Node('teleop', context=executor.context)
     executor.add_node(probe)
-    got = []
+    got, stops = [], []
     probe.create_subscription(JointState, 'wheel/left/reference',
-                              lambda m: got.append(m.velocity[0]), 100)
+                              lambda m: (got.append(m.velocity[0]),
+                                         stops.append(list(m.effort) == [0.0])), 100)
     pub = probe.create_publisher(TwistStamped, 'cmd_vel', 10)
     joints = probe.create_publisher(JointState, 'joint_states', 10)
     spin_until(executor, lambda: pub.get_subscription_count() and joints.get_subscription_count()
@@ -207,8 +226,9 @@ def test_disabled_while_driving_it_brings_the_rover_to_rest_then_goes_silent(exe
                timeout_s=30)                                   # 0.3 m/s on r = 0.1 m
     assert twist.set_parameters([Parameter('enabled', value=False)])[0].successful
     got.clear()
-    spin_until(executor, lambda: sample(1, True) or (got and got[-1] == 0.0), timeout_s=30)
-    assert all(b <= a for a, b in zip(got, got[1:])) and 0.0 < got[0] < 3.0   # ramped down
+    stops.clear()
+    spin_until(executor, lambda: sample(1, True) or got, timeout_s=30)
+    assert got == [0.0] and stops == [True]                    # one stop, at once
     n = len(got)
     sample(20, True)                                           # commands still come ...
     assert len(got) == n                                       # ... and nothing goes out
@@ -429,3 +449,36 @@ def test_equalised_references_drive_both_wheels_alike():
         if equalise:
             np.testing.assert_allclose(speed['left'], speed['right'], atol=1e-9)
     assert abs(headings[True]) < 1e-6 and headings[False] < -20.0, headings
+
+
+@pytest.mark.ros
+def test_the_planner_disabled_while_driving_stops_the_rover_within_a_second(executor):
+    """path_planner, both controllers (the paper's gains), odometry and the fast-mode sim:
+    at cruise on the mission's first straight, enabled:=false sends a stop, and 1 s later
+    the rover is below 0.02 m/s (braking under the ramps through the right wheel's
+    104-sample loop took seconds)."""
+    from rclpy.parameter import Parameter
+
+    from helpers import ROOT
+    from pip_rover_control.controller_node import PIPControllerNode
+    from pip_rover_planner.odometry_node import OdometryNode
+    from pip_rover_planner.planner_node import PathPlannerNode
+    from pip_rover_sim.sim_node import RoverSimNode
+    cfg = ROOT / 'config' / 'rover.yaml'
+    controllers = [make_node(executor, PIPControllerNode, f'{side}_pip',
+                             dict(load_params(cfg, f'{side}_pip'), lock_step=True,
+                                  use_sim_time=True)) for side in ('left', 'right')]
+    make_node(executor, OdometryNode, 'odometry', {'use_sim_time': True})
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'use_sim_time': True})
+    sim = make_node(executor, RoverSimNode, 'rover_sim',
+                    dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.05,
+                         wait_for_nodes=['path_planner']))
+    spin_until(executor, lambda: sim.plant.k >= int(8.0 / T), timeout_s=60)
+    V, _ = sim.plant.twist()
+    assert V == pytest.approx(0.4, abs=0.01)                       # cruising
+    assert planner.set_parameters([Parameter('enabled', value=False)])[0].successful
+    k_off = sim.plant.k
+    spin_until(executor, lambda: sim.plant.k >= k_off + int(1.0 / T), timeout_s=60)
+    V, W = sim.plant.twist()
+    assert abs(V) < 0.02 and abs(W) < 0.05, (V, W)
+    assert all(c.core.status.standstill and c.core.status.stops >= 1 for c in controllers)

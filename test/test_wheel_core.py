@@ -418,3 +418,35 @@ def test_one_source_at_a_time_holds_the_wheel():
     c.on_reference(2.0, 0, 2 * T_NS + release, '/twist_to_wheels')
     assert c.sources.holder == '/twist_to_wheels' and c.status.foreign_references == 3
     assert c.status.references == 3
+
+
+def test_a_stop_puts_the_wheel_in_standstill_at_its_sample():
+    """A reference of 0 that is a stop: the command of its very sample is 0 and nothing
+    integrates (the standstill a plain 0 reaches only after the design's settling time,
+    28 samples here); a stop with another value is refused; a reference that leaves 0
+    starts the law again from rest."""
+    c = make()
+    for k in range(1, 41):
+        c.on_reference(3.0, k * T_NS, k * T_NS)
+        (cmd,) = c.on_sample(2.9, k * T_NS, k * T_NS)
+    assert cmd.u > 0 and not c.status.standstill
+    c.on_reference(1.0, 41 * T_NS, 41 * T_NS, stop=True)         # a stop must be 0
+    assert c.status.rejected_references == 1
+    plain = make()                                                 # the same, a plain 0
+    for k in range(1, 41):
+        plain.on_reference(3.0, k * T_NS, k * T_NS)
+        plain.on_sample(2.9, k * T_NS, k * T_NS)
+    plain.on_reference(0.0, 41 * T_NS, 41 * T_NS)
+    (slow,) = plain.on_sample(2.9, 41 * T_NS, 41 * T_NS)
+    c.on_reference(0.0, 41 * T_NS, 41 * T_NS, stop=True)
+    (cmd,) = c.on_sample(2.9, 41 * T_NS, 41 * T_NS)
+    assert cmd.u == 0.0 and c.status.standstill and c.status.stops == 1
+    assert slow.u != 0.0 and not plain.status.standstill          # tracks 0 down instead
+    for k in range(42, 50):
+        c.on_reference(0.0, k * T_NS, k * T_NS)                   # plain zeros: it stays
+        (cmd,) = c.on_sample(0.5, k * T_NS, k * T_NS)
+        assert cmd.u == 0.0
+    c.on_reference(3.0, 50 * T_NS, 50 * T_NS)
+    (cmd,) = c.on_sample(0.0, 50 * T_NS, 50 * T_NS)
+    assert not c.status.standstill
+    assert cmd.u == pytest.approx(0.1036 * 3.0 / RPM, rel=1e-3)   # from rest: k_I (r - y)

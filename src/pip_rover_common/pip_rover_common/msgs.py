@@ -124,9 +124,11 @@ class WheelMessage:
     serializes a message inside ``publish``, so one object per publisher serves.
     """
 
-    def __init__(self, joint: str, field: str, source: str = '') -> None:
+    def __init__(self, joint: str, field: str, source: str = '', *, stop: bool = False) -> None:
         self.msg = JointState(name=[joint])
         self.msg.header.frame_id = source          # a reference's source (see sources.py)
+        if stop:                                   # a stop: the reference 0, effort 0 now
+            self.msg.effort = [0.0]
         setattr(self.msg, field, [0.0])
         self._values = getattr(self.msg, field)       # the message's own array
         self._stamp = self.msg.header.stamp
@@ -149,6 +151,16 @@ def wheel_message(joint: str, stamp_ns: int, *, velocity: float | None = None,
     if effort is not None:
         msg.effort = [float(effort)]
     return msg
+
+
+def is_stop(msg: JointState) -> bool | None:
+    """Whether a wheel reference is a stop: ``velocity`` 0 with ``effort`` 0, "the
+    reference is 0 and the drive 0 from this sample on" (a controller goes to standstill
+    at once). False for a reference without ``effort``; None for one whose effort is
+    not 0 (a reference sets no other drive: refused)."""
+    if len(msg.effort) < 1:
+        return False
+    return True if msg.effort[0] == 0.0 else None
 
 
 def wheel_value(msg: JointState, field: str) -> tuple[str, int, float] | None:

@@ -7,7 +7,8 @@ Topics (relative, so ``__ns`` moves a whole rover; sensor_msgs/JointState, one j
   delay from sampling to actuation);
 * sub ``wheel/<wheel>/reference`` (``velocity``, rad/s, stamped with the tick it is
   for; stamped 0: from the next sample on; ``header.frame_id`` names the source, and
-  one source at a time drives the wheel: :mod:`pip_rover_common.sources`);
+  one source at a time drives the wheel: :mod:`pip_rover_common.sources`; with
+  ``effort`` 0 as well it is a stop: standstill, command 0, from its sample on);
 * pub ``wheel/<wheel>/command`` (``effort``, percent of drive voltage, stamped with
   the sample it answers);
 * pub ``diagnostics`` (diagnostic_msgs/DiagnosticArray, 1 Hz): right after a
@@ -86,12 +87,13 @@ class PIPControllerNode(Node):
 
     def _on_reference(self, msg: JointState) -> None:
         got = msgs.wheel_value(msg, 'velocity')
-        if got is None:
+        stop = msgs.is_stop(msg)
+        if got is None or stop is None:
             self.core.status.rejected_references += 1
             return
         _joint, stamp, value = got
         source = msg.header.frame_id
-        commands = self.core.on_reference(value, stamp, self._now_ns(), source)
+        commands = self.core.on_reference(value, stamp, self._now_ns(), source, stop)
         sources = self.core.sources
         if sources.holder != source and sources.new_rival(source):
             self.get_logger().error(
@@ -163,7 +165,7 @@ class PIPControllerNode(Node):
         st = self.core.status
         values = {'samples': st.samples, 'invalid_samples': st.invalid_samples,
                   'old_samples': st.old_samples, 'standstill': st.standstill,
-                  'standstill_events': st.standstill_events,
+                  'standstill_events': st.standstill_events, 'stops': st.stops,
                   'sample_period_mismatch_s': st.sample_period_mismatch_s,
                   'rejected_references': st.rejected_references,
                   'own_references': st.own_references,

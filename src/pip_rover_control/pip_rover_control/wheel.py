@@ -240,6 +240,8 @@ class WheelStatus:
     #: is 0 and nothing integrates (see :class:`WheelController`).
     standstill: bool = False
     standstill_events: int = 0
+    #: Standstills entered at once, on a stop (a reference of 0 that says so).
+    stops: int = 0
     #: Samples answered with the reference stamped for that very sample (the others had
     #: an older one, one typed by hand, or none): how often the graph's one clock held.
     own_references: int = 0
@@ -278,28 +280,30 @@ class ReferenceBook:
 
     def __init__(self) -> None:
         self._stamps: list[int] = []
-        self._values: list[tuple[float, int]] = []     # (value, since_ns)
+        self._values: list[tuple[float, int, bool]] = []   # (value, since_ns, stop)
         self.by_hand = False                          # the newest to arrive was stamped 0
 
-    def add(self, value: float, stamp_ns: int, now_ns: int, answered_ns: int) -> int:
-        """File a reference; returns the stamp it is filed under."""
+    def add(self, value: float, stamp_ns: int, now_ns: int, answered_ns: int,
+            stop: bool = False) -> int:
+        """File a reference (``stop``: a stop, value 0); returns the stamp it is filed
+        under."""
         self.by_hand = stamp_ns == 0
         key, since = (answered_ns + 1, now_ns) if self.by_hand else (stamp_ns, stamp_ns)
         i = bisect.bisect_left(self._stamps, key)
         if i < len(self._stamps) and self._stamps[i] == key:
-            self._values[i] = (value, since)              # a duplicate: the newer wins
+            self._values[i] = (value, since, stop)        # a duplicate: the newer wins
         else:
             self._stamps.insert(i, key)
-            self._values.insert(i, (value, since))
+            self._values.insert(i, (value, since, stop))
         return key
 
     def covers(self, stamp_ns: int) -> bool:
         """A reference for this tick or a later one is in (so none is still to come)."""
         return bool(self._stamps) and self._stamps[-1] >= stamp_ns
 
-    def at(self, stamp_ns: int) -> tuple[float, int] | None:
-        """``(value, since_ns)`` of the newest reference not in the future of ``stamp_ns``;
-        older ones are forgotten."""
+    def at(self, stamp_ns: int) -> tuple[float, int, bool] | None:
+        """``(value, since_ns, stop)`` of the newest reference not in the future of
+        ``stamp_ns``; older ones are forgotten."""
         i = bisect.bisect_right(self._stamps, stamp_ns) - 1
         if i < 0:
             return None
@@ -330,6 +334,11 @@ class WheelController:
       ``u_min = 0`` the noise is rectified into forward drive: the rover creeps.
       When the reference leaves 0 the law starts from rest at its own y, from the
       0 the motor has, so the change is bumpless.
+    * A stop (a reference of 0 filed with ``stop``, what a source sends when its
+      command has timed out or it is disabled while driving) puts the wheel in
+      standstill at its sample, without waiting: the command is 0 at once, as the I/O
+      watchdog's would be, and the motor coasts to rest on its own (the paper's
+      motors in a few samples) instead of tracking 0 down through the closed loop.
 
     Times are integer nanoseconds: stamps on the sampling clock, ``now_ns`` on the
     node's clock (the same clock: wall time, or sim time in lock step).
@@ -389,17 +398,20 @@ class WheelController:
 
     # --- inputs ----------------------------------------------------------
     def on_reference(self, r_rad_s: float, stamp_ns: int, now_ns: int,
-                     source: str = '') -> list[Command]:
-        """File a reference (rad/s) from ``source``; returns the commands of a sample it
-        releases.  A reference from a source other than the one that holds the wheel is
-        refused and counted (:class:`~pip_rover_common.sources.ReferenceSources`)."""
-        if not math.isfinite(r_rad_s) or abs(r_rad_s) > self.config.max_reference_rad_s:
+                     source: str = '', stop: bool = False) -> list[Command]:
+        """File a reference (rad/s) from ``source`` (``stop``: a stop, whose value must be
+        0); returns the commands of a sample it releases.  A reference from a source other
+        than the one that holds the wheel is refused and counted
+        (:class:`~pip_rover_common.sources.ReferenceSources`)."""
+        if (not math.isfinite(r_rad_s) or abs(r_rad_s) > self.config.max_reference_rad_s
+                or (stop and r_rad_s != 0.0)):
             self.status.rejected_references += 1
             return []
         if not self.sources.accept(source, int(now_ns)):
             self.status.foreign_references += 1
             return []
-        self.references.add(float(r_rad_s), int(stamp_ns), int(now_ns), self._answered_ns)
+        self.references.add(float(r_rad_s), int(stamp_ns), int(now_ns), self._answered_ns,
+                            bool(stop))
         self.status.references += 1
         held = self._held
         if held is not None and (self.references.by_hand or self.references.covers(held[0])):
@@ -432,17 +444,17 @@ class WheelController:
         """The reference paired with a sample stamped ``stamp_ns`` (0 once timed out)."""
         return self._paired(stamp_ns)[0]
 
-    def _paired(self, stamp_ns: int) -> tuple[float, bool]:
-        """The reference paired with sample ``stamp_ns``, and whether it is the one
-        stamped for that very sample."""
+    def _paired(self, stamp_ns: int) -> tuple[float, bool, bool]:
+        """The reference paired with sample ``stamp_ns``, whether it is the one stamped
+        for that very sample, and whether it is a stop."""
         got = self.references.at(stamp_ns)
         if got is None:
-            return 0.0, False
-        value, since = got
+            return 0.0, False, False
+        value, since, stop = got
         timeout = self.config.reference_timeout_s
         self.status.reference_stale = timeout > 0 and (stamp_ns - since) * 1e-9 > timeout
         own = since == stamp_ns and not self.references.by_hand
-        return (0.0 if self.status.reference_stale else value), own
+        return (0.0 if self.status.reference_stale else value), own, stop
 
     def _answer(self, stamp_ns: int, y_rad_s: float, now_ns: int) -> list[Command]:
         if self.status.stale:
@@ -452,10 +464,10 @@ class WheelController:
             self._check_period(stamp_ns - self._answered_ns)
         self._answered_ns = stamp_ns
         self._last_sample_ns = now_ns
-        r, own = self._paired(stamp_ns)
+        r, own, stop = self._paired(stamp_ns)
         self.status.samples += 1
         self.status.own_references += int(own)
-        if self._standstill(r, stamp_ns):
+        if self._standstill(r, stamp_ns, stop):
             self.status.last_u = 0.0
             return [Command(stamp_ns, 0.0)]
         to_model = self.config.rad_s_per_y
@@ -492,8 +504,9 @@ class WheelController:
             return self.design.metrics.settling_samples * self.config.model.sample_time_s
         return after
 
-    def _standstill(self, r_rad_s: float, stamp_ns: int) -> bool:
-        """Whether this sample is one of standstill (entering or leaving it as due)."""
+    def _standstill(self, r_rad_s: float, stamp_ns: int, stop: bool = False) -> bool:
+        """Whether this sample is one of standstill (entering or leaving it as due; at
+        once on a stop)."""
         if r_rad_s != 0.0:
             self._zero_since_ns = None
             if self.status.standstill:              # leave: from rest at the next y
@@ -501,10 +514,11 @@ class WheelController:
             return False
         if self._zero_since_ns is None:
             self._zero_since_ns = stamp_ns
-        if (not self.status.standstill
-                and (stamp_ns - self._zero_since_ns) * 1e-9 >= self.standstill_after_s):
+        if not self.status.standstill and (
+                stop or (stamp_ns - self._zero_since_ns) * 1e-9 >= self.standstill_after_s):
             self.status.standstill = True
             self.status.standstill_events += 1
+            self.status.stops += int(stop)
             self.law.reset(u0=0.0)
         return self.status.standstill
 

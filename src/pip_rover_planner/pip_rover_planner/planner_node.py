@@ -65,6 +65,8 @@ class PathPlannerNode(Node):
                                                    ru.SAMPLE_DEPTH) for s in SIDES}
         self._ref_msgs = {s: msgs.WheelMessage(j, 'velocity', self.get_fully_qualified_name())
                           for s, j in self.joints.items()}
+        self._stop_msgs = {s: msgs.WheelMessage(j, 'velocity', self.get_fully_qualified_name(),
+                                                stop=True) for s, j in self.joints.items()}
         self._path_pub = self.create_publisher(Path, 'planned_path', ru.LATCHED)
         self._obstacle_pub = self.create_publisher(PolygonStamped, 'obstacle/current', ru.LATCHED)
         self._markers_pub = self.create_publisher(MarkerArray, 'plan/markers', ru.LATCHED)
@@ -142,7 +144,8 @@ class PathPlannerNode(Node):
             return
         refs = self.session.on_sample(stamp, pose, problem)
         if refs is not None:
-            self._publish_references(refs.stamp_ns, refs.omega_left, refs.omega_right)
+            self._publish_references(refs.stamp_ns, refs.omega_left, refs.omega_right,
+                                     stop=refs.stop)
             self._plan_sample_pub.publish(plan_sample(refs.stamp_ns, self.frame_id,
                                                       self.session.plan_id, refs.plan))
         self._flush()
@@ -189,11 +192,13 @@ class PathPlannerNode(Node):
     def _publish_status(self) -> None:
         self._status_pub.publish(session_status(self.session, self.frame_id, self._stamp_ns()))
 
-    def _publish_references(self, stamp_ns: int, wl: float, wr: float) -> None:
-        """Both wheels' references for the sample stamped ``stamp_ns``, and the two-wheel
-        copy for recorders."""
+    def _publish_references(self, stamp_ns: int, wl: float, wr: float, *,
+                            stop: bool = False) -> None:
+        """Both wheels' references for the sample stamped ``stamp_ns`` (``stop``: as a
+        stop), and the two-wheel copy for recorders."""
+        out = self._stop_msgs if stop else self._ref_msgs
         for side, w in (('left', wl), ('right', wr)):
-            self._ref_pubs[side].publish(self._ref_msgs[side](stamp_ns, w))
+            self._ref_pubs[side].publish(out[side](stamp_ns, w))
         js = JointState()
         js.header.stamp = msgs.ns_to_stamp(stamp_ns)
         js.name = [self.joints['left'], self.joints['right']]

@@ -89,6 +89,8 @@ class References:
     omega_left: float
     omega_right: float
     plan: tuple[float, float, float, float, float]
+    #: A stop (both 0): the controllers drive 0 at once (the planner disabled while driving).
+    stop: bool = False
 
 
 @dataclass
@@ -154,7 +156,7 @@ class PlanSession:
         self._k = 0
         self._last_sample_ns: int | None = None
         self._replan_pending = False
-        self._braking = False                # disabled while driving: to rest first
+        self._stop_owed = False                # disabled while driving: a stop is owed
         self._refs_over_ns: int | None = None  # references 0 for good since
         self._standstill: dict[str, int | None] = {}   # side: since which sample (None: not)
         self._reported_problem = ''
@@ -237,8 +239,12 @@ class PlanSession:
             self.odom_pose = pose            # disabled too: enabled, it plans from here
         elif pose is None and not problem:
             problem = 'no pose'
-        if not self.enabled and not self._braking:
-            return None
+        if not self.enabled:
+            if not self._stop_owed:
+                return None
+            self._stop_owed = False              # one stop, then silent
+            self.stamp_ns = stamp_ns + self.period_ns
+            return References(self.stamp_ns, 0.0, 0.0, self.plan_at(self._k), stop=True)
         if not self.start_source:
             self._decide_start(pose if usable else None)
         out_ns = stamp_ns + self.period_ns
@@ -266,8 +272,6 @@ class PlanSession:
             self._news.status = True
         if out.finished and self._refs_over_ns is None:
             self._refs_over_ns = out_ns
-        if self._braking and out.finished:
-            self._braking = False             # at rest: silent from here on
         self._check_finished()
         return refs
 
@@ -481,7 +485,7 @@ class PlanSession:
         without numbers (those are values: a new number is not a new state)."""
         st = self.status
         if not self.enabled:
-            return INFO, 'disabled: coming to rest' if self._braking else 'disabled'
+            return INFO, 'disabled: stopping' if self._stop_owed else 'disabled'
         if self.pose_problem:
             return WARN, f'open loop: {problem_kind(self.pose_problem)}'
         if st.phase == 'stopped':
@@ -586,18 +590,17 @@ class PlanSession:
             self._news.status = True
 
     def set_enabled(self, enabled: bool) -> None:
-        """Disabled, the session first brings the rover to rest (braking as a stop does,
-        if its references are not 0 already), then answers no sample; enabled again, it
-        plans anew from the rover's pose, at rest."""
+        """Disabled while driving, the session answers the next sample with a stop (both
+        references 0, on which the controllers drive 0 at once), then no sample; enabled
+        again, it plans anew from the rover's pose, at rest."""
         if enabled and not self.enabled:
             self._say(INFO, 'enabled: planning anew from the rover\'s pose, at rest')
-            self.enabled, self._braking = True, False
+            self.enabled, self._stop_owed = True, False
             self._replan_now(v0=0.0)
         elif not enabled and self.enabled:
             self.enabled = False
             if self.started and self._refs_over_ns is None:
-                self._braking = True
-                self.tracker.stop('disabled')
-                self._say(INFO, 'disabled: bringing the rover to rest, then no wheel references')
+                self._stop_owed = True
+                self._say(INFO, 'disabled: a stop, then no wheel references')
             else:
                 self._say(INFO, 'disabled: no wheel references from here on')

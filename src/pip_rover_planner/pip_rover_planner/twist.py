@@ -6,8 +6,11 @@ the node's clock, is refused and counted (``stale``, ``future``), as
 diff_drive_controller refuses a command older than its timeout; a stamp of 0 means
 "now".  Each tick:
 
-1. the command in force: the newest twist, or (0, 0) once none has come for
-   ``cmd_vel_timeout_s`` (the rover then comes to rest under the limits below);
+1. the command in force: the newest twist; once none has come for
+   ``cmd_vel_timeout_s``, or after :meth:`TwistToWheels.stop`, a stop (``stopped``):
+   the references are 0 at once, and the node sends them as stops, on which the
+   controllers drive 0 at once (standstill), so the rover coasts to rest in a few
+   samples rather than tracking a ramp down through the wheel loops;
 2. velocity limits, keeping the curvature: V and Omega are scaled together so
    that ``|V| <= max_linear`` and ``|Omega| <= max_angular``;
 3. acceleration limits: from the twist of the last tick, the largest step along
@@ -67,10 +70,10 @@ class TwistLimits:
                                               name='angular.z.max_acceleration')
     max_wheel_speed_rad_s: float = shared(MAX_WHEEL_SPEED_RAD_S)
     min_wheel_speed_rad_s: float = shared(MIN_WHEEL_SPEED_RAD_S)
-    cmd_vel_timeout_s: float = setting(0.5, 'a command older than this brings the rover to '
-                                       'rest; a TwistStamped older than this by its stamp is '
-                                       'refused', unit='s', range=(0.01, 60.0),
-                                       name='cmd_vel_timeout')
+    cmd_vel_timeout_s: float = setting(0.5, 'a command older than this stops the rover (the '
+                                       'references go out as stops); a TwistStamped older '
+                                       'than this by its stamp is refused', unit='s',
+                                       range=(0.01, 60.0), name='cmd_vel_timeout')
     cmd_vel_stamp_tolerance_s: float = setting(0.1, 'a TwistStamped stamped more than this '
                                                'ahead of the node\'s clock is refused',
                                                unit='s', range=(0.0, 60.0),
@@ -94,6 +97,8 @@ class TwistToWheels:
         self.twist = (0.0, 0.0)                 # the twist of the last tick, limited
         self._cmd: tuple[float, float] = (0.0, 0.0)
         self._out = {'left': 0.0, 'right': 0.0}   # the references sent last
+        #: The references are a stop (the command timed out, or :meth:`stop`).
+        self.stopped = True
         self._cmd_s: float | None = None
         self.timed_out = True
         self.rejected = 0                       # not finite
@@ -142,8 +147,8 @@ class TwistToWheels:
         return ''
 
     def stop(self) -> None:
-        """Forget the command in force: from the next tick the rover comes to rest under
-        the ramps, as after a timeout."""
+        """Forget the command in force: from the next tick the references are a stop, as
+        after a timeout."""
         self._cmd_s = None
 
     @property
@@ -169,7 +174,14 @@ class TwistToWheels:
         """The wheel references ``(omega_L, omega_R)`` for the tick at ``t_s``."""
         lim = self.limits
         self.timed_out = self._cmd_s is None or t_s - self._cmd_s > lim.cmd_vel_timeout_s
-        v_c, w_c = (0.0, 0.0) if self.timed_out else self._cmd
+        self.stopped = self.timed_out
+        if self.stopped:
+            self.twist, self.limited_by = (0.0, 0.0), ()
+            for f in (self.filters or {}).values():
+                f.reset(0.0)
+            self._out = {'left': 0.0, 'right': 0.0}
+            return 0.0, 0.0
+        v_c, w_c = self._cmd
         scale = min(1.0, lim.max_linear_m_s / abs(v_c) if v_c else 1.0,
                     lim.max_angular_rad_s / abs(w_c) if w_c else 1.0)
         limited = [name for name, asked, top in (

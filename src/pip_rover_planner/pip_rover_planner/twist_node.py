@@ -23,17 +23,18 @@ at ERROR, with the parameter to change.
 
 The limits (:mod:`.twist`) are diff_drive_controller's, under its parameter names:
 velocity saturation keeps the curvature; a command older than
-``cmd_vel_timeout`` (0.5 s) brings the rover to rest.  A command is taken at the next
+``cmd_vel_timeout`` (0.5 s) stops the rover: the references go out as stops (0, with
+effort 0), on which the controllers drive 0 at once.  A command is taken at the next
 sample; its age is measured on the steady clock in real time and on the sample clock
 under a lock-step sim (``use_sim_time``), so a lock-step run does not depend on how
 fast it runs.
 
 **Who has the wheels.** ``path_planner`` and ``twist_to_wheels`` both publish
 wheel references, so one of them at a time may drive (``enabled``, a live parameter
-on each; :mod:`pip_rover_common.sources`).  Disabled while driving, a node first
-brings the rover to rest under its ramps, then publishes nothing (it keeps its
-publishers, so a disabled planner and an enabled twist_to_wheels can run side by
-side).  Enabling one is refused while the other still sends references; if both
+on each; :mod:`pip_rover_common.sources`).  Disabled while driving, twist_to_wheels
+sends a stop, then publishes nothing (the planner brings the rover to rest first); each
+keeps its publishers, so a disabled planner and an enabled twist_to_wheels can run side
+by side.  Enabling one is refused while the other still sends references; if both
 are enabled, the controllers take the first one heard and refuse the other's.
 """
 
@@ -93,6 +94,8 @@ class TwistToWheelsNode(Node):
                       for s in joints}
         self._msgs = {s: msgs.WheelMessage(j, 'velocity', self.get_fully_qualified_name())
                       for s, j in joints.items()}
+        self._stops = {s: msgs.WheelMessage(j, 'velocity', self.get_fully_qualified_name(),
+                                            stop=True) for s, j in joints.items()}
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: twist to wheels', 'cmd_vel')
         self._refused = ''                   # why the last command was refused ('' taken)
         self._limited: tuple[str, ...] = ()  # the limits said last
@@ -199,8 +202,9 @@ class TwistToWheelsNode(Node):
         out_ns = stamp_ns + self.period_ns
         wl, wr = self.core.step(out_ns * 1e-9 if self.sim_time else self._now_s(),
                                 min(dt, 10 * self.period_s))
+        out = self._stops if self.core.stopped else self._msgs
         for side, w in (('left', wl), ('right', wr)):
-            self._pubs[side].publish(self._msgs[side](out_ns, w))
+            self._pubs[side].publish(out[side](out_ns, w))
         self._say_limits()
         if self._diag.changed(*self._state()):
             self._check()
@@ -228,7 +232,7 @@ class TwistToWheelsNode(Node):
         if self.mismatched:
             return ru.ERROR, f'cmd_vel publishers of another type than {self.cmd_vel_type}'
         if not self.enabled:
-            return ru.OK, 'disabled' if self.core.at_rest else 'disabled: coming to rest'
+            return ru.OK, 'disabled: coming to rest' if moving else 'disabled'
         if self.core.timed_out:
             return ru.WARN, ('cmd_vel timed out: coming to rest' if moving
                              else 'cmd_vel timed out: at rest')
@@ -278,7 +282,7 @@ class TwistToWheelsNode(Node):
         enabled = bool(self.get_parameter('enabled').value)
         if self.enabled and not enabled:
             self.core.stop()                  # to rest under the ramps, then silent
-            self.get_logger().info('disabled: bringing the rover to rest, then no references')
+            self.get_logger().info('disabled: a stop, then no references')
         self.enabled = enabled
         self._sources.update()
 
