@@ -20,6 +20,8 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
 ROOT = Path(__file__).resolve().parents[1]
 
 
+#: A list of rows this long or shorter is shown as a table on the page.
+MAX_TABLE_ROWS = 20
 #: The host's load when this bench started (1, 5 and 15 minute averages).
 LOAD_AT_START = os.getloadavg()
 DOCS = ROOT / 'docs' / 'benchmarks'
@@ -60,7 +62,7 @@ def _show(value) -> str:
     if isinstance(value, float):
         return f'{value:.4g}'
     if isinstance(value, list) and value and all(isinstance(v, dict) for v in value):
-        return f'{len(value)} rows (in the JSON; the tables below, where the bench gives them)'
+        return f'{len(value)} rows (below, or in the JSON)'
     if isinstance(value, list):
         text = ', '.join(_show(v) for v in value[:12]) + (', ...' if len(value) > 12 else '')
         return f'[{text}]'
@@ -83,6 +85,13 @@ def write_page(name: str, result: dict, tables: str = '') -> Path:
              f'this run rather than absolute times across runs.', '',
              '| figure | value |', '|---|---|']
     lines += [f'| `{k}` | {_show(v)} |' for k, v in _flat(result)]
+    for key, rows in _flat(result):
+        if (isinstance(rows, list) and 0 < len(rows) <= MAX_TABLE_ROWS
+                and all(isinstance(r, dict) for r in rows) and not tables):
+            cols = list(dict.fromkeys(c for r in rows for c in r))
+            lines += ['', f'`{key}`:', '', '| ' + ' | '.join(cols) + ' |',
+                      '|' + '---|' * len(cols)]
+            lines += ['| ' + ' | '.join(_show(r.get(c, '')) for c in cols) + ' |' for r in rows]
     if tables:
         lines += ['', tables.strip()]
     page = DOCS / f'{name}.md'
