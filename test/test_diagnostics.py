@@ -58,8 +58,8 @@ def test_a_pose_problem_is_one_state_whatever_its_numbers():
 def test_the_watchdog_is_reported_at_once_not_at_the_next_summary(executor):
     """Real time: rover_sim's device loop reports a motor's watchdog holding it at 0 (and
     letting it go) when it happens.  The commands start and stop right after a summary,
-    and each change must come long before the next summary, a second later; before, the
-    device loop reported only once a second."""
+    and each change must come long before the next summary, a second later (a report
+    only once a second would not)."""
     rover = make_node(executor, ru_sim(), 'rover_sim', load_params(CONFIG, 'rover_sim'))
     listener = make_node(executor, Listener, 'listener')
     probe = make_node(executor, Node, 'controller_stand_in')
