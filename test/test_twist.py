@@ -114,13 +114,16 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     spin_until(executor, lambda: pub.get_subscription_count() > 0 and twist.core.filters)
     assert twist.core.slow == 'right'                # 104 samples to settle against 28
 
-    def drive(v, w, seconds):
+    def drive(v, w, seconds, trace=None):
+        """Send (v, w) for ``seconds`` of sim time; ``trace`` gets (k, V, W) as it goes."""
         k_end = sim.plant.k + int(seconds / T)
         msg = TwistStamped()
         msg.twist.linear.x, msg.twist.angular.z = v, w
 
         def go():
             pub.publish(msg)
+            if trace is not None and (not trace or trace[-1][0] != sim.plant.k):
+                trace.append((sim.plant.k, *sim.plant.twist()))
             return sim.plant.k >= k_end
         spin_until(executor, go, timeout_s=60)
         return sim.plant.twist()
@@ -128,8 +131,15 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     assert abs(math.degrees(sim.plant.pose.yaw)) < 1.0, sim.plant.pose
     V, W = drive(0.3, 0.0, 9.0)
     assert V == pytest.approx(0.3, abs=2e-3) and W == pytest.approx(0.0, abs=2e-3)
-    V, W = drive(0.2, 0.3, 15.0)
+    trace = []
+    V, W = drive(0.2, 0.3, 15.0, trace)
     assert V == pytest.approx(0.2, abs=2e-3) and W == pytest.approx(0.3, abs=5e-3)
+    # The turn rate reaches the command (within 2 %) within the ramp (0.3 rad/s at
+    # 1 rad/s^2: 0.3 s) plus the equalised loops' settling (the right wheel's, 104
+    # samples), and stays there.
+    k0 = trace[0][0]
+    late = [k for k, _v, w in trace if abs(w - 0.3) > 0.02 * 0.3]
+    assert max(late) - k0 <= round(0.3 / T) + 104, max(late) - k0     # 110 samples: 5.5 s
     # Commands stop (at 0.25 m/s and 0.2 rad/s): 0.5 s later the command times out, the
     # references go out as stops, the controllers drive 0 at once, and within 1 s of the
     # timeout the rover is below 0.02 m/s.
