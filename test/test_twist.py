@@ -88,7 +88,7 @@ def test_a_stamped_command_too_old_or_from_the_future_is_refused():
 def test_cmd_vel_drives_the_simulated_rover(executor):
     """twist_to_wheels, the two PIP controllers (the paper's gains) and rover_sim in fast
     mode: equalised on the controllers' closed loops, a straight command from rest holds
-    the heading within 1 deg over 6 s (unequalised it ends near -45 deg); after the wheels
+    the heading within 1 deg over 6 s (unequalised, the oracle below turns -33 deg); after the wheels
     settle the true body velocity is the commanded twist; and when the commands stop, or
     the node is disabled, the rover is below 0.02 m/s within 1 s (a stop: the controllers
     drive 0 at once)."""
@@ -438,7 +438,7 @@ def test_equalised_references_drive_both_wheels_alike():
     """The oracle: scipy's lfilter through each wheel's own closed loop (the paper's
     gains). Equalised, the two wheels' speeds under equal references are the same to
     1e-9 rad/s and the heading stays 0; unequalised, the faster left wheel pulls ahead and
-    the rover turns right by tens of degrees in 6 s."""
+    the rover turns right by tens of degrees in 6 s (-33 deg)."""
     import numpy as np
     import scipy.signal
 

@@ -44,15 +44,23 @@ def session_status(session, frame_id: str, stamp_ns: int) -> PlanStatus:
         finished=s.finished, design=s.design, pose_wait_timeouts=s.pose_timeouts)
 
 
-def plan_sample(stamp_ns: int, frame_id: str, plan_id: int,
-                plan: tuple[float, float, float, float, float]) -> PlanSample:
-    """The plan at one sample, as ``plan/sample`` carries it (see the message)."""
-    m = PlanSample()
-    m.header.stamp = msgs.ns_to_stamp(stamp_ns)
-    m.header.frame_id = frame_id
-    m.plan_id = int(plan_id)
-    m.x, m.y, m.yaw, m.v, m.w = plan
-    return m
+class PlanSampleMessage:
+    """The plan at one sample, as ``plan/sample`` carries it (see the message): one
+    message, set in place every sample, as :class:`pip_rover_common.msgs.WheelMessage`
+    does for the wheel loop's publishers (building one costs more than publishing it)."""
+
+    def __init__(self, frame_id: str) -> None:
+        self.msg = PlanSample()
+        self.msg.header.frame_id = frame_id
+        self._stamp = self.msg.header.stamp
+
+    def __call__(self, stamp_ns: int, plan_id: int,
+                 plan: tuple[float, float, float, float, float]) -> PlanSample:
+        m = self.msg
+        self._stamp.sec, self._stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        m.plan_id = int(plan_id)
+        m.x, m.y, m.yaw, m.v, m.w = plan
+        return m
 
 
 def path_poses(rows) -> list[Pose2D]:

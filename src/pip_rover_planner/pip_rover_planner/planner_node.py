@@ -39,7 +39,7 @@ from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import Pose2D
 from pip_rover_common.readiness import Readiness
 
-from .messages import path_poses, plan_markers, plan_sample, session_status
+from .messages import PlanSampleMessage, path_poses, plan_markers, session_status
 from .planner_spec import (PARAMETERS, RENAMED, START, TRACKING_ONLY, config_from_parameters,
                            tracking_from_parameters)
 from .session import ERROR, INFO, WARN, PlanSession
@@ -75,6 +75,7 @@ class PathPlannerNode(Node):
         self._stamped_pub = self.create_publisher(JointState, 'plan/wheel_reference',
                                                   ru.SAMPLE_DEPTH)
         self._plan_sample_pub = self.create_publisher(PlanSample, 'plan/sample', ru.SAMPLE_DEPTH)
+        self._plan_sample = PlanSampleMessage(self.frame_id)
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: pose tracking', 'path_planner')
         self.pose_topic = v['pose_topic']
         self.max_pose_age_ns = int(v['tracking.max_pose_age_s'] * 1e9)
@@ -146,8 +147,8 @@ class PathPlannerNode(Node):
         if refs is not None:
             self._publish_references(refs.stamp_ns, refs.omega_left, refs.omega_right,
                                      stop=refs.stop)
-            self._plan_sample_pub.publish(plan_sample(refs.stamp_ns, self.frame_id,
-                                                      self.session.plan_id, refs.plan))
+            self._plan_sample_pub.publish(self._plan_sample(refs.stamp_ns, self.session.plan_id,
+                                                            refs.plan))
         self._flush()
 
     # --- messages out -----------------------------------------------------

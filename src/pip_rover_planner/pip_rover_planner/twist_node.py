@@ -7,7 +7,7 @@
 * sub ``joint_states`` (sensor_msgs/JointState): the I/O node's samples, the one clock;
 * sub ``wheel/<side>/closed_loop`` (pip_rover_interfaces/ClosedLoop): the wheels' loops,
   on which the faster wheel's reference is equalised to the slower's (``equalise``), as
-  the planner does; until both are known the references go out unequalised (said once);
+  the planner does; until both are known the references go out unequalised;
 * pub ``wheel/left/reference``, ``wheel/right/reference`` (sensor_msgs/JointState,
   one joint): sample k's joint states bring the references of sample k+1, stamped for
   it, as the planner's.  Nothing goes out before the node is ready
@@ -31,9 +31,8 @@ fast it runs.
 
 **Who has the wheels.** ``path_planner`` and ``twist_to_wheels`` both publish
 wheel references, so one of them at a time may drive (``enabled``, a live parameter
-on each; :mod:`pip_rover_common.sources`).  Disabled while driving, twist_to_wheels
-sends a stop, then publishes nothing (the planner brings the rover to rest first); each
-keeps its publishers, so a disabled planner and an enabled twist_to_wheels can run side
+on each; :mod:`pip_rover_common.sources`).  Disabled while driving, a node sends a
+stop, then publishes nothing; each keeps its publishers, so a disabled planner and an enabled twist_to_wheels can run side
 by side.  Enabling one is refused while the other still sends references; if both
 are enabled, the controllers take the first one heard and refuse the other's.
 """
