@@ -252,6 +252,25 @@ def test_disabled_it_answers_nothing_and_enabled_it_plans_anew_at_rest():
     assert ('info', 'enabled: planning anew from the rover\'s pose, at rest') in logged(s)
 
 
+def test_a_commanded_stop_sends_stops_at_once_and_ends_the_plan_as_stopped():
+    from pip_rover_planner.session import COMMANDED_STOP
+    s = session(obstacle=None)
+    rover = Rover(s)
+    rover.run(100)
+    assert max(rover.step().omega_left, 0.0) > 1.0                  # driving
+    s.take_news()
+    assert s.commanded_stop()[0]
+    assert ('info', f'stopping the rover: {COMMANDED_STOP}') in logged(s)
+    outs = [rover.step() for _ in range(5)]
+    assert all(o.stop and (o.omega_left, o.omega_right) == (0.0, 0.0) for o in outs)
+    assert s.state() == ('info', f'stopped: {COMMANDED_STOP}')
+    s.set_enabled(False)
+    assert s.commanded_stop() == (False, 'disabled: the planner is not driving')
+    s.set_enabled(True)                                        # plans anew, at rest
+    out = rover.step()
+    assert not out.stop and s.status.phase == 'plan'
+
+
 def test_a_parameter_change_is_checked_whole_and_applied_with_or_without_a_plan():
     s = session()
     planning, origin = s.asked, s.origin

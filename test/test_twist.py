@@ -68,6 +68,18 @@ def test_a_timeout_is_a_stop_at_once_and_a_new_command_ramps_up_from_rest():
     assert core.command(math.nan, 0.0, 10.0) == 'not finite' and core.rejected == 1
 
 
+def test_a_commanded_stop_holds_until_a_zero_twist():
+    core = TwistToWheels(TwistLimits(geometry=G))
+    _run(core, (0.3, 0.0), 60)
+    core.halt()
+    out = _run(core, (0.3, 0.1), 20, t0=60 * T)             # the teleop goes on sending
+    assert set(out) == {(0.0, 0.0)} and core.stopped and core.held == 20
+    assert core.command(0.2, 0.0, 4.0) == 'halted'
+    assert core.command(0.0, 0.0, 4.0) == '' and not core.halted   # a zero twist re-arms
+    out = _run(core, (0.3, 0.0), 3, t0=4.05)
+    assert [body_velocity(a, b, G)[0] for a, b in out] == pytest.approx([0.01, 0.02, 0.03])
+
+
 def test_a_stamped_command_too_old_or_from_the_future_is_refused():
     """diff_drive_controller refuses a TwistStamped older by its stamp than its timeout;
     one stamped 10 s ago, in 1970 or an hour ahead drove the rover."""
@@ -151,6 +163,20 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     assert abs(V) < 0.02 and twist.core.timed_out
     assert [n.core.status.stops for n in controllers] == [x + 1 for x in stops]
     assert sim.lock_step.timeouts == 0
+    # A commanded stop (~/stop) while the teleop still sends motion: the same stop, at
+    # once, and it holds until a zero twist comes.
+    from std_srvs.srv import Trigger
+    client = probe.create_client(Trigger, 'twist_to_wheels/stop')
+    drive(0.3, 0.0, 10.0)
+    future = client.call_async(Trigger.Request())
+    spin_until(executor, future.done)
+    assert future.result().success, future.result().message
+    V, W = drive(0.3, 0.0, 1.0)
+    assert abs(V) < 0.02 and abs(W) < 0.05 and twist.core.halted and twist.core.held > 0
+    assert [n.core.status.stops for n in controllers] == [x + 2 for x in stops]
+    drive(0.0, 0.0, 0.2)
+    V, _ = drive(0.3, 0.0, 3.0)                    # re-armed by the zero twist
+    assert not twist.core.halted and V > 0.2
     # Disabled while driving: the same stop, at once. (Then no source sends references,
     # so each lock-step tick waits its fast_timeout_s for them.)
     drive(0.3, 0.0, 10.0)
@@ -160,7 +186,7 @@ def test_cmd_vel_drives_the_simulated_rover(executor):
     spin_until(executor, lambda: sim.plant.k >= k_off + int(1.0 / T), timeout_s=60)
     V, W = sim.plant.twist()
     assert abs(V) < 0.02 and abs(W) < 0.05
-    assert [n.core.status.stops for n in controllers] == [x + 2 for x in stops]
+    assert [n.core.status.stops for n in controllers] == [x + 3 for x in stops]
 
 
 @pytest.mark.ros
@@ -492,3 +518,44 @@ def test_the_planner_disabled_while_driving_stops_the_rover_within_a_second(exec
     V, W = sim.plant.twist()
     assert abs(V) < 0.02 and abs(W) < 0.05, (V, W)
     assert all(c.core.status.standstill and c.core.status.stops >= 1 for c in controllers)
+
+
+@pytest.mark.ros
+def test_a_stop_commanded_to_the_planner_stops_the_rover_within_a_second(executor):
+    """path_planner's ~/stop at cruise: the references go out as stops, 1 s later the rover
+    is below 0.02 m/s, and the plan ends as stopped with the reason, at INFO (asked for)."""
+    from rclpy.node import Node
+    from std_srvs.srv import Trigger
+
+    from helpers import ROOT
+    from pip_rover_control.controller_node import PIPControllerNode
+    from pip_rover_planner.odometry_node import OdometryNode
+    from pip_rover_planner.planner_node import PathPlannerNode
+    from pip_rover_planner.session import COMMANDED_STOP
+    from pip_rover_sim.sim_node import RoverSimNode
+    cfg = ROOT / 'config' / 'rover.yaml'
+    controllers = [make_node(executor, PIPControllerNode, f'{side}_pip',
+                             dict(load_params(cfg, f'{side}_pip'), lock_step=True,
+                                  use_sim_time=True)) for side in ('left', 'right')]
+    make_node(executor, OdometryNode, 'odometry', {'use_sim_time': True})
+    planner = make_node(executor, PathPlannerNode, 'path_planner', {'use_sim_time': True})
+    sim = make_node(executor, RoverSimNode, 'rover_sim',
+                    dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.05,
+                         wait_for_nodes=['path_planner']))
+    probe = Node('operator', context=executor.context)
+    executor.add_node(probe)
+    client = probe.create_client(Trigger, 'path_planner/stop')
+    spin_until(executor, lambda: sim.plant.k >= int(8.0 / T), timeout_s=60)
+    assert sim.plant.twist()[0] == pytest.approx(0.4, abs=0.01)
+    future = client.call_async(Trigger.Request())
+    spin_until(executor, future.done)
+    assert future.result().success, future.result().message
+    k_off = sim.plant.k
+    spin_until(executor, lambda: sim.plant.k >= k_off + int(1.0 / T), timeout_s=60)
+    V, W = sim.plant.twist()
+    assert abs(V) < 0.02 and abs(W) < 0.05, (V, W)
+    assert all(c.core.status.standstill and c.core.status.stops >= 1 for c in controllers)
+    spin_until(executor, lambda: planner.session.finished, timeout_s=60)
+    st = planner.session.status
+    assert st.phase == 'stopped' and st.stop_reason == COMMANDED_STOP
+    assert planner.session.state() == ('info', f'stopped: {COMMANDED_STOP}')

@@ -16,7 +16,9 @@ The policy is the plan session's (:mod:`.session`); this node carries its messag
   are 0 for good and both wheels stand still); ``diagnostics``;
 * sub ``obstacle`` (geometry_msgs/PolygonStamped): replan; sub
   ``wheel/<side>/closed_loop`` (pip_rover_interfaces/ClosedLoop): the wheel loops the
-  pose loop is designed on, and their standstill.
+  pose loop is designed on, and their standstill;
+* service ``~/stop`` (std_srvs/Trigger): a commanded stop, at once (the references go out
+  as stops, on which the controllers drive 0), ending the plan as stopped.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from pip_rover_interfaces.msg import ClosedLoop, PlanSample, PlanStatus
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
+from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from pip_rover_common import msgs
@@ -89,6 +92,7 @@ class PathPlannerNode(Node):
         for side in SIDES:
             self.create_subscription(ClosedLoop, f'wheel/{side}/closed_loop',
                                      lambda m, side=side: self._on_closed_loop(side, m), ru.LATCHED)
+        self.create_service(Trigger, '~/stop', self._on_stop)
         self.readiness = Readiness(self, v['wait_for_nodes'] or [], needs=self.session.needs)
         self.create_timer(POSE_CHECK_PERIOD_S, self._pose_watchdog, clock=ru.steady_clock())
         self.create_timer(1.0, self._publish_diagnostics, clock=ru.steady_clock())
@@ -233,6 +237,11 @@ class PathPlannerNode(Node):
         self.session.obstacle_message(msg.header.frame_id, self.frame_id,
                                       [(p.x, p.y) for p in msg.polygon.points])
         self._flush()
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        response.success, response.message = self.session.commanded_stop()
+        self._flush()
+        return response
 
     # --- parameters ------------------------------------------------------
     def _check(self, values: dict[str, Any]):

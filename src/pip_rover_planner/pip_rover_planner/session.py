@@ -47,6 +47,8 @@ INFO, WARN, ERROR = 'info', 'warn', 'error'
 START_PARAMETERS, START_POSE, START_REPLAN = 'parameters', 'pose', 'replan'
 #: The newest stamp a message carries (builtin_interfaces/Time: int32 seconds).
 MAX_STAMP_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
+#: The reason a commanded stop (the node's ``~/stop`` service) gives.
+COMMANDED_STOP = 'stop commanded (~/stop)'
 #: A status goes out once this many samples (a second at 20 Hz), besides every change.
 STATUS_EVERY_SAMPLES = 20
 #: The planner's wheel-speed limit stays within this share of what the drive reaches ...
@@ -89,7 +91,8 @@ class References:
     omega_left: float
     omega_right: float
     plan: tuple[float, float, float, float, float]
-    #: A stop (both 0): the controllers drive 0 at once (the planner disabled while driving).
+    #: A stop (both 0): the controllers drive 0 at once (the planner disabled while
+    #: driving, or a commanded stop).
     stop: bool = False
 
 
@@ -260,7 +263,8 @@ class PlanSession:
         sample = PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns) if usable else None
         out = self.tracker.step(self._k, sample, problem)
         self.stamp_ns = out_ns
-        refs = References(out_ns, out.omega_left, out.omega_right, self.plan_at(self._k))
+        refs = References(out_ns, out.omega_left, out.omega_right, self.plan_at(self._k),
+                          stop=out.stop)
         if out.replan and self._cross_track_replan(out.replan, pose):
             self._t0_ns = out_ns + self.period_ns      # the new plan's sample 0: the next
             return refs
@@ -344,8 +348,8 @@ class PlanSession:
     def _note_phase(self) -> None:
         st = self.status
         if st.phase == 'stopped':
-            # Asked for (disabled) it is news; forced (the tracking's limits) an error.
-            self._say(INFO if not self.enabled else ERROR, f'stopping the rover: {st.stop_reason}')
+            # Asked for (disabled, ~/stop) it is news; forced (the tracking's limits) an error.
+            self._say(INFO if self._stop_asked() else ERROR, f'stopping the rover: {st.stop_reason}')
         elif st.phase == 'done':
             self._say(INFO, 'goal reached within tolerance' if st.goal_reached else
                       'plan over, goal not reached within tolerance' if st.goal_reached is False
@@ -489,14 +493,36 @@ class PlanSession:
         if self.pose_problem:
             return WARN, f'open loop: {problem_kind(self.pose_problem)}'
         if st.phase == 'stopped':
-            return ERROR, f'stopped: {st.stop_reason}'
+            return INFO if self._stop_asked() else ERROR, f'stopped: {st.stop_reason}'
         if self.obstacle_problem:
             return WARN, 'obstacle messages ignored'
         return INFO, f'tracking {st.mode}, {st.phase}'
 
-    def stop(self, reason: str) -> None:
-        """Brake to rest from the motion commanded last (from the next sample on)."""
-        self.tracker.stop(reason)
+    def stop(self, reason: str, at_once: bool = False) -> None:
+        """Brake to rest from the motion commanded last (from the next sample on); with
+        ``at_once`` (a commanded stop), the references are stops from the next sample on,
+        on which the controllers drive 0 at once.  Enabled again, or given a new plan, the
+        session plans anew from the rover's pose."""
+        self.tracker.stop(reason, at_once)
+
+    def _stop_asked(self) -> bool:
+        return not self.enabled or self.status.stop_reason == COMMANDED_STOP
+
+    def commanded_stop(self) -> tuple[bool, str]:
+        """A stop asked for (the node's ``~/stop``): whether it was taken, and what to
+        answer.  Taken while the session drives: the references are stops from the next
+        sample on, and the plan ends there as stopped, with that reason."""
+        if not self.enabled:
+            return False, 'disabled: the planner is not driving'
+        if self.finished:
+            return True, 'the plan is finished: the rover is at rest already'
+        if self.status.phase == 'stopped':
+            self.stop(self.status.stop_reason or COMMANDED_STOP, at_once=True)
+            return True, f'stopping now (stopped already: {self.status.stop_reason})'
+        self.stop(COMMANDED_STOP, at_once=True)
+        self._note_phase()
+        return True, ('stopping now: the references are stops from the next sample; set '
+                      'enabled false and true, or change a planning parameter, to plan anew')
 
     # --- the wheel loops and the tracking design -------------------------------------
     def _set_cfg(self) -> None:

@@ -123,12 +123,14 @@ def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_fr
 @dataclass
 class TrackerOutput:
     """One tick's references; ``finished``: 0 for good; ``replan``: why the plan should be
-    made anew from the pose just tracked ('' if not)."""
+    made anew from the pose just tracked ('' if not); ``stop``: the references are a stop
+    (both 0, on which the controllers drive 0 at once)."""
 
     omega_left: float
     omega_right: float
     finished: bool
     replan: str = ''
+    stop: bool = False
 
 
 class PlanTracker:
@@ -161,7 +163,7 @@ class PlanTracker:
         self._correction = (0.0, 0.0)
         self._stop_from: tuple[float, float] | None = None
         self._last_cmd = (0.0, 0.0)                # the twist commanded last
-        self._stopped = False
+        self._stopped = self._halted = False
         self._settled = 0
         self._creep: bool = True                   # the final approach's two corrections
         self._turn: float | None = None
@@ -223,7 +225,7 @@ class PlanTracker:
         self.status.goal_reached = None
         self.status.stop_reason = ''
         self._stop_from = None
-        self._stopped = False
+        self._stopped = self._halted = False
 
     @property
     def goal(self) -> Pose2D:
@@ -369,12 +371,16 @@ class PlanTracker:
         st.max_cross_track_m = max(st.max_cross_track_m, abs(ey))
         st.max_heading_rad = max(st.max_heading_rad, abs(eth))
 
-    def stop(self, reason: str) -> None:
-        """Brake from the motion commanded last (the next :meth:`step` starts it)."""
+    def stop(self, reason: str, at_once: bool = False) -> None:
+        """Brake from the motion commanded last (the next :meth:`step` starts it); with
+        ``at_once``, no braking: from the next step the references are stops."""
         st = self.status
         st.phase, st.stop_reason, st.goal_reached = 'stopped', reason, False
         self._stop_from = self._last_cmd
-        self._stopped = False
+        self._stopped = self._halted = at_once
+        if at_once:
+            for f in self._filters.values():
+                f.reset(0.0)
 
     def _start_stop(self, reason: str) -> TrackerOutput:
         self.stop(reason)
@@ -386,7 +392,7 @@ class PlanTracker:
         hold exactly 0 once both references are below 1e-4 rad/s."""
         self.status.weight = 0.0
         if self._stopped:
-            return TrackerOutput(0.0, 0.0, finished=True)
+            return TrackerOutput(0.0, 0.0, finished=True, stop=self._halted)
         v0, w0 = self._stop_from
         v1 = max(0.0, v0 - self.max_accel * self.T)
         w1 = w0 * (v1 / v0) if v0 > 0 else 0.0

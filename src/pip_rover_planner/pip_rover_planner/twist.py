@@ -7,7 +7,9 @@ diff_drive_controller refuses a command older than its timeout; a stamp of 0 mea
 "now".  Each tick:
 
 1. the command in force: the newest twist; once none has come for
-   ``cmd_vel_timeout_s``, or after :meth:`TwistToWheels.stop`, a stop (``stopped``):
+   ``cmd_vel_timeout_s``, or after :meth:`TwistToWheels.stop` or
+   :meth:`TwistToWheels.halt` (a commanded stop, which holds until a zero twist comes),
+   a stop (``stopped``):
    the references are 0 at once, and the node sends them as stops, on which the
    controllers drive 0 at once (standstill), so the rover coasts to rest in a few
    samples rather than tracking a ramp down through the wheel loops;
@@ -104,6 +106,10 @@ class TwistToWheels:
         self.rejected = 0                       # not finite
         self.stale = 0                          # older by their stamp than the timeout
         self.future = 0                         # stamped ahead of the clock
+        #: A commanded stop (:meth:`halt`) holds: commands that move are refused until a
+        #: zero twist comes (``held`` counts them).
+        self.halted = False
+        self.held = 0
         #: The limits the command in force meets, by their parameters' names, in the
         #: order they apply: ``linear.x.max_velocity``, ``angular.z.max_velocity``,
         #: ``max_wheel_speed_rad_s`` (scaled, the curvature kept) and
@@ -131,8 +137,8 @@ class TwistToWheels:
     def command(self, v_m_s: float, w_rad_s: float, t_s: float,
                 age_s: float | None = None) -> str:
         """A new twist at time ``t_s``, ``age_s`` old by its stamp (None: unstamped, or
-        stamped 0).  Returns '' if taken, else why not: 'not finite', 'stale' or 'future'
-        (each counted)."""
+        stamped 0).  Returns '' if taken, else why not: 'not finite', 'stale', 'future' or
+        'halted' (each counted)."""
         if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s) and math.isfinite(t_s)):
             self.rejected += 1
             return 'not finite'
@@ -143,6 +149,11 @@ class TwistToWheels:
             if age_s < -self.limits.cmd_vel_stamp_tolerance_s:
                 self.future += 1
                 return 'future'
+        if self.halted:
+            if v_m_s != 0.0 or w_rad_s != 0.0:
+                self.held += 1
+                return 'halted'
+            self.halted = False                 # a zero twist: commands drive again
         self._cmd, self._cmd_s = (float(v_m_s), float(w_rad_s)), float(t_s)
         return ''
 
@@ -150,6 +161,13 @@ class TwistToWheels:
         """Forget the command in force: from the next tick the references are a stop, as
         after a timeout."""
         self._cmd_s = None
+
+    def halt(self) -> None:
+        """A commanded stop: :meth:`stop`, and it holds until a zero twist is commanded
+        (as a drive that has been stopped re-arms only on a zero command), so a teleop
+        still sending motion does not drive the rover on."""
+        self.stop()
+        self.halted = True
 
     @property
     def asked(self) -> tuple[float, float]:

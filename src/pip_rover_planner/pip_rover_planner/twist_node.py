@@ -12,6 +12,8 @@
   one joint): sample k's joint states bring the references of sample k+1, stamped for
   it, as the planner's.  Nothing goes out before the node is ready
   (:mod:`pip_rover_common.readiness`, with ``wait_for_nodes``);
+* service ``~/stop`` (std_srvs/Trigger): a commanded stop, at once; it holds, refusing
+  commands that move, until a zero twist comes;
 * pub ``diagnostics``: what the rover is doing (driving, coming to rest, at rest, by the
   joint states' own wheel speeds), the limits a command meets, commands rejected, and
   publishers of ``cmd_vel`` of the other type.
@@ -47,6 +49,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from pip_rover_interfaces.msg import ClosedLoop
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
@@ -117,6 +120,7 @@ class TwistToWheelsNode(Node):
             self.create_subscription(ClosedLoop, f'wheel/{side}/closed_loop',
                                      lambda m, side=side: self._on_closed_loop(side, m),
                                      ru.LATCHED)
+        self.create_service(Trigger, '~/stop', self._on_stop)
         self.create_timer(1.0, self._check, clock=ru.steady_clock())
         ru.validated_parameters(self, PARAMETERS, limits_from_parameters, self._apply)
         self._sources = ru.SourceGuard(self, joints, lambda: self.enabled)
@@ -139,16 +143,33 @@ class TwistToWheelsNode(Node):
             return                            # disabled: commands are not taken
         why = self.core.command(msg.linear.x, msg.angular.z, self._now_s(), age_s)
         if why and why != self._refused:             # said once per kind, counted
-            limits = self.core.limits
-            self.get_logger().warn(
-                'cmd_vel refused: ' + {
-                    'not finite': 'not finite',
-                    'stale': f'stamped {age_s:.3f} s ago, older than cmd_vel_timeout '
-                             f'{limits.cmd_vel_timeout_s:g} s',
-                    'future': f'stamped {-age_s:.3f} s ahead of this node\'s clock (more than '
-                              f'cmd_vel_stamp_tolerance {limits.cmd_vel_stamp_tolerance_s:g} s)',
-                }[why] + ' (said once until it changes; counted on diagnostics)')
+            self.get_logger().warn(f'cmd_vel refused: {self._refusal(why, age_s)} (said once '
+                                   'until it changes; counted on diagnostics)')
         self._refused = why
+
+    def _refusal(self, why: str, age_s: float | None) -> str:
+        limits = self.core.limits
+        if why == 'stale':
+            return (f'stamped {age_s:.3f} s ago, older than cmd_vel_timeout '
+                    f'{limits.cmd_vel_timeout_s:g} s')
+        if why == 'future':
+            return (f'stamped {-age_s:.3f} s ahead of this node\'s clock (more than '
+                    f'cmd_vel_stamp_tolerance {limits.cmd_vel_stamp_tolerance_s:g} s)')
+        if why == 'halted':
+            return 'a stop was commanded (~/stop): send a zero twist to drive again'
+        return why
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self.enabled:
+            response.success, response.message = False, 'disabled: not driving'
+            return response
+        self.core.halt()
+        self.get_logger().info('stop commanded (~/stop): the references are stops until a '
+                               'zero twist comes')
+        response.success = True
+        response.message = ('stopping now: the references are stops from the next sample; '
+                            'cmd_vel drives again after a zero twist')
+        return response
 
     def _on_closed_loop(self, side: str, msg: ClosedLoop) -> None:
         data = msgs.closed_loop_data(msg)
@@ -232,6 +253,8 @@ class TwistToWheelsNode(Node):
             return ru.ERROR, f'cmd_vel publishers of another type than {self.cmd_vel_type}'
         if not self.enabled:
             return ru.OK, 'disabled: coming to rest' if moving else 'disabled'
+        if self.core.halted:
+            return ru.OK, 'stop commanded: coming to rest' if moving else 'stop commanded: at rest'
         if self.core.timed_out:
             return ru.WARN, ('cmd_vel timed out: coming to rest' if moving
                              else 'cmd_vel timed out: at rest')
@@ -266,7 +289,8 @@ class TwistToWheelsNode(Node):
             self.get_clock().now().to_msg(), *self._state(),
             {'enabled': self.enabled, 'timed_out': self.core.timed_out,
              'rejected': self.core.rejected, 'stale': self.core.stale,
-             'future': self.core.future, 'linear_m_s': self.core.twist[0],
+             'future': self.core.future, 'halted': self.core.halted,
+             'held': self.core.held, 'linear_m_s': self.core.twist[0],
              'angular_rad_s': self.core.twist[1], 'measured_linear_m_s': self._moving[0],
              'measured_angular_rad_s': self._moving[1],
              'limited_by': ', '.join(self.core.limited_by),
