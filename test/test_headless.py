@@ -146,11 +146,15 @@ def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
     x, y, yaw, v = (rec.col(c) for c in ('plan_x', 'plan_y', 'plan_yaw', 'plan_v'))
     ok = np.isfinite(x)
     assert ok[1:].all() and not ok[0]              # sample 0 is answered at rest, unplanned
-    # The plan's pose follows its twist: exact arcs, so the chord per sample is v T.
+    # The plan's pose follows its twist: exact arcs, so the chord per sample is v T; but
+    # for the one new plan of the run (the wheels' noise measured as 0 after 2 s, the pass
+    # is made anew without a margin for it), which starts where the rover is.
     step = np.hypot(np.diff(x[ok]), np.diff(y[ok]))
-    np.testing.assert_allclose(step, (v[ok][:-1] * T), atol=2e-3)
+    off = np.abs(step - v[ok][:-1] * T) > 2e-3
+    assert off.sum() == 1, np.flatnonzero(off)
     assert v[ok][-1] == 0.0 and rec.col('plan_w')[ok][-1] == 0.0
-    assert abs(x[ok][-1] - 20.0) < 0.15 and abs(y[ok][-1]) < 1e-4   # the goal, less the lag trim
+    # The goal, less the lag trim (a plan made at cruise trims more: 0.37 m).
+    assert abs(x[ok][-1] - 20.0) < 0.5 and abs(y[ok][-1]) < 1e-4
     assert 0.05 < rms < 0.06, rms
     assert _plan_and_truth('rover_matched.yaml')[2] < 0.05
     open_loop = _plan_and_truth('rover.yaml', {'path_planner': {'tracking.mode': 'open_loop'}})

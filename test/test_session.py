@@ -47,12 +47,13 @@ class Rover:
         self.s, self.pose, self.k = s, pose, 0
         self.speeds = (0.0, 0.0)          # at this sample
         self.refs = {}                    # stamp: (left, right)
+        self.uncertainty = None           # what the pose messages say of it (None: nothing)
 
     def step(self, *, seen=None, problem=''):
         """One sample: the session sees ``seen`` (default the true pose; None: no pose)."""
         stamp = T0 + self.k * T_NS
         pose = self.pose if seen is None else seen
-        out = self.s.on_sample(stamp, None if seen is False else pose, problem)
+        out = self.s.on_sample(stamp, None if seen is False else pose, problem, self.uncertainty)
         if out is not None:
             assert out.stamp_ns == stamp + T_NS          # for the next sample, stamped so
             self.refs[out.stamp_ns] = (out.omega_left, out.omega_right)
@@ -414,3 +415,59 @@ def test_a_live_redesign_while_driving_is_bumpless_for_the_rover(side, change):
     ramp = s.cfg.max_accel_m_s2 * T / G.wheel_radius_m          # 0.1 rad/s per sample
     assert steps.max() < 2 * ramp, steps.max()
     assert abs(rover.pose.y) < 0.05 and abs(rover.pose.yaw) < math.radians(2.0)
+
+
+def _uncertainty(noise_std_rad_s, P=None):
+    """What odometry's messages say with this wheel-speed noise (var Omega, eqs. 3-4)."""
+    from pip_rover_planner.session import PoseUncertainty
+    var_w = 2.0 * (G.wheel_radius_m * noise_std_rad_s) ** 2 / G.track_m ** 2
+    return PoseUncertainty(np.zeros((3, 3)) if P is None else P, var_w)
+
+
+def test_the_pass_keeps_k_sigma_of_the_lateral_uncertainty_and_widens_as_it_grows():
+    from pip_rover_planner.odometry import lateral_variance_ahead
+    s = session()
+    rover = Rover(s)
+    rover.uncertainty = _uncertainty(0.05)
+    rover.step()
+    # The margin: 3 sigma across the line at the end of the pass (the cube's far face, 11 m,
+    # plus the corridor in force when it was asked: without a margin), driving there at
+    # cruise from the start.
+    far = 11.0 + s.cfg.corridor_m - s.margin_m
+    want = 3.0 * math.sqrt(lateral_variance_ahead(np.zeros((3, 3)), 0.0,
+                                                  rover.uncertainty.var_w, far, 0.4, T))
+    assert s.margin_m == pytest.approx(want, rel=0.02) and 0.1 < s.margin_m < 0.6
+    without = session()                               # no uncertainty said: no margin
+    Rover(without).step()
+    assert without.margin_m == 0.0
+    assert s.plan.min_clearance_m == pytest.approx(without.plan.min_clearance_m + s.margin_m,
+                                                   abs=0.02)
+    # The noise turns out twice as large: the pass is made anew, wider, at once.
+    rover.run(40)
+    plan_id, margin = s.plan_id, s.margin_m
+    s.take_news()
+    rover.uncertainty = _uncertainty(0.1)
+    rover.step()
+    assert s.plan_id == plan_id + 1 and s.margin_m > 1.8 * margin
+    assert any('planning the pass with a margin' in text for _, text in logged(s))
+    assert s.plan.status == 'avoid'
+    assert s.plan.min_clearance_m >= s.margin_m + s.cfg.clearance_m - 0.02
+    # A small change is no reason for a new plan.
+    rover.uncertainty = _uncertainty(0.105)
+    rover.step()
+    assert s.plan_id == plan_id + 1
+
+
+def test_it_stops_before_the_obstacle_when_no_lane_change_covers_the_uncertainty():
+    s = session()
+    rover = Rover(s)
+    rover.uncertainty = _uncertainty(0.05)
+    rover.run(120)                                    # 6 s: 2 m on, 8 m from the cube
+    s.take_news()
+    rover.uncertainty = _uncertainty(5.0)             # far beyond what a lane change covers
+    rover.step()
+    assert s.plan.status == 'stop'
+    log = logged(s)
+    assert any(level == 'error' and 'stopping before it' in text for level, text in log), log
+    rover.run(600)
+    assert rover.speeds == (0.0, 0.0) and rover.pose.x < 9.0 - 1.0    # short of the cube

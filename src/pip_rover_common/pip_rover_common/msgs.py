@@ -186,22 +186,26 @@ class WheelLoopData(NamedTuple):
     settling_samples: int
     max_speed_rad_s: float            # inf: no finite limit
     standstill: bool
+    speed_noise_std_rad_s: float      # NaN: not measured yet
 
 
 def closed_loop(wheel: str, num: Sequence[float], den: Sequence[float], sample_time_s: float, *,
                 settling_samples: int, gains: Sequence[float], max_speed_rad_s: float,
-                standstill: bool, stamp_ns: int) -> ClosedLoop:
+                standstill: bool, stamp_ns: int,
+                speed_noise_std_rad_s: float = math.nan) -> ClosedLoop:
     """A wheel's closed loop, reference to speed (``num``/``den`` in powers of z^-1)."""
     return ClosedLoop(header=Header(stamp=ns_to_stamp(stamp_ns)), wheel=wheel,
                       num=[float(x) for x in num], den=[float(x) for x in den],
                       sample_time_s=float(sample_time_s), settling_samples=int(settling_samples),
                       gains=[float(x) for x in gains], max_speed_rad_s=float(max_speed_rad_s),
-                      standstill=bool(standstill))
+                      standstill=bool(standstill),
+                      speed_noise_std_rad_s=float(speed_noise_std_rad_s))
 
 
 def closed_loop_data(msg: ClosedLoop) -> WheelLoopData:
     return WheelLoopData(msg.wheel, tuple(msg.num), tuple(msg.den), float(msg.sample_time_s),
-                         int(msg.settling_samples), float(msg.max_speed_rad_s), bool(msg.standstill))
+                         int(msg.settling_samples), float(msg.max_speed_rad_s), bool(msg.standstill),
+                         float(msg.speed_noise_std_rad_s))
 
 
 #: IOStatistics' scalar fields, under the same names as on an I/O node's diagnostics.

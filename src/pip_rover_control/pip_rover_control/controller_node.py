@@ -18,8 +18,10 @@ Topics (relative, so ``__ns`` moves a whole rover; sensor_msgs/JointState, one j
   z^-1 (:func:`~pip_rover_control.tdc.closed_loop_tf`), its sample time, settling
   samples, gains, the highest steady speed the drive limits allow, and whether the
   wheel is at standstill; again after every redesign or limit change, and whenever
-  the wheel enters or leaves standstill (stamped with that sample).  The planner
-  designs its pose loop on it and learns the wheels' standstill from it.
+  the wheel enters or leaves standstill (stamped with that sample), and when the
+  tachometer's noise, measured from the model's residual, is first known or moves by
+  more than 10 %.  The planner designs its pose loop on it and learns the wheels'
+  standstill from it; odometry takes the noise for its covariance.
 
 Changing the model or design parameters redesigns the gains in flight,
 bumplessly; an invalid change is rejected with the reason and the running
@@ -121,6 +123,10 @@ class PIPControllerNode(Node):
                 f'node samples at another rate than the model was made for')
 
     def _publish(self, commands) -> None:
+        # A new noise estimate goes out before the commands: odometry takes it from the
+        # next sample on, which the commands release in lock step.
+        if commands and self.core.take_noise_report():
+            self._publish_closed_loop(commands[-1].stamp_ns)
         for c in commands:
             self._pub.publish(self._command(c.stamp_ns, c.u))
         if commands and self.core.status.standstill != self._loop_standstill:
@@ -202,7 +208,8 @@ class PIPControllerNode(Node):
         self._loop_pub.publish(msgs.closed_loop(
             self.core.config.wheel, r.num, r.den, r.sample_time_s,
             settling_samples=r.settling_samples, gains=r.gains,
-            max_speed_rad_s=r.max_speed_rad_s, standstill=r.standstill, stamp_ns=stamp_ns))
+            max_speed_rad_s=r.max_speed_rad_s, standstill=r.standstill, stamp_ns=stamp_ns,
+            speed_noise_std_rad_s=r.speed_noise_std_rad_s))
 
     def _describe(self) -> str:
         d = self.core.design

@@ -249,6 +249,68 @@ class WheelStatus:
     foreign_references: int = 0
 
 
+class SpeedNoiseEstimator:
+    """The tachometer's noise, measured from the wheel's own model and commands.
+
+    With the model ``A(z^-1) y = B(z^-1) u`` and the reading ``y = x + n`` of a true speed
+    ``x`` that follows it, the one-step residual ``e_k = A(z^-1) y_k - B(z^-1) u_k`` is
+    ``A(z^-1) n_k``: for white noise of standard deviation ``sigma`` its spread is
+    ``sigma * sqrt(sum a_i^2)`` (``a_0 = 1``), whatever the loop does with the noise (the
+    commands it makes from the noise are in ``u``).  The difference of consecutive
+    readings would count the wheel's own answer to the noise, too (17 to 22 % more with the
+    paper's gains at 0.2 rad/s).  A robust spread (1.4826 times the median absolute
+    deviation, over the last :data:`WINDOW` residuals) leaves out the few samples a model
+    error shows in a transient, and the median takes out the bias a gain error leaves at
+    a steady speed.  Written here because no library estimates a sensor's noise from an
+    identified model's residual one sample at a time.
+    """
+
+    #: Residuals kept, the fewest an estimate is made from, and how often it is made.
+    WINDOW, MIN_SAMPLES, EVERY = 400, 40, 20
+
+    def __init__(self, model: TransferFunction, rad_s_per_y: float, sample_time_ns: int) -> None:
+        self.num = [float(x) for x in model.numerator]
+        self.den = [float(x) for x in model.denominator]
+        self.scale = rad_s_per_y / math.sqrt(sum(a * a for a in self.den))
+        self.period_ns = sample_time_ns
+        self._y: list[float] = []            # y_k, y_(k-1), ... (model units)
+        self._u: list[float] = []            # u_(k-1), u_(k-2), ...
+        self._last_ns: int | None = None
+        self._e: list[float] = []
+        self._n = 0
+        #: The newest estimate (rad/s; None until MIN_SAMPLES residuals are in).
+        self.std_rad_s: float | None = None
+
+    def sample(self, y: float, stamp_ns: int) -> bool:
+        """Reading ``y`` (model units) of sample ``stamp_ns``; True when a new estimate
+        is made.  A gap (not one sample time after the last) starts the history afresh."""
+        if self._last_ns is None or abs(stamp_ns - self._last_ns - self.period_ns) * 10 > self.period_ns:
+            self._y, self._u = [], []
+        self._last_ns = stamp_ns
+        self._y.insert(0, y)
+        del self._y[len(self.den):]
+        if len(self._y) < len(self.den) or len(self._u) < len(self.num) - 1:
+            return False
+        e = (sum(a * x for a, x in zip(self.den, self._y, strict=False))
+             - sum(b * x for b, x in zip(self.num[1:], self._u, strict=False)))
+        self._e.append(e)
+        del self._e[:-self.WINDOW]
+        self._n += 1
+        if len(self._e) < self.MIN_SAMPLES or self._n % self.EVERY:
+            return False
+        arr = np.asarray(self._e)
+        self.std_rad_s = float(1.4826 * np.median(np.abs(arr - np.median(arr))) * self.scale)
+        return True
+
+    def command(self, u: float) -> None:
+        """The command that answers the sample just taken (as the drive applies it)."""
+        self._u.insert(0, u)
+        del self._u[max(len(self.num) - 1, 0):]
+
+    def reset(self) -> None:
+        self._y, self._u, self._last_ns = [], [], None
+
+
 class LoopReport(NamedTuple):
     """A wheel's closed loop as the controller reports it (its ``ClosedLoop`` message):
     reference to speed in powers of z^-1, and what the outer loop needs of it."""
@@ -260,6 +322,9 @@ class LoopReport(NamedTuple):
     gains: tuple[float, ...]
     max_speed_rad_s: float            # inf: no finite limit
     standstill: bool
+    #: The tachometer's noise as reported last (:meth:`WheelController.take_noise_report`;
+    #: NaN: not measured yet).
+    speed_noise_std_rad_s: float
 
 
 class Command(NamedTuple):
@@ -358,6 +423,32 @@ class WheelController:
         self._last_sample_ns: int | None = None
         self._zero_since_ns: int | None = None          # the reference is 0 since
         self._spacing_min_ns, self._spacings = 2 ** 63, 0  # the sample-period check
+        self.noise = self._noise_estimator(config)
+        self.noise_news = False                 # a new estimate since take_noise_report
+        self._noise_reported: float | None = None
+
+    @staticmethod
+    def _noise_estimator(config: ControllerConfig) -> SpeedNoiseEstimator:
+        return SpeedNoiseEstimator(config.model, config.rad_s_per_y,
+                                   int(round(config.model.sample_time_s * 1e9)))
+
+    #: A noise estimate is reported again once it moves by more than this fraction of the
+    #: one reported, and by more than this much (rad/s: a tachometer's noise at rest).
+    NOISE_REPORT_CHANGE, NOISE_REPORT_FLOOR_RAD_S = 0.1, 1e-3
+
+    def take_noise_report(self) -> bool:
+        """Whether the loop is to be reported for a new noise estimate: the first, or one
+        that moved by more than :data:`NOISE_REPORT_CHANGE` from the one reported last
+        (which it then is)."""
+        if not self.noise_news:
+            return False
+        self.noise_news = False
+        new, old = self.noise.std_rad_s, self._noise_reported
+        if old is not None and abs(new - old) <= max(self.NOISE_REPORT_CHANGE * old,
+                                                     self.NOISE_REPORT_FLOOR_RAD_S):
+            return False
+        self._noise_reported = new
+        return True
 
     def reachable_speed_rad_s(self) -> float:
         """The highest steady wheel speed the drive limits allow: the model's DC gain times
@@ -371,7 +462,8 @@ class WheelController:
         return LoopReport(tuple(float(x) for x in num), tuple(float(x) for x in den),
                           float(d.model.sample_time_s), int(d.metrics.settling_samples),
                           tuple(float(x) for x in d.k), self.reachable_speed_rad_s(),
-                          bool(self.status.standstill))
+                          bool(self.status.standstill),
+                          math.nan if self._noise_reported is None else self._noise_reported)
 
     @property
     def waiting(self) -> bool:
@@ -393,6 +485,8 @@ class WheelController:
         design = check_design(config) if design is None else design
         self.law.set_gains(design.k, config.model.n)
         self.law.set_limits(config.limits)
+        if config.model != self.config.model:
+            self.noise = self._noise_estimator(config)      # the residuals are the model's
         self.config, self.design = config, design
         return design
 
@@ -459,6 +553,7 @@ class WheelController:
     def _answer(self, stamp_ns: int, y_rad_s: float, now_ns: int) -> list[Command]:
         if self.status.stale:
             self.law.reset(u0=0.0)           # restart from rest: the motor is at 0 now
+            self.noise.reset()               # ... and it had the watchdog's 0, not ours
             self.status.stale = False
         elif self._answered_ns > 0:
             self._check_period(stamp_ns - self._answered_ns)
@@ -467,14 +562,17 @@ class WheelController:
         r, own, stop = self._paired(stamp_ns)
         self.status.samples += 1
         self.status.own_references += int(own)
-        if self._standstill(r, stamp_ns, stop):
-            self.status.last_u = 0.0
-            return [Command(stamp_ns, 0.0)]
         to_model = self.config.rad_s_per_y
-        out = self.law.step(y_rad_s / to_model, r / to_model)
-        self.status.saturated_samples += int(out.saturated)
-        self.status.last_u = out.u
-        return [Command(stamp_ns, out.u)]
+        self.noise_news |= self.noise.sample(y_rad_s / to_model, stamp_ns)
+        if self._standstill(r, stamp_ns, stop):
+            u = 0.0
+        else:
+            out = self.law.step(y_rad_s / to_model, r / to_model)
+            self.status.saturated_samples += int(out.saturated)
+            u = out.u
+        self.status.last_u = u
+        self.noise.command(u)
+        return [Command(stamp_ns, u)]
 
     #: Samples per window of the sample-period check, and its tolerance.
     PERIOD_WINDOW, PERIOD_TOLERANCE = 20, 0.1

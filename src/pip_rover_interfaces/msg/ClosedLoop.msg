@@ -19,3 +19,8 @@ float64 max_speed_rad_s
 # Held at rest: the reference has been exactly 0 for standstill_after_s, the command
 # is 0 and nothing integrates until the reference leaves 0.
 bool standstill
+
+# The tachometer's noise, standard deviation in rad/s, as the controller measures it from
+# its model's one-step residual (NaN until it has): odometry's covariance takes it. A new
+# estimate goes out when it moves by more than 10 % from the one published.
+float64 speed_noise_std_rad_s

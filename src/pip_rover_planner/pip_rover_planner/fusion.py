@@ -51,7 +51,7 @@ from pip_rover_common import validate as v
 from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D, wrap_angle
 from pip_rover_common.params import check, setting, shared
 
-from .odometry import WHEEL_SPEED_NOISE
+from .odometry import WHEEL_SPEED_NOISE, WheelNoise
 
 #: A run of gated fixes spanning this long (s of fix time) is reported as WARN ...
 GATED_WARN_S = 5.0
@@ -157,8 +157,11 @@ class _Entry:
 class PoseFusion:
     """The EKF over wheel samples and fixes (see the module docstring)."""
 
-    def __init__(self, config: FusionConfig, pose: Pose2D | None = None) -> None:
+    def __init__(self, config: FusionConfig, pose: Pose2D | None = None,
+                 noise: WheelNoise | None = None) -> None:
         self.config = config
+        #: The wheels' speed noise in force (shared with the odometry's integrator).
+        self.noise = noise or WheelNoise(config.wheel_speed_noise_std_rad_s)
         self.stats = FusionStats()
         self.reset(pose or Pose2D())
 
@@ -243,8 +246,8 @@ class PoseFusion:
         J = np.zeros((n, 2))                      # input Jacobian: d/d(wl, wr)
         J[:3, 0] = pose_rows(0.5 * rl, -rl / H)
         J[:3, 1] = pose_rows(0.5 * rr, rr / H)
-        q = self.config.wheel_speed_noise_std_rad_s ** 2
-        Q = q * (J @ J.T)
+        sl, sr = self.noise.stds
+        Q = (J * np.array([sl * sl, sr * sr])) @ J.T
         if self.config.calibrate:
             g = self.config.geometry
             walk = self.config.calibration_walk_rel ** 2 * dt
@@ -256,6 +259,7 @@ class PoseFusion:
         """Add the wheel sample taken at ``t_s`` (rad/s); the first only starts."""
         if not (math.isfinite(wl) and math.isfinite(wr) and math.isfinite(t_s)):
             return
+        self.noise.at(t_s)
         h = self._history
         if h:
             last = h[-1]

@@ -20,10 +20,70 @@ from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, in
 
 #: The per-wheel speed noise the covariances assume (the odometry's and the fusion's).
 WHEEL_SPEED_NOISE = Param('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed noise '
-                          'standard deviation, for the covariance', (0.0, 100.0), fixed=True,
-                          unit='rad/s')
+                          'standard deviation the covariance takes until the wheel\'s '
+                          'controller reports the noise it measures (wheel/<side>/closed_loop)',
+                          (0.0, 100.0), fixed=True, unit='rad/s')
 #: Variance given to the directions a planar differential drive cannot move in.
 PLANAR_VARIANCE = 1e-9
+
+
+class WheelNoise:
+    """Each wheel's speed noise (standard deviation, rad/s), as the covariances take it:
+    ``default`` (``wheel_speed_noise_std_rad_s``) until the wheel's controller reports
+    what it measures (``ClosedLoop.speed_noise_std_rad_s``), then that, from the first
+    sample after the report's stamp on (so that the graph and the headless loop agree
+    whichever of the report and a sample comes first).  The odometry's integrator and
+    its fusion share one.
+
+    A wheel's first report measures the noise its samples had all along, so the
+    integrator's covariance so far, which is proportional to ``sigma_L^2 + sigma_R^2``
+    for a noise that does not change, is scaled to it (:meth:`take_rescale`): the pose is
+    then as uncertain as the noise made it, not as the default said, from the first
+    seconds on."""
+
+    def __init__(self, default: float) -> None:
+        self.default = float(default)
+        self._std = {'left': self.default, 'right': self.default}
+        self._pending: list[tuple[float, str, float]] = []     # (from t, side, std)
+        self._reported: set[str] = set()
+        self._rescale = 1.0
+
+    def report(self, side: str, std_rad_s: float, stamp_s: float) -> None:
+        """``side``'s controller measures ``std_rad_s`` at its sample ``stamp_s`` (NaN:
+        nothing measured yet, ignored)."""
+        if side not in self._std:
+            raise ValueError(f'side must be left or right, found {side!r}')
+        if math.isfinite(std_rad_s) and std_rad_s >= 0.0:
+            self._pending.append((float(stamp_s), side, float(std_rad_s)))
+
+    def at(self, t_s: float) -> tuple[float, float]:
+        """(left, right) for the sample at ``t_s``: the reports stamped before it apply."""
+        if self._pending:
+            keep = []
+            for item in self._pending:
+                if item[0] < t_s:
+                    side, std = item[1], item[2]
+                    if side not in self._reported:
+                        self._reported.add(side)
+                        old = sum(x * x for x in self._std.values())
+                        self._std[side] = std
+                        new = sum(x * x for x in self._std.values())
+                        self._rescale *= new / old if old > 0.0 else 1.0
+                    self._std[side] = std
+                else:
+                    keep.append(item)
+            self._pending = keep
+        return self._std['left'], self._std['right']
+
+    @property
+    def stds(self) -> tuple[float, float]:
+        return self._std['left'], self._std['right']
+
+    def take_rescale(self) -> float:
+        """The factor the covariance integrated so far takes for the first reports applied
+        since the last call (1: none)."""
+        f, self._rescale = self._rescale, 1.0
+        return f
 
 
 @dataclass(frozen=True)
@@ -45,8 +105,10 @@ class OdometryConfig:
 class OdometryIntegrator:
     """Integrates wheel-speed samples into a pose with covariance."""
 
-    def __init__(self, config: OdometryConfig, pose: Pose2D | None = None) -> None:
+    def __init__(self, config: OdometryConfig, pose: Pose2D | None = None,
+                 noise: WheelNoise | None = None) -> None:
         self.config = config
+        self.noise = noise or WheelNoise(config.wheel_speed_noise_std_rad_s)
         self.reset(pose or Pose2D())
 
     def reset(self, pose: Pose2D | None = None) -> None:
@@ -61,10 +123,11 @@ class OdometryIntegrator:
         self.missed = 0                      # samples missing between two that came
 
     def twist_variance(self) -> tuple[float, float]:
-        """(var V, var Omega) from the per-wheel speed noise."""
+        """(var V, var Omega) from the wheels' speed noise in force (:class:`WheelNoise`)."""
         r, H = self.config.geometry.wheel_radius_m, self.config.geometry.track_m
-        s2 = self.config.wheel_speed_noise_std_rad_s ** 2
-        return r * r * s2 / 2.0, 2.0 * r * r * s2 / (H * H)
+        sl, sr = self.noise.stds
+        s2 = sl * sl + sr * sr
+        return r * r * s2 / 4.0, r * r * s2 / (H * H)
 
     def update(self, omega_l: float, omega_r: float, t_s: float) -> Pose2D:
         """Add the sample taken at ``t_s``; the first sample (and any after a gap) only starts.
@@ -83,6 +146,8 @@ class OdometryIntegrator:
             self.rejected += 1
             return self.pose
         g = self.config.geometry
+        self.noise.at(t_s)
+        self.P *= self.noise.take_rescale()
         if self._last is not None:
             t0, wl0, wr0 = self._last
             dt = t_s - t0
@@ -118,6 +183,35 @@ class OdometryIntegrator:
         var_v, var_w = self.twist_variance()
         return np.diag([var_v, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE,
                         PLANAR_VARIANCE, var_w]).ravel()
+
+
+def lateral_variance_ahead(P: NDArray[np.float64], line_yaw: float, var_w: float,
+                           distance_m: float, speed_m_s: float, dt_s: float) -> float:
+    """The variance of the position across a line of heading ``line_yaw`` that
+    :class:`OdometryIntegrator` will have after driving ``distance_m`` along it at
+    ``speed_m_s``, from the covariance ``P`` (x, y, yaw) it has now, with the turn-rate
+    variance ``var_w`` of its twist (:meth:`OdometryIntegrator.twist_variance`).
+
+    Along the line the integrator's recursion, in the line's frame (along, across, yaw),
+    is ``P_ll += 2 s P_lt + s^2 P_tt``, ``P_lt += s P_tt``, ``P_tt += a`` per sample, with
+    ``s = V dt`` and ``a = var_w dt^2`` (the speed noise moves the rover along the line,
+    not across it).  Summed over ``n = distance / s`` samples that is the closed form
+    below, so that the planner can ask it every sample; a test checks it against the
+    integrator itself."""
+    if distance_m <= 0.0 or speed_m_s <= 0.0:
+        n = 0.0
+    else:
+        n = math.ceil(distance_m / (speed_m_s * dt_s) - 1e-9)
+    c, sn = math.cos(line_yaw), math.sin(line_yaw)
+    across = np.array([-sn, c])
+    l0 = float(across @ P[:2, :2] @ across)
+    c0 = float(across @ P[:2, 2])
+    t0 = float(P[2, 2])
+    s = speed_m_s * dt_s
+    a = var_w * dt_s * dt_s
+    sum_t = n * t0 + a * n * (n - 1) / 2.0                 # sum of P_tt(k), k < n
+    sum_c = n * c0 + s * (t0 * n * (n - 1) / 2.0 + a * n * (n - 1) * (n - 2) / 6.0)
+    return l0 + 2.0 * s * sum_c + s * s * sum_t
 
 
 class RestDetector:

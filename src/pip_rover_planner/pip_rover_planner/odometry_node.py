@@ -3,7 +3,10 @@
 * sub ``joint_states`` (sensor_msgs/JointState): both wheel speeds of each
   sample in one stamped message, from rover_sim or wheel_io;
 * pub ``odom`` (nav_msgs/Odometry, frame ``odom``, child ``base_link``; twist
-  in base_link; covariance from ``wheel_speed_noise_std_rad_s``);
+  in base_link; covariance from each wheel's speed noise: ``wheel_speed_noise_std_rad_s``
+  until the wheel's controller reports what it measures);
+* sub ``wheel/<side>/closed_loop`` (pip_rover_interfaces/ClosedLoop): that noise, from
+  the first sample after the report's stamp;
 * pub ``trajectory`` (nav_msgs/Path): the pose history (the newest
   ``trajectory_max_poses``), the paper's Figure 11;
 * srv ``~/reset`` (std_srvs/Trigger, ``/odometry/reset``): back to the initial pose,
@@ -39,6 +42,7 @@ from typing import Any, Sequence
 
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
+from pip_rover_interfaces.msg import ClosedLoop
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -69,6 +73,10 @@ class OdometryNode(Node):
         v = ru.declare_spec(self, PARAMETERS, RENAMED)
         setup = setup_from_parameters(v)
         self.core = OdometryIntegrator(setup.odometry)
+        for side in ('left', 'right'):
+            self.create_subscription(ClosedLoop, f'wheel/{side}/closed_loop',
+                                     lambda m, side=side: self._on_closed_loop(side, m),
+                                     ru.LATCHED)
         self.initial = setup.initial
         self.core.reset(self.initial)
         self.rest = RestDetector(setup.rest_after_s, setup.sample_time_s)
@@ -89,7 +97,7 @@ class OdometryNode(Node):
         self._warned_frame = False
         self._fix_problem = ''
         if setup.fusion is not None:
-            self.fusion = PoseFusion(setup.fusion, self.initial)
+            self.fusion = PoseFusion(setup.fusion, self.initial, self.core.noise)
             self._pose_pub = self.create_publisher(Odometry, 'pose', ru.SAMPLE_DEPTH)
             self._pose_msg = Odometry()
             self.create_subscription(PoseWithCovarianceStamped, v['fix_topic'], self._on_fix, 50)
@@ -151,6 +159,11 @@ class OdometryNode(Node):
         if self._n % self.every == 0:
             self._path.header.stamp = msg.header.stamp
             self._path_pub.publish(self._path)
+
+    def _on_closed_loop(self, side: str, msg: ClosedLoop) -> None:
+        """The noise a wheel's controller measures, for the covariances."""
+        self.core.noise.report(side, msg.speed_noise_std_rad_s,
+                               msgs.stamp_to_ns(msg.header.stamp) * 1e-9)
 
     def _on_fix(self, msg: PoseWithCovarianceStamped) -> None:
         if msg.header.frame_id != self.map_frame:

@@ -117,11 +117,18 @@ class PlannerConfig:
     sample_time_s: float = 1.0 / SAMPLE_RATE_HZ.default
     #: The cross-track error the corridor allows for (``tracking.max_cross_track_m``).
     tracking_budget_m: float = 0.0
+    clearance_sigmas: float = setting(
+        3.0, 'the pass also keeps this many standard deviations of the lateral position '
+        'the pose estimate expects to have beside the obstacle (0: none)', range=(0.0, 10.0))
+    #: ``clearance_sigmas`` standard deviations, in m (the plan session sets it from the
+    #: pose covariance, :func:`.odometry.lateral_variance_ahead`).
+    uncertainty_margin_m: float = 0.0
 
     def __post_init__(self) -> None:
         check(self)
         v.real_scalar('sample_time_s', self.sample_time_s, positive=True)
         v.real_scalar('tracking_budget_m', self.tracking_budget_m, nonnegative=True)
+        v.real_scalar('uncertainty_margin_m', self.uncertainty_margin_m, nonnegative=True)
         top = self.cruise_speed_m_s / self.geometry.wheel_radius_m
         if top > self.max_wheel_speed_rad_s:
             raise ValueError(f'cruise speed {self.cruise_speed_m_s} m/s needs {top:.3f} rad/s at '
@@ -143,10 +150,12 @@ class PlannerConfig:
 
         Half the rover's width and the clearance, plus ``tracking_budget_m`` (the
         cross-track error the rover is allowed off the plan, so that the clearance
-        holds for the rover, not only for its plan), plus :attr:`stream_margin_m`.
+        holds for the rover, not only for its plan), plus ``uncertainty_margin_m`` (how
+        far the pose estimate itself may be off, so that it holds in truth, not only
+        for the estimate), plus :attr:`stream_margin_m`.
         """
         return (self.rover_half_width_m + self.clearance_m + self.tracking_budget_m
-                + self.stream_margin_m)
+                + self.uncertainty_margin_m + self.stream_margin_m)
 
     @property
     def stream_margin_m(self) -> float:

@@ -45,7 +45,7 @@ from pip_rover_common.readiness import Readiness
 from .messages import PlanSampleMessage, path_poses, plan_markers, session_status
 from .planner_spec import (PARAMETERS, RENAMED, START, TRACKING_ONLY, config_from_parameters,
                            tracking_from_parameters)
-from .session import ERROR, INFO, WARN, PlanSession
+from .session import ERROR, INFO, WARN, PlanSession, PoseUncertainty
 from .tracking import pose_problem
 from .wheel_loops import SIDES
 
@@ -110,7 +110,8 @@ class PathPlannerNode(Node):
         if self._pose_late:
             self._pose_late = False
             self.get_logger().info(f'poses on {self.pose_topic} come again')
-        self._sample(stamp, pose, problem)
+        self._sample(stamp, pose, problem,
+                     PoseUncertainty.of(msg.pose.covariance, msg.twist.covariance))
 
     def _on_joints(self, msg: JointState) -> None:
         """A sample's joint states: its pose follows (odometry makes it from them)."""
@@ -144,10 +145,11 @@ class PathPlannerNode(Node):
             self.session.pose_timed_out()
         self._sample(stamp, None, f'no pose on {self.pose_topic}')
 
-    def _sample(self, stamp: int, pose: Pose2D | None, problem: str) -> None:
+    def _sample(self, stamp: int, pose: Pose2D | None, problem: str,
+                uncertainty: PoseUncertainty | None = None) -> None:
         if not self.readiness.check():
             return
-        refs = self.session.on_sample(stamp, pose, problem)
+        refs = self.session.on_sample(stamp, pose, problem, uncertainty)
         if refs is not None:
             self._publish_references(refs.stamp_ns, refs.omega_left, refs.omega_right,
                                      stop=refs.stop)

@@ -37,6 +37,7 @@ from pip_rover_common.kinematics import Pose2D, body_velocity, wrap_angle
 
 from .cascade import TrackingConfig, TrackingDesign, design_tracking
 from .expected_path import lag_trimmed_plan
+from .odometry import lateral_variance_ahead
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
 from .tracking import PlanTracker, PoseSample
 from .wheel_loops import SIDES, TrackingError, WheelLoop
@@ -47,6 +48,14 @@ INFO, WARN, ERROR = 'info', 'warn', 'error'
 START_PARAMETERS, START_POSE, START_REPLAN = 'parameters', 'pose', 'replan'
 #: The newest stamp a message carries (builtin_interfaces/Time: int32 seconds).
 MAX_STAMP_NS = (2 ** 31 - 1) * 1_000_000_000 + 999_999_999
+#: The pass is made anew for the pose's uncertainty when the margin it needs grows by
+#: more than this (m), or by this share of the margin in force, whichever is more ...
+MARGIN_STEP_M = 0.05
+MARGIN_STEP_SHARE = 0.25
+#: ... or falls below this share of it (and by more than MARGIN_STEP_M): a replan costs
+#: the goal some precision (0.14 deg of heading on the default job), so a narrower pass
+#: is only worth one when the fixes have made the pose much surer.
+MARGIN_SHRINK_SHARE = 0.5
 #: The reason a commanded stop (the node's ``~/stop`` service) gives.
 COMMANDED_STOP = 'stop commanded (~/stop)'
 #: A status goes out once this many samples (a second at 20 Hz), besides every change.
@@ -79,6 +88,22 @@ def within_reach(cfg: PlannerConfig, reachable: dict[str, float]) -> PlannerConf
 def problem_kind(problem: str) -> str:
     """A pose problem without its numbers (``pose is # s old ...``): what changes state."""
     return re.sub(r'[-+]?\d+(\.\d*)?(e[-+]?\d+)?', '#', problem)
+
+
+@dataclass(frozen=True)
+class PoseUncertainty:
+    """What a pose message says of its own uncertainty: the covariance ``P`` of (x, y,
+    yaw) and the variance of the turn rate ``var_w`` its twist covariance gives."""
+
+    P: np.ndarray
+    var_w: float
+
+    @classmethod
+    def of(cls, pose_covariance, twist_covariance) -> 'PoseUncertainty':
+        """From nav_msgs/Odometry's two row-major 6 x 6 covariances."""
+        c = np.asarray(pose_covariance, dtype=float).reshape(6, 6)
+        idx = [0, 1, 5]
+        return cls(c[np.ix_(idx, idx)], float(np.asarray(twist_covariance, dtype=float)[35]))
 
 
 @dataclass(frozen=True)
@@ -134,6 +159,11 @@ class PlanSession:
         self.tracking = tracking
         self.reachable: dict[str, float] = {}
         self.cfg = planning
+        self._reach = planning                   # the asked, within the wheels' reach
+        #: The pass's margin for the pose's uncertainty, in force (m).
+        self.margin_m = 0.0
+        self._variance: float | None = None      # the pose's position variance, last sample
+        self._shrinks: list[int] = []            # the samples it fell at (fixes), newest last
         self.period_ns = int(round(planning.sample_time_s * 1e9))
         self.loops: dict[str, WheelLoop] = {}
         self._loop_data: dict[str, tuple] = {}
@@ -226,9 +256,11 @@ class PlanSession:
         self._news.log.append((level, text))
 
     # --- the sample clock ------------------------------------------------------
-    def on_sample(self, stamp_ns: int, pose: Pose2D | None, problem: str = '') -> References | None:
-        """Sample ``stamp_ns`` with its pose (None, or ``problem`` set: none usable): the
-        references for the next sample, stamped for it.  None when disabled, or for a
+    def on_sample(self, stamp_ns: int, pose: Pose2D | None, problem: str = '',
+                  uncertainty: PoseUncertainty | None = None) -> References | None:
+        """Sample ``stamp_ns`` with its pose (None, or ``problem`` set: none usable) and
+        what the pose message says of its uncertainty: the references for the next
+        sample, stamped for it.  None when disabled, or for a
         sample not newer than the last one taken (each sample is answered once), stamped 0
         or before (typed by hand, not a sample), or too late for the next one to be stamped."""
         if self._last_sample_ns is not None and stamp_ns <= self._last_sample_ns:
@@ -248,7 +280,11 @@ class PlanSession:
             self._stop_owed = False              # one stop, then silent
             self.stamp_ns = stamp_ns + self.period_ns
             return References(self.stamp_ns, 0.0, 0.0, self.plan_at(self._k), stop=True)
+        if usable and uncertainty is not None:
+            self._note_variance(stamp_ns, uncertainty)
         if not self.start_source:
+            if usable and uncertainty is not None:
+                self._set_margin(pose, uncertainty)
             self._decide_start(pose if usable else None)
         out_ns = stamp_ns + self.period_ns
         if self._t0_ns is None:
@@ -258,6 +294,9 @@ class PlanSession:
         self._k = int(round((out_ns - self._t0_ns) / self.period_ns))
         if self._replan_pending and self._on_straight():
             self._replan_pending = False
+            self._replan_now(ahead=1)
+            self._t0_ns, self._k = out_ns, 0
+        elif usable and uncertainty is not None and self._margin_moved(pose, uncertainty):
             self._replan_now(ahead=1)
             self._t0_ns, self._k = out_ns, 0
         sample = PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns) if usable else None
@@ -291,6 +330,86 @@ class PlanSession:
         v, w = body_velocity(float(plan.omega_left[k]), float(plan.omega_right[k]),
                              self.cfg.geometry)
         return float(x), float(y), float(yaw), float(v), float(w)
+
+    # --- the margin for the pose's uncertainty --------------------------------------
+    def required_margin_m(self, pose: Pose2D, uncertainty: PoseUncertainty) -> float | None:
+        """``clearance_sigmas`` standard deviations of the position across the original
+        line that the pose estimate expects to have at the end of the pass (the
+        obstacle's far side plus the corridor, without this margin), driving there at cruise speed from
+        ``pose`` with ``uncertainty`` (:func:`.odometry.lateral_variance_ahead`), or for
+        :meth:`fix_horizon_s` if that is sooner; 0 without an obstacle, None once the
+        rover is past it."""
+        cfg, ob, o = self.cfg, self.obstacle, self.origin
+        if ob is None or cfg.clearance_sigmas == 0.0:
+            return 0.0
+        c, sn = math.cos(o.yaw), math.sin(o.yaw)
+        along = (ob.array[:, 0] - o.x) * c + (ob.array[:, 1] - o.y) * sn
+        # To the end of the pass without this margin: the margin does not feed itself.
+        distance = (float(along.max()) + cfg.corridor_m - cfg.uncertainty_margin_m
+                    - ((pose.x - o.x) * c + (pose.y - o.y) * sn))
+        if distance <= 0.0:
+            return None
+        horizon = self.fix_horizon_s()
+        distance = min(distance, horizon * cfg.cruise_speed_m_s)
+        var = lateral_variance_ahead(uncertainty.P, o.yaw, uncertainty.var_w, distance,
+                                     cfg.cruise_speed_m_s, cfg.sample_time_s)
+        return cfg.clearance_sigmas * math.sqrt(max(var, 0.0))
+
+    def _note_variance(self, stamp_ns: int, uncertainty: PoseUncertainty) -> None:
+        """A pose whose position variance fell since the last sample took a fix."""
+        var = float(np.trace(uncertainty.P[:2, :2]))
+        if self._variance is not None and var < self._variance:
+            self._shrinks = (self._shrinks + [stamp_ns])[-2:]
+        self._variance = var
+
+    def fix_horizon_s(self) -> float:
+        """How long the pose's uncertainty is expected to grow unchecked: for ever (inf)
+        from odometry alone; while fixes come (the pose's variance falls at each), twice
+        the time between the last two, so that a fused pose's margin is what the fixes
+        leave it, not what the wheels alone would; inf again once none has come for
+        three such intervals."""
+        if len(self._shrinks) < 2 or self._last_sample_ns is None:
+            return math.inf
+        gap = self._shrinks[1] - self._shrinks[0]
+        if self._last_sample_ns - self._shrinks[1] > 3 * gap:
+            return math.inf
+        return 2.0 * gap * 1e-9
+
+    def _set_margin(self, pose: Pose2D, uncertainty: PoseUncertainty) -> None:
+        """Before the first plan starts: its margin, from the first sample's pose."""
+        need = self.required_margin_m(pose, uncertainty)
+        if need is None or need == self.margin_m:
+            return
+        self.margin_m = need
+        self._set_cfg()
+        self._start_plan(self.origin, 0.0, 0.0)
+
+    def _margin_moved(self, pose: Pose2D, uncertainty: PoseUncertainty) -> bool:
+        """Whether the pass is to be made anew for the margin the pose's uncertainty needs
+        now (it grew by more than :data:`MARGIN_STEP_M` and :data:`MARGIN_STEP_SHARE`, or
+        fell below :data:`MARGIN_SHRINK_SHARE`), and if so the new margin in force.  Only on the plan's first straight, before its
+        lane change has begun, while the plan is followed."""
+        if self.tracker.status.phase != 'plan':
+            return False
+        k = min(self._k, len(self.plan.t) - 1)
+        i, seg = self.plan.segment_at(float(self.plan.s[k]))
+        if i > 0 or seg.curvature != 0.0:
+            return False
+        need = self.required_margin_m(pose, uncertainty)
+        m = self.margin_m
+        if need is None:
+            return False
+        grows = need > m + max(MARGIN_STEP_M, MARGIN_STEP_SHARE * m)
+        shrinks = need < min(m - MARGIN_STEP_M, MARGIN_SHRINK_SHARE * m)
+        if not (grows or shrinks):
+            return False
+        self._say(INFO, f'the pose\'s uncertainty across the line at the end of the pass is '
+                  f'{need / self.cfg.clearance_sigmas:.3f} m (1 sigma): planning the pass with a '
+                  f'margin of {need:.2f} m ({self.cfg.clearance_sigmas:g} sigma) for it, from '
+                  f'{self.margin_m:.2f} m')
+        self.margin_m = need
+        self._set_cfg()
+        return True
 
     def pose_timed_out(self) -> None:
         """The node answers a sample without its pose, which came too late."""
@@ -410,6 +529,8 @@ class PlanSession:
                      'of it for the wheel loops\' lag' if expected is not None else '')
                   + (f', min clearance {plan.min_clearance_m:.2f} m'
                      if math.isfinite(plan.min_clearance_m) else '')
+                  + (f' with {self.margin_m:.2f} m of it for the pose\'s uncertainty'
+                     if self.margin_m and math.isfinite(plan.min_clearance_m) else '')
                   + (f'; {plan.message}' if plan.message else ''))
 
     def _replan_now(self, pose: Pose2D | None = None, v0: float | None = None, *,
@@ -528,7 +649,7 @@ class PlanSession:
     def _set_cfg(self) -> None:
         """The configuration in force: the one asked for, within the wheels' reach."""
         cfg = within_reach(self.asked, self.reachable)
-        if cfg != self.asked and cfg != self.cfg:
+        if cfg != self.asked and cfg != self._reach:
             self._say(WARN,
                       f'the drive limits reach {min(self.reachable.values()):.3f} rad/s at the '
                       f'slower wheel: planning with wheel speeds up to '
@@ -536,7 +657,8 @@ class PlanSession:
                       f'{cfg.cruise_speed_m_s:.3f} m/s (asked: '
                       f'{self.asked.max_wheel_speed_rad_s:g} rad/s, '
                       f'{self.asked.cruise_speed_m_s:g} m/s)')
-        self.cfg = cfg
+        self._reach = cfg
+        self.cfg = replace(cfg, uncertainty_margin_m=self.margin_m)
 
     def set_wheel_loop(self, side: str, num, den, sample_time_s: float,
                        max_speed_rad_s: float) -> None:

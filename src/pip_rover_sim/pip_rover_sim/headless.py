@@ -43,6 +43,7 @@ from pip_rover_common.kinematics import Pose2D, quaternion_to_yaw
 from pip_rover_common.params import resolve
 from pip_rover_hw.io_core import Tick
 from pip_rover_planner.fusion import Fix
+from pip_rover_planner.session import PoseUncertainty
 from pip_rover_planner.tracking import pose_problem
 
 from .device import EXTRA
@@ -134,7 +135,8 @@ class HeadlessMission:
         self.odometry = OdometryIntegrator(os_.odometry)
         self.odometry.reset(os_.initial)
         self.rest = RestDetector(os_.rest_after_s, os_.sample_time_s)
-        self.fusion = PoseFusion(os_.fusion, os_.initial) if os_.fusion is not None else None
+        self.fusion = (PoseFusion(os_.fusion, os_.initial, self.odometry.noise)
+                       if os_.fusion is not None else None)
         self.map_frame, self.odom_frame = odo['map_frame'], odo['odom_frame']
         self.takes_fixes = (self.fusion is not None and odo['fix_topic'] == 'sim/pose_fix'
                             and fix_config.every(self.period_s) > 0)
@@ -165,9 +167,12 @@ class HeadlessMission:
     def _commands(self, side: str, commands) -> None:
         """A controller's commands: to the device loop; a change of standstill to the
         session (and its news), at the stamp of the sample that made it."""
+        c = self.controllers[side]
+        if commands and c.take_noise_report():       # its ClosedLoop, before the commands
+            self.odometry.noise.report(side, c.loop_report().speed_noise_std_rad_s,
+                                       commands[-1].stamp_ns * 1e-9)
         for cmd in commands:
             self.loop.offer(side, cmd.u, cmd.stamp_ns)
-        c = self.controllers[side]
         if commands and c.status.standstill != self._standstill[side]:
             self._standstill[side] = c.status.standstill
             self.session.set_standstill(side, bool(c.status.standstill), commands[-1].stamp_ns)
@@ -230,6 +235,7 @@ class HeadlessMission:
         log.odom_rows[stamp] = (pose.x, pose.y, carried_yaw(pose.yaw))
         planner_pose = ((carried(pose), odo.pose_covariance(), self.odom_frame)
                         if self.pose_topic == 'odom' else None)
+        twist_cov = odo.twist_covariance()            # both pose messages carry odometry's
         if self.fusion is not None:
             if odo.rejected == rejected:
                 self.fusion.predict(t, wl, wr)
@@ -244,7 +250,8 @@ class HeadlessMission:
         else:
             p, cov, frame = planner_pose
             refs = self.session.on_sample(
-                stamp, p, pose_problem(p, cov, frame, self.frame_id, 0.0, math.inf))
+                stamp, p, pose_problem(p, cov, frame, self.frame_id, 0.0, math.inf),
+                PoseUncertainty.of(cov, twist_cov))
         if refs is not None:
             log.ref_rows[refs.stamp_ns] = (refs.omega_left, refs.omega_right)
             log.plan_rows[refs.stamp_ns] = refs.plan

@@ -1,0 +1,140 @@
+"""The pose's uncertainty from the wheels' noise: measured by the controllers, taken by
+odometry, honest against Monte Carlo, and propagated ahead for the planner's margin.
+
+Cores only (no DDS); the oracles are the known noise a test draws, the odometry's own
+recursion, and the chi-square distribution of a consistent estimator's NEES.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.stats
+
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_pose, wheels_from_twist
+from pip_rover_control.tdc import PAPER_MODELS, TransferFunction
+from pip_rover_control.tdc.model import ModelSimulator
+from pip_rover_control.wheel import ControllerConfig, DesignSpec, WheelController
+from pip_rover_planner.odometry import (OdometryConfig, OdometryIntegrator, WheelNoise,
+                                        lateral_variance_ahead)
+
+G = DriveGeometry(0.1, 0.5)
+T = 0.05
+T_NS = 50_000_000
+DESIGNS = {'left': DesignSpec(q=(50.0, 1.0), r=1.0), 'right': DesignSpec(q=(700.0, 1.0), r=10.0)}
+
+
+def _closed_loop(side, sigma, gain=1.0, samples=900, seed=1):
+    """The paper's wheel under its PIP controller (the paper's gains), the true motor's
+    gain ``gain`` times the model's, a tachometer of white noise ``sigma`` (rad/s); a
+    step to 3 rad/s and back to 0."""
+    m = PAPER_MODELS[side]
+    c = WheelController(ControllerConfig(wheel=side, model=m, design=DESIGNS[side]))
+    plant = ModelSimulator(TransferFunction(a=m.a, b=np.asarray(m.b) * gain, delay=m.delay,
+                                            sample_time_s=m.sample_time_s, y_unit=m.y_unit))
+    rng = np.random.default_rng(seed)
+    to = c.config.rad_s_per_y
+    reports = []
+    for k in range(1, samples):
+        c.on_reference(3.0 if 50 < k < 700 else 0.0, k * T_NS, k * T_NS)
+        u = c.on_sample(plant.y * to + sigma * rng.standard_normal(), k * T_NS, k * T_NS)[0].u
+        if c.take_noise_report():
+            reports.append((k, c.loop_report().speed_noise_std_rad_s))
+        plant.advance(u)
+    return c, reports
+
+
+@pytest.mark.parametrize('side', ['left', 'right'])
+@pytest.mark.parametrize('sigma', [0.05, 0.2])
+def test_the_controller_measures_the_tachometer_noise_from_its_models_residual(side, sigma):
+    c, reports = _closed_loop(side, sigma)
+    assert c.noise.std_rad_s == pytest.approx(sigma, rel=0.15)
+    # The first report within 2 s and a few more, each one moved by more than 10 %.
+    assert reports[0][0] <= 60 and len(reports) <= 6
+    assert all(abs(b - a) > 0.1 * a for (_, a), (_, b) in zip(reports, reports[1:]))
+    assert c.loop_report().speed_noise_std_rad_s == reports[-1][1]
+    # The readings' own spread would count the wheel's answer to the noise as noise.
+    raw = _readings(side, sigma)
+    assert np.std(np.diff(raw)) / math.sqrt(2) > 1.15 * sigma
+
+
+def _readings(side, sigma):
+    m = PAPER_MODELS[side]
+    c = WheelController(ControllerConfig(wheel=side, model=m, design=DESIGNS[side]))
+    plant, rng, to = ModelSimulator(m), np.random.default_rng(2), c.config.rad_s_per_y
+    out = []
+    for k in range(1, 600):
+        c.on_reference(3.0, k * T_NS, k * T_NS)
+        y = plant.y * to + sigma * rng.standard_normal()
+        out.append(y)
+        plant.advance(c.on_sample(y, k * T_NS, k * T_NS)[0].u)
+    return out[100:]
+
+
+def test_a_model_gain_error_makes_the_noise_estimate_larger_not_smaller():
+    """5 % more gain in the motor than in its model: the estimate errs on the safe side."""
+    c, _ = _closed_loop('left', 0.05, gain=1.05)
+    assert 0.05 * 0.9 <= c.noise.std_rad_s <= 0.05 * 2.0
+
+
+def test_wheel_noise_applies_a_report_from_the_next_sample_and_rescales_the_first():
+    noise = WheelNoise(0.05)
+    noise.report('left', math.nan, 1.0)                  # nothing measured yet: ignored
+    noise.report('left', 0.2, 1.0)
+    assert noise.at(1.0) == (0.05, 0.05) and noise.take_rescale() == 1.0
+    assert noise.at(1.05) == (0.2, 0.05)
+    assert noise.take_rescale() == pytest.approx((0.04 + 0.0025) / (2 * 0.0025))
+    noise.report('left', 0.1, 2.0)                       # a later report: no rescale
+    assert noise.at(2.05) == (0.1, 0.05) and noise.take_rescale() == 1.0
+    with pytest.raises(ValueError, match='left or right'):
+        noise.report('middle', 0.1, 3.0)
+
+
+def test_the_lateral_variance_ahead_is_the_integrators_own_recursion():
+    for yaw, P0_steps, n in ((0.3, 50, 300), (-2.0, 7, 1), (1.0, 0, 450)):
+        odo = OdometryIntegrator(OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.1),
+                                 Pose2D(1.0, -2.0, yaw))
+        for k in range(P0_steps + 1):
+            odo.update(4.0, 4.0, k * T)
+        P0 = odo.P.copy()
+        for k in range(P0_steps + 1, P0_steps + 1 + n):
+            odo.update(4.0, 4.0, k * T)
+        across = np.array([-math.sin(yaw), math.cos(yaw)])
+        want = across @ odo.P[:2, :2] @ across
+        got = lateral_variance_ahead(P0, yaw, odo.twist_variance()[1], n * 0.4 * T, 0.4, T)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-15)
+    assert lateral_variance_ahead(np.diag([0.0, 0.01, 0.0]), 0.0, 1.0, -1.0, 0.4, T) == 0.01
+
+
+def _nees_mean(noise_told, noise_true, seeds=200):
+    """Odometry over an S of arcs from exact wheel speeds plus white noise: the mean over
+    ``seeds`` of the NEES at the end."""
+    rng = np.random.default_rng(7)
+    twists = [(0.4, 0.0)] * 100 + [(0.4, 0.3)] * 100 + [(0.4, -0.3)] * 100 + [(0.4, 0.0)] * 100
+    wheels = np.array([wheels_from_twist(v, w, G) for v, w in twists])
+    values = []
+    for _ in range(seeds):
+        odo = OdometryIntegrator(OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=noise_told))
+        truth = Pose2D()
+        noisy = wheels + noise_true * rng.standard_normal(wheels.shape)
+        for k, (wl, wr) in enumerate(noisy):
+            odo.update(wl, wr, k * T)
+            if k:
+                # The truth moves on the exact twist of the interval (the trapezoid of its
+                # two samples' wheels is exact here: each interval's speeds are constant).
+                v, w = twists[k - 1] if twists[k - 1] == twists[k] else (
+                    0.4, 0.5 * (twists[k - 1][1] + twists[k][1]))
+                truth = integrate_pose(truth, v, w, T)
+        e = np.array([truth.x - odo.pose.x, truth.y - odo.pose.y,
+                      math.remainder(truth.yaw - odo.pose.yaw, 2 * math.pi)])
+        values.append(float(e @ np.linalg.solve(odo.P, e)))
+    return float(np.mean(values)), seeds
+
+
+def test_odometrys_covariance_is_honest_when_it_knows_the_noise_and_not_when_it_does_not():
+    lo = scipy.stats.chi2.ppf(0.025, 3 * 200) / 200
+    hi = scipy.stats.chi2.ppf(0.975, 3 * 200) / 200
+    mean, _ = _nees_mean(0.1, 0.1)
+    assert lo <= mean <= hi, (lo, mean, hi)
+    mean, _ = _nees_mean(0.05, 0.2)                      # told a quarter of the noise
+    assert mean > 10 * hi
