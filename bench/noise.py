@@ -17,7 +17,8 @@ Headless missions of ``config/rover.yaml`` with tachometer noise, one per seed
   percentile over the seeds of the true final position and heading errors, and of the
   fused estimate's own error at the end.
 
-A figure (PNG) draws the NEES against its interval.  Writes results/bench_noise.json.
+A figure (docs/benchmarks/noise-nees.png) draws the NEES against its interval.  Writes
+results/bench_noise.json.
 """
 
 import argparse
@@ -107,7 +108,6 @@ def _plot(path: Path, nees: dict, n: int) -> None:
         ax.plot(ts, [by_t[t] for t in ts], 'o-', label=label)
     ax.axhspan(lo, hi, color='0.85', label=f'95 % interval of the mean ({n} seeds)')
     ax.axhline(3.0, color='0.5', lw=0.8)
-    ax.set_yscale('log')
     ax.set_xlabel('mission time (s)')
     ax.set_ylabel('mean NEES (3 dof)')
     ax.set_title('Is the pose covariance honest? NEES against its interval')
@@ -180,11 +180,9 @@ def main() -> int:
             'fused_estimate_heading_error_p95_deg': round(float(np.percentile(fhead, 95)), 3),
             'targets': '<= 0.05 m and <= 0.5 deg'}
     result['precision_with_fixes'] = precision
-    out = ROOT / 'results'
-    out.mkdir(exist_ok=True)
-    _plot(out / 'bench_noise_nees.png', plots, args.seeds)
-    result['figure'] = 'results/bench_noise_nees.png'
-    write_result('noise', result)
+    figure = ROOT / 'docs' / 'benchmarks' / 'noise-nees.png'
+    _plot(figure, plots, args.seeds)
+    write_result('noise', result, '![NEES against its interval](noise-nees.png)\n')
     return 0
 
 

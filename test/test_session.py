@@ -471,3 +471,35 @@ def test_it_stops_before_the_obstacle_when_no_lane_change_covers_the_uncertainty
     assert any(level == 'error' and 'stopping before it' in text for level, text in log), log
     rover.run(600)
     assert rover.speeds == (0.0, 0.0) and rover.pose.x < 9.0 - 1.0    # short of the cube
+
+
+def test_open_loop_is_the_papers_plan_exactly_and_a_switch_of_mode_replans():
+    """No lag trim (the references end on the goal), no tracking budget and no margin for
+    the pose's uncertainty: the corridor is the half width, the clearance and the
+    stream's margin alone."""
+    from pip_rover_planner.planner_spec import TRACKING_ONLY, config_from_parameters
+    from pip_rover_planner.planner_spec import PARAMETERS
+    values = {p.name: p.default for p in PARAMETERS}
+    closed, _, _ = config_from_parameters(values)
+    opened, _, _ = config_from_parameters({**values, 'tracking.mode': 'open_loop'})
+    assert closed.tracking_budget_m == 0.2 and opened.tracking_budget_m == 0.0
+    assert 'tracking.mode' not in TRACKING_ONLY
+    s = PlanSession(PlannerConfig(geometry=G), Pose2D(), Obstacle.cube(10.0, 0.3, 2.0),
+                    TrackingConfig(mode='open_loop', bandwidth_rad_s=0.5))
+    for side in ('left', 'right'):
+        s.set_wheel_loop(side, [0.0, 0.1], [1.0, -0.9], T, math.inf)   # lag: a trim if closed
+    rover = Rover(s)
+    rover.uncertainty = _uncertainty(0.2)
+    rover.step()
+    assert s.margin_m == 0.0 and s.cfg.uncertainty_margin_m == 0.0
+    end = s.plan.end_pose
+    assert (end.x, end.y) == pytest.approx((20.0, 0.0), abs=1e-3)        # not trimmed
+    cfg = s.cfg
+    assert cfg.corridor_m == pytest.approx(cfg.rover_half_width_m + cfg.clearance_m
+                                           + cfg.stream_margin_m)
+    plan_id = s.plan_id
+    change = s.check(s.asked, s.origin, s.obstacle, TrackingConfig(bandwidth_rad_s=0.5))
+    s.apply(change, start_changed=False, replan=True)                    # to closed loop
+    assert s.plan_id == plan_id + 1 and s.cfg.uncertainty_margin_m == s.margin_m
+    end = s.plan.end_pose
+    assert end.x < 20.0 - 0.01                                           # trimmed for the lag

@@ -46,7 +46,8 @@ PARAMETERS: list[Param] = [
 RENAMED = [Renamed(f'start.{a}', f'initial_pose.{a}') for a in ('x', 'y', 'yaw')] + [
     Renamed('tracking.min_wheel_speed_rad_s', 'min_wheel_speed_rad_s')]
 #: Parameters that retune the tracking, or hand the wheels over, and need no new plan.
-TRACKING_ONLY = {p.name for p in rows(TrackingConfig, 'tracking.')} - {'tracking.max_cross_track_m'}
+TRACKING_ONLY = {p.name for p in rows(TrackingConfig, 'tracking.')} - {
+    'tracking.max_cross_track_m', 'tracking.mode'}    # the mode changes the plan too
 TRACKING_ONLY.add('enabled')
 #: Parameters that move the start.
 START = {p.name for p in INITIAL_POSE}
@@ -59,7 +60,9 @@ def tracking_from_parameters(v: dict[str, Any]) -> TrackingConfig:
 def config_from_parameters(v: dict[str, Any]) -> tuple[PlannerConfig, Pose2D, Obstacle | None]:
     cfg = build(PlannerConfig, v, geometry=build(DriveGeometry, v),
                 sample_time_s=1.0 / v['sample_rate_hz'],
-                tracking_budget_m=v['tracking.max_cross_track_m'])
+                # The paper's open loop keeps no budget for a tracking error it never sees.
+                tracking_budget_m=(v['tracking.max_cross_track_m']
+                                   if v['tracking.mode'] == 'closed_loop' else 0.0))
     start = Pose2D(v['initial_pose.x'], v['initial_pose.y'], v['initial_pose.yaw'])
     obstacle = (Obstacle.cube(v['obstacle.x'], v['obstacle.y'], v['obstacle.size'])
                 if v['obstacle.enabled'] else None)

@@ -331,6 +331,13 @@ class PlanSession:
                              self.cfg.geometry)
         return float(x), float(y), float(yaw), float(v), float(w)
 
+    @property
+    def closed_loop(self) -> bool:
+        """The pose is tracked (``tracking.mode`` closed_loop).  In open loop the plan is
+        the paper's exactly: no lag trim, no tracking budget and no margin for the pose's
+        uncertainty, which open loop never looks at."""
+        return self.tracking.mode == 'closed_loop'
+
     # --- the margin for the pose's uncertainty --------------------------------------
     def required_margin_m(self, pose: Pose2D, uncertainty: PoseUncertainty) -> float | None:
         """``clearance_sigmas`` standard deviations of the position across the original
@@ -340,7 +347,7 @@ class PlanSession:
         :meth:`fix_horizon_s` if that is sooner; 0 without an obstacle, None once the
         rover is past it."""
         cfg, ob, o = self.cfg, self.obstacle, self.origin
-        if ob is None or cfg.clearance_sigmas == 0.0:
+        if ob is None or cfg.clearance_sigmas == 0.0 or not self.closed_loop:
             return 0.0
         c, sn = math.cos(o.yaw), math.sin(o.yaw)
         along = (ob.array[:, 0] - o.x) * c + (ob.array[:, 1] - o.y) * sn
@@ -389,7 +396,7 @@ class PlanSession:
         now (it grew by more than :data:`MARGIN_STEP_M` and :data:`MARGIN_STEP_SHARE`, or
         fell below :data:`MARGIN_SHRINK_SHARE`), and if so the new margin in force.  Only on the plan's first straight, before its
         lane change has begun, while the plan is followed."""
-        if self.tracker.status.phase != 'plan':
+        if self.tracker.status.phase != 'plan' or not self.closed_loop:
             return False
         k = min(self._k, len(self.plan.t) - 1)
         i, seg = self.plan.segment_at(float(self.plan.s[k]))
@@ -511,7 +518,7 @@ class PlanSession:
         plan = make(0.0)
         goal = plan.end_pose
         expected = None
-        if self.design is not None:
+        if self.design is not None and self.closed_loop:      # open loop: the paper's plan
             plan, expected = lag_trimmed_plan(make, goal, self.design.loops[self.design.slow],
                                               self.cfg.geometry, initial)
         self.plan = plan
@@ -658,7 +665,7 @@ class PlanSession:
                       f'{self.asked.max_wheel_speed_rad_s:g} rad/s, '
                       f'{self.asked.cruise_speed_m_s:g} m/s)')
         self._reach = cfg
-        self.cfg = replace(cfg, uncertainty_margin_m=self.margin_m)
+        self.cfg = replace(cfg, uncertainty_margin_m=self.margin_m if self.closed_loop else 0.0)
 
     def set_wheel_loop(self, side: str, num, den, sample_time_s: float,
                        max_speed_rad_s: float) -> None:
