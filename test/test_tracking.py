@@ -341,10 +341,11 @@ def loop_message(side, design):
 
 
 @pytest.mark.ros
-def test_tracking_mode_switches_live_without_a_new_plan(executor):
-    """ros2 param set /path_planner tracking.mode open_loop: accepted, in force at once, the
-    plan kept (no replan for a tracking parameter); a bad mode or an unstable bandwidth is
-    refused and changes nothing."""
+def test_tracking_mode_switches_live_and_open_loop_plans_the_papers_plan(executor):
+    """ros2 param set /path_planner tracking.mode open_loop: accepted, in force at once, and
+    the plan made anew as the paper's (no lag trim, no tracking budget: its pass is nearer
+    the obstacle); another tracking parameter keeps the plan; a bad mode or an unstable
+    bandwidth is refused and changes nothing."""
     from rclpy.parameter import Parameter
 
     from helpers import make_node, spin_until
@@ -356,7 +357,10 @@ def test_tracking_mode_switches_live_without_a_new_plan(executor):
     plan = planner.session.plan
     ok = planner.set_parameters([Parameter('tracking.mode', value='open_loop')])
     assert ok[0].successful and planner.session.tracker.config.mode == 'open_loop'
-    assert planner.session.plan is plan
+    paper = planner.session.plan
+    assert paper is not plan and paper.min_clearance_m < plan.min_clearance_m - 0.15
+    assert planner.set_parameters([Parameter('tracking.damping', value=0.9)])[0].successful
+    assert planner.session.plan is paper
     bad = planner.set_parameters([Parameter('tracking.mode', value='sideways')])
     assert not bad[0].successful and 'tracking.mode' in bad[0].reason
     bad = planner.set_parameters([Parameter('tracking.bandwidth_rad_s', value=3.0)])

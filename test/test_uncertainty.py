@@ -71,10 +71,17 @@ def _readings(side, sigma):
     return out[100:]
 
 
-def test_a_model_gain_error_makes_the_noise_estimate_larger_not_smaller():
-    """5 % more gain in the motor than in its model: the estimate errs on the safe side."""
-    c, _ = _closed_loop('left', 0.05, gain=1.05)
-    assert 0.05 * 0.9 <= c.noise.std_rad_s <= 0.05 * 2.0
+@pytest.mark.parametrize('side', ['left', 'right'])
+def test_a_model_gain_error_is_not_taken_for_noise(side):
+    """The motor's gain 5 % or 10 % off its model's: the residual follows the command (a
+    bias at speed, a slope on the ramps), which its differences take out.  The plain
+    residual's spread counted the start ramp as 0.15 rad/s of noise on a noise-free
+    tachometer, and the planner passed a metre wide for it."""
+    c, _ = _closed_loop(side, 0.05, gain=1.05)
+    assert c.noise.std_rad_s == pytest.approx(0.05, rel=0.15)
+    for gain in (1.05, 0.9):
+        c, reports = _closed_loop(side, 0.0, gain=gain)
+        assert max(std for _, std in reports) < 0.005, reports
 
 
 def test_wheel_noise_applies_a_report_from_the_next_sample_and_rescales_the_first():

@@ -258,10 +258,13 @@ class SpeedNoiseEstimator:
     ``sigma * sqrt(sum a_i^2)`` (``a_0 = 1``), whatever the loop does with the noise (the
     commands it makes from the noise are in ``u``).  The difference of consecutive
     readings would count the wheel's own answer to the noise, too (17 to 22 % more with the
-    paper's gains at 0.2 rad/s).  A robust spread (1.4826 times the median absolute
-    deviation, over the last :data:`WINDOW` residuals) leaves out the few samples a model
-    error shows in a transient, and the median takes out the bias a gain error leaves at
-    a steady speed.  Written here because no library estimates a sensor's noise from an
+    paper's gains at 0.2 rad/s).  The spread is taken of the residual's own differences,
+    ``(1 - z^-1) A(z^-1) n_k``, whose spread is ``sigma`` times the norm of those
+    coefficients: a model error leaves a residual that follows the command, a bias at a
+    steady speed and a slope on a ramp, which the difference takes out (the plain residual
+    counted a start ramp on a motor 5 % off its model as 0.15 rad/s of noise); and a
+    robust spread (1.4826 times the median absolute deviation, over the last
+    :data:`WINDOW` residuals) leaves out the few samples a step shows.  Written here because no library estimates a sensor's noise from an
     identified model's residual one sample at a time.
     """
 
@@ -271,7 +274,9 @@ class SpeedNoiseEstimator:
     def __init__(self, model: TransferFunction, rad_s_per_y: float, sample_time_ns: int) -> None:
         self.num = [float(x) for x in model.numerator]
         self.den = [float(x) for x in model.denominator]
-        self.scale = rad_s_per_y / math.sqrt(sum(a * a for a in self.den))
+        # The residual's difference e_k - e_(k-1) is (1 - z^-1) A(z^-1) n_k.
+        diff = np.convolve([1.0, -1.0], self.den)
+        self.scale = rad_s_per_y / math.sqrt(float(diff @ diff))
         self.period_ns = sample_time_ns
         self._y: list[float] = []            # y_k, y_(k-1), ... (model units)
         self._u: list[float] = []            # u_(k-1), u_(k-2), ...
@@ -298,8 +303,8 @@ class SpeedNoiseEstimator:
         self._n += 1
         if len(self._e) < self.MIN_SAMPLES or self._n % self.EVERY:
             return False
-        arr = np.asarray(self._e)
-        self.std_rad_s = float(1.4826 * np.median(np.abs(arr - np.median(arr))) * self.scale)
+        d = np.diff(self._e)
+        self.std_rad_s = float(1.4826 * np.median(np.abs(d - np.median(d))) * self.scale)
         return True
 
     def command(self, u: float) -> None:

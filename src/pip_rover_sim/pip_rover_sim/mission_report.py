@@ -43,6 +43,8 @@ class MissionRecord:
     planned_path: np.ndarray                 # M x 3
     sample_time_s: float
     geometry: DriveGeometry
+    #: When the last planned path took over (s on the record's clock ``t``).
+    planned_path_since_s: float = 0.0
 
     def col(self, name: str) -> np.ndarray:
         return self.rows[:, COLUMNS.index(name)]
@@ -97,6 +99,7 @@ class MissionLog:
         self.first_stamp: int | None = None
         self.plan_status: dict | None = None
         self.planned_path = np.zeros((0, 3))
+        self.planned_path_stamp = 0                # the sample the last path starts at
         self.finished_stamp: int | None = None
         self.settling_samples: dict[str, int] = {}
         self.lock_step_timeouts: int | None = None
@@ -151,6 +154,7 @@ class MissionLog:
             self.finished_stamp = _ns(msg.header.stamp)
 
     def _on_path(self, msg) -> None:
+        self.planned_path_stamp = _ns(msg.header.stamp)
         self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
                                        quaternion_to_yaw(p.pose.orientation)] for p in msg.poses])
 
@@ -302,9 +306,11 @@ def report(log: MissionLog, meta: dict[str, str]) -> tuple[MissionRecord, dict[s
                          'lock step), so the record would have gaps')
     geometry = DriveGeometry(param(data, 'rover_sim', 'wheel_radius_m'),
                              param(data, 'rover_sim', 'track_m'))
+    since = (0.0 if log.first_stamp is None
+             else max(0.0, (log.planned_path_stamp - log.first_stamp) * 1e-9))
     rec = MissionRecord(rows=rows, plan_status=log.plan_status, planned_path=log.planned_path,
                         sample_time_s=1.0 / rate_hz,
-                        geometry=geometry)
+                        geometry=geometry, planned_path_since_s=since)
     limits = {s: (param(data, f'{s}_pip', 'limits.u_min'),
                   param(data, f'{s}_pip', 'limits.u_max')) for s in SIDES}
     # Ticks that went on without a command (rover_sim) or without their pose (the planner).
@@ -350,7 +356,7 @@ def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
     controller reports it.  ``fused`` is the final fused pose (odometry with pose
     fixes), whose errors against the goal are reported like the odometry's (None
     without fixes).  ``cross_track_error_*`` are the true pose's distances to the
-    planned path.  ``goal_reached`` says whether the rover's own final pose estimate
+    planned path in force at the end, from when it took over.  ``goal_reached`` says whether the rover's own final pose estimate
     (fused if there are fixes, else odometry's) is within ``goal_tolerance`` (metres,
     radians: the planner's) of the goal, as the reported errors are; the true errors say
     how far the rover really is.  ``tracking_mode`` is the planner's.
@@ -377,7 +383,9 @@ def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
         obs = Obstacle(tuple(tuple(v) for v in rec.plan_status['obstacle']))
         pts = np.column_stack([rec.col('true_x'), rec.col('true_y')])
         clearance = float(obs.distance(pts).min() - rec.plan_status['rover_half_width_m'])
-    cross = cross_track(np.column_stack([rec.col('true_x'), rec.col('true_y')]),
+    # Against the last plan, from when it took over (a replan starts it where the rover is).
+    after = rec.col('t') >= rec.planned_path_since_s - 1e-9
+    cross = cross_track(np.column_stack([rec.col('true_x'), rec.col('true_y')])[after],
                         rec.planned_path[:, :2]) if rec.planned_path.shape[0] >= 2 else None
     tracking = rec.plan_status.get('tracking') or {}
     T = rec.sample_time_s
