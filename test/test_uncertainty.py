@@ -145,3 +145,31 @@ def test_odometrys_covariance_is_honest_when_it_knows_the_noise_and_not_when_it_
     assert lo <= mean <= hi, (lo, mean, hi)
     mean, _ = _nees_mean(0.05, 0.2)                      # told a quarter of the noise
     assert mean > 10 * hi
+
+
+def test_the_speed_kalman_filter_is_the_riccati_recursions_steady_state():
+    """The gain against the Riccati recursion iterated by hand (not scipy's DARE), the
+    estimation error's variance against Monte Carlo, and the noise DC gains: small on an
+    exact model, 1 with a bias state (unbiased at steady state: no smoothing left there)."""
+    from pip_rover_control.tdc.estimator import SpeedKalman
+    m = PAPER_MODELS['right']
+    kf = SpeedKalman(m, 1.0, 0.01)
+    a, b = float(m.denominator[1]), float(m.numerator[1])
+    P = 1.0
+    for _ in range(5000):                     # prior variance: P' = a^2 P'(1 - K) + Q
+        K = P / (P + 1.0)
+        P = a * a * P * (1.0 - K) + 0.01
+    assert kf.K[0] == pytest.approx(P / (P + 1.0), rel=1e-9)
+    rng = np.random.default_rng(3)
+    x = u_prev = 0.0
+    err = []
+    for i in range(40_000):
+        u = 10.0 * math.sin(i / 50.0)
+        x = -a * x + b * u_prev + 0.1 * rng.standard_normal()
+        err.append(x - kf.step(x + rng.standard_normal()))
+        kf.command(u)
+        u_prev = u
+    assert np.var(err[100:]) == pytest.approx(P * (1.0 - kf.K[0]), rel=0.05)
+    assert kf.noise_dc_gain() < 0.05
+    biased = SpeedKalman(m, 1.0, 0.01, bias=True, bias_variance=1e-4)
+    assert biased.noise_dc_gain() == pytest.approx(1.0, abs=1e-9)

@@ -100,10 +100,11 @@ class PoseUncertainty:
 
     @classmethod
     def of(cls, pose_covariance, twist_covariance) -> 'PoseUncertainty':
-        """From nav_msgs/Odometry's two row-major 6 x 6 covariances."""
-        c = np.asarray(pose_covariance, dtype=float).reshape(6, 6)
-        idx = [0, 1, 5]
-        return cls(c[np.ix_(idx, idx)], float(np.asarray(twist_covariance, dtype=float)[35]))
+        """From nav_msgs/Odometry's two row-major 6 x 6 covariances (x, y and yaw are
+        rows and columns 0, 1 and 5)."""
+        c = pose_covariance
+        return cls(np.array([[c[0], c[1], c[5]], [c[6], c[7], c[11]], [c[30], c[31], c[35]]],
+                            dtype=float), float(twist_covariance[35]))
 
 
 @dataclass(frozen=True)
@@ -364,7 +365,7 @@ class PlanSession:
 
     def _note_variance(self, stamp_ns: int, uncertainty: PoseUncertainty) -> None:
         """A pose whose position variance fell since the last sample took a fix."""
-        var = float(np.trace(uncertainty.P[:2, :2]))
+        var = float(uncertainty.P[0, 0] + uncertainty.P[1, 1])
         if self._variance is not None and var < self._variance:
             self._shrinks = (self._shrinks + [stamp_ns])[-2:]
         self._variance = var

@@ -15,6 +15,7 @@ from .design import (
                      pole_design,
                      step_metrics,
 )
+from .estimator import SpeedKalman
 from .law import ActuatorLimits, ControlOutput, PIPLaw
 from .model import PAPER_MODELS, Y_UNITS_TO_RAD_S, TransferFunction
 from .modelfile import load_model, save_model
@@ -22,7 +23,7 @@ from .nmss import NMSS, UncontrollableError, check_controllable, nmss
 
 __all__ = [
     'ActuatorLimits', 'ControlOutput', 'DesignError', 'NMSS', 'PAPER_MODELS', 'PIPDesign', 'PIPLaw',
-    'StepMetrics', 'TransferFunction', 'UncontrollableError', 'Y_UNITS_TO_RAD_S',
+    'SpeedKalman', 'StepMetrics', 'TransferFunction', 'UncontrollableError', 'Y_UNITS_TO_RAD_S',
     'check_controllable', 'closed_loop_tf', 'gains_design', 'load_model', 'lq_design', 'matched_design',
     'nmss', 'pole_design', 'save_model', 'step_metrics',
 ]
