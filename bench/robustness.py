@@ -7,7 +7,10 @@ paper's open loop for reference (each mission in one process, ``mission
 --in-process``, which gives the same figures as a process per node; two at a time), and
 judges each run in ground truth against
 the targets: within 5 cm and 0.5 deg of the goal, clearance >= 0.3 m, finished
-by the mission's own rule.  Fixes off, the targets hold for the plant-side
+by the mission's own rule.  ``--headless`` runs each mission headless (the same
+figures, faster, no node logs); ``--noise S`` adds S rad/s of tachometer noise to
+every case that has none, and the record lists the closed-loop runs that came within
+0.3 m of the obstacle.  Fixes off, the targets hold for the plant-side
 cases (gains, poles, dead zone, obstacle placements, drive limit); fixes on,
 for every case.  Writes results/bench_robustness.json, results/robustness.md
 (the table of docs/figures.md) and results/robustness.png.
@@ -43,8 +46,7 @@ def cases() -> list[tuple[str, bool, list[str]]]:
     for noise in (0.05, 0.2):
         for seed in (1, 2, 3):
             out.append((f'tach noise {noise:g} (seed {seed})', False,
-                        [f'rover_sim:tach_noise_std_rad_s={noise}', f'rover_sim:seed={seed}',
-                         f'odometry:wheel_speed_noise_std_rad_s={max(0.05, noise)}']))
+                        [f'rover_sim:tach_noise_std_rad_s={noise}', f'rover_sim:seed={seed}']))
     out.append(('dead zone 5 %', True, ['rover_sim:dead_zone_percent=5.0']))
     out.append(('right radius +2 %', False, ['rover_sim:right.radius_m=0.102']))
     out.append(('both radii +2 %', False, ['rover_sim:left.radius_m=0.102',
@@ -61,12 +63,13 @@ def cases() -> list[tuple[str, bool, list[str]]]:
     return out
 
 
-def run_one(job: dict, timeout_s: float) -> dict:
+def run_one(job: dict, timeout_s: float, headless: bool = False) -> dict:
     exe = str(executable_path('pip_rover_sim', 'mission'))
     env = dict(os.environ, ROS_DOMAIN_ID=str(job['domain']), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     with tempfile.TemporaryDirectory() as out:
         cmd = [exe, '--config', str(ROOT / 'config' / job['config']), '--out', out,
-               '--timeout', str(timeout_s), '--max-sim-time', '400', '--in-process']
+               '--timeout', str(timeout_s), '--max-sim-time', '400',
+               '--headless' if headless else '--in-process']
         if job['fixes']:
             cmd += ['--pose-fixes', '1']
         for s in job['set']:
@@ -80,7 +83,8 @@ def run_one(job: dict, timeout_s: float) -> dict:
             return row
         s = json.loads((Path(out) / 'summary.json').read_text())
         status = {}
-        for line in (Path(out) / 'logs' / 'nodes.log').read_text().splitlines():
+        log = Path(out) / 'logs' / 'nodes.log'          # none headless: no events then
+        for line in (log.read_text().splitlines() if log.is_file() else []):
             if '[path_planner]' not in line:
                 continue
             if 'stopping the rover' in line or 'replanning' in line or 'plan: stop' in line:
@@ -194,6 +198,10 @@ def main() -> int:
     ap.add_argument('--jobs', type=int, default=2, help='missions at a time (each on its own ROS_DOMAIN_ID)')
     ap.add_argument('--timeout', type=float, default=240.0, help='wall-clock limit per mission in s')
     ap.add_argument('--only', default='', help='run only the cases whose name contains this')
+    ap.add_argument('--headless', action='store_true',
+                    help='run each mission headless (the same figures, no node logs)')
+    ap.add_argument('--noise', type=float, default=0.0, metavar='RAD_S',
+                    help='add this tachometer noise (seed 1) to every case that has none')
     ap.add_argument('--tables-from', metavar='JSON', default=None,
                     help='only write the tables and the plot again from a bench_robustness.json')
     args = ap.parse_args()
@@ -211,6 +219,10 @@ def main() -> int:
                          set=['path_planner:tracking.mode=open_loop']))
         for fixes in (False, True):
             for name, plant_side, sets in cases():
+                if args.noise and not any('tach_noise' in x for x in sets):
+                    name, plant_side = f'{name}, noise {args.noise:g}', False
+                    sets = sets + [f'rover_sim:tach_noise_std_rad_s={args.noise}',
+                                   'rover_sim:seed=1']
                 if args.only in name:
                     jobs.append(dict(config=config, fixes=fixes, mode='closed_loop', name=name,
                                      plant_side=plant_side, set=sets))
@@ -219,7 +231,8 @@ def main() -> int:
     rows: list[dict] = [None] * len(jobs)
     t0 = time.monotonic()
     with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futures = {pool.submit(run_one, job, args.timeout): i for i, job in enumerate(jobs)}
+        futures = {pool.submit(run_one, job, args.timeout, args.headless): i
+                   for i, job in enumerate(jobs)}
         for n, fut in enumerate(futures, 1):
             i = futures[fut]
             rows[i] = fut.result()
@@ -234,6 +247,13 @@ def main() -> int:
     summary = {'runs': len(rows), 'failed_runs': sum('error' in r for r in rows),
                'target_cases': len(applies), 'target_met': sum(r['meets'] for r in applies),
                'unsafe_runs': sum(not r['safe'] for r in rows if 'error' not in r),
+               'noise_added_rad_s': args.noise,
+               'clearance_failures': [f"{r['config']} fixes {'on' if r['fixes'] else 'off'} "
+                                      f"{r['name']}: {r['min_obstacle_clearance_m']:.3f} m"
+                                      for r in rows if 'error' not in r
+                                      and r['mode'] == 'closed_loop'
+                                      and r['min_obstacle_clearance_m'] is not None
+                                      and r['min_obstacle_clearance_m'] < CLEARANCE_M],
                'wall_s': round(time.monotonic() - t0, 1), 'rows': rows}
     write_result('robustness', summary, (ROOT / 'results' / 'robustness.md').read_text())
     print(condensed(rows))

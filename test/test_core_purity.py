@@ -22,6 +22,7 @@ CORE_MODULES = [
     'pip_rover_control.tdc.law',
     'pip_rover_control.tdc.modelfile',
     'pip_rover_control.tdc.uncertainty',
+    'pip_rover_control.tdc.estimator',
     'pip_rover_control.cli',
     'pip_rover_control.cli.pip_design',
     'pip_rover_control.cli.identify',
