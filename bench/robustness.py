@@ -255,7 +255,9 @@ def main() -> int:
                                       and r['min_obstacle_clearance_m'] is not None
                                       and r['min_obstacle_clearance_m'] < CLEARANCE_M],
                'wall_s': round(time.monotonic() - t0, 1), 'rows': rows}
-    write_result('robustness', summary, (ROOT / 'results' / 'robustness.md').read_text())
+    # The grid with noise added is a page of its own beside the plain grid's.
+    write_result('robustness_noise' if args.noise else 'robustness', summary,
+                 (ROOT / 'results' / 'robustness.md').read_text())
     print(condensed(rows))
     return 0
 
