@@ -279,13 +279,15 @@ def test_without_standstill_tachometer_noise_at_rest_is_rectified_into_drive():
 
 
 def test_standstill_holds_exactly_zero_and_leaves_bumplessly():
-    from pip_rover_control.tdc import PIPLaw
-    c = make()                                        # hold = the design's settling time
+    """A drive that can reverse tracks a zero reference for the design's settling time,
+    then holds 0; the reference leaves 0 and the law starts from rest."""
+    from pip_rover_control.tdc import ActuatorLimits, PIPLaw
+    c = make(limits=ActuatorLimits(-100.0, 100.0))    # hold = the design's settling time
     hold = c.design.metrics.settling_samples
     assert c.standstill_after_s == pytest.approx(hold * 0.05)
     us = closed_loop_at(c, [3.0] * 100 + [0.0] * 300, noise_std=0.2)
     assert np.all(us[100 + hold + 1:] == 0.0) and c.status.standstill
-    assert us[100:100 + hold].max() > 0.0             # it waited the settling time first
+    assert np.abs(us[100:100 + hold]).max() > 0.0     # it waited the settling time first
     # The reference leaves 0: the law starts from rest at its own y, as a fresh one does.
     y = 0.3
     assert c.on_reference(2.0, 401 * T_NS, 401 * T_NS) == []
@@ -293,6 +295,24 @@ def test_standstill_holds_exactly_zero_and_leaves_bumplessly():
     fresh = PIPLaw(c.design.k, 1, limits=c.config.limits)
     assert cmd.u == pytest.approx(fresh.step(y / RPM, 2.0 / RPM).u, abs=1e-12)
     assert not c.status.standstill and c.status.standstill_events == 1
+
+
+def test_a_drive_that_cannot_reverse_stands_still_at_its_first_clip_on_a_zero_reference():
+    """u_min = 0: once the law asks for less than 0 on a zero reference the wheel can only
+    coast, so it stands still there instead of waiting the settling time, in which the
+    clip would turn tachometer noise into forward drive (the creep a sample of more than
+    0 shows)."""
+    c = make()
+    us = closed_loop_at(c, [3.0] * 100 + [0.0] * 300, noise_std=0.2)
+    first_clip = 100 + int(np.argmax(us[100:] == 0.0))
+    assert first_clip < 100 + c.design.metrics.settling_samples
+    assert np.all(us[first_clip:] == 0.0) and c.status.standstill
+    assert c.status.standstill_events == 1 and c.status.stops == 0
+    waiting = make(standstill_after_s=60.0)               # told to wait 60 s: the clip ends it
+    late = closed_loop_at(waiting, [3.0] * 100 + [0.0] * 300, noise_std=0.2)
+    assert np.all(late[first_clip:] == 0.0) and waiting.status.standstill
+    never = make(standstill_after_s=-1.0)                 # standstill off: it creeps
+    assert closed_loop_at(never, [3.0] * 100 + [0.0] * 300, noise_std=0.2)[first_clip:].max() > 0
 
 
 def test_command_gate_reports_the_stamp_of_the_sample_it_stopped_at():

@@ -101,7 +101,8 @@ class ControllerConfig:
     standstill_after_s: float = setting(
         0.0, 'a reference of exactly 0 held this long puts the wheel in standstill: command '
         '0, nothing integrates, until the reference leaves 0 (0: the design\'s 2 % settling '
-        'time; < 0: never)', unit='s', range=(-1.0, 3600.0))
+        'time; < 0: never); with u_min 0, at once where the law clips at 0',
+        unit='s', range=(-1.0, 3600.0))
     #: These motors are open-loop stable: an unstable model is taken as a mistake
     #: unless this says it is meant.
     allow_unstable_model: bool = setting(False, 'accept an open-loop unstable model (these '
@@ -403,7 +404,10 @@ class WheelController:
       action works on tachometer noise, and with the command clipped at
       ``u_min = 0`` the noise is rectified into forward drive: the rover creeps.
       When the reference leaves 0 the law starts from rest at its own y, from the
-      0 the motor has, so the change is bumpless.
+      0 the motor has, so the change is bumpless.  A drive that cannot reverse
+      (``u_min = 0``) enters standstill sooner, at the first sample of a zero
+      reference on which the law asks for less than 0: from there the wheel can only
+      coast, and what the law would add later is that rectified noise.
     * A stop (a reference of 0 filed with ``stop``, what a source sends when its
       command has timed out or it is disabled while driving) puts the wheel in
       standstill at its sample, without waiting: the command is 0 at once, as the I/O
@@ -575,6 +579,12 @@ class WheelController:
             out = self.law.step(y_rad_s / to_model, r / to_model)
             self.status.saturated_samples += int(out.saturated)
             u = out.u
+            if (r == 0.0 and out.saturated and u == 0.0 == self.law.limits.u_min
+                    and self.standstill_after_s < math.inf):
+                # A drive that cannot reverse, asked to hold 0 and asking for less: the
+                # wheel can only coast from here, and anything more the law would add
+                # later is tachometer noise rectified by the clip at 0 into creep.
+                self._enter_standstill(stop=False)
         self.status.last_u = u
         self.noise.command(u)
         return [Command(stamp_ns, u)]
@@ -619,11 +629,14 @@ class WheelController:
             self._zero_since_ns = stamp_ns
         if not self.status.standstill and (
                 stop or (stamp_ns - self._zero_since_ns) * 1e-9 >= self.standstill_after_s):
-            self.status.standstill = True
-            self.status.standstill_events += 1
-            self.status.stops += int(stop)
-            self.law.reset(u0=0.0)
+            self._enter_standstill(stop)
         return self.status.standstill
+
+    def _enter_standstill(self, stop: bool) -> None:
+        self.status.standstill = True
+        self.status.standstill_events += 1
+        self.status.stops += int(stop)
+        self.law.reset(u0=0.0)
 
     def check_stale(self, now_ns: int) -> bool:
         """Flag a measurement gap longer than ``stale_timeout_s``; True on the transition."""
