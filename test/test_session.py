@@ -503,3 +503,18 @@ def test_open_loop_is_the_papers_plan_exactly_and_a_switch_of_mode_replans():
     assert s.plan_id == plan_id + 1 and s.cfg.uncertainty_margin_m == s.margin_m
     end = s.plan.end_pose
     assert end.x < 20.0 - 0.01                                           # trimmed for the lag
+
+
+def test_the_tracker_is_told_the_spread_of_the_heading_the_pose_message_states():
+    """The heading's standard deviation reaches the tracker (its settle rule at rest
+    turns only beyond twice it); a pose without a covariance states none."""
+    seen = []
+    for P, want in ((np.diag([1e-4, 1e-4, 4e-4]), 0.02), (None, 0.0)):
+        s = session()
+        step = s.tracker.step
+        s.tracker.step = lambda k, sample, problem='', step=step: (
+            seen.append(sample.yaw_std_rad), step(k, sample, problem))[1]
+        rover = Rover(s)
+        rover.uncertainty = None if P is None else _uncertainty(0.05, P)
+        rover.run(3)
+        assert seen[-1] == pytest.approx(want)

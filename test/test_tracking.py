@@ -214,6 +214,39 @@ def test_paper_gains_reach_the_goal_with_tracking(gains):
     assert err < 0.05 and abs(math.degrees(plant.pose.yaw - goal.yaw)) < 0.5
 
 
+@pytest.mark.parametrize('offset_deg, yaw_std_deg, turns', [
+    (1.0, 0.0, True),       # a heading error the estimate resolves: turned for
+    (1.0, 0.6, False),      # within twice the stated spread: the estimate's own, left be
+    (3.0, 0.6, True),       # beyond it: turned for
+])
+def test_at_rest_the_tracker_turns_only_for_a_heading_error_the_estimate_resolves(
+        offset_deg, yaw_std_deg, turns):
+    """Once the expected motion is over the pose is reported ``offset_deg`` off in heading
+    with a stated spread: the turn on the spot starts only beyond twice that spread."""
+    seen = []
+
+    def hook(k, prev):
+        if prev is None:
+            return None, ''
+        settling = hook.tr is not None and k >= hook.tr.expected.samples
+        if not settling:
+            return prev, ''
+        p = prev.pose
+        return (PoseSample(Pose2D(p.x, p.y, p.yaw - math.radians(offset_deg)), prev.j,
+                           math.radians(yaw_std_deg)), '')
+
+    def on_tick(k, tr, design):             # the correction of tick k - 1
+        hook.tr = tr
+        if k - 1 >= tr.expected.samples:
+            seen.append(tr._correction[1])
+    hook.tr = None
+    tr, plant, goal, _, _ = _mission(pose_hook=hook, on_tick=on_tick)
+    assert tr.status.phase == 'done' and seen
+    assert bool(max(abs(w) for w in seen) > 1e-3) is turns           # rad/s
+    if not turns:
+        assert abs(math.degrees(plant.pose.yaw - goal.yaw)) < 0.5     # where it stood
+
+
 def test_open_loop_is_the_paper_and_misses():
     tr, plant, goal, _, w = _mission(TrackingConfig(mode='open_loop'))
     assert np.all(w == 0.0)

@@ -300,7 +300,10 @@ class PlanSession:
         elif usable and uncertainty is not None and self._margin_moved(pose, uncertainty):
             self._replan_now(ahead=1)
             self._t0_ns, self._k = out_ns, 0
-        sample = PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns) if usable else None
+        yaw_std = (math.sqrt(max(float(uncertainty.P[2, 2]), 0.0))
+                   if usable and uncertainty is not None else 0.0)
+        sample = (PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns, yaw_std)
+                  if usable else None)
         out = self.tracker.step(self._k, sample, problem)
         self.stamp_ns = out_ns
         refs = References(out_ns, out.omega_left, out.omega_right, self.plan_at(self._k),

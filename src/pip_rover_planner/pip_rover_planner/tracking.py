@@ -97,10 +97,12 @@ class TrackingStatus:
 
 @dataclass(frozen=True)
 class PoseSample:
-    """A pose of the rover at the (fractional) plan sample ``j``."""
+    """A pose of the rover at the (fractional) plan sample ``j``, with the standard
+    deviation of its heading as the estimate states it (0: not stated)."""
 
     pose: Pose2D
     j: float
+    yaw_std_rad: float = 0.0
 
 
 def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_frame: str,
@@ -287,22 +289,33 @@ class PlanTracker:
     def _settle(self, pose: PoseSample) -> tuple[float, float, float]:
         """The expected motion is over: settle on the goal itself, with one correction of
         each kind that never turns back (chasing a pose estimate that wanders at rest would
-        walk the rover off): creep forward (the wheels do not reverse) while beyond the
-        position tolerance and short of the goal; turn on the spot (Kanayama's heading term
-        fades with the speed) until within half the heading tolerance or past the goal
-        heading.  Returns the error against the goal."""
+        walk the rover off).  First creep forward (the wheels do not reverse) while beyond
+        the position tolerance and short of the goal, steering with Kanayama's law toward
+        the goal's line and heading at the creep's speed; then turn on the spot (Kanayama's
+        heading term fades with the speed) until within half the heading tolerance or past
+        the goal heading.  Returns the error against the goal.
+
+        At rest a heading error within twice the heading's stated standard deviation is
+        not turned for: position fixes do not observe the heading of a rover that stands
+        still, so that error is the estimate's own, and the slow turn that would chase it
+        asks the wheels for speeds below their tachometer noise, which the loops can only
+        deliver as creep.
+        """
         cfg, g = self.config, self.design.gains
         ex, ey, eth = pose_error(self.goal, pose.pose)
         cap = APPROACH_SPEED_FRACTION * float(np.max(np.abs(self.plan.v)))
         if self._creep and not (math.hypot(ex, ey) > cfg.xy_goal_tolerance_m and ex > 0):
             self._creep = False
+        if self._creep:
+            v = min(g.k_x * ex, cap)
+            self._correction = (v, v * (g.k_y * ey + g.k_theta * math.sin(eth)))
+            return ex, ey, eth
         if self._turn is None:
             self._turn = math.copysign(1.0, eth)
-        if self._turn and (abs(eth) <= APPROACH_AIM * cfg.yaw_goal_tolerance_rad
-                           or math.copysign(1.0, eth) != self._turn):
+        aim = max(APPROACH_AIM * cfg.yaw_goal_tolerance_rad, 2.0 * pose.yaw_std_rad)
+        if self._turn and (abs(eth) <= aim or math.copysign(1.0, eth) != self._turn):
             self._turn = 0.0
-        self._correction = (min(g.k_x * ex, cap) if self._creep else 0.0,
-                            self.design.bandwidth_rad_s * math.sin(eth) if self._turn else 0.0)
+        self._correction = (0.0, self.design.bandwidth_rad_s * math.sin(eth) if self._turn else 0.0)
         return ex, ey, eth
 
     def _cross_track_problem(self, ey: float) -> str:
