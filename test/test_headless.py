@@ -159,3 +159,19 @@ def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
     assert _plan_and_truth('rover_matched.yaml')[2] < 0.05
     open_loop = _plan_and_truth('rover.yaml', {'path_planner': {'tracking.mode': 'open_loop'}})
     assert open_loop[2] > 0.2
+
+
+def test_a_mission_that_stops_short_says_why_and_does_not_count_as_finished(tmp_path):
+    """A stop plan before an obstacle it cannot pass ends at rest where it meant to stop:
+    the summary says why, the line printed says it, and a study does not count it as a
+    finished mission (its errors are against the stop, not the goal)."""
+    from pip_rover_sim import mission
+    from pip_rover_sim.montecarlo import Tolerances
+    config, overrides, _ = CASES['stop']
+    setup = mission.prepare(ROOT / 'config' / config, overrides, tmp_path)
+    _rec, summary = _headless(setup, None)
+    assert summary['ended'] == 'at rest' and 'stopping before it' in summary['stop_reason']
+    assert summary['true_final_position_error_m'] < 0.05          # where it meant to stop
+    assert Tolerances().judge(summary)['finished'] is False
+    line = mission.plan_line({'status': 'stop', 'length_m': 1.0}, 20, summary, None)
+    assert line.endswith('stopped short of the goal: ' + summary['stop_reason'])

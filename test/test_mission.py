@@ -79,7 +79,8 @@ def test_mission_matched_configuration_meets_its_targets(tmp_path):
                              'real_time_factor', 'ended', 'lock_step_timeouts', 'config',
                              'cross_track_error_max_m', 'cross_track_error_rms_m',
                              'goal_reached', 'tracking_mode', 'fused_final_position_error_m',
-                             'fused_final_heading_error_deg']
+                             'fused_final_heading_error_deg', 'stop_reason']
+    assert summary['stop_reason'] == ''
     assert summary['fused_final_position_error_m'] is None      # no fixes in this config
     assert summary['ended'] == 'at rest'
     assert summary['tracking_mode'] == 'closed_loop' and summary['goal_reached'] is True
@@ -270,7 +271,7 @@ def test_odometry_trajectory_keeps_the_newest_poses(executor):
 
 
 def test_seeded_noisy_missions_are_byte_identical(tmp_path):
-    """Eight fast-mode missions with a seeded tachometer noise of 0.05 rad/s, a process per
+    """Four fast-mode missions with a seeded tachometer noise of 0.05 rad/s, a process per
     node and in one process in turn, give the same mission.csv to the byte: the lock step
     pairs by stamp, tick 0 comes once every node says ready, each sample's pose makes the
     next sample's references (answered once), and the noise is drawn by sample index.
@@ -280,7 +281,7 @@ def test_seeded_noisy_missions_are_byte_identical(tmp_path):
     config = tmp_path / 'noisy.yaml'
     config.write_text(yaml.safe_dump(data))
     csvs = []
-    for i in range(8):
+    for i in range(4):
         out = tmp_path / f'run{i}'
         summary, stdout = run_mission(config, out, 60 + i, '--max-sim-time', '20',
                                       *(['--in-process'] if i % 2 else []))

@@ -79,21 +79,22 @@ def test_draws_are_seeded_by_run_and_respect_the_distributions():
 def test_statistics_count_what_ran_against_the_tolerances():
     tol = Tolerances(position_m=0.05, heading_deg=0.5, clearance_m=0.3)
     base = {'true_final_position_error_m': 0.01, 'true_final_heading_error_deg': 0.1,
-            'min_obstacle_clearance_m': 0.5, 'ended': 'at rest'}
+            'min_obstacle_clearance_m': 0.5, 'ended': 'at rest', 'stop_reason': ''}
     rows = []
     for i, change in enumerate([{}, {'true_final_position_error_m': 0.2},
-                                {'min_obstacle_clearance_m': 0.1}, {'ended': 'max sim time'}]):
+                                {'min_obstacle_clearance_m': 0.1}, {'ended': 'max sim time'},
+                                {'stop_reason': 'obstacle too close to pass; stopping'}]):
         s = base | change
         ok = tol.judge(s)
         rows.append({'run': i, 'seed': f'0:{i}', 'outcome': 'pass' if all(ok.values()) else 'fail',
                      **{f'ok_{k}': v for k, v in ok.items()}, **s, 'rover_sim:x': i})
-    rows.append({'run': 4, 'seed': '0:4', 'outcome': 'error', 'error': 'boom'})
-    rows.append({'run': 5, 'seed': '0:5', 'outcome': 'unstable plant', 'error': 'pole'})
+    rows.append({'run': 5, 'seed': '0:5', 'outcome': 'error', 'error': 'boom'})
+    rows.append({'run': 6, 'seed': '0:6', 'outcome': 'unstable plant', 'error': 'pole'})
     st = statistics(rows, tol, ['true_final_position_error_m'])
-    assert st['runs'] == 6 and st['ran'] == 4 and st['errors'] == 1 and st['unstable_plant'] == 1
-    assert st['pass_rate'] == 0.25
-    assert st['pass_rate_by_criterion'] == {'position': 0.75, 'heading': 1.0, 'clearance': 0.75,
-                                            'finished': 0.75}
+    assert st['runs'] == 7 and st['ran'] == 5 and st['errors'] == 1 and st['unstable_plant'] == 1
+    assert st['pass_rate'] == 0.2                       # a stop short of the goal fails
+    assert st['pass_rate_by_criterion'] == {'position': 0.8, 'heading': 1.0, 'clearance': 0.8,
+                                            'finished': 0.6}
     assert st['percentiles']['true_final_position_error_m']['max'] == 0.2
     assert st['worst'][0]['run'] == 1 and st['worst'][0]['draw'] == {'rover_sim:x': 1}
     assert flatten({'a': {'left': 1, 'right': 2}, 'b': 3}) == {'a.left': 1, 'a.right': 2, 'b': 3}

@@ -311,7 +311,7 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
                 raise PlanningError(f'obstacle of {side:.2f} m is larger than the {MAX_OBSTACLE_SIDE_M} m '
                                     'the manoeuvre is made for; stopping before it',
                                     _stop_plan(start, x0, xmin - w, start_speed_m_s, cfg,
-                                               obstacle))
+                                               obstacle, end_trim_m))
             # Pass on the side that needs the smaller offset (left on a tie).
             y_left, y_right = ymax + w, ymin - w
             y_pass = y_left if abs(y_left) <= abs(y_right) else y_right
@@ -322,14 +322,15 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
                 raise PlanningError(f'obstacle at x = {xmin:.2f}..{xmax:.2f} m along the path is {where} '
                                     'to pass with the turn-radius and wheel limits; stopping before it',
                                     _stop_plan(start, x0, xmin - w, start_speed_m_s, cfg,
-                                               obstacle))
+                                               obstacle, end_trim_m))
             segs = out + [Segment(xmax + w - (xmin - w))] + back
             status = 'avoid'
     if status == 'straight':
         back = _lane_segments(x0, start_offset_m, D, 0.0, cfg, curve_first=True)
         if back is None:
             raise PlanningError('the goal is too close to return to the original line',
-                                _stop_plan(start, x0, D, start_speed_m_s, cfg, obstacle))
+                                _stop_plan(start, x0, D, start_speed_m_s, cfg, obstacle,
+                                           end_trim_m))
         segs = back
         if obstacle is not None:
             message = 'obstacle not in the way: no manoeuvre'
@@ -340,9 +341,11 @@ def plan_path(start: Pose2D, obstacle: Obstacle | None, cfg: PlannerConfig, *,
 
 
 def _stop_plan(start: Pose2D, x0: float, x_stop: float, v0: float, cfg: PlannerConfig,
-               obstacle: Obstacle | None) -> Plan:
-    """Straight ahead, stopping by ``x_stop`` (at once if already past it)."""
-    length = max(0.0, x_stop - x0)
+               obstacle: Obstacle | None, end_trim_m: float = 0.0) -> Plan:
+    """Straight ahead, stopping by ``x_stop`` (at once if already past it); its
+    references end ``end_trim_m`` short of it, as a plan's final straight does, so that
+    the wheel loops' lag brings the rover to the stop and not beyond."""
+    length = max(0.0, x_stop - end_trim_m - x0)
     return _timed(start, (Segment(length),) if length > 0 else (), v0, cfg, obstacle, 'stop',
                   'stopping before an obstacle that cannot be avoided', stop_within=True)
 

@@ -515,10 +515,10 @@ class PlanSession:
             try:
                 return plan_path(start, self.obstacle, self.cfg, start_offset_m=offset,
                                  start_speed_m_s=v0, line_origin=self.origin, end_trim_m=trim)
-            except PlanningError as exc:
-                if trim == 0.0:
-                    self._say(ERROR, str(exc))
-                return exc.stop_plan
+            except PlanningError as exc:            # said with the plan, below
+                why = str(exc) + (f' (its pass {self.margin_m:.2f} m wider for the pose\'s '
+                                  'uncertainty)' if self.margin_m >= 0.005 else '')
+                return replace(exc.stop_plan, message=why)
         plan = make(0.0)
         goal = plan.end_pose
         expected = None
@@ -533,7 +533,7 @@ class PlanSession:
         self._refs_over_ns = None
         self._news.plan = self._news.status = self._news.finished = True
         end = plan.end_pose
-        self._say(INFO,
+        self._say(ERROR if plan.status == 'stop' else INFO,
                   f'plan: {plan.status}, {plan.length_m:.2f} m in {plan.t[-1]:.1f} s, goal '
                   f'({goal.x:.2f}, {goal.y:.2f}, {math.degrees(goal.yaw):.1f} deg)'
                   + (f', references end {math.hypot(goal.x - end.x, goal.y - end.y):.3f} m short '

@@ -667,10 +667,7 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
     summary = result.summary
     files = write_outputs(out, result.record, summary)
-    ended = summary['ended']
-    print(f'mission: plan {result.plan_status["status"]}, {result.plan_status["length_m"]:.2f} m, '
-          f'{result.samples} samples' + ('' if ended == 'at rest' else
-                                         f'; cut short at {args.max_sim_time:g} s of sim time'))
+    print(plan_line(result.plan_status, result.samples, summary, args.max_sim_time))
     print(table(summary))
     print('mission: wrote ' + ', '.join(str(f) for f in [out / 'mission.mcap', *files]))
     missing = sorted(result.graph_topics - result.recorded_topics)
@@ -683,6 +680,15 @@ def run(args: argparse.Namespace) -> int:
               f'{timeouts} time(s) (lock-step timeout), so this run is not reproducible; see '
               f'{logs}', file=sys.stderr)
     return 0
+
+
+def plan_line(status: dict, samples: int, summary: dict, max_sim_time: float | None) -> str:
+    """The run's one line: its plan, and how it ended if not at the goal."""
+    return (f'mission: plan {status["status"]}, {status["length_m"]:.2f} m, {samples} samples'
+            + (f'; cut short at {max_sim_time:g} s of sim time'
+               if summary['ended'] != 'at rest' else '')
+            + (f'; stopped short of the goal: {summary["stop_reason"]}'
+               if summary['stop_reason'] else ''))
 
 
 def run_headless_command(setup: Setup, out: Path, args: argparse.Namespace) -> int:
@@ -711,9 +717,7 @@ def run_headless_command(setup: Setup, out: Path, args: argparse.Namespace) -> i
     rec, summary = report(result.log, result.metadata)
     files = write_outputs(out, rec, summary)
     status = result.log.plan_status
-    print(f'mission: plan {status["status"]}, {status["length_m"]:.2f} m, {rec.rows.shape[0]} '
-          f'samples' + ('' if summary['ended'] == 'at rest' else
-                        f'; cut short at {args.max_sim_time:g} s of sim time'))
+    print(plan_line(status, rec.rows.shape[0], summary, args.max_sim_time))
     print(table(summary))
     print('mission: wrote ' + ', '.join(str(f) for f in files))
     return 0

@@ -14,7 +14,7 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import yaml
@@ -33,7 +33,8 @@ SUMMARY_KEYS = ('final_position_error_m', 'final_heading_error_deg', 'true_final
                 'wheel_speed_iae', 'peak_command', 'saturation_count', 'wall_time_s',
                 'real_time_factor', 'ended', 'lock_step_timeouts', 'config',
                 'cross_track_error_max_m', 'cross_track_error_rms_m', 'goal_reached',
-                'tracking_mode', 'fused_final_position_error_m', 'fused_final_heading_error_deg')
+                'tracking_mode', 'fused_final_position_error_m', 'fused_final_heading_error_deg',
+                'stop_reason')
 
 
 @dataclass
@@ -359,7 +360,10 @@ def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
     planned path in force at the end, from when it took over.  ``goal_reached`` says whether the rover's own final pose estimate
     (fused if there are fixes, else odometry's) is within ``goal_tolerance`` (metres,
     radians: the planner's) of the goal, as the reported errors are; the true errors say
-    how far the rover really is.  ``tracking_mode`` is the planner's.
+    how far the rover really is.  ``tracking_mode`` is the planner's.  ``stop_reason``
+    is '' for a mission that ran its plan to the goal; otherwise why the rover stopped
+    short (a stop plan before an obstacle it could not pass, or a stop of the tracker),
+    and the errors are then against where it meant to stop.
     """
     # The goal: where the plan is meant to end (its references end short of it when they
     # are trimmed for the wheel loops' lag).
@@ -420,7 +424,17 @@ def summarize(rec: MissionRecord, *, settling_samples: dict[str, int],
         'tracking_mode': tracking.get('mode'),
         'fused_final_position_error_m': fpos,
         'fused_final_heading_error_deg': fhead,
+        'stop_reason': stop_reason(rec.plan_status),
     }
+
+
+def stop_reason(plan_status: Mapping[str, Any]) -> str:
+    """Why the mission stopped short of its goal ('' if it did not), from the planner's
+    last status: the tracker's stop, or a plan that stops before the obstacle."""
+    why = (plan_status.get('tracking') or {}).get('stop_reason') or ''
+    if not why and plan_status.get('status') == 'stop':
+        why = plan_status.get('message') or 'a plan that stops before the obstacle'
+    return why
 
 
 def cross_track(points: np.ndarray, path: np.ndarray) -> np.ndarray:

@@ -165,7 +165,7 @@ class Tolerances:
         return {'position': summary['true_final_position_error_m'] <= self.position_m,
                 'heading': summary['true_final_heading_error_deg'] <= self.heading_deg,
                 'clearance': clear is None or clear >= self.clearance_m,
-                'finished': summary['ended'] == 'at rest'}
+                'finished': summary['ended'] == 'at rest' and not summary['stop_reason']}
 
 
 def flatten(summary: Mapping[str, Any]) -> dict[str, Any]:
@@ -201,7 +201,8 @@ def statistics(rows: Sequence[Mapping[str, Any]], tol: Tolerances, figures: Sequ
         'pass_rate': (sum(r['outcome'] == 'pass' for r in ran) / n) if n else None,
         'pass_rate_by_criterion': rates,
         'tolerances': {'position_m': tol.position_m, 'heading_deg': tol.heading_deg,
-                       'clearance_m': tol.clearance_m, 'finished': 'ended at rest'},
+                       'clearance_m': tol.clearance_m,
+                       'finished': 'ended at rest, without stopping short of the goal'},
         'percentiles': pct,
         'worst': [{'run': r['run'], 'seed': r['seed'],
                    'true_final_position_error_m': r['true_final_position_error_m'],
