@@ -505,16 +505,16 @@ def test_open_loop_is_the_papers_plan_exactly_and_a_switch_of_mode_replans():
     assert end.x < 20.0 - 0.01                                           # trimmed for the lag
 
 
-def test_the_tracker_is_told_the_spread_of_the_heading_the_pose_message_states():
-    """The heading's standard deviation reaches the tracker (its settle rule at rest
-    turns only beyond twice it); a pose without a covariance states none."""
+def test_the_tracker_is_told_the_wheel_noise_the_pose_message_stands_for():
+    """The wheel-speed noise behind the turn rate's variance reaches the tracker (its
+    settle rule at rest does not turn below it); a pose without a covariance states none."""
     seen = []
-    for P, want in ((np.diag([1e-4, 1e-4, 4e-4]), 0.02), (None, 0.0)):
+    for noise in (0.05, None):
         s = session()
         step = s.tracker.step
         s.tracker.step = lambda k, sample, problem='', step=step: (
-            seen.append(sample.yaw_std_rad), step(k, sample, problem))[1]
+            seen.append(sample.wheel_noise_rad_s), step(k, sample, problem))[1]
         rover = Rover(s)
-        rover.uncertainty = None if P is None else _uncertainty(0.05, P)
+        rover.uncertainty = None if noise is None else _uncertainty(noise)
         rover.run(3)
-        assert seen[-1] == pytest.approx(want)
+        assert seen[-1] == pytest.approx(noise or 0.0)

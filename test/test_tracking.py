@@ -214,26 +214,29 @@ def test_paper_gains_reach_the_goal_with_tracking(gains):
     assert err < 0.05 and abs(math.degrees(plant.pose.yaw - goal.yaw)) < 0.5
 
 
-@pytest.mark.parametrize('offset_deg, yaw_std_deg, turns', [
-    (1.0, 0.0, True),       # a heading error the estimate resolves: turned for
-    (1.0, 0.6, False),      # within twice the stated spread: the estimate's own, left be
-    (3.0, 0.6, True),       # beyond it: turned for
+@pytest.mark.parametrize('offset_deg, below_noise_deg, turns', [
+    (1.0, 0.0, True),       # noise-free wheels: turned for
+    (1.0, 2.0, False),      # the turn's outer wheel would be below the noise: left be
+    (3.0, 2.0, True),       # beyond it: turned for
 ])
-def test_at_rest_the_tracker_turns_only_for_a_heading_error_the_estimate_resolves(
-        offset_deg, yaw_std_deg, turns):
+def test_at_rest_the_tracker_turns_only_where_the_turn_is_above_the_wheel_noise(
+        offset_deg, below_noise_deg, turns):
     """Once the expected motion is over the pose is reported ``offset_deg`` off in heading
-    with a stated spread: the turn on the spot starts only beyond twice that spread."""
+    with a wheel-speed noise under which a turn for less than ``below_noise_deg`` asks the
+    outer wheel (omega H / r on a pivot, omega = bandwidth sin e) for less than the noise:
+    the turn on the spot starts only beyond that."""
     seen = []
 
     def hook(k, prev):
         if prev is None:
             return None, ''
-        settling = hook.tr is not None and k >= hook.tr.expected.samples
-        if not settling:
+        tr = hook.tr
+        if tr is None or k < tr.expected.samples:
             return prev, ''
+        noise = (math.sin(math.radians(below_noise_deg)) * G.track_m
+                 * tr.design.bandwidth_rad_s / G.wheel_radius_m)
         p = prev.pose
-        return (PoseSample(Pose2D(p.x, p.y, p.yaw - math.radians(offset_deg)), prev.j,
-                           math.radians(yaw_std_deg)), '')
+        return PoseSample(Pose2D(p.x, p.y, p.yaw - math.radians(offset_deg)), prev.j, noise), ''
 
     def on_tick(k, tr, design):             # the correction of tick k - 1
         hook.tr = tr

@@ -300,10 +300,8 @@ class PlanSession:
         elif usable and uncertainty is not None and self._margin_moved(pose, uncertainty):
             self._replan_now(ahead=1)
             self._t0_ns, self._k = out_ns, 0
-        yaw_std = (math.sqrt(max(float(uncertainty.P[2, 2]), 0.0))
-                   if usable and uncertainty is not None else 0.0)
-        sample = (PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns, yaw_std)
-                  if usable else None)
+        sample = (PoseSample(pose, (stamp_ns - self._t0_ns) / self.period_ns,
+                             self._wheel_noise(uncertainty)) if usable else None)
         out = self.tracker.step(self._k, sample, problem)
         self.stamp_ns = out_ns
         refs = References(out_ns, out.omega_left, out.omega_right, self.plan_at(self._k),
@@ -341,6 +339,14 @@ class PlanSession:
         the paper's exactly: no lag trim, no tracking budget and no margin for the pose's
         uncertainty, which open loop never looks at."""
         return self.tracking.mode == 'closed_loop'
+
+    def _wheel_noise(self, uncertainty: PoseUncertainty | None) -> float:
+        """The wheel-speed noise (rad/s) the pose message's turn-rate variance stands for:
+        var Omega = 2 (r s)^2 / H^2 (eqs. 3-4, both wheels alike); 0 if it says none."""
+        if uncertainty is None or not uncertainty.var_w > 0.0:
+            return 0.0
+        g = self.cfg.geometry
+        return math.sqrt(uncertainty.var_w / 2.0) * g.track_m / g.wheel_radius_m
 
     # --- the margin for the pose's uncertainty --------------------------------------
     def required_margin_m(self, pose: Pose2D, uncertainty: PoseUncertainty) -> float | None:

@@ -97,12 +97,12 @@ class TrackingStatus:
 
 @dataclass(frozen=True)
 class PoseSample:
-    """A pose of the rover at the (fractional) plan sample ``j``, with the standard
-    deviation of its heading as the estimate states it (0: not stated)."""
+    """A pose of the rover at the (fractional) plan sample ``j``, with the wheel-speed
+    noise its estimate was made with (rad/s; 0: none stated)."""
 
     pose: Pose2D
     j: float
-    yaw_std_rad: float = 0.0
+    wheel_noise_rad_s: float = 0.0
 
 
 def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_frame: str,
@@ -295,11 +295,10 @@ class PlanTracker:
         heading term fades with the speed) until within half the heading tolerance or past
         the goal heading.  Returns the error against the goal.
 
-        At rest a heading error within twice the heading's stated standard deviation is
-        not turned for: position fixes do not observe the heading of a rover that stands
-        still, so that error is the estimate's own, and the slow turn that would chase it
-        asks the wheels for speeds below their tachometer noise, which the loops can only
-        deliver as creep.
+        At rest a heading error is not turned for when the turn would ask the outer wheel
+        (the inner one stands: the wheels do not reverse) for less than the wheel-speed
+        noise: the loops deliver such a speed only as noise rectified by the clip at 0,
+        which creeps the rover forward more than it turns it.
         """
         cfg, g = self.config, self.design.gains
         ex, ey, eth = pose_error(self.goal, pose.pose)
@@ -312,7 +311,10 @@ class PlanTracker:
             return ex, ey, eth
         if self._turn is None:
             self._turn = math.copysign(1.0, eth)
-        aim = max(APPROACH_AIM * cfg.yaw_goal_tolerance_rad, 2.0 * pose.yaw_std_rad)
+        # The smallest turn whose outer wheel (omega H / r on a pivot) reaches the noise.
+        noisy = math.asin(min(1.0, pose.wheel_noise_rad_s * self.geometry.wheel_radius_m
+                              / (self.geometry.track_m * self.design.bandwidth_rad_s)))
+        aim = max(APPROACH_AIM * cfg.yaw_goal_tolerance_rad, noisy)
         if self._turn and (abs(eth) <= aim or math.copysign(1.0, eth) != self._turn):
             self._turn = 0.0
         self._correction = (0.0, self.design.bandwidth_rad_s * math.sin(eth) if self._turn else 0.0)
