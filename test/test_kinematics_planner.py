@@ -271,3 +271,20 @@ def test_a_replan_from_a_far_pose_stops_instead_of_planning_millions_of_samples(
     assert info.value.stop_plan.length_m == 0.0 and info.value.stop_plan.status == 'stop'
     plan_path(Pose2D(0.0, 0.0, 0.0), Obstacle.cube(10.0, 0.3, 2.0), cfg)     # the mission: fine
     assert MAX_PLAN_S * cfg.cruise_speed_m_s > 1.5 * cfg.goal_distance_m
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 1.0), st.sampled_from([0.0, 1e-12, -0.3, 0.7, 2.0])),
+                min_size=1, max_size=60),
+       st.floats(-5.0, 5.0), st.floats(-math.pi, math.pi))
+def test_integrate_poses_is_integrate_pose_sample_after_sample_to_the_bit(twists, x0, yaw0):
+    """The plans' array integration against the scalar one it stands for (straights, the
+    near-straight series branch and arcs mixed)."""
+    from pip_rover_common.kinematics import integrate_poses
+    v = np.array([t[0] for t in twists])
+    w = np.array([t[1] for t in twists])
+    pose, want = Pose2D(x0, -x0, yaw0), [(x0, -x0, yaw0)]
+    for vk, wk in zip(v, w, strict=True):
+        pose = integrate_pose(pose, float(vk), float(wk), 0.05)
+        want.append((pose.x, pose.y, pose.yaw))
+    assert np.array_equal(integrate_poses(Pose2D(x0, -x0, yaw0), v, w, 0.05), np.array(want))

@@ -13,6 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from pip_rover_common import validate as v
 from pip_rover_common.params import check, setting
 
@@ -80,6 +83,34 @@ def integrate_pose(pose: Pose2D, v_m_s: float, omega_rad_s: float, dt_s: float) 
     return Pose2D(pose.x + radius * (math.sin(yaw1) - math.sin(pose.yaw)),
                   pose.y - radius * (math.cos(yaw1) - math.cos(pose.yaw)),
                   yaw1)
+
+
+def integrate_poses(start: Pose2D, v_m_s: NDArray[np.float64], omega_rad_s: NDArray[np.float64],
+                    dt_s: float) -> NDArray[np.float64]:
+    """The poses (N+1 x 3: x, y, yaw) of :func:`integrate_pose` applied sample after
+    sample from ``start`` at the N speeds given: the same arithmetic in the same order,
+    in arrays (each sum a sequential accumulation), so the poses are the loop's to the
+    bit where numpy's sin and cos are the C library's, as on this project's hosts."""
+    v_m_s, omega_rad_s = np.asarray(v_m_s, dtype=float), np.asarray(omega_rad_s, dtype=float)
+    n = v_m_s.size
+    dtheta = omega_rad_s * dt_s
+    yaw = np.empty(n + 1)
+    yaw[0] = start.yaw
+    yaw[1:] = dtheta
+    np.cumsum(yaw, out=yaw)
+    straight = np.abs(dtheta) < 1e-9
+    ds = v_m_s * dt_s
+    mid = yaw[:-1] + dtheta / 2.0
+    radius = np.divide(v_m_s, omega_rad_s, out=np.zeros(n), where=~straight)
+    dx = np.where(straight, ds * np.cos(mid), radius * (np.sin(yaw[1:]) - np.sin(yaw[:-1])))
+    dy = np.where(straight, ds * np.sin(mid), -(radius * (np.cos(yaw[1:]) - np.cos(yaw[:-1]))))
+    poses = np.empty((n + 1, 3))
+    poses[:, 2] = yaw
+    for col, start_value, steps in ((0, start.x, dx), (1, start.y, dy)):
+        poses[0, col] = start_value
+        poses[1:, col] = steps
+        poses[:, col] = np.cumsum(poses[:, col])
+    return poses
 
 
 def advance_wheels(pose: Pose2D, omega_l: tuple[float, float], omega_r: tuple[float, float],

@@ -24,8 +24,8 @@ from numpy.typing import NDArray
 from pip_rover_common.kinematics import (
     DriveGeometry,
     Pose2D,
-    advance_wheels,
     body_velocity,
+    integrate_poses,
     wrap_angle,
 )
 
@@ -58,14 +58,11 @@ class ExpectedPath:
             zi = scipy.signal.lfilter_zi(target.num, target.den) * r0
             refs[side], _ = scipy.signal.lfilter(target.num, target.den, x, zi=zi)
         wl, wr = refs['left'], refs['right']
-        poses = np.empty((wl.size, 3))
-        pose = plan.start
-        poses[0] = (pose.x, pose.y, pose.yaw)
         T = plan.t[1] - plan.t[0] if plan.t.size > 1 else target.sample_time_s
-        for k in range(wl.size - 1):
-            pose = advance_wheels(pose, (wl[k], wl[k + 1]), (wr[k], wr[k + 1]), T, geometry)
-            poses[k + 1] = (pose.x, pose.y, pose.yaw)
-        speed = np.array([body_velocity(a, b, geometry)[0] for a, b in zip(wl, wr, strict=True)])
+        # advance_wheels over each sample: the interval means' twist, then the exact arc.
+        v, w = body_velocity(0.5 * (wl[:-1] + wl[1:]), 0.5 * (wr[:-1] + wr[1:]), geometry)
+        poses = integrate_poses(plan.start, v, w, float(T))
+        speed = body_velocity(wl, wr, geometry)[0]
         return cls(omega_left=wl, omega_right=wr, v=speed, poses=poses, sample_time_s=float(T))
 
     @property

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
 from pip_rover_common.params import MAX_WHEEL_SPEED_RAD_S, SAMPLE_RATE_HZ, check, setting, shared
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_pose, wheels_from_twist
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_poses, wheels_from_twist
 
 MAX_OBSTACLE_SIDE_M = 3.0       # the paper: the cube's side does not exceed 3 m
 
@@ -395,33 +395,25 @@ def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: Planner
     dt = cfg.sample_time_s
     s, v = speed_profile(total, v0, cfg.cruise_speed_m_s, cfg.max_accel_m_s2, dt)
     ends = np.cumsum([seg.length_m for seg in segments]) if segments else np.zeros(0)
-    # The heading the geometry has at each sample's arc length, exactly along lines and arcs.
-    yaw_geo = np.empty(s.size)
-    for k, sk in enumerate(s):
-        yaw, done = start.yaw, 0.0
-        for seg, end in zip(segments, ends, strict=False):
-            ds = min(sk, end) - done
-            if ds <= 0:
-                break
-            yaw += seg.curvature * ds
-            done += ds
-        yaw_geo[k] = yaw
+    # The heading the geometry has at each sample's arc length, exactly along lines and
+    # arcs: each segment adds its curvature times the arc length of it behind the sample
+    # (up to the first segment the sample has not reached).
+    yaw_geo = np.full(s.size, start.yaw)
+    done, reached = np.zeros(s.size), np.ones(s.size, dtype=bool)
+    for seg, end in zip(segments, ends, strict=False):
+        ds = np.minimum(s, end) - done
+        reached &= ds > 0
+        yaw_geo = np.where(reached, yaw_geo + seg.curvature * ds, yaw_geo)
+        done = np.where(reached, done + ds, done)
     # Each sample holds (V, Omega) constant, as the wheel loop holds its references: Omega
     # turns exactly the heading the geometry turns over the sample (a sample that straddles
     # two segments gets their blend), and the poses are the references' own integral, so
     # the stream ends where the plan says it does.
     omega = np.zeros(s.size)
     omega[:-1] = np.diff(yaw_geo) / dt
-    poses = np.empty((s.size, 3))
-    pose = start
-    poses[0] = (pose.x, pose.y, pose.yaw)
-    for k in range(s.size - 1):
-        pose = integrate_pose(pose, float(v[k]), float(omega[k]), dt)
-        poses[k + 1] = (pose.x, pose.y, pose.yaw)
+    poses = integrate_poses(start, v[:-1], omega[:-1], dt)
     # Wheel references from eqs. (3)-(5).
-    wl, wr = np.zeros(s.size), np.zeros(s.size)
-    for k in range(s.size):
-        wl[k], wr[k] = wheels_from_twist(float(v[k]), float(omega[k]), cfg.geometry)
+    wl, wr = wheels_from_twist(v, omega, cfg.geometry)
     clearance = math.inf
     if obstacle is not None:
         clearance = float(np.min(obstacle.distance(poses[:, :2]))) - cfg.rover_half_width_m
