@@ -10,12 +10,14 @@ Headless missions of ``config/rover.yaml`` with tachometer noise, one per seed
   kept for the pose's uncertainty;
 * **honest covariances**: at 0.05 and 0.2 rad/s, odometry's normalised estimation error
   squared (NEES, e' P^-1 e for the error e of (x, y, yaw) against the sim's truth) at
-  t = 10, 20, 30 and 40 s, averaged over the seeds, against the 95 % interval of that
+  t = 10, 20 and 30 s, averaged over the seeds, against the 95 % interval of that
   average for a consistent estimator (chi-square of 3 N degrees of freedom over N); with
   2 Hz fixes of 3 cm, the same for the fused pose;
 * **precision at the goal with fixes** (2 Hz, 3 cm): at 0.05 and 0.1 rad/s, the 95th
   percentile over the seeds of the true final position and heading errors, and of the
-  fused estimate's own error at the end.
+  fused estimate's own error at the end, beside the heading floor: 1.96 times the
+  smallest heading spread any estimator can hold with those fixes on a straight at
+  0.4 and 0.1 m/s (:func:`heading_floor_deg`, scipy's DARE).
 
 A figure (docs/benchmarks/noise-nees.png) draws the NEES against its interval.  Writes
 results/bench_noise.json.
@@ -24,6 +26,7 @@ results/bench_noise.json.
 import argparse
 import math
 import multiprocessing
+import re
 import tempfile
 import time
 from pathlib import Path
@@ -31,7 +34,12 @@ from pathlib import Path
 import numpy as np
 from _common import ROOT, write_result  # noqa: E402  (the network rule)
 
-CHECKPOINTS_S = (10.0, 20.0, 30.0, 40.0)
+#: Within the shortest mission of the NEES cases (0.2 rad/s without fixes stops short of
+#: the obstacle at about 34 s in most seeds), so that every seed counts at each one; from
+#: 10 s, when the fused pose has left its prior behind (the sim starts exactly where and
+#: as the prior is centred, radii and track included, so the prior's spread is no error
+#: of the filter's: at 5 s its NEES is 1.6-2.3, conservative).
+CHECKPOINTS_S = (10.0, 20.0, 30.0)
 CLEARANCE_LEVELS = (0.05, 0.1, 0.2, 0.3)
 NEES_LEVELS = (0.05, 0.2)
 PRECISION_LEVELS = (0.05, 0.1)
@@ -78,18 +86,44 @@ def one(task: tuple) -> dict:
                                 wall_time_s=0.0, fast=True)
         m.log.lock_step_timeouts = 0
         _rec, summary = report(m.log, meta)
-    st = m.session.status
-    fused = None
+    fused, fused_yaw_std = None, None
     if m.fusion is not None:
         f = m.fusion.pose
         x, y, yaw = m.log.truth[:3]
         fused = (math.hypot(x - f.x, y - f.y), abs(math.degrees(wrap_angle(yaw - f.yaw))))
+        fused_yaw_std = math.degrees(math.sqrt(m.fusion.P[2, 2]))
     return {'noise': noise, 'seed': seed, 'fixes': fixes, 'nees': nees,
             'clearance_m': summary['min_obstacle_clearance_m'],
             'true_position_m': summary['true_final_position_error_m'],
             'true_heading_deg': summary['true_final_heading_error_deg'],
-            'fused_error': fused, 'margin_m': m.session.margin_m,
-            'stopped': st.stop_reason if st.phase == 'stopped' else ''}
+            'fused_error': fused, 'fused_yaw_std_deg': fused_yaw_std, 'margin_m': m.session.margin_m,
+            'stopped': summary['stop_reason']}
+
+
+def heading_floor_deg(noise_std_rad_s: float, speed_m_s: float, fix_std_m: float = 0.03,
+                      fix_every: int = 10) -> float:
+    """The smallest heading standard deviation (deg) any estimator can hold with these
+    fixes on a straight at ``speed_m_s``: the steady-state Kalman filter (scipy's DARE)
+    of the lateral offset and heading, whose only heading information is the offset it
+    makes, with the heading walking on the tachometers' noise (var Omega = 2 (r s)^2 /
+    H^2, eqs. 3-4), taken just after a fix.  An oracle independent of the EKF."""
+    import scipy.linalg
+    from pip_rover_planner.planner import PlannerConfig
+    geo, T = PlannerConfig().geometry, 0.05
+    var_w = 2.0 * (geo.wheel_radius_m * noise_std_rad_s) ** 2 / geo.track_m ** 2
+    F1 = np.array([[1.0, speed_m_s * T], [0.0, 1.0]])
+    Q1 = np.diag([0.0, var_w * T * T])
+    F, Q = np.eye(2), np.zeros((2, 2))
+    for _ in range(fix_every):                         # fix to fix
+        F, Q = F1 @ F, F1 @ Q @ F1.T + Q1
+    H, R = np.array([[1.0, 0.0]]), np.array([[fix_std_m ** 2]])
+    prior = scipy.linalg.solve_discrete_are(F.T, H.T, Q, R)
+    post = prior - prior @ H.T @ np.linalg.solve(H @ prior @ H.T + R, H @ prior)
+    return math.degrees(math.sqrt(post[1, 1]))
+
+
+def label_of(kind: str, noise: float) -> str:
+    return f'{kind}, {noise:g} rad/s'
 
 
 def _interval(n: int, dof: int = 3) -> tuple[float, float]:
@@ -144,7 +178,8 @@ def main() -> int:
         rs = [r for r in runs if r['noise'] == n and not r['fixes']
               and r['seed'] < args.clearance_seeds]
         c = np.array([r['clearance_m'] for r in rs], dtype=float)
-        stops = sorted({r['stopped'] for r in rs if r['stopped']})
+        # Each kind of reason once: its numbers (where, how wide) differ from seed to seed.
+        stops = sorted({re.sub(r'\d+(\.\d+)?', '#', r['stopped']) for r in rs if r['stopped']})
         clearance[f'{n:g} rad/s'] = {
             'seeds': len(rs), 'min_true_clearance_m': round(float(np.nanmin(c)), 3),
             'below_0.3_m': int(np.sum(c < 0.3)), 'stopped': sum(bool(r['stopped']) for r in rs),
@@ -157,10 +192,15 @@ def main() -> int:
         for fixes, kind in ((False, 'odometry'), (True, 'fused')):
             rs = [r for r in runs if r['noise'] == n and r['fixes'] == fixes
                   and r['seed'] < args.seeds]
-            by_t = {t: float(np.mean([r['nees'][kind][t] for r in rs if t in r['nees'][kind]]))
-                    for t in CHECKPOINTS_S}
+            at = {t: [r['nees'][kind][t] for r in rs if t in r['nees'][kind]]
+                  for t in CHECKPOINTS_S}
+            if min(len(v) for v in at.values()) < len(rs):
+                raise SystemExit(f'noise: some {label_of(kind, n)} missions ended before '
+                                 f'{CHECKPOINTS_S[-1]:g} s: the NEES would not be over every '
+                                 f'seed; move the checkpoints earlier')
+            by_t = {t: float(np.mean(v)) for t, v in at.items()}
             lo, hi = _interval(len(rs))
-            label = f'{kind}, {n:g} rad/s'
+            label = label_of(kind, n)
             plots[label] = by_t
             nees_table[label] = {'seeds': len(rs), 'interval': [round(lo, 2), round(hi, 2)],
                                  **{f'{t:g} s': round(v, 2) for t, v in by_t.items()},
@@ -178,6 +218,10 @@ def main() -> int:
             'true_heading_p95_deg': round(float(np.percentile(head, 95)), 3),
             'fused_estimate_position_error_p95_m': round(float(np.percentile(fpos, 95)), 4),
             'fused_estimate_heading_error_p95_deg': round(float(np.percentile(fhead, 95)), 3),
+            'fused_stated_heading_std_median_deg': round(float(np.median(
+                [r['fused_yaw_std_deg'] for r in rs])), 3),
+            'heading_floor_p95_deg': {
+                f'{v:g} m/s': round(1.96 * heading_floor_deg(n, v), 3) for v in (0.4, 0.1)},
             'targets': '<= 0.05 m and <= 0.5 deg'}
     result['precision_with_fixes'] = precision
     figure = ROOT / 'docs' / 'benchmarks' / 'noise-nees.png'

@@ -7,7 +7,7 @@ paper's open loop for reference (each mission in one process, ``mission
 --in-process``, which gives the same figures as a process per node; two at a time), and
 judges each run in ground truth against
 the targets: within 5 cm and 0.5 deg of the goal, clearance >= 0.3 m, finished
-by the mission's own rule.  ``--headless`` runs each mission headless (the same
+by the mission's own rule and not stopped short of the goal.  ``--headless`` runs each mission headless (the same
 figures, faster, no node logs); ``--noise S`` adds S rad/s of tachometer noise to
 every case that has none, and the record lists the closed-loop runs that came within
 0.3 m of the obstacle.  Fixes off, the targets hold for the plant-side
@@ -92,15 +92,24 @@ def run_one(job: dict, timeout_s: float, headless: bool = False) -> dict:
     row.update({k: s[k] for k in ('true_final_position_error_m', 'true_final_heading_error_deg',
                                   'min_obstacle_clearance_m', 'cross_track_error_max_m',
                                   'ended', 'goal_reached', 'lock_step_timeouts',
-                                  'fused_final_position_error_m')})
+                                  'fused_final_position_error_m', 'stop_reason')})
     row['events'] = status.get('events', [])
     clear = row['min_obstacle_clearance_m']
     row['meets'] = bool(row['true_final_position_error_m'] <= TARGET_M
                         and row['true_final_heading_error_deg'] <= TARGET_DEG
-                        and (clear is None or clear >= CLEARANCE_M) and row['ended'] == 'at rest')
+                        and (clear is None or clear >= CLEARANCE_M) and row['ended'] == 'at rest'
+                        and not row['stop_reason'])
     row['safe'] = clear is None or clear >= 0.0
     row['target_applies'] = job['mode'] == 'closed_loop' and (job['fixes'] or job['plant_side'])
     return row
+
+
+def finished(row: dict) -> str:
+    """'yes', 'stopped short' (a stop before the obstacle, with its reason in the
+    summary) or how the run ended otherwise."""
+    if row['ended'] != 'at rest':
+        return row['ended']
+    return 'stopped short' if row['stop_reason'] else 'yes'
 
 
 def table(rows: list[dict]) -> str:
@@ -120,7 +129,7 @@ def table(rows: list[dict]) -> str:
             f"{r['mode'].replace('_', ' ')} | {r['name']} | {r['true_final_position_error_m']:.3f} | "
             f"{r['true_final_heading_error_deg']:.2f} | "
             f"{'-' if clear is None else f'{clear:.3f}'} | {r['cross_track_error_max_m']:.3f} | "
-            f"{'yes' if r['ended'] == 'at rest' else r['ended']} | {target}{note} |")
+            f"{finished(r)} | {target}{note} |")
     return '\n'.join(lines)
 
 
@@ -147,8 +156,8 @@ def condensed(rows: list[dict]) -> str:
             text = (f"{100 * r['true_final_position_error_m']:.1f} cm, "
                     f"{r['true_final_heading_error_deg']:.2f}°, "
                     f"{'-' if clear is None else f'{clear:.2f}'} m")
-            if r['ended'] != 'at rest':
-                text += f" ({r['ended']})"
+            if finished(r) != 'yes':
+                text += f' ({finished(r)})'
             cells.append(f'**{text}**' if r['target_applies'] and not r['meets'] else text)
         label = name if mode == 'closed_loop' else f'{name}, open loop (the paper)'
         lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
