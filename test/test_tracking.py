@@ -250,6 +250,35 @@ def test_at_rest_the_tracker_turns_only_where_the_turn_is_above_the_wheel_noise(
         assert abs(math.degrees(plant.pose.yaw - goal.yaw)) < 0.5     # where it stood
 
 
+@pytest.mark.parametrize('past_m', [0.05, None])
+def test_past_the_goal_in_the_loops_tail_the_references_drop_to_zero_at_once(past_m):
+    """After the plan, while the wheel loops' tail is still expected to carry the rover,
+    a pose at or past the goal along the track ends the tail: both references are 0
+    from the next tick (the rover settles where it is); without it (None) the tail
+    runs on to the end of the expected path."""
+    ticks = []
+
+    def hook(k, prev):
+        tr = hook.tr
+        if prev is None or tr is None or tr.status.phase != 'approach' or past_m is None:
+            return prev, ''
+        g = tr.goal
+        return PoseSample(Pose2D(g.x + past_m * math.cos(g.yaw), g.y + past_m * math.sin(g.yaw),
+                                 g.yaw), prev.j), ''
+
+    def on_tick(k, tr, design):
+        hook.tr = tr
+        if tr.status.phase == 'approach' and k < tr.expected.samples:
+            ticks.append(k)
+    hook.tr = None
+    tr, _, _, refs, _ = _mission(pose_hook=hook, on_tick=on_tick)
+    tail = refs[ticks[0] + 1:tr.expected.samples]
+    if past_m is None:
+        assert np.all(tail > 0.0)                          # the loops' tail, to the end
+    else:
+        assert np.all(tail == 0.0) and tr.status.phase == 'done'
+
+
 def test_open_loop_is_the_paper_and_misses():
     tr, plant, goal, _, w = _mission(TrackingConfig(mode='open_loop'))
     assert np.all(w == 0.0)

@@ -169,6 +169,7 @@ class PlanTracker:
         self._settled = 0
         self._creep: bool = True                   # the final approach's two corrections
         self._turn: float | None = None
+        self._past_goal = False                    # the expected motion cut short at the goal
 
     def reconfigure(self, design: TrackingDesign | None, config: TrackingConfig) -> None:
         """New gains or settings.  A prefilter that changes (new wheel loops: a live
@@ -224,6 +225,7 @@ class PlanTracker:
         self.status.phase = 'plan'
         self._settled = 0
         self._creep, self._turn = True, None
+        self._past_goal = False
         self.status.goal_reached = None
         self.status.stop_reason = ''
         self._stop_from = None
@@ -254,7 +256,10 @@ class PlanTracker:
         if not in_plan and st.phase == 'plan':
             st.phase = 'approach'
         settle_k = (self.expected.samples if self.expected is not None else self.plan.t.size)
-        final = st.phase == 'approach' and k >= settle_k
+        if (st.phase == 'approach' and k < settle_k and st.pose_ok and st.weight > 0.0
+                and not self._past_goal and pose_error(self.goal, pose.pose)[0] <= 0.0):
+            self._cut_at_goal()
+        final = st.phase == 'approach' and (k >= settle_k or self._past_goal)
         replan = ''
         if st.pose_ok:
             ex, ey, eth = self._settle(pose) if final else self._track(pose)
@@ -269,6 +274,18 @@ class PlanTracker:
         if final:
             self._end_rule(k, pose, settle_k)
         return self._output(v_p, w_p, wl_p, wr_p, replan)
+
+    def _cut_at_goal(self) -> None:
+        """The plan is over and the pose is at or past the goal along the track while the
+        wheel loops' tail is still expected to move it: the tail is dropped (the
+        references go to 0 at once) and the rover settles where it is.  Without noise
+        the tail ends at the goal and this does not happen before it; with noise the
+        tail's speeds sink below the tachometer noise, and what the loops make of them
+        (the noise rectified by the clip at 0) would carry the rover past the goal,
+        which wheels that do not reverse cannot undo."""
+        self._past_goal = True
+        for f in self._filters.values():
+            f.reset(0.0)
 
     def _feedforward(self, k: int) -> tuple[bool, float, float, float]:
         """Whether tick ``k`` is in the plan, and the plan's speed and wheel references."""
