@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 from _common import ROOT, write_result  # noqa: E402  (the network rule)
 
-#: Within the shortest mission of the NEES cases (0.2 rad/s without fixes stops short of
-#: the obstacle at about 34 s in most seeds), so that every seed counts at each one; from
+#: Every seed counts at each one (a mission that ends sooner runs its estimators on at
+#: rest up to the last); from
 #: 10 s, when the fused pose has left its prior behind (the sim starts exactly where and
 #: as the prior is centred, radii and track included, so the prior's spread is no error
 #: of the filter's: at 5 s its NEES is 1.6-2.3, conservative).
@@ -56,7 +56,6 @@ def one(task: tuple) -> dict:
     from pip_rover_common.kinematics import wrap_angle
     from pip_rover_sim import mission
     from pip_rover_sim.headless import HeadlessMission
-    from pip_rover_sim.mission_report import mission_metadata, report
     overrides = {'rover_sim': {'tach_noise_std_rad_s': noise, 'seed': seed}}
     if fixes:
         for node, values in mission.pose_fix_overrides(2.0).items():
@@ -67,9 +66,10 @@ def one(task: tuple) -> dict:
         m = HeadlessMission(setup.data)
         checks = {round(t / m.period_s): t for t in CHECKPOINTS_S}
         nees: dict[str, dict[float, float]] = {'odometry': {}, 'fused': {}}
-        k = 0
-        while k * m.period_s < MAX_SIM_S and not (
-                m.log.at_rest() and m.log.last_stamp >= m.log.finished_stamp):
+        k, end = 0, None
+        # A mission that ends before the last checkpoint (a stop short of the obstacle)
+        # is reported as it ends; its estimators run on at rest up to the checkpoint.
+        while k * m.period_s < MAX_SIM_S and (end is None or k <= max(checks)):
             m.tick(k)
             if k in checks:
                 x, y, yaw = m.log.truth[:3]
@@ -80,24 +80,36 @@ def one(task: tuple) -> dict:
                     f = m.fusion.pose
                     e = np.array([x - f.x, y - f.y, wrap_angle(yaw - f.yaw)])
                     nees['fused'][checks[k]] = _nees(e, m.fusion.P[:3, :3])
+            if end is None and m.log.at_rest() and m.log.last_stamp >= m.log.finished_stamp:
+                end = _end_of(m, setup)
             k += 1
-        meta = mission_metadata(params=setup.data, config=setup.label, ended='at rest',
-                                end_stamp_ns=m.log.finished_stamp or m.log.last_stamp,
-                                wall_time_s=0.0, fast=True)
-        m.log.lock_step_timeouts = 0
-        _rec, summary = report(m.log, meta)
-    fused, fused_yaw_std = None, None
-    if m.fusion is not None:
-        f = m.fusion.pose
-        x, y, yaw = m.log.truth[:3]
-        fused = (math.hypot(x - f.x, y - f.y), abs(math.degrees(wrap_angle(yaw - f.yaw))))
-        fused_yaw_std = math.degrees(math.sqrt(m.fusion.P[2, 2]))
+        if end is None:
+            end = _end_of(m, setup)
+    summary, fused, fused_yaw_std = end
     return {'noise': noise, 'seed': seed, 'fixes': fixes, 'nees': nees,
             'clearance_m': summary['min_obstacle_clearance_m'],
             'true_position_m': summary['true_final_position_error_m'],
             'true_heading_deg': summary['true_final_heading_error_deg'],
             'fused_error': fused, 'fused_yaw_std_deg': fused_yaw_std, 'margin_m': m.session.margin_m,
             'stopped': summary['stop_reason']}
+
+
+def _end_of(m, setup) -> tuple[dict, tuple[float, float] | None, float | None]:
+    """The mission's summary, and the fused pose's error and stated heading spread (deg),
+    as they are now."""
+    from pip_rover_common.kinematics import wrap_angle
+    from pip_rover_sim.mission_report import mission_metadata, report
+    meta = mission_metadata(params=setup.data, config=setup.label, ended='at rest',
+                            end_stamp_ns=m.log.finished_stamp or m.log.last_stamp,
+                            wall_time_s=0.0, fast=True)
+    m.log.lock_step_timeouts = 0
+    _rec, summary = report(m.log, meta)
+    if m.fusion is None:
+        return summary, None, None
+    f = m.fusion.pose
+    x, y, yaw = m.log.truth[:3]
+    return (summary, (math.hypot(x - f.x, y - f.y), abs(math.degrees(wrap_angle(yaw - f.yaw)))),
+            math.degrees(math.sqrt(m.fusion.P[2, 2])))
 
 
 def heading_floor_deg(noise_std_rad_s: float, speed_m_s: float, fix_std_m: float = 0.03,
