@@ -191,6 +191,13 @@ def test_unavoidable_obstacles_raise_and_stop_before_them(obstacle, words):
     assert stop.v[-1] == 0.0
     near = obstacle.array[:, 0].min()
     assert stop.end_pose.x <= max(0.0, near - cfg.corridor_m) + 1e-9
+    # Trimmed for the wheel loops' lag it ends that much sooner; a trim below 0 never
+    # brings it nearer the obstacle.
+    for trim, sooner in ((0.3, 0.3), (-0.5, 0.0)):
+        with pytest.raises(PlanningError) as trimmed:
+            plan_path(Pose2D(), obstacle, cfg, end_trim_m=trim)
+        end = trimmed.value.stop_plan.end_pose.x
+        assert end == pytest.approx(max(0.0, stop.end_pose.x - sooner), abs=1e-9)
 
 
 def test_replan_from_an_offset_with_speed():

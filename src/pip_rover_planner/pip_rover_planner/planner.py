@@ -344,8 +344,9 @@ def _stop_plan(start: Pose2D, x0: float, x_stop: float, v0: float, cfg: PlannerC
                obstacle: Obstacle | None, end_trim_m: float = 0.0) -> Plan:
     """Straight ahead, stopping by ``x_stop`` (at once if already past it); its
     references end ``end_trim_m`` short of it, as a plan's final straight does, so that
-    the wheel loops' lag brings the rover to the stop and not beyond."""
-    length = max(0.0, x_stop - end_trim_m - x0)
+    the wheel loops' lag brings the rover to the stop and not beyond (a trim below 0
+    never moves the stop toward the obstacle)."""
+    length = max(0.0, x_stop - max(0.0, end_trim_m) - x0)
     return _timed(start, (Segment(length),) if length > 0 else (), v0, cfg, obstacle, 'stop',
                   'stopping before an obstacle that cannot be avoided', stop_within=True)
 
