@@ -7,8 +7,9 @@ paper's open loop for reference (each mission in one process, ``mission
 --in-process``, which gives the same figures as a process per node; two at a time), and
 judges each run in ground truth against
 the targets: within 5 cm and 0.5 deg of the goal, clearance >= 0.3 m, finished
-by the mission's own rule and not stopped short of the goal.  ``--headless`` runs each mission headless (the same
-figures, faster, no node logs); ``--noise S`` adds S rad/s of tachometer noise to
+by the mission's own rule and not stopped short of the goal.  ``--headless`` runs
+each mission headless (the same figures, faster, no node logs); ``--noise S`` adds
+S rad/s of tachometer noise to
 every case that has none, and the record lists the closed-loop runs that came within
 0.3 m of the obstacle.  Fixes off, the targets hold for the plant-side
 cases (gains, poles, dead zone, obstacle placements, drive limit); fixes on,
