@@ -26,7 +26,6 @@ results/bench_noise.json.
 import argparse
 import math
 import multiprocessing
-import re
 import tempfile
 import time
 from pathlib import Path
@@ -121,7 +120,8 @@ def heading_floor_deg(noise_std_rad_s: float, speed_m_s: float, fix_std_m: float
     H^2, eqs. 3-4), taken just after a fix.  An oracle independent of the EKF."""
     import scipy.linalg
     from pip_rover_planner.planner import PlannerConfig
-    geo, T = PlannerConfig().geometry, 0.05
+    cfg = PlannerConfig()
+    geo, T = cfg.geometry, cfg.sample_time_s
     var_w = 2.0 * (geo.wheel_radius_m * noise_std_rad_s) ** 2 / geo.track_m ** 2
     F1 = np.array([[1.0, speed_m_s * T], [0.0, 1.0]])
     Q1 = np.diag([0.0, var_w * T * T])
@@ -164,6 +164,7 @@ def _plot(path: Path, nees: dict, n: int) -> None:
 
 
 def main() -> int:
+    from pip_rover_planner.session import problem_kind
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--seeds', type=int, default=100, help='seeds per case (default 100)')
     p.add_argument('--clearance-seeds', type=int, default=50,
@@ -191,7 +192,7 @@ def main() -> int:
               and r['seed'] < args.clearance_seeds]
         c = np.array([r['clearance_m'] for r in rs], dtype=float)
         # Each kind of reason once: its numbers (where, how wide) differ from seed to seed.
-        stops = sorted({re.sub(r'\d+(\.\d+)?', '#', r['stopped']) for r in rs if r['stopped']})
+        stops = sorted({problem_kind(r['stopped']) for r in rs if r['stopped']})
         clearance[f'{n:g} rad/s'] = {
             'seeds': len(rs), 'min_true_clearance_m': round(float(np.nanmin(c)), 3),
             'below_0.3_m': int(np.sum(c < 0.3)), 'stopped': sum(bool(r['stopped']) for r in rs),

@@ -30,6 +30,7 @@ from pathlib import Path
 from _common import ROOT, write_page, write_result  # noqa: E402  (applies the network rule)
 
 from pip_rover_common.procs import executable_path  # noqa: E402
+from pip_rover_sim.montecarlo import Tolerances  # noqa: E402
 
 CONFIGS = ('rover.yaml', 'rover_matched.yaml')
 TARGET_M, TARGET_DEG, CLEARANCE_M = 0.05, 0.5, 0.3
@@ -96,10 +97,7 @@ def run_one(job: dict, timeout_s: float, headless: bool = False) -> dict:
                                   'fused_final_position_error_m', 'stop_reason')})
     row['events'] = status.get('events', [])
     clear = row['min_obstacle_clearance_m']
-    row['meets'] = bool(row['true_final_position_error_m'] <= TARGET_M
-                        and row['true_final_heading_error_deg'] <= TARGET_DEG
-                        and (clear is None or clear >= CLEARANCE_M) and row['ended'] == 'at rest'
-                        and not row['stop_reason'])
+    row['meets'] = all(Tolerances(TARGET_M, TARGET_DEG, CLEARANCE_M).judge(row).values())
     row['safe'] = clear is None or clear >= 0.0
     row['target_applies'] = job['mode'] == 'closed_loop' and (job['fixes'] or job['plant_side'])
     return row

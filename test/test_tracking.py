@@ -273,6 +273,7 @@ def test_past_the_goal_in_the_loops_tail_the_references_drop_to_zero_at_once(pas
     hook.tr = None
     tr, _, _, refs, _ = _mission(pose_hook=hook, on_tick=on_tick)
     tail = refs[ticks[0] + 1:tr.expected.samples]
+    assert tail.size > 20                                  # samples of the tail, not none
     if past_m is None:
         assert np.all(tail > 0.0)                          # the loops' tail, to the end
     else:
