@@ -20,14 +20,15 @@ A wheel that enters or leaves standstill tells the session with that sample's st
 as its ``ClosedLoop`` message does.  The record is the one the mission's monitor
 builds from the messages (:class:`~.mission_report.MissionLog`): every value that a
 message carries goes through the same conversion (a yaw through its quaternion, the
-obstacle's vertices through float32), and the plan's status and path through the
-messages themselves, so that ``mission.csv`` and the summary come out the same to the
-byte as the graph's in process.  What only the graph has is left out: no bag, no
+obstacle's vertices through float32, the planned path's yaws through their
+quaternions), and the plan's status through the message itself, so that
+``mission.csv`` and the summary come out the same to the byte as the graph's in
+process.  What only the graph has is left out: no bag, no
 diagnostics, and no lock-step timeouts (there is no wall clock to wait on).
 
 No rclpy: a test runs a mission with rclpy made unimportable.  The message packages
-are plain Python here (the plan's status and path are built as messages, a few per
-plan; the per-sample values are not).
+are plain Python here (the plan's status is built as a message, a few per plan; the
+per-sample values and the path are not).
 """
 
 from __future__ import annotations
@@ -190,13 +191,15 @@ class HeadlessMission:
         return self.session.stamp_ns or 0          # sim time before the first sample
 
     def _plan_out(self) -> None:
-        from pip_rover_common import msgs
         from pip_rover_planner.messages import path_poses
         ns = self._stamp_ns()
         if ns == 0:
             return
-        self.log.feed('/planned_path', msgs.path(path_poses(self.session.expected_path),
-                                                 msgs.ns_to_stamp(ns), self.frame_id))
+        # The poses as the path message carries them (a yaw through its quaternion),
+        # without building its ~400 PoseStamped (which costs more than the mission's
+        # planning does).
+        self.log.take_path(ns, [(p.x, p.y, carried_yaw(p.yaw))
+                                for p in path_poses(self.session.expected_path)])
 
     def _status_out(self) -> None:
         import numpy as np

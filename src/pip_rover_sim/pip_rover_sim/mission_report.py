@@ -155,9 +155,15 @@ class MissionLog:
             self.finished_stamp = _ns(msg.header.stamp)
 
     def _on_path(self, msg) -> None:
-        self.planned_path_stamp = _ns(msg.header.stamp)
-        self.planned_path = np.array([[p.pose.position.x, p.pose.position.y,
-                                       quaternion_to_yaw(p.pose.orientation)] for p in msg.poses])
+        self.take_path(_ns(msg.header.stamp), [
+            (p.pose.position.x, p.pose.position.y, quaternion_to_yaw(p.pose.orientation))
+            for p in msg.poses])
+
+    def take_path(self, stamp_ns: int, poses: Sequence[tuple[float, float, float]]) -> None:
+        """The planned path from sample ``stamp_ns`` on: its poses (x, y, yaw) as a reader
+        of ``planned_path`` gets them."""
+        self.planned_path_stamp = stamp_ns
+        self.planned_path = np.array(poses, dtype=float).reshape(-1, 3)
 
     def _on_loop(self, msg) -> None:
         self.settling_samples[msg.wheel] = int(msg.settling_samples)
