@@ -275,6 +275,7 @@ class SpeedNoiseEstimator:
     def __init__(self, model: TransferFunction, rad_s_per_y: float, sample_time_ns: int) -> None:
         self.num = [float(x) for x in model.numerator]
         self.den = [float(x) for x in model.denominator]
+        self._num_tail = self.num[1:]
         # The residual's difference e_k - e_(k-1) is (1 - z^-1) A(z^-1) n_k.
         diff = np.convolve([1.0, -1.0], self.den)
         self.scale = rad_s_per_y / math.sqrt(float(diff @ diff))
@@ -297,8 +298,13 @@ class SpeedNoiseEstimator:
         del self._y[len(self.den):]
         if len(self._y) < len(self.den) or len(self._u) < len(self.num) - 1:
             return False
-        e = (sum(a * x for a, x in zip(self.den, self._y, strict=False))
-             - sum(b * x for b, x in zip(self.num[1:], self._u, strict=False)))
+        # Plain loops, not sum() over a generator: this runs every sample of both wheels.
+        a_y = b_u = 0.0
+        for a, x in zip(self.den, self._y):
+            a_y += a * x
+        for b, x in zip(self._num_tail, self._u):
+            b_u += b * x
+        e = a_y - b_u
         self._e.append(e)
         del self._e[:-self.WINDOW]
         self._n += 1
