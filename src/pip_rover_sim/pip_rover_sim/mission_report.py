@@ -224,17 +224,20 @@ class MissionLog:
         NaN for the plan before its first sample).
         """
         stamps = sorted(t for t in self.truth_rows if until_ns is None or t <= until_ns)
-        ref_t = np.array(sorted(self.ref_rows), dtype=np.int64)
-        ref_v = np.array([self.ref_rows[t] for t in ref_t]) if ref_t.size else np.zeros((0, 2))
-        plan_t = np.array(sorted(self.plan_rows), dtype=np.int64)
+        ref_t = sorted(self.ref_rows)
+        plan_t = sorted(self.plan_rows)
+        # Each sample's latest reference and plan at or before it: one search for all.
+        at = np.array(stamps, dtype=np.int64)
+        ref_j = (np.searchsorted(np.array(ref_t, dtype=np.int64), at, side='right') - 1).tolist()
+        plan_j = (np.searchsorted(np.array(plan_t, dtype=np.int64), at, side='right')
+                  - 1).tolist()
         out = []
         nan3 = (math.nan,) * 3
         nan5 = (math.nan,) * 5
         for i, ns in enumerate(stamps):
-            j = int(np.searchsorted(ref_t, ns, side='right')) - 1
-            ref = tuple(ref_v[j]) if j >= 0 else (0.0, 0.0)
-            jp = int(np.searchsorted(plan_t, ns, side='right')) - 1
-            plan = self.plan_rows[int(plan_t[jp])] if jp >= 0 else nan5
+            j, jp = ref_j[i], plan_j[i]
+            ref = self.ref_rows[ref_t[j]] if j >= 0 else (0.0, 0.0)
+            plan = self.plan_rows[plan_t[jp]] if jp >= 0 else nan5
             js = self.joint_rows.get(ns, (math.nan,) * 4)
             nxt = self.joint_rows.get(stamps[i + 1]) if i + 1 < len(stamps) else None
             cmd = nxt[2:4] if nxt else (math.nan, math.nan)
@@ -445,15 +448,17 @@ def stop_reason(plan_status: Mapping[str, Any]) -> str:
 
 def cross_track(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Each point's distance to the polyline ``path`` (the true rover against its plan)."""
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    denom = np.maximum(np.einsum('ij,ij->i', ab, ab), 1e-300)
+    # By components, not einsum and linalg.norm over (n, m, 2) arrays: the same sums in
+    # the same order (the same distances to the bit), without the pairs' temporaries.
+    ax, ay = path[:-1, 0], path[:-1, 1]
+    bx, by = path[1:, 0] - ax, path[1:, 1] - ay
+    denom = np.maximum(bx * bx + by * by, 1e-300)
     out = np.empty(points.shape[0])
     for i in range(0, points.shape[0], 512):          # blocks: bounded memory
-        P = points[i:i + 512, None, :]
-        t = np.clip(np.einsum('nmj,mj->nm', P - a, ab) / denom, 0.0, 1.0)
-        d = np.linalg.norm(P - (a + t[..., None] * ab), axis=2)
-        out[i:i + 512] = d.min(axis=1)
+        qx, qy = points[i:i + 512, 0, None], points[i:i + 512, 1, None]
+        t = np.clip(((qx - ax) * bx + (qy - ay) * by) / denom, 0.0, 1.0)
+        dx, dy = qx - (ax + t * bx), qy - (ay + t * by)
+        out[i:i + 512] = np.sqrt(dx * dx + dy * dy).min(axis=1)
     return out
 
 
