@@ -51,7 +51,7 @@ from pip_rover_common import validate as v
 from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose2D, wrap_angle
 from pip_rover_common.params import check, setting, shared
 
-from .odometry import WHEEL_SPEED_NOISE, WheelNoise
+from .odometry import WHEEL_SPEED_NOISE, WheelNoise, planar_block, planar_pose_covariance
 
 #: A run of gated fixes spanning this long (s of fix time) is reported as WARN ...
 GATED_WARN_S = 5.0
@@ -126,7 +126,7 @@ class Fix:
         a heading variance of :data:`NO_HEADING_VARIANCE` or more, or below 0 (the
         ROS convention for a value not given), means no heading.  ValueError for a fix
         that is not finite or whose covariance is not positive semi-definite."""
-        C = np.asarray(cov6, dtype=float).reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
+        C = planar_block(cov6)
         if not np.all(np.isfinite(C)):
             raise ValueError('fix covariance is not finite')
         if C[2, 2] >= NO_HEADING_VARIANCE or C[2, 2] < 0:
@@ -367,8 +367,4 @@ class PoseFusion:
 
     def pose_covariance(self) -> NDArray[np.float64]:
         """Row-major 6x6 of (x, y, z, roll, pitch, yaw), as nav_msgs/Odometry wants it."""
-        from .odometry import PLANAR_VARIANCE
-        C = np.diag([0.0, 0.0, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE, 0.0])
-        idx = [0, 1, 5]
-        C[np.ix_(idx, idx)] = self.P[:3, :3]
-        return C.ravel()
+        return planar_pose_covariance(self.P)

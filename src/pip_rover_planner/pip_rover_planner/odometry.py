@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from pip_rover_common import validate as v
 from pip_rover_common.params import SAMPLE_RATE_HZ, Param, check, setting, shared
@@ -25,6 +25,25 @@ WHEEL_SPEED_NOISE = Param('wheel_speed_noise_std_rad_s', 0.05, 'per-wheel speed 
                           (0.0, 100.0), fixed=True, unit='rad/s')
 #: Variance given to the directions a planar differential drive cannot move in.
 PLANAR_VARIANCE = 1e-9
+#: Where (x, y, yaw)'s 3 x 3 block lies in nav_msgs' row-major 6 x 6 covariance of
+#: (x, y, z, roll, pitch, yaw): rows and columns 0, 1 and 5, row by row.
+PLANAR_INDEX = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])
+_POSE_BASE = np.diag([0.0, 0.0, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE, 0.0]).ravel()
+_TWIST_BASE = np.diag([0.0, *(PLANAR_VARIANCE,) * 4, 0.0]).ravel()
+
+
+def planar_pose_covariance(P: ArrayLike) -> NDArray[np.float64]:
+    """The row-major 6 x 6 covariance nav_msgs/Odometry wants of (x, y, z, roll, pitch,
+    yaw), from the 3 x 3 of (x, y, yaw) at the top left of ``P``."""
+    C = _POSE_BASE.copy()
+    C[PLANAR_INDEX] = np.asarray(P, dtype=float)[:3, :3].ravel()
+    return C
+
+
+def planar_block(covariance: ArrayLike) -> NDArray[np.float64]:
+    """The 3 x 3 of (x, y, yaw) in a row-major 6 x 6 pose covariance (a copy); ValueError
+    for one that is not 36 values."""
+    return np.asarray(covariance, dtype=float).reshape(36)[PLANAR_INDEX].reshape(3, 3)
 
 
 class WheelNoise:
@@ -165,24 +184,22 @@ class OdometryIntegrator:
                 F = np.array([[1.0, 0.0, -ds * math.sin(yaw)], [0.0, 1.0, ds * math.cos(yaw)],
                               [0.0, 0.0, 1.0]])
                 G = np.array([[dt * math.cos(yaw), 0.0], [dt * math.sin(yaw), 0.0], [0.0, dt]])
-                self.P = F @ self.P @ F.T + G @ np.diag(self.twist_variance()) @ G.T
+                # G Q G^T with Q = diag(var V, var Omega): G's columns scaled by Q's
+                # diagonal (the same products as G @ diag(Q), without building it).
+                self.P = F @ self.P @ F.T + (G * self.twist_variance()) @ G.T
         self.v, self.w = body_velocity(omega_l, omega_r, g)
         self._last = (t_s, omega_l, omega_r)
         return self.pose
 
     def pose_covariance(self) -> NDArray[np.float64]:
         """Row-major 6x6 of (x, y, z, roll, pitch, yaw), as nav_msgs/Odometry wants it."""
-        C = np.diag([0.0, 0.0, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE, 0.0])
-        idx = [0, 1, 5]
-        for i, a in enumerate(idx):
-            for j, b in enumerate(idx):
-                C[a, b] = self.P[i, j]
-        return C.ravel()
+        return planar_pose_covariance(self.P)
 
     def twist_covariance(self) -> NDArray[np.float64]:
-        var_v, var_w = self.twist_variance()
-        return np.diag([var_v, PLANAR_VARIANCE, PLANAR_VARIANCE, PLANAR_VARIANCE,
-                        PLANAR_VARIANCE, var_w]).ravel()
+        """Row-major 6x6 of (vx, vy, vz, wx, wy, wz), as nav_msgs/Odometry wants it."""
+        C = _TWIST_BASE.copy()
+        C[0], C[35] = self.twist_variance()
+        return C
 
 
 def lateral_variance_ahead(P: NDArray[np.float64], line_yaw: float, var_w: float,

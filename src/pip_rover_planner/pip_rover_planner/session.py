@@ -37,7 +37,7 @@ from pip_rover_common.kinematics import Pose2D, body_velocity, wrap_angle
 
 from .cascade import TrackingConfig, TrackingDesign, design_tracking
 from .expected_path import lag_trimmed_plan
-from .odometry import lateral_variance_ahead
+from .odometry import lateral_variance_ahead, planar_block
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
 from .tracking import PlanTracker, PoseSample
 from .wheel_loops import SIDES, TrackingError, WheelLoop
@@ -102,9 +102,7 @@ class PoseUncertainty:
     def of(cls, pose_covariance, twist_covariance) -> 'PoseUncertainty':
         """From nav_msgs/Odometry's two row-major 6 x 6 covariances (x, y and yaw are
         rows and columns 0, 1 and 5)."""
-        c = pose_covariance
-        return cls(np.array([[c[0], c[1], c[5]], [c[6], c[7], c[11]], [c[30], c[31], c[35]]],
-                            dtype=float), float(twist_covariance[35]))
+        return cls(planar_block(pose_covariance), float(twist_covariance[35]))
 
 
 @dataclass(frozen=True)
