@@ -366,12 +366,20 @@ def speed_profile(length: float, v0: float, v_max: float, a_max: float,
     dv = a_max * dt
     s, v = [0.0], []
     pos, prev = 0.0, max(0.0, v0)
+    # The recursion sample by sample, with comparisons in place of min() and max() (the
+    # same values: it runs for every sample of every plan).
+    sqrt, half_dt, quarter_dt2 = math.sqrt, -dt / 2.0, dt * dt / 4.0
     while length - pos > 1e-9:
         rem = length - pos
-        v_brake = a_max * (-dt / 2.0 + math.sqrt(dt * dt / 4.0 + 2.0 * rem / a_max))
-        vel = min(v_max, prev + dv, v_brake)
-        vel = max(vel, min(dv, rem / dt))          # never crawl forever at the end
-        step = min(vel * dt, rem)
+        vel = a_max * (half_dt + sqrt(quarter_dt2 + 2.0 * rem / a_max))     # braking bound
+        if prev + dv < vel:
+            vel = prev + dv
+        if v_max < vel:
+            vel = v_max
+        least = rem / dt if rem / dt < dv else dv   # never crawl forever at the end
+        if vel < least:
+            vel = least
+        step = vel * dt if vel * dt < rem else rem
         v.append(step / dt)
         pos += step
         s.append(pos)
