@@ -62,6 +62,55 @@ def run_exe(pkg: str, name: str, *args, check: bool = True, timeout: float = 120
     return out
 
 
+def run_cli(pkg: str, name: str, *args, check: bool = True):
+    """Run a console script's ``main`` in this process, as its installed executable does
+    (``sys.exit(main())`` with ``sys.argv`` set), for a command line's own behaviour: a
+    subprocess costs a Python start-up (about a second here) a call.  Its stdout and
+    stderr are captured, and its warnings are written to its stderr as a fresh Python
+    would show them (the command's own format), so a test of its one-line output can
+    still fail on a stray warning.  Each command keeps a test through its executable
+    (:func:`run_exe`).  Returns a ``CompletedProcess``."""
+    import contextlib
+    import io
+    import subprocess
+    import sys
+    import warnings
+    from importlib.metadata import distribution
+    entry = next(e for e in distribution(pkg.replace('_', '-')).entry_points
+                 if e.group == 'console_scripts' and e.name == name)
+    main = entry.load()
+    argv = [name, *map(str, args)]
+    out, err = io.StringIO(), io.StringIO()
+    saved_argv, saved_format = sys.argv, warnings.formatwarning
+    try:
+        with (warnings.catch_warnings(record=True) as caught,
+              contextlib.redirect_stdout(out), contextlib.redirect_stderr(err)):
+            # A fresh interpreter's filters: each warning once per place, deprecations
+            # and import and resource warnings not shown.
+            warnings.resetwarnings()
+            warnings.simplefilter('default')
+            for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning,
+                             ResourceWarning):
+                warnings.filterwarnings('ignore', category=category)
+            sys.argv = argv
+            try:
+                code = main()
+            except SystemExit as exc:
+                code = exc.code
+            if isinstance(code, str):
+                print(code, file=sys.stderr)
+                code = 1
+            for w in caught:
+                err.write(warnings.formatwarning(w.message, w.category, w.filename, w.lineno,
+                                                 w.line))
+    finally:
+        sys.argv, warnings.formatwarning = saved_argv, saved_format
+    res = subprocess.CompletedProcess(argv, int(code or 0), out.getvalue(), err.getvalue())
+    if check:
+        assert res.returncode == 0, res.stderr
+    return res
+
+
 def give_paper_wheel_loops(planner):
     """Hand a path_planner both wheel loops of the paper's gains (eq. 16), as the
     controllers publish them: a planner waits for both before its first sample."""

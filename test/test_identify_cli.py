@@ -1,4 +1,5 @@
-"""``identify`` end to end on CSV files the tests write, and its one-line errors."""
+"""``identify`` end to end on CSV files the tests write, and its one-line errors: through
+the installed executables once, and ``main`` in this process for the rest."""
 
 import csv
 import json
@@ -9,13 +10,13 @@ import pytest
 import scipy.signal
 import yaml
 
-from helpers import executable, run_exe
+from helpers import executable, run_cli, run_exe
 from pip_rover_control.ident import PRBSSpec, prbs
 from pip_rover_control.tdc import load_model
 
 
 def identify(*args, check=True):
-    return run_exe('pip_rover_control', 'identify', *args, check=check)
+    return run_cli('pip_rover_control', 'identify', *args, check=check)
 
 
 def write(path, header, rows):
@@ -40,8 +41,9 @@ def test_search_json_model_file_plot_and_pip_design(data, tmp_path):
     path, u, y = data
     model_file = tmp_path / 'right.yaml'
     png = tmp_path / 'fit.png'
-    out = identify(path, '--input', 'u_right_percent', '--output', 'y_right_rpm',
-                   '--orders', '1:2', '1:2', '0:2', '--out', model_file, '--plot', png, '--json')
+    out = run_exe('pip_rover_control', 'identify', path, '--input', 'u_right_percent',
+                  '--output', 'y_right_rpm', '--orders', '1:2', '1:2', '0:2', '--out', model_file,
+                  '--plot', png, '--json')
     res = json.loads(out.stdout)
     assert set(res) == {'best', 'ranked'}
     assert len(res['ranked']) >= 6

@@ -1,20 +1,22 @@
-"""``pip_design`` as the user runs it: the installed console script."""
+"""``pip_design`` as the user runs it: the installed console script (once), and its
+``main`` in this process for the rest (the same code, without a Python start-up each)."""
 
 import json
 
 import numpy as np
 import pytest
 
-from helpers import run_exe
+from helpers import run_cli, run_exe
 from pip_rover_control.tdc import TransferFunction, save_model
 
 
 def pip_design(*args, check=True):
-    return run_exe('pip_rover_control', 'pip_design', *args, check=check)
+    return run_cli('pip_rover_control', 'pip_design', *args, check=check)
 
 
 def test_reproduces_eq16_right():
-    out = pip_design('--a', -0.2507, '--b', 0.9572, '--q', 700, 1, '--r', 10, '--json')
+    """Through the installed executable, as ``ros2 run`` finds it."""
+    out = run_exe('pip_rover_control', 'pip_design', '--a', -0.2507, '--b', 0.9572, '--q', 700, 1, '--r', 10, '--json')
     data = json.loads(out.stdout)
     np.testing.assert_allclose(np.round(data['gains'], 4), [0.2580, -0.0384])
     assert set(data) == {'gains', 'closed_loop_poles', 'settling_samples', 'overshoot',

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import ROOT, executable, own_domain_env
+from helpers import ROOT, executable, own_domain_env, run_cli
 from pip_rover_sim.montecarlo import Allowed, PerturbSpec, Tolerances, flatten, statistics
 
 ALLOWED = {'rover_sim': {'left.gain_mismatch': Allowed(1.0, (0.01, 100.0)),
@@ -103,6 +103,7 @@ def test_statistics_count_what_ran_against_the_tolerances():
 # --- the command ----------------------------------------------------------------------
 
 def robustness(*args, offset=70, timeout=300):
+    """The installed executable, in its own ROS domain."""
     return subprocess.run([executable('pip_rover_sim', 'robustness'), *map(str, args)],
                           env=own_domain_env(offset), capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
@@ -125,7 +126,9 @@ def test_a_bad_spec_file_is_one_line_before_any_run(tmp_path, text, words):
     bad = tmp_path / 'bad.yaml'
     bad.write_text(text)
     t = time.monotonic()
-    res = robustness('--perturb', bad, '--runs', 50, '--out', tmp_path / 'mc')
+    # Refused before any run: its main in this process (a run would start workers here).
+    res = run_cli('pip_rover_sim', 'robustness', '--perturb', bad, '--runs', 50,
+                  '--out', tmp_path / 'mc', check=False)
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith('robustness: error:') and words in lines[0]
@@ -137,8 +140,8 @@ def test_a_bad_spec_file_is_one_line_before_any_run(tmp_path, text, words):
     ('--max-sim-time', 'nan'), ('--timeout', 'nan'), ('--timeout', 'inf'), ('--tol-heading', 'x'),
 ])
 def test_a_bad_number_is_one_line_before_any_run(tmp_path, option, value):
-    res = robustness('--perturb', ROOT / 'config' / 'perturb.yaml', '--runs', 2,
-                     '--out', tmp_path / 'mc', option, value)
+    res = run_cli('pip_rover_sim', 'robustness', '--perturb', ROOT / 'config' / 'perturb.yaml',
+                  '--runs', 2, '--out', tmp_path / 'mc', option, value, check=False)
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and option in lines[0], res.stderr
     assert not (tmp_path / 'mc').exists()
