@@ -13,6 +13,13 @@ In one run, on this host:
   docs/robustness.md (``--compare config/rover.yaml config/rover_matched.yaml``, 200
   missions), each wall time with the host's load average (1 min) before it;
 * a profile of one headless mission: where its time goes, by module;
+* the host's own speed: the wall time of a fixed pure-Python loop (10^7 additions) and
+  of 10^5 numpy 3 x 3 products, so that absolute times from different hosts can be
+  told apart from changes in the code;
+* with ``--against REV``, this tree's cores against those of the git revision REV,
+  alternating in fresh processes (REV's packages taken with ``git archive`` ahead on the
+  path, the interfaces this tree's): the best of 5 headless missions and of their
+  reports each, and their ratio;
 * with ``--suite``, the test suite's wall times: ``scripts/test --quick`` (no DDS) and,
   with ``--full``, the whole ``scripts/test``, each with the load before it.
 
@@ -22,8 +29,11 @@ times are absolute, with the load recorded.  Writes results/bench_headless.json.
 
 import argparse
 import cProfile
+import json
+import math
 import os
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -75,14 +85,86 @@ def study(*args: str) -> dict:
     return {'wall_s': round(wall, 2), 'load_1min_before': round(load, 2)}
 
 
+def host_speed() -> dict:
+    """The best of 3 of a fixed pure-Python loop and of numpy's small products (s)."""
+    def loop() -> float:
+        t, acc = time.perf_counter(), 0
+        for i in range(10_000_000):
+            acc += i
+        return time.perf_counter() - t
+
+    def matmul() -> float:
+        a = np.eye(3)
+        t = time.perf_counter()
+        for _ in range(100_000):
+            a @ a
+        return time.perf_counter() - t
+    return {'python_loop_1e7_s': round(min(loop() for _ in range(3)), 3),
+            'numpy_3x3_matmul_1e5_s': round(min(matmul() for _ in range(3)), 3)}
+
+
+#: Run by ``--against`` in a fresh process: the best wall times (s) of a headless
+#: mission and of its report, over ``argv[1]`` missions of the default job, as JSON.
+TIME_ONE = '''
+import json, sys, tempfile, time
+from pathlib import Path
+from pip_rover_sim import mission
+from pip_rover_sim.headless import run_headless
+from pip_rover_sim.mission_report import report
+setup = mission.prepare(Path(sys.argv[2]) / 'config' / 'rover.yaml', {}, Path(tempfile.mkdtemp()))
+runs, reports = [], []
+for _ in range(int(sys.argv[1])):
+    t0 = time.perf_counter()
+    r = run_headless(setup.data, config=setup.label)
+    t1 = time.perf_counter()
+    report(r.log, r.metadata)
+    runs.append(t1 - t0)
+    reports.append(time.perf_counter() - t1)
+print(json.dumps({'mission_s': min(runs), 'report_s': min(reports),
+                  'where': mission.__file__}))
+'''
+
+
+def against(rev: str, rounds: int = 3, missions: int = 5) -> dict:
+    """This tree's headless mission and report against revision ``rev``'s, alternating."""
+    import tarfile
+    with tempfile.TemporaryDirectory(prefix='pip_rover_rev_') as tmp:
+        archive = subprocess.run(['git', 'archive', rev, 'src'], cwd=ROOT, check=True,
+                                 capture_output=True).stdout
+        tar = Path(tmp) / 'src.tar'
+        tar.write_bytes(archive)
+        with tarfile.open(tar) as t:
+            t.extractall(tmp, filter='data')
+        old_path = [str(p) for p in sorted((Path(tmp) / 'src').glob('pip_rover_*'))
+                    if p.name != 'pip_rover_interfaces']
+        best: dict[str, dict[str, float]] = {'this': {}, rev: {}}
+        for _ in range(rounds):
+            for who, extra in (('this', []), (rev, old_path)):
+                env = dict(os.environ)
+                env['PYTHONPATH'] = os.pathsep.join(extra + [env.get('PYTHONPATH', '')])
+                out = subprocess.run([sys.executable, '-c', TIME_ONE, str(missions), str(ROOT)],
+                                     env=env, check=True, capture_output=True, text=True)
+                got = json.loads(out.stdout)
+                if (who == 'this') == got['where'].startswith(tmp):
+                    raise RuntimeError(f'--against {rev}: the {who} run imported {got["where"]}')
+                for k in ('mission_s', 'report_s'):
+                    best[who][k] = min(best[who].get(k, math.inf), got[k])
+    return {'rev': rev, **{f'{who}_{k}': round(v, 4) for who, d in best.items()
+                           for k, v in d.items()},
+            'mission_speedup': round(best[rev]['mission_s'] / best['this']['mission_s'], 2),
+            'report_speedup': round(best[rev]['report_s'] / best['this']['report_s'], 2)}
+
+
 def suite(*args: str) -> dict:
     """``scripts/test ARGS``: its wall time, the load before it, and its last line."""
     load = os.getloadavg()[0]
     t = time.monotonic()
-    res = subprocess.run([str(ROOT / 'scripts' / 'test'), '-q', '-p', 'no:cacheprovider', *args],
+    # ARGS first: scripts/test takes --quick only as its first argument.
+    res = subprocess.run([str(ROOT / 'scripts' / 'test'), *args, '-q', '-p', 'no:cacheprovider'],
                          cwd=ROOT, capture_output=True, text=True)
+    last = (res.stdout.strip() or res.stderr.strip() or '(no output)').splitlines()[-1]
     return {'wall_s': round(time.monotonic() - t, 1), 'load_1min_before': round(load, 2),
-            'returncode': res.returncode, 'result': res.stdout.strip().splitlines()[-1]}
+            'returncode': res.returncode, 'result': last}
 
 
 def main() -> None:
@@ -90,6 +172,8 @@ def main() -> None:
     ap.add_argument('--rounds', type=int, default=3)
     ap.add_argument('--suite', action='store_true', help='time scripts/test --quick too')
     ap.add_argument('--full', action='store_true', help='with --suite: the whole suite too')
+    ap.add_argument('--against', metavar='REV',
+                    help="time this tree's headless mission against the git revision REV's")
     args = ap.parse_args()
     from pip_rover_sim import mission
     setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, Path(tempfile.mkdtemp()))
@@ -116,7 +200,7 @@ def main() -> None:
         return 'other'
     print('studies ...', flush=True)
     result = {
-        'date': time.strftime('%Y-%m-%d'), 'cores': os.cpu_count(),
+        'date': time.strftime('%Y-%m-%d'), 'cores': os.cpu_count(), 'host': host_speed(),
         'rounds': rounds, 'same_record': same,
         'median_headless_rtf': float(np.median([r['headless_rtf'] for r in rounds])),
         'median_ratio': float(np.median([r['ratio'] for r in rounds])),
@@ -125,6 +209,9 @@ def main() -> None:
         'compare_50_draws': study('--runs', '50', '--compare', 'config/rover.yaml',
                                   'config/rover_matched.yaml'),
     }
+    if args.against:
+        print(f'against {args.against} ...', flush=True)
+        result['against'] = against(args.against)
     if args.suite:
         result['suite'] = {'quick': suite('--quick')}
         if args.full:
