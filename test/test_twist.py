@@ -559,3 +559,28 @@ def test_a_stop_commanded_to_the_planner_stops_the_rover_within_a_second(executo
     st = planner.session.status
     assert st.phase == 'stopped' and st.stop_reason == COMMANDED_STOP
     assert planner.session.state() == ('info', f'stopped: {COMMANDED_STOP}')
+
+
+def test_the_core_takes_the_wheel_loops_as_published_and_says_what_it_does():
+    """A loop published again (a standstill change) changes nothing; a loop that cannot
+    be a WheelLoop is ignored with a warning; with both, the references are equalised on
+    the slower (the paper's right wheel), and equalise:=false undoes it."""
+    from dataclasses import replace
+
+    from pip_rover_control.tdc import PAPER_MODELS, closed_loop_tf, lq_design
+    loops = {'left': closed_loop_tf(lq_design(PAPER_MODELS['left'], [50, 1], 1)),
+             'right': closed_loop_tf(lq_design(PAPER_MODELS['right'], [700, 1], 10))}
+    core = TwistToWheels(TwistLimits(geometry=G))
+    assert core.set_wheel_loop('left', *loops['left'], T) == [] and core.filters is None
+    assert core.set_wheel_loop('left', *loops['left'], T) == []
+    (level, text), = core.set_wheel_loop('right', [0.0, 1.0], [1.0, -1.5], T)
+    assert level == 'warn' and text.startswith('wheel/right/closed_loop ignored')
+    assert set(core.loops) == {'left'} and core.filters is None
+    said = core.set_wheel_loop('right', *loops['right'], T)
+    assert said == [('info', "references equalised on the right wheel's loop (the slower): "
+                             'equal references drive straight')]
+    assert core.slow == 'right' and set(core.filters) == {'left', 'right'}
+    assert core.set_wheel_loop('right', *loops['right'], T) == []      # the same loop again
+    assert core.set_limits(replace(core.limits, equalise=False)) == [
+        ('info', 'references unequalised (equalise false)')]
+    assert core.filters is None

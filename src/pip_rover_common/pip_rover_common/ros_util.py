@@ -211,6 +211,20 @@ def validated_parameters(node: Node, spec: Sequence[Param], build: Callable[[dic
     return guard
 
 
+def say(node: Node, lines: Iterable[tuple[str, str]]) -> None:
+    """Log what a core has to say: ``(level, text)`` lines, the level ``'error'``,
+    ``'warn'`` or ``'info'`` (the planner session's ``ERROR``, ``WARN`` and ``INFO``)."""
+    log = node.get_logger()
+    for level, text in lines:
+        # One call site per severity: rclpy's logger refuses a site whose severity changes.
+        if level == 'error':
+            log.error(text)
+        elif level == 'warn':
+            log.warn(text)
+        else:
+            log.info(text)
+
+
 def rejected(reason: str) -> SetParametersResult:
     return SetParametersResult(successful=False, reason=reason)
 

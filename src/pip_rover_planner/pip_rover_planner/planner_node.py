@@ -161,15 +161,7 @@ class PathPlannerNode(Node):
     def _flush(self) -> None:
         """Say and publish what the session has to tell."""
         news = self.session.take_news()
-        log = self.get_logger()
-        for level, text in news.log:
-            # One call site per severity: rclpy's logger refuses a site whose severity changes.
-            if level == ERROR:
-                log.error(text)
-            elif level == WARN:
-                log.warn(text)
-            else:
-                log.info(text)
+        ru.say(self, news.log)
         if news.plan:
             self._publish_plan()
         if news.status or news.plan:

@@ -50,8 +50,9 @@ from pip_rover_common.params import (
 )
 from pip_rover_common.kinematics import DriveGeometry, wheels_from_twist
 
+from .session import INFO, WARN
 from .tracking import limit_twist
-from .wheel_loops import StreamFilter, WheelLoop, equalising_prefilters
+from .wheel_loops import SIDES, StreamFilter, TrackingError, WheelLoop, equalising_prefilters
 
 #: Below this an equalised reference is taken as 0 once the twist is (its filter's tail).
 REST_RAD_S = 1e-3
@@ -116,9 +117,47 @@ class TwistToWheels:
         #: ``min_wheel_speed_rad_s`` (a wheel asked below it: a reverse, or a turn on the
         #: spot, that wheels which do not reverse cannot drive).
         self.limited_by: tuple[str, ...] = ()
-        #: The wheels' reference prefilters, once both loops are known (None: none).
+        #: The wheels' closed loops as their controllers publish them, and the
+        #: reference prefilters on them once both are known (None: none).
+        self.loops: dict[str, WheelLoop] = {}
+        self._loop_data: dict[str, tuple] = {}
         self.filters: dict[str, StreamFilter] | None = None
         self.slow = ''
+
+    def set_wheel_loop(self, side: str, num, den, sample_time_s: float) -> list[tuple[str, str]]:
+        """A wheel's closed loop as its controller publishes it; the same loop again (a
+        standstill change) changes nothing.  With both known, the references are
+        equalised on them.  Returns what to say, ``(level, text)`` lines."""
+        key = (tuple(num), tuple(den), float(sample_time_s))
+        if self._loop_data.get(side) == key:
+            return []
+        try:
+            loop = WheelLoop(list(num), list(den), sample_time_s)
+        except ValueError as exc:
+            return [(WARN, f'wheel/{side}/closed_loop ignored: {exc}')]
+        self.loops[side], self._loop_data[side] = loop, key
+        return self.equalise()
+
+    def set_limits(self, limits: TwistLimits) -> list[tuple[str, str]]:
+        """New limits (checked); a change of ``equalise`` takes effect at once.  Returns
+        what to say."""
+        changed = limits.equalise != self.limits.equalise
+        self.limits = limits
+        return self.equalise() if changed else []
+
+    def equalise(self) -> list[tuple[str, str]]:
+        """Equalise on the loops known (both), or not at all; returns what to say of it."""
+        if not self.limits.equalise or set(self.loops) != set(SIDES):
+            was = self.filters is not None
+            self.set_loops(None)
+            return [(INFO, 'references unequalised (equalise false)')] if was else []
+        try:
+            self.set_loops(dict(self.loops))
+        except TrackingError as exc:
+            self.set_loops(None)
+            return [(WARN, f'references unequalised: {exc}')]
+        return [(INFO, f'references equalised on the {self.slow} wheel\'s loop (the slower): '
+                       'equal references drive straight')]
 
     def set_loops(self, loops: dict[str, WheelLoop] | None) -> None:
         """Equalise on these wheel loops (None, or ``equalise`` false: not at all).  A new

@@ -58,7 +58,6 @@ from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, build, rows
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
 from .twist import TwistLimits, TwistToWheels
-from .wheel_loops import TrackingError, WheelLoop
 
 #: Below these the joint states' wheel speeds say the rover is at rest.
 MOVING_M_S, MOVING_RAD_S = 0.02, 0.05
@@ -114,8 +113,6 @@ class TwistToWheelsNode(Node):
         self._last_tick_ns: int | None = None
         self.readiness = Readiness(self, v['wait_for_nodes'] or [])
         self.create_subscription(JointState, 'joint_states', self._on_joints, ru.SAMPLE_DEPTH)
-        self.loops: dict[str, WheelLoop] = {}
-        self._loop_data: dict[str, tuple] = {}
         for side in joints:
             self.create_subscription(ClosedLoop, f'wheel/{side}/closed_loop',
                                      lambda m, side=side: self._on_closed_loop(side, m),
@@ -173,33 +170,7 @@ class TwistToWheelsNode(Node):
 
     def _on_closed_loop(self, side: str, msg: ClosedLoop) -> None:
         data = msgs.closed_loop_data(msg)
-        key = (data.num, data.den, data.sample_time_s)
-        if self._loop_data.get(side) == key:
-            return                                   # a standstill change: the same loop
-        try:
-            self.loops[side] = WheelLoop(list(data.num), list(data.den), data.sample_time_s)
-        except ValueError as exc:
-            self.get_logger().warn(f'wheel/{side}/closed_loop ignored: {exc}')
-            return
-        self._loop_data[side] = key
-        self._equalise()
-
-    def _equalise(self) -> None:
-        """The equaliser on the loops known (both), or none; said when it changes."""
-        if not self.core.limits.equalise or set(self.loops) != {'left', 'right'}:
-            was = self.core.filters is not None
-            self.core.set_loops(None)
-            if was:
-                self.get_logger().info('references unequalised (equalise false)')
-            return
-        try:
-            self.core.set_loops(dict(self.loops))
-        except TrackingError as exc:
-            self.core.set_loops(None)
-            self.get_logger().warn(f'references unequalised: {exc}')
-            return
-        self.get_logger().info(f'references equalised on the {self.core.slow} wheel\'s loop '
-                               f'(the slower): equal references drive straight')
+        ru.say(self, self.core.set_wheel_loop(side, data.num, data.den, data.sample_time_s))
 
     def _on_joints(self, msg: JointState) -> None:
         if len(msg.velocity) >= 2 and all(math.isfinite(w) for w in msg.velocity[:2]):
@@ -298,10 +269,7 @@ class TwistToWheelsNode(Node):
                                                 for w, t in self.mismatched.items())})
 
     def _apply(self, limits: TwistLimits, params) -> None:
-        equalise = limits.equalise != self.core.limits.equalise
-        self.core.limits = limits
-        if equalise:
-            self._equalise()
+        ru.say(self, self.core.set_limits(limits))
         enabled = bool(self.get_parameter('enabled').value)
         if self.enabled and not enabled:
             self.core.stop()                  # to rest under the ramps, then silent
