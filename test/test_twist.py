@@ -218,7 +218,7 @@ def test_twist_to_wheels_refuses_stale_and_future_stamps_and_says_so_once(execut
     send(now + 3600 * 10 ** 9)
     assert (twist.core.stale, twist.core.future) == (6, 3) and twist.core.timed_out
     send(0)                                                   # "now"
-    assert twist.core.stale == 6 and twist._refused == ''            # taken
+    assert twist.core.stale == 6 and twist.core.refused == ''            # taken
     err = capfd.readouterr().err
     assert err.count('cmd_vel refused: stamped') == 2          # once per kind, not per message
     assert 'older than cmd_vel_timeout 0.5 s' in err and 'ahead of this node' in err
@@ -584,3 +584,29 @@ def test_the_core_takes_the_wheel_loops_as_published_and_says_what_it_does():
     assert core.set_limits(replace(core.limits, equalise=False)) == [
         ('info', 'references unequalised (equalise false)')]
     assert core.filters is None
+
+
+def test_the_core_says_a_refusal_once_per_kind_and_a_limit_once_per_change():
+    core = TwistToWheels(TwistLimits(geometry=G, cmd_vel_timeout_s=0.5))
+    assert core.refusal(core.command(0.1, 0.0, 0.0, age_s=2.0), 2.0) == [
+        ('warn', 'cmd_vel refused: stamped 2.000 s ago, older than cmd_vel_timeout 0.5 s '
+                 '(said once until it changes; counted on diagnostics)')]
+    assert core.refusal(core.command(0.1, 0.0, 0.0, age_s=3.0), 3.0) == []     # the same kind
+    (level, text), = core.refusal(core.command(math.nan, 0.0, 0.0), None)
+    assert level == 'warn' and 'not finite' in text and core.rejected == 1 and core.stale == 2
+    assert core.refusal(core.command(0.5, 0.0, 0.0), None) == []                # taken
+    core.step(0.05, 0.05)
+    assert core.limits_said() == [('info', 'cmd_vel (0.5 m/s, 0 rad/s) is limited by '
+                                           'linear.x.max_velocity 0.4')]
+    assert core.limits_said() == []                                            # no change
+    assert core.state(True, True) == ('info', 'driving from cmd_vel, limited')
+    core.command(-0.2, 0.0, 0.1)
+    core.step(0.15, 0.05)
+    (level, text), = core.limits_said()
+    assert level == 'warn' and 'min_wheel_speed_rad_s 0: the wheels do not reverse' in text
+    assert core.state(True, False)[0] == 'warn'
+    core.step(1.0, 0.05)                                                       # timed out
+    assert core.limits_said() == [('info', 'cmd_vel is driven as asked again (within every '
+                                           'limit)')]
+    assert core.state(True, True) == ('warn', 'cmd_vel timed out: coming to rest')
+    assert core.state(False, False) == ('info', 'disabled')

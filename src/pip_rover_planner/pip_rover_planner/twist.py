@@ -117,6 +117,9 @@ class TwistToWheels:
         #: ``min_wheel_speed_rad_s`` (a wheel asked below it: a reverse, or a turn on the
         #: spot, that wheels which do not reverse cannot drive).
         self.limited_by: tuple[str, ...] = ()
+        #: Why the last command was refused ('' taken), as :meth:`refusal` said it.
+        self.refused = ''
+        self._limited_said: tuple[str, ...] = ()   # the limits said last
         #: The wheels' closed loops as their controllers publish them, and the
         #: reference prefilters on them once both are known (None: none).
         self.loops: dict[str, WheelLoop] = {}
@@ -221,6 +224,61 @@ class TwistToWheels:
                   'max_wheel_speed_rad_s': lim.max_wheel_speed_rad_s,
                   'min_wheel_speed_rad_s': lim.min_wheel_speed_rad_s}
         return {name: values[name] for name in self.limited_by}
+
+    # --- what the node says -----------------------------------------------------------
+    def refusal(self, why: str, age_s: float | None) -> list[tuple[str, str]]:
+        """What to say of the outcome ``why`` of :meth:`command` ('' taken) for a command
+        ``age_s`` old: a refusal once per kind, until the outcome changes (each is
+        counted)."""
+        said, self.refused = self.refused, why
+        if not why or why == said:
+            return []
+        lim = self.limits
+        if why == 'stale':
+            text = (f'stamped {age_s:.3f} s ago, older than cmd_vel_timeout '
+                    f'{lim.cmd_vel_timeout_s:g} s')
+        elif why == 'future':
+            text = (f'stamped {-age_s:.3f} s ahead of this node\'s clock (more than '
+                    f'cmd_vel_stamp_tolerance {lim.cmd_vel_stamp_tolerance_s:g} s)')
+        elif why == 'halted':
+            text = 'a stop was commanded (~/stop): send a zero twist to drive again'
+        else:
+            text = why
+        return [(WARN, f'cmd_vel refused: {text} (said once until it changes; counted on '
+                       'diagnostics)')]
+
+    def limits_said(self) -> list[tuple[str, str]]:
+        """The limits the command in force meets, said once per change."""
+        limited = {} if self.timed_out else self.limits_by_name()
+        if tuple(limited) == self._limited_said:
+            return []
+        self._limited_said = tuple(limited)
+        if not limited:
+            return [(INFO, 'cmd_vel is driven as asked again (within every limit)')]
+        v, w = self.asked
+        text = (f'cmd_vel ({v:g} m/s, {w:g} rad/s) is limited by '
+                + ', '.join(f'{name} {value:g}' for name, value in limited.items()))
+        if 'min_wheel_speed_rad_s' in limited:
+            return [(WARN, text + ': the wheels do not reverse, so a reverse stops the rover '
+                           'and a turn on the spot pivots on the inner wheel')]
+        return [(INFO, text)]
+
+    def state(self, enabled: bool, moving: bool) -> tuple[str, str]:
+        """The diagnostics' level (INFO: all is well, WARN) and message, with the node
+        ``enabled`` or not and the rover ``moving`` by its joint states or not: they say
+        whether it is still coming to rest."""
+        if not enabled:
+            return INFO, 'disabled: coming to rest' if moving else 'disabled'
+        if self.halted:
+            return INFO, 'stop commanded: coming to rest' if moving else 'stop commanded: at rest'
+        if self.timed_out:
+            return WARN, ('cmd_vel timed out: coming to rest' if moving
+                          else 'cmd_vel timed out: at rest')
+        if 'min_wheel_speed_rad_s' in self.limited_by:
+            return WARN, 'cmd_vel asks the wheels to reverse: not driven as asked'
+        if self.limited_by:
+            return INFO, 'driving from cmd_vel, limited'
+        return INFO, 'driving from cmd_vel'
 
     @property
     def at_rest(self) -> bool:

@@ -57,6 +57,7 @@ from pip_rover_common.kinematics import DriveGeometry, body_velocity
 from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, build, rows
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
+from .session import WARN
 from .twist import TwistLimits, TwistToWheels
 
 #: Below these the joint states' wheel speeds say the rover is at rest.
@@ -98,8 +99,6 @@ class TwistToWheelsNode(Node):
         self._stops = {s: msgs.WheelMessage(j, 'velocity', self.get_fully_qualified_name(),
                                             stop=True) for s, j in joints.items()}
         self._diag = ru.DiagnosticReporter(self, f'{self.get_name()}: twist to wheels', 'cmd_vel')
-        self._refused = ''                   # why the last command was refused ('' taken)
-        self._limited: tuple[str, ...] = ()  # the limits said last
         self._moving = (0.0, 0.0)            # the body twist the joint states measure
         self.cmd_vel_type = 'geometry_msgs/msg/' + ('TwistStamped' if v['use_stamped'] else 'Twist')
         self.use_stamped = bool(v['use_stamped'])
@@ -139,22 +138,7 @@ class TwistToWheelsNode(Node):
         if not self.enabled:
             return                            # disabled: commands are not taken
         why = self.core.command(msg.linear.x, msg.angular.z, self._now_s(), age_s)
-        if why and why != self._refused:             # said once per kind, counted
-            self.get_logger().warn(f'cmd_vel refused: {self._refusal(why, age_s)} (said once '
-                                   'until it changes; counted on diagnostics)')
-        self._refused = why
-
-    def _refusal(self, why: str, age_s: float | None) -> str:
-        limits = self.core.limits
-        if why == 'stale':
-            return (f'stamped {age_s:.3f} s ago, older than cmd_vel_timeout '
-                    f'{limits.cmd_vel_timeout_s:g} s')
-        if why == 'future':
-            return (f'stamped {-age_s:.3f} s ahead of this node\'s clock (more than '
-                    f'cmd_vel_stamp_tolerance {limits.cmd_vel_stamp_tolerance_s:g} s)')
-        if why == 'halted':
-            return 'a stop was commanded (~/stop): send a zero twist to drive again'
-        return why
+        ru.say(self, self.core.refusal(why, age_s))
 
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if not self.enabled:
@@ -196,44 +180,16 @@ class TwistToWheelsNode(Node):
         out = self._stops if self.core.stopped else self._msgs
         for side, w in (('left', wl), ('right', wr)):
             self._pubs[side].publish(out[side](out_ns, w))
-        self._say_limits()
+        ru.say(self, self.core.limits_said())
         if self._diag.changed(*self._state()):
             self._check()
 
-    def _say_limits(self) -> None:
-        """The limits the command meets, said once per change."""
-        limited = {} if self.core.timed_out else self.core.limits_by_name()
-        if tuple(limited) == self._limited:
-            return
-        self._limited = tuple(limited)
-        if not limited:
-            self.get_logger().info('cmd_vel is driven as asked again (within every limit)')
-            return
-        v, w = self.core.asked
-        text = (f'cmd_vel ({v:g} m/s, {w:g} rad/s) is limited by '
-                + ', '.join(f'{name} {value:g}' for name, value in limited.items()))
-        if 'min_wheel_speed_rad_s' in limited:
-            self.get_logger().warn(text + ': the wheels do not reverse, so a reverse stops the '
-                                   'rover and a turn on the spot pivots on the inner wheel')
-        else:
-            self.get_logger().info(text)
-
     def _state(self) -> tuple[int, str]:
-        moving = abs(self._moving[0]) > MOVING_M_S or abs(self._moving[1]) > MOVING_RAD_S
         if self.mismatched:
             return ru.ERROR, f'cmd_vel publishers of another type than {self.cmd_vel_type}'
-        if not self.enabled:
-            return ru.OK, 'disabled: coming to rest' if moving else 'disabled'
-        if self.core.halted:
-            return ru.OK, 'stop commanded: coming to rest' if moving else 'stop commanded: at rest'
-        if self.core.timed_out:
-            return ru.WARN, ('cmd_vel timed out: coming to rest' if moving
-                             else 'cmd_vel timed out: at rest')
-        if 'min_wheel_speed_rad_s' in self.core.limited_by:
-            return ru.WARN, 'cmd_vel asks the wheels to reverse: not driven as asked'
-        if self.core.limited_by:
-            return ru.OK, 'driving from cmd_vel, limited'
-        return ru.OK, 'driving from cmd_vel'
+        moving = abs(self._moving[0]) > MOVING_M_S or abs(self._moving[1]) > MOVING_RAD_S
+        level, message = self.core.state(self.enabled, moving)
+        return (ru.WARN if level == WARN else ru.OK), message
 
     def _find_mismatched(self) -> None:
         """Publishers of cmd_vel with the other type, each said once at ERROR."""
