@@ -173,3 +173,21 @@ def test_the_speed_kalman_filter_is_the_riccati_recursions_steady_state():
     assert kf.noise_dc_gain() < 0.05
     biased = SpeedKalman(m, 1.0, 0.01, bias=True, bias_variance=1e-4)
     assert biased.noise_dc_gain() == pytest.approx(1.0, abs=1e-9)
+
+
+def test_odometrys_covariance_step_is_the_jacobians_product():
+    """The step written out in floats is F P F^T + G Q G^T as numpy's products give it
+    (the Jacobians of the exact arc in the yaw at the start), to rounding."""
+    from pip_rover_planner.odometry import _propagate
+    rng = np.random.default_rng(8)
+    for _ in range(500):
+        A = rng.normal(size=(3, 3))
+        P = A @ A.T * rng.uniform(1e-6, 1.0)
+        ds, yaw, dt = rng.uniform(-0.05, 0.05), rng.uniform(-4.0, 4.0), rng.uniform(0.01, 0.2)
+        var_v, var_w = rng.uniform(0.0, 1e-3, size=2)
+        F = np.array([[1.0, 0.0, -ds * math.sin(yaw)], [0.0, 1.0, ds * math.cos(yaw)],
+                      [0.0, 0.0, 1.0]])
+        G = np.array([[dt * math.cos(yaw), 0.0], [dt * math.sin(yaw), 0.0], [0.0, dt]])
+        want = F @ P @ F.T + G @ np.diag([var_v, var_w]) @ G.T
+        np.testing.assert_allclose(_propagate(P, ds, yaw, dt, var_v, var_w), want,
+                                   rtol=0, atol=1e-14 * np.max(np.abs(want)))

@@ -166,7 +166,9 @@ class OdometryIntegrator:
             return self.pose
         g = self.config.geometry
         self.noise.at(t_s)
-        self.P *= self.noise.take_rescale()
+        rescale = self.noise.take_rescale()
+        if rescale != 1.0:
+            self.P *= rescale
         if self._last is not None:
             t0, wl0, wr0 = self._last
             dt = t_s - t0
@@ -180,13 +182,7 @@ class OdometryIntegrator:
                 yaw = self.pose.yaw
                 self.pose = integrate_pose(self.pose, v, w, dt)
                 self.distance_m += abs(v) * dt
-                ds = v * dt
-                F = np.array([[1.0, 0.0, -ds * math.sin(yaw)], [0.0, 1.0, ds * math.cos(yaw)],
-                              [0.0, 0.0, 1.0]])
-                G = np.array([[dt * math.cos(yaw), 0.0], [dt * math.sin(yaw), 0.0], [0.0, dt]])
-                # G Q G^T with Q = diag(var V, var Omega): G's columns scaled by Q's
-                # diagonal (the same products as G @ diag(Q), without building it).
-                self.P = F @ self.P @ F.T + (G * self.twist_variance()) @ G.T
+                self.P = _propagate(self.P, v * dt, yaw, dt, *self.twist_variance())
         self.v, self.w = body_velocity(omega_l, omega_r, g)
         self._last = (t_s, omega_l, omega_r)
         return self.pose
@@ -200,6 +196,29 @@ class OdometryIntegrator:
         C = _TWIST_BASE.copy()
         C[0], C[35] = self.twist_variance()
         return C
+
+
+def _propagate(P: NDArray[np.float64], ds: float, yaw: float, dt: float, var_v: float,
+               var_w: float) -> NDArray[np.float64]:
+    """``F P F^T + G Q G^T`` for a step of ``ds`` along heading ``yaw`` in ``dt``, with
+    ``F = [[1, 0, -ds sin], [0, 1, ds cos], [0, 0, 1]]``, ``G = [[dt cos, 0], [dt sin, 0],
+    [0, dt]]`` and ``Q = diag(var_v, var_w)``.
+
+    Written out in floats rather than as numpy's 3 x 3 products: F is the identity but for
+    its yaw column, and G Q G^T has four non-zero terms, so this takes a fraction of the
+    time of the products (which ran every sample), and gives the same on every host (a
+    product takes the BLAS kernel the CPU offers, with fused multiply-adds or without)."""
+    a, b = -ds * math.sin(yaw), ds * math.cos(yaw)
+    c, s = dt * math.cos(yaw), dt * math.sin(yaw)
+    (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P.tolist()
+    # F P: rows 0 and 1 gain a and b times row 2; then (F P) F^T: columns 0 and 1 gain a
+    # and b times column 2.
+    r00, r01, r02 = p00 + a * p20, p01 + a * p21, p02 + a * p22
+    r10, r11, r12 = p10 + b * p20, p11 + b * p21, p12 + b * p22
+    cs = c * s * var_v
+    return np.array([[r00 + a * r02 + c * c * var_v, r01 + b * r02 + cs, r02],
+                     [r10 + a * r12 + cs, r11 + b * r12 + s * s * var_v, r12],
+                     [p20 + a * p22, p21 + b * p22, p22 + dt * dt * var_w]])
 
 
 def lateral_variance_ahead(P: NDArray[np.float64], line_yaw: float, var_w: float,
