@@ -155,6 +155,7 @@ class PlanSession:
         self.asked = planning
         self.origin = origin
         self.obstacle = obstacle
+        self._far_side: tuple[Obstacle, Pose2D, float] | None = None
         self.tracking = tracking
         self.reachable: dict[str, float] = {}
         self.cfg = planning
@@ -358,9 +359,12 @@ class PlanSession:
         if ob is None or cfg.clearance_sigmas == 0.0 or not self.closed_loop:
             return 0.0
         c, sn = math.cos(o.yaw), math.sin(o.yaw)
-        along = (ob.array[:, 0] - o.x) * c + (ob.array[:, 1] - o.y) * sn
+        # The far side along the line, kept for its obstacle and origin (asked each sample).
+        if self._far_side is None or self._far_side[:2] != (ob, o):
+            along = (ob.array[:, 0] - o.x) * c + (ob.array[:, 1] - o.y) * sn
+            self._far_side = (ob, o, float(along.max()))
         # To the end of the pass without this margin: the margin does not feed itself.
-        distance = (float(along.max()) + cfg.corridor_m - cfg.uncertainty_margin_m
+        distance = (self._far_side[2] + cfg.corridor_m - cfg.uncertainty_margin_m
                     - ((pose.x - o.x) * c + (pose.y - o.y) * sn))
         if distance <= 0.0:
             return None
