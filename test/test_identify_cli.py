@@ -3,14 +3,13 @@ the installed executables once, and ``main`` in this process for the rest."""
 
 import csv
 import json
-import subprocess
 
 import numpy as np
 import pytest
 import scipy.signal
 import yaml
 
-from helpers import executable, run_cli, run_exe
+from helpers import run_cli, run_exe
 from pip_rover_control.ident import PRBSSpec, prbs
 from pip_rover_control.tdc import load_model
 
@@ -61,9 +60,8 @@ def test_search_json_model_file_plot_and_pip_design(data, tmp_path):
     meta = yaml.safe_load(model_file.read_text())['identification']
     assert meta['source']['samples'] == u.size and meta['rt2'] == pytest.approx(best['rt2'])
     assert png.stat().st_size > 10_000
-    design = subprocess.run([executable('pip_rover_control', 'pip_design'), '--model',
-                             str(model_file), '--q', '700', '1', '--r', '10', '--json'],
-                            capture_output=True, text=True, check=True)
+    design = run_cli('pip_rover_control', 'pip_design', '--model', model_file, '--q', 700, 1,
+                     '--r', 10, '--json')
     k = json.loads(design.stdout)['gains']
     np.testing.assert_allclose(k, [0.2580, -0.0384], atol=3e-3)
     # The model file holds the estimate's covariance, whose diagonal is the standard errors'
@@ -71,9 +69,8 @@ def test_search_json_model_file_plot_and_pip_design(data, tmp_path):
     cov = np.array(meta['covariance'])
     np.testing.assert_allclose(np.sqrt(np.diag(cov)), se, rtol=1e-9)
     env = tmp_path / 'envelope.png'
-    mc = subprocess.run([executable('pip_rover_control', 'pip_design'), '--model', str(model_file),
-                         '--q', '700', '1', '--r', '10', '--monte-carlo', '200', '--plot', str(env),
-                         '--json'], capture_output=True, text=True, check=True)
+    mc = run_cli('pip_rover_control', 'pip_design', '--model', model_file, '--q', 700, 1,
+                 '--r', 10, '--monte-carlo', 200, '--plot', env, '--json')
     s = json.loads(mc.stdout)['monte_carlo']
     assert s['runs'] == 200 and s['stable'] == 200
     lo, mid, hi = s['settling_samples_p5_p50_p95']

@@ -364,7 +364,7 @@ def test_track_design_cli_prints_the_planners_design(tmp_path):
     import json
     import subprocess
 
-    from helpers import ROOT, executable
+    from helpers import ROOT, executable, run_cli
     exe = executable('pip_rover_planner', 'track_design')
     res = subprocess.run([exe, '--config', str(ROOT / 'config' / 'rover.yaml'), '--json'],
                          capture_output=True, text=True, timeout=60)
@@ -374,8 +374,9 @@ def test_track_design_cli_prints_the_planners_design(tmp_path):
     assert out['slow_wheel'] == 'right' and out['settling_samples'] == {'left': 28, 'right': 104}
     assert out['k_x'] == pytest.approx(d.gains.k_x) and out['k_theta'] == pytest.approx(d.gains.k_theta)
     assert out['spectral_radius'] == pytest.approx(d.spectral_radius)
-    res = subprocess.run([exe, '--config', str(ROOT / 'config' / 'rover.yaml'), '--bandwidth', '3'],
-                         capture_output=True, text=True, timeout=60)
+    # The refusal: its main in this process (the executable is the one above).
+    res = run_cli('pip_rover_planner', 'track_design', '--config', ROOT / 'config' / 'rover.yaml',
+                  '--bandwidth', '3', check=False)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
     assert 'unstable' in res.stderr
 
