@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -283,7 +284,7 @@ class SpeedNoiseEstimator:
         self._y: list[float] = []            # y_k, y_(k-1), ... (model units)
         self._u: list[float] = []            # u_(k-1), u_(k-2), ...
         self._last_ns: int | None = None
-        self._e: list[float] = []
+        self._e: deque[float] = deque(maxlen=self.WINDOW)     # the last WINDOW residuals
         self._n = 0
         #: The newest estimate (rad/s; None until MIN_SAMPLES residuals are in).
         self.std_rad_s: float | None = None
@@ -306,7 +307,6 @@ class SpeedNoiseEstimator:
             b_u += b * x
         e = a_y - b_u
         self._e.append(e)
-        del self._e[:-self.WINDOW]
         self._n += 1
         if len(self._e) < self.MIN_SAMPLES or self._n % self.EVERY:
             return False
