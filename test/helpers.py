@@ -42,6 +42,19 @@ def executable(pkg: str, name: str) -> str:
     return str(executable_path(pkg, name))
 
 
+def as_in_a_terminal(argv):
+    """``argv`` with SIGINT at its default, as a terminal's foreground command has it.
+
+    A shell starts a background job (``.ci/run &``) with SIGINT ignored, every child
+    inherits that, and Python then installs no KeyboardInterrupt handler: a test of
+    Ctrl-C would test nothing.  The exec keeps SIG_DFL, so the command's own handling
+    is what the test sees."""
+    import sys
+    return [sys.executable, '-c', 'import os, signal, sys; '
+            'signal.signal(signal.SIGINT, signal.SIG_DFL); os.execv(sys.argv[1], sys.argv[1:])',
+            *map(str, argv)]
+
+
 def own_domain_env(offset: int) -> dict:
     """The environment with a ROS domain of its own (for a child graph that must not see
     this test process's nodes, live or just destroyed); discovery stays on this host."""

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import ROOT, executable, own_domain_env, run_cli
+from helpers import ROOT, as_in_a_terminal, executable, own_domain_env, run_cli
 from pip_rover_sim.montecarlo import Allowed, PerturbSpec, Tolerances, flatten, statistics
 
 ALLOWED = {'rover_sim': {'left.gain_mismatch': Allowed(1.0, (0.01, 100.0)),
@@ -235,9 +235,10 @@ def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_the_finished_runs(tmp_path, h
     """Ctrl-C (SIGINT to the group) or SIGTERM to the study alone (as ``timeout`` sends it;
     it exited -15 with nothing written and left its workers running)."""
     out = tmp_path / 'mc'
-    proc = subprocess.Popen([executable('pip_rover_sim', 'robustness'), '--perturb',
-                             str(ROOT / 'config' / 'perturb.yaml'), '--runs', '60', '--jobs', '2',
-                             '--out', str(out)], env=own_domain_env(74), cwd=ROOT,
+    proc = subprocess.Popen(as_in_a_terminal([executable('pip_rover_sim', 'robustness'),
+                                              '--perturb', ROOT / 'config' / 'perturb.yaml',
+                                              '--runs', '60', '--jobs', '2', '--out', out]),
+                            env=own_domain_env(74), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
