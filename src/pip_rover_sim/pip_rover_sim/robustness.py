@@ -53,6 +53,12 @@ FIGURES = ('true_final_position_error_m', 'true_final_heading_error_deg',
            'final_position_error_m', 'final_heading_error_deg', 'wheel_speed_iae.left',
            'wheel_speed_iae.right', 'peak_command', 'saturation_count', 'wall_time_s')
 TRACKING = ('closed_loop', 'open_loop')
+#: A worker's BLAS runs on one thread unless the user says otherwise (as joblib's workers
+#: do): the --jobs workers fill the cores already, and the cores' matrices have a few rows,
+#: where OpenBLAS's threads only wait for a core (measured here: a 2 x 2 triangular solve,
+#: of which each PIP design's check against scipy's DARE has two, in 11 us on one thread
+#: and 8 ms on two with the other core busy; a 60-run study on 2 cores 15 % faster).
+BLAS_THREADS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
 
 
 def allowed() -> dict[str, dict[str, Allowed]]:
@@ -326,12 +332,17 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
     # Ctrl-C and SIGTERM are the parent's: blocked while the workers start (they inherit the
     # mask, and ignore SIGINT once running), so a worker's imports are never interrupted.
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    # The workers' environment is this one's when they start (their numpy reads it then).
+    unset = [name for name in BLAS_THREADS if name not in os.environ]
+    os.environ.update({name: '1' for name in unset})
     try:
         workers = [ctx.Process(target=_worker, args=((base + 1 + j) % 100 + 1, tasks, results),
                                daemon=True) for j in range(jobs)]
         for w in workers:
             w.start()
     finally:
+        for name in unset:
+            del os.environ[name]
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     rows: dict[str, list[dict]] = {v.name: [] for v in vs}
     tty = sys.stdout.isatty()

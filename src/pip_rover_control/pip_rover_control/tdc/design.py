@@ -227,23 +227,28 @@ def lq_design(model: TransferFunction, q: ArrayLike, r: float, *, tol: float = 1
     Q = weight_matrix(model, q)
     F, g = system.F, system.g
     P = Q.copy()
-    for it in range(1, v.integer('max_iter', max_iter, minimum=1) + 1):
-        with np.errstate(all='ignore'):             # an overflow is caught just below
+    FT, g_col = F.T, g[:, None]
+    # An overflow is caught below: P stays finite while the recursion runs, so a step that
+    # is not finite is a P_next that is not.
+    with np.errstate(all='ignore'):
+        for it in range(1, v.integer('max_iter', max_iter, minimum=1) + 1):
             Pg = P @ g
-            k = (g @ P @ F) / (g @ Pg + R)                  # eq. (13), first line
-            P_next = F.T @ P @ (F - np.outer(g, k)) + Q      # eq. (13), second line
+            k = (g @ P @ F) / (g @ Pg + R)                   # eq. (13), first line
+            P_next = FT @ P @ (F - g_col * k) + Q            # eq. (13), second line
             P_next = 0.5 * (P_next + P_next.T)
-        if not np.all(np.isfinite(P_next)):
-            raise DesignError('the Riccati recursion diverged (P overflowed a double); check '
-                              'that the weighting on the integral state q_z is > 0, and that '
-                              'Q and R are not far apart in scale (only their ratio matters)')
-        step = float(np.max(np.abs(P_next - P)))
-        P = P_next
-        if step <= tol * max(1.0, float(np.max(np.abs(P)))):
-            break
-    else:
-        raise DesignError(f'the Riccati recursion did not converge in {max_iter} iterations '
-                          f'(last change {step:.3g}, expected <= {tol:g} relative)')
+            step = float(np.abs(P_next - P).max())
+            if not math.isfinite(step):
+                raise DesignError('the Riccati recursion diverged (P overflowed a double); '
+                                  'check that the weighting on the integral state q_z is > 0, '
+                                  'and that Q and R are not far apart in scale (only their '
+                                  'ratio matters)')
+            P = P_next
+            if step <= tol * max(1.0, float(np.abs(P).max())):
+                break
+        else:
+            raise DesignError(f'the Riccati recursion did not converge in {max_iter} '
+                              f'iterations (last change {step:.3g}, expected <= {tol:g} '
+                              'relative)')
     k = (g @ P @ F) / (g @ P @ g + R)
     mismatch = float('nan')
     try:
