@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from helpers import ROOT, executable, load_params, make_node, own_domain_env, spin_until
+from helpers import (ROOT, executable, load_params, make_node, own_domain_env, run_cli,
+                     spin_until)
 from pip_rover_control.controller_node import PIPControllerNode
 from pip_rover_planner.odometry_node import OdometryNode
 from pip_rover_planner.planner_node import PathPlannerNode
@@ -160,23 +161,29 @@ def _mission_cli(tmp_path, *args, timeout=120):
                           timeout=timeout, cwd=ROOT)
 
 
-@pytest.mark.parametrize('args, words', [
-    (['--max-sim-time', '0'], 'argument --max-sim-time'),
-    (['--max-sim-time', '-1'], 'argument --max-sim-time'),
-    (['--max-sim-time', 'nan'], 'argument --max-sim-time'),
-    (['--timeout', 'nan'], 'argument --timeout'),
-    (['--set', 'path_planner:enabled=false'], 'path_planner:enabled is false'),
-    (['--set', 'left_pip:design.r=-1'], 'must be within'),
-    (['--set', 'path_planner:goal_distance_m=nan'], 'expected a finite float'),
-    (['--set', 'path_planner:tracking.mode=bogus'], 'path_planner refused its parameters'),
+@pytest.mark.parametrize('args, words, graph', [
+    (['--max-sim-time', '0'], 'argument --max-sim-time', False),
+    (['--max-sim-time', '-1'], 'argument --max-sim-time', False),
+    (['--max-sim-time', 'nan'], 'argument --max-sim-time', False),
+    (['--timeout', 'nan'], 'argument --timeout', False),
+    (['--set', 'path_planner:enabled=false'], 'path_planner:enabled is false', False),
+    (['--set', 'left_pip:design.r=-1'], 'must be within', False),
+    (['--set', 'path_planner:goal_distance_m=nan'], 'expected a finite float', False),
+    (['--set', 'path_planner:tracking.mode=bogus'], 'path_planner refused its parameters', True),
     (['--in-process', '--set', 'path_planner:tracking.mode=bogus'],
-     'path_planner refused its parameters'),
+     'path_planner refused its parameters', True),
 ])
-def test_a_refused_mission_is_one_line_and_exit_2(tmp_path, args, words):
+def test_a_refused_mission_is_one_line_and_exit_2(tmp_path, monkeypatch, args, words, graph):
     """Every refusal of the user's input is one line and exit code 2: bad numbers, a
     disabled planner (which sat at sim time 0 until the wall timeout), a parameter out of
-    its range, and a value a node refuses at start (which exited 1 after a blank line)."""
-    res = _mission_cli(tmp_path, *args)
+    its range, and a value a node refuses at start (which exited 1 after a blank line).
+    Those refused before a graph starts run the command's main in this process; a node's
+    refusal comes from the graph, through the installed executable."""
+    if graph:
+        res = _mission_cli(tmp_path, *args)
+    else:
+        monkeypatch.chdir(ROOT)
+        res = run_cli('pip_rover_sim', 'mission', '--out', tmp_path / 'o', *args, check=False)
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2, res.stderr[-2000:]
     assert len([ln for ln in lines if ln.startswith('mission: error:')]) == 1, res.stderr
