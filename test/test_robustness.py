@@ -147,6 +147,25 @@ def test_a_bad_number_is_one_line_before_any_run(tmp_path, option, value):
     assert not (tmp_path / 'mc').exists()
 
 
+def test_workers_start_with_blas_on_one_thread_unless_the_user_says(monkeypatch):
+    """A process started inside single_threaded_blas() gets 1 for each BLAS thread count
+    the user has not set, and keeps the one they have; this process's environment is as
+    it was afterwards."""
+    import sys
+    from pip_rover_sim.robustness import BLAS_THREADS, single_threaded_blas
+    for name in BLAS_THREADS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv('MKL_NUM_THREADS', '3')
+    before = dict(os.environ)
+    show = 'import os, sys; print(*(os.environ.get(n) for n in sys.argv[1:]))'
+    with single_threaded_blas():
+        seen = subprocess.run([sys.executable, '-c', show, *BLAS_THREADS], capture_output=True,
+                              text=True, check=True).stdout.split()
+    assert dict(zip(BLAS_THREADS, seen)) == {'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1',
+                                             'MKL_NUM_THREADS': '3'}
+    assert dict(os.environ) == before
+
+
 @pytest.mark.ros
 def test_an_unstable_draw_is_reported_as_such_with_allow_unstable(tmp_path):
     spec_file = tmp_path / 'unstable.yaml'

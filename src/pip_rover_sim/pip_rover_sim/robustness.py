@@ -25,6 +25,7 @@ finished ones.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -252,6 +253,20 @@ def run_one(task: dict, stop: threading.Event, out: Path | None = None) -> dict:
     return row
 
 
+@contextlib.contextmanager
+def single_threaded_blas():
+    """While inside: :data:`BLAS_THREADS` that the user has not set are 1, for the worker
+    processes started here (a spawned worker's numpy reads them as it starts); this
+    process's environment is as it was afterwards."""
+    unset = [name for name in BLAS_THREADS if name not in os.environ]
+    os.environ.update({name: '1' for name in unset})
+    try:
+        yield
+    finally:
+        for name in unset:
+            os.environ.pop(name, None)
+
+
 def _worker(domain: int, tasks, results) -> None:
     """A worker process: its own ROS domain; Ctrl-C is the parent's (it sends SIGTERM)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -332,17 +347,14 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
     # Ctrl-C and SIGTERM are the parent's: blocked while the workers start (they inherit the
     # mask, and ignore SIGINT once running), so a worker's imports are never interrupted.
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    # The workers' environment is this one's when they start (their numpy reads it then).
-    unset = [name for name in BLAS_THREADS if name not in os.environ]
-    os.environ.update({name: '1' for name in unset})
     try:
-        workers = [ctx.Process(target=_worker, args=((base + 1 + j) % 100 + 1, tasks, results),
-                               daemon=True) for j in range(jobs)]
-        for w in workers:
-            w.start()
+        with single_threaded_blas():
+            workers = [ctx.Process(target=_worker, args=((base + 1 + j) % 100 + 1, tasks,
+                                                         results), daemon=True)
+                       for j in range(jobs)]
+            for w in workers:
+                w.start()
     finally:
-        for name in unset:
-            del os.environ[name]
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     rows: dict[str, list[dict]] = {v.name: [] for v in vs}
     tty = sys.stdout.isatty()
