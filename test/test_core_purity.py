@@ -15,6 +15,7 @@ CORE_MODULES = [
     'pip_rover_common.procs',
     'pip_rover_common.sources',
     'pip_rover_common.params',
+    'pip_rover_common.lines',
     'pip_rover_control.tdc',
     'pip_rover_control.tdc.model',
     'pip_rover_control.tdc.nmss',

@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from . import sources
+from . import lines, sources
 from .params import Param, Renamed, apply_renamed, kind_of
 
 OK = DiagnosticStatus.OK
@@ -211,15 +211,14 @@ def validated_parameters(node: Node, spec: Sequence[Param], build: Callable[[dic
     return guard
 
 
-def say(node: Node, lines: Iterable[tuple[str, str]]) -> None:
-    """Log what a core has to say: ``(level, text)`` lines, the level ``'error'``,
-    ``'warn'`` or ``'info'`` (the planner session's ``ERROR``, ``WARN`` and ``INFO``)."""
+def say(node: Node, said: Iterable[lines.Line]) -> None:
+    """Log what a core has to say: its ``(level, text)`` lines (:mod:`.lines`)."""
     log = node.get_logger()
-    for level, text in lines:
+    for level, text in said:
         # One call site per severity: rclpy's logger refuses a site whose severity changes.
-        if level == 'error':
+        if level == lines.ERROR:
             log.error(text)
-        elif level == 'warn':
+        elif level == lines.WARN:
             log.warn(text)
         else:
             log.info(text)

@@ -40,12 +40,13 @@ from visualization_msgs.msg import MarkerArray
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import Pose2D
+from pip_rover_common.lines import ERROR, INFO, WARN
 from pip_rover_common.readiness import Readiness
 
 from .messages import PlanSampleMessage, path_poses, plan_markers, session_status
 from .planner_spec import (PARAMETERS, RENAMED, START, TRACKING_ONLY, config_from_parameters,
                            tracking_from_parameters)
-from .session import ERROR, INFO, WARN, PlanSession, PoseUncertainty
+from .session import PlanSession, PoseUncertainty
 from .tracking import pose_problem
 from .wheel_loops import SIDES
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pip_rover_common.kinematics import Pose2D, body_velocity, wrap_angle
+from pip_rover_common.lines import ERROR, INFO, WARN
 
 from .cascade import TrackingConfig, TrackingDesign, design_tracking
 from .expected_path import lag_trimmed_plan
@@ -42,8 +43,6 @@ from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
 from .tracking import PlanTracker, PoseSample
 from .wheel_loops import SIDES, TrackingError, WheelLoop
 
-#: The levels of the log lines a session hands its node.
-INFO, WARN, ERROR = 'info', 'warn', 'error'
 #: Where a plan's start came from (the values of PlanStatus.start_source).
 START_PARAMETERS, START_POSE, START_REPLAN = 'parameters', 'pose', 'replan'
 #: The newest stamp a message carries (builtin_interfaces/Time: int32 seconds).

@@ -49,8 +49,8 @@ from pip_rover_common.params import (
     shared,
 )
 from pip_rover_common.kinematics import DriveGeometry, wheels_from_twist
+from pip_rover_common.lines import INFO, WARN
 
-from .session import INFO, WARN
 from .tracking import limit_twist
 from .wheel_loops import SIDES, StreamFilter, TrackingError, WheelLoop, equalising_prefilters
 

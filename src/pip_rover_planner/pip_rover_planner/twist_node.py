@@ -54,10 +54,10 @@ from std_srvs.srv import Trigger
 from pip_rover_common import msgs
 from pip_rover_common import ros_util as ru
 from pip_rover_common.kinematics import DriveGeometry, body_velocity
+from pip_rover_common.lines import WARN
 from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, build, rows
 from pip_rover_common.readiness import WAIT_FOR_NODES, Readiness
 
-from .session import WARN
 from .twist import TwistLimits, TwistToWheels
 
 #: Below these the joint states' wheel speeds say the rover is at rest.
