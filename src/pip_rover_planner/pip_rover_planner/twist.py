@@ -41,6 +41,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from pip_rover_common.kinematics import DriveGeometry, wheels_from_twist
+from pip_rover_common.lines import INFO, WARN
 from pip_rover_common.params import (
     MAX_WHEEL_SPEED_RAD_S,
     MIN_WHEEL_SPEED_RAD_S,
@@ -48,8 +50,6 @@ from pip_rover_common.params import (
     setting,
     shared,
 )
-from pip_rover_common.kinematics import DriveGeometry, wheels_from_twist
-from pip_rover_common.lines import INFO, WARN
 
 from .tracking import limit_twist
 from .wheel_loops import SIDES, StreamFilter, TrackingError, WheelLoop, equalising_prefilters

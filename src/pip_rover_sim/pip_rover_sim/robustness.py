@@ -58,7 +58,8 @@ TRACKING = ('closed_loop', 'open_loop')
 #: do): the --jobs workers fill the cores already, and the cores' matrices have a few rows,
 #: where OpenBLAS's threads only wait for a core (measured here: a 2 x 2 triangular solve,
 #: of which each PIP design's check against scipy's DARE has two, in 11 us on one thread
-#: and 8 ms on two with the other core busy; a 60-run study on 2 cores 15 % faster).
+#: and 8 ms on two with the other core busy; a 60-run study on 2 cores in 13-15 s against
+#: 16 s).
 BLAS_THREADS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
 
 
