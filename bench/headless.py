@@ -11,15 +11,22 @@ In one run, on this host:
 * the studies: ``robustness`` from the command line, a 200-run study of
   ``config/perturb.yaml`` on 2 jobs, and the 50-draw paired comparison of
   docs/robustness.md (``--compare config/rover.yaml config/rover_matched.yaml``, 200
-  missions), each wall time with the host's load average (1 min) before it;
+  missions), each wall time with the host's load average (1 min) before it, and from
+  its runs.csv the median wall time of a run in its worker (``wall_s``: the mission,
+  its report and its row) and of its mission alone (``wall_time_s``), and what the
+  study spends beyond its runs (its wall time less their sum over the workers);
+* BLAS threads in a study's workers: a 60-run study with the workers' default (BLAS on
+  one thread) and with ``OPENBLAS_NUM_THREADS=2`` (OpenBLAS's threads, one a core
+  here), alternating twice, the best of each;
 * a profile of one headless mission: where its time goes, by module;
 * the host's own speed: the wall time of a fixed pure-Python loop (10^7 additions) and
   of 10^5 numpy 3 x 3 products, so that absolute times from different hosts can be
   told apart from changes in the code;
 * with ``--against REV``, this tree's cores against those of the git revision REV,
   alternating in fresh processes (REV's packages taken with ``git archive`` ahead on the
-  path, the interfaces this tree's): the best of 5 headless missions and of their
-  reports each, and their ratio;
+  path, the interfaces this tree's): the best of 5 headless missions, of their
+  reports and of the PIP design of the paper's right motor (``lq_design``) each, and
+  their ratios;
 * with ``--suite``, the test suite's wall times: ``scripts/test --quick`` (no DDS) and,
   with ``--full``, the whole ``scripts/test``, each with the load before it.
 
@@ -74,15 +81,35 @@ def graph(setup) -> tuple[float, float, object]:
     return sim / (wall - o.start_wall_s), wall, o.record.rows
 
 
-def study(*args: str) -> dict:
+def study(*args: str, env: dict | None = None) -> dict:
+    import csv
+    jobs = 2
     load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         t = time.monotonic()
         subprocess.run([str(executable_path('pip_rover_sim', 'robustness')), '--perturb',
-                        str(ROOT / 'config' / 'perturb.yaml'), '--jobs', '2', '--out', tmp,
-                        *args], check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+                        str(ROOT / 'config' / 'perturb.yaml'), '--jobs', str(jobs), '--out',
+                        tmp, *args], check=True, stdout=subprocess.DEVNULL, cwd=ROOT,
+                       env=None if env is None else {**os.environ, **env})
         wall = time.monotonic() - t
-    return {'wall_s': round(wall, 2), 'load_1min_before': round(load, 2)}
+        rows = [r for f in sorted(Path(tmp).glob('**/runs.csv'))
+                for r in csv.DictReader(f.open())]
+    run_s = [float(r['wall_s']) for r in rows]
+    mission_s = [float(r['wall_time_s']) for r in rows]
+    return {'wall_s': round(wall, 2), 'load_1min_before': round(load, 2), 'runs': len(rows),
+            'median_run_s': round(float(np.median(run_s)), 3),
+            'median_mission_s': round(float(np.median(mission_s)), 3),
+            'beyond_runs_s': round(wall - sum(run_s) / jobs, 2)}
+
+
+def blas_threads(rounds: int = 2) -> dict:
+    """A 60-run study with the workers' BLAS on one thread (robustness's default) and on
+    OpenBLAS's own threads, alternating; the best wall time of each and their ratio."""
+    best = {'one_thread_s': math.inf, 'two_threads_s': math.inf}
+    for _ in range(rounds):
+        for key, env in (('one_thread_s', None), ('two_threads_s', {'OPENBLAS_NUM_THREADS': '2'})):
+            best[key] = min(best[key], study('--runs', '60', env=env)['wall_s'])
+    return {**best, 'ratio': round(best['two_threads_s'] / best['one_thread_s'], 2)}
 
 
 def host_speed() -> dict:
@@ -112,7 +139,9 @@ from pip_rover_sim import mission
 from pip_rover_sim.headless import run_headless
 from pip_rover_sim.mission_report import report
 setup = mission.prepare(Path(sys.argv[2]) / 'config' / 'rover.yaml', {}, Path(tempfile.mkdtemp()))
-runs, reports = [], []
+from pip_rover_control.tdc.design import lq_design
+from pip_rover_control.tdc.model import PAPER_MODELS
+runs, reports, designs = [], [], []
 for _ in range(int(sys.argv[1])):
     t0 = time.perf_counter()
     r = run_headless(setup.data, config=setup.label)
@@ -120,7 +149,10 @@ for _ in range(int(sys.argv[1])):
     report(r.log, r.metadata)
     runs.append(t1 - t0)
     reports.append(time.perf_counter() - t1)
-print(json.dumps({'mission_s': min(runs), 'report_s': min(reports),
+    t2 = time.perf_counter()
+    lq_design(PAPER_MODELS['right'], [700, 1], 10)
+    designs.append(time.perf_counter() - t2)
+print(json.dumps({'mission_s': min(runs), 'report_s': min(reports), 'design_s': min(designs),
                   'where': mission.__file__}))
 '''
 
@@ -147,12 +179,13 @@ def against(rev: str, rounds: int = 3, missions: int = 5) -> dict:
                 got = json.loads(out.stdout)
                 if (who == 'this') == got['where'].startswith(tmp):
                     raise RuntimeError(f'--against {rev}: the {who} run imported {got["where"]}')
-                for k in ('mission_s', 'report_s'):
+                for k in ('mission_s', 'report_s', 'design_s'):
                     best[who][k] = min(best[who].get(k, math.inf), got[k])
     return {'rev': rev, **{f'{who}_{k}': round(v, 4) for who, d in best.items()
                            for k, v in d.items()},
             'mission_speedup': round(best[rev]['mission_s'] / best['this']['mission_s'], 2),
-            'report_speedup': round(best[rev]['report_s'] / best['this']['report_s'], 2)}
+            'report_speedup': round(best[rev]['report_s'] / best['this']['report_s'], 2),
+            'design_speedup': round(best[rev]['design_s'] / best['this']['design_s'], 2)}
 
 
 def suite(*args: str) -> dict:
@@ -208,6 +241,7 @@ def main() -> None:
         'study_200_runs': study('--runs', '200'),
         'compare_50_draws': study('--runs', '50', '--compare', 'config/rover.yaml',
                                   'config/rover_matched.yaml'),
+        'study_60_runs_blas': blas_threads(),
     }
     if args.against:
         print(f'against {args.against} ...', flush=True)

@@ -56,10 +56,9 @@ FIGURES = ('true_final_position_error_m', 'true_final_heading_error_deg',
 TRACKING = ('closed_loop', 'open_loop')
 #: A worker's BLAS runs on one thread unless the user says otherwise (as joblib's workers
 #: do): the --jobs workers fill the cores already, and the cores' matrices have a few rows,
-#: where OpenBLAS's threads only wait for a core (measured here: a 2 x 2 triangular solve,
-#: of which each PIP design's check against scipy's DARE has two, in 11 us on one thread
-#: and 8 ms on two with the other core busy; a 60-run study on 2 cores in 13-15 s against
-#: 16 s).
+#: where OpenBLAS's threads only wait for a core (each PIP design's check against scipy's
+#: DARE makes two 2 x 2 triangular solves, which then wait milliseconds where one thread
+#: takes microseconds).  ``scripts/bench headless`` times a study both ways.
 BLAS_THREADS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
 
 
