@@ -11,6 +11,14 @@ import pytest
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'   # forced: never off this host
 os.environ.pop('ROS_STATIC_PEERS', None)
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+# scripts/test runs the suite in two pytest-xdist workers.  Each takes a band of its own
+# of the 100 domains, 50 apart, and a test's private domains lie inside its worker's
+# band (helpers.own_domain_env), so the two workers' graphs never discover each other.
+DOMAIN_BAND = 50
+_worker = os.environ.get('PYTEST_XDIST_WORKER', '')
+if _worker:
+    _base = int(os.environ['ROS_DOMAIN_ID'])
+    os.environ['ROS_DOMAIN_ID'] = str((_base - 1 + DOMAIN_BAND * int(_worker[2:])) % 100 + 1)
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
@@ -47,6 +55,13 @@ def executor(ros_context):
             node.destroy_node()
         ex.shutdown(timeout_sec=1.0)
 
+
+
+def pytest_configure(config):
+    workers = getattr(config.option, 'numprocesses', None)
+    if isinstance(workers, int) and workers > 100 // DOMAIN_BAND:
+        raise pytest.UsageError(f'each pytest worker has {DOMAIN_BAND} ROS domains of its own: '
+                                f'run the suite with at most {100 // DOMAIN_BAND} workers (-n)')
 
 
 @pytest.hookimpl(tryfirst=True)

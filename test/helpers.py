@@ -57,7 +57,12 @@ def as_in_a_terminal(argv):
 
 def own_domain_env(offset: int) -> dict:
     """The environment with a ROS domain of its own (for a child graph that must not see
-    this test process's nodes, live or just destroyed); discovery stays on this host."""
+    this test process's nodes, live or just destroyed); discovery stays on this host.
+
+    ``offset`` is 1 to 49, one per test (a graph's jobs take the next few): the domains
+    stay inside this pytest worker's band (conftest.DOMAIN_BAND)."""
+    if not 0 < offset < 50:
+        raise ValueError(f'own_domain_env: offset {offset} is outside 1..49, its worker\'s band')
     env = dict(os.environ)
     base = int(env['ROS_DOMAIN_ID'])
     env['ROS_DOMAIN_ID'] = str((base + offset - 1) % 100 + 1)

@@ -315,7 +315,7 @@ def test_record_keeps_every_message_and_closes_the_bag_on_sigint(tmp_path):
     from pip_rover_common.ros_util import LATCHED
     from pip_rover_sim.bag import read_messages, read_topics
     bag, every = tmp_path / 'run.mcap', tmp_path / 'all.mcap'
-    with probe_node(86, 'record_probe') as (env, ex, node, procs):
+    with probe_node(41, 'record_probe') as (env, ex, node, procs):
         latched = node.create_publisher(String, 'status_probe', LATCHED)
         pub = node.create_publisher(JointState, 'speed_probe', 1000)
         node.create_publisher(String, '_hidden_probe', 10).publish(String(data='hidden'))
@@ -364,7 +364,7 @@ def test_record_refuses_bad_arguments_in_one_line(tmp_path):
                        (['-o', tmp_path / 'y.mcap', 'bad//topic'], "must not contain repeated '/'"),
                        (['-o', tmp_path / 'y.mcap', '9abc'], 'must not start with a number')):
         out = subprocess.run([executable('pip_rover_sim', 'record'), *map(str, args)],
-                             capture_output=True, text=True, env=own_domain_env(87), timeout=60)
+                             capture_output=True, text=True, env=own_domain_env(42), timeout=60)
         assert out.returncode == 2 and says in out.stderr, out.stderr
         assert len(out.stderr.strip().splitlines()) == 1 and 'Traceback' not in out.stderr
     assert (tmp_path / 'there.mcap').read_bytes() == b''
@@ -430,7 +430,7 @@ def test_a_mission_bag_holds_every_topic_and_rebuilds_the_same_report(tmp_path):
     from pip_rover_sim.bag import read_topics
     from pip_rover_sim.mission import FAST_TOPICS, GRAPH_TOPICS, SIM_TOPICS
     out = tmp_path / 'mission'
-    mission(out, 88)
+    mission(out, 43)
     topics = {t.name: t for t in read_topics(out / 'mission.mcap')}
     # Every topic of the graph that had a message (as ros2 bag record, a topic without one
     # is left out): nobody sends an obstacle, the sim sends no fixes at rate 0, and the
@@ -453,7 +453,7 @@ def test_a_cut_short_mission_with_fixes_round_trips_in_process(tmp_path):
     """With fixes (two more topics) and cut short by --max-sim-time, in process."""
     from pip_rover_sim.bag import read_metadata, read_topics
     out = tmp_path / 'mission'
-    mission(out, 89, '--in-process', '--pose-fixes', '1', '--max-sim-time', '8')
+    mission(out, 44, '--in-process', '--pose-fixes', '1', '--max-sim-time', '8')
     names = {t.name for t in read_topics(out / 'mission.mcap')}
     assert {'/pose', '/sim/pose_fix', '/clock'} <= names
     meta = read_metadata(out / 'mission.mcap')['pip_rover_mission']
@@ -517,7 +517,7 @@ def small_mission_bag(tmp_path_factory):
     from pip_rover_sim.mission_report import read_bag, report
     tmp = tmp_path_factory.mktemp('small_mission')
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv('ROS_DOMAIN_ID', own_domain_env(57)['ROS_DOMAIN_ID'])
+        mp.setenv('ROS_DOMAIN_ID', own_domain_env(12)['ROS_DOMAIN_ID'])
         mp.setattr(bag_module, 'FLUSH_EVERY_S', 0.0)
         setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, tmp)
         path = tmp / 'small.mcap'
@@ -648,7 +648,7 @@ def test_record_puts_data_on_disk_as_it_goes_and_a_full_disk_exits_1(tmp_path):
 
     from pip_rover_sim.bag import salvage
     killed, full = tmp_path / 'killed.mcap', tmp_path / 'full.mcap'
-    with probe_node(91, 'record_disk_probe') as (env, ex, node, procs):
+    with probe_node(46, 'record_disk_probe') as (env, ex, node, procs):
         pub = node.create_publisher(String, 'disk_probe', 100)
         procs.append(start_record(tmp_path / 'k', env, '-o', killed, '/disk_probe'))
         spin_until(ex, lambda: pub.get_subscription_count() == 1, timeout_s=20)

@@ -39,7 +39,7 @@ def test_a_headless_mission_is_the_in_process_graphs_to_the_byte(case, tmp_path,
     lock-step timeouts agree too (0: the graph's run had none)."""
     from pip_rover_sim import mission
     from pip_rover_sim.mission_report import write_outputs
-    monkeypatch.setenv('ROS_DOMAIN_ID', own_domain_env(92)['ROS_DOMAIN_ID'])
+    monkeypatch.setenv('ROS_DOMAIN_ID', own_domain_env(47)['ROS_DOMAIN_ID'])
     config, overrides, max_sim_time = CASES[case]
     if overrides == 'fixes':
         overrides = {n: dict(v) for n, v in mission.pose_fix_overrides(2.0).items()}

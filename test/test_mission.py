@@ -72,7 +72,7 @@ def run_mission(config, out, offset, *extra):
 def test_mission_matched_configuration_meets_its_targets(tmp_path):
     """The matched configuration's figures, headless (the graph gives the same: the
     headless tests, and the process-per-node one below)."""
-    summary, stdout = run_mission(MATCHED, tmp_path, 37, '--headless')
+    summary, stdout = run_mission(MATCHED, tmp_path, 20, '--headless')
     assert list(summary) == ['final_position_error_m', 'final_heading_error_deg',
                              'true_final_position_error_m', 'true_final_heading_error_deg',
                              'min_obstacle_clearance_m', 'settling_samples', 'wheel_speed_iae',
@@ -105,7 +105,7 @@ def test_mission_matched_configuration_meets_its_targets(tmp_path):
 def test_mission_paper_configuration_reaches_the_goal_with_tracking(tmp_path):
     """The default job: the paper's gains, pose tracking on, ends within 5 cm and 0.5 deg
     in ground truth with the clearance kept (headless: the cores' figures)."""
-    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 53, '--headless')
+    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 8, '--headless')
     assert summary['settling_samples'] == {'left': 28, 'right': 104}
     assert summary['tracking_mode'] == 'closed_loop' and summary['goal_reached'] is True
     assert summary['true_final_position_error_m'] <= 0.05
@@ -119,8 +119,8 @@ def test_in_process_mission_is_the_multi_process_one_to_the_byte(tmp_path):
     gives the same mission.csv to the byte as a process per node (the default job), with
     the nodes' log in logs/nodes.log."""
     config = ROOT / 'config' / 'rover.yaml'
-    apart, _ = run_mission(config, tmp_path / 'processes', 55)
-    together, stdout = run_mission(config, tmp_path / 'one', 56, '--in-process')
+    apart, _ = run_mission(config, tmp_path / 'processes', 10)
+    together, stdout = run_mission(config, tmp_path / 'one', 11, '--in-process')
     assert 'in process' in stdout.splitlines()[0]
     a = (tmp_path / 'processes' / 'mission.csv').read_bytes()
     assert len(a.splitlines()) > 1000
@@ -137,7 +137,7 @@ def test_mission_paper_configuration_open_loop_is_the_paper(tmp_path):
     in all; but standstill stops the integral once a zero reference has lasted the settling
     time, and the slow right wheel (104 samples, pole 0.963) still has a little to catch up
     then: about half a degree of heading.  Headless: the cores' figures."""
-    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 54, '--headless',
+    summary, _ = run_mission(ROOT / 'config' / 'rover.yaml', tmp_path, 9, '--headless',
                              '--set', 'path_planner:tracking.mode=open_loop')
     assert summary['tracking_mode'] == 'open_loop'
     assert summary['true_final_position_error_m'] > 10.0
@@ -157,7 +157,7 @@ def test_mission_bad_config_is_one_line(tmp_path):
 
 def _mission_cli(tmp_path, *args, timeout=120):
     return subprocess.run([executable('pip_rover_sim', 'mission'), '--out', str(tmp_path / 'o'),
-                           *args], env=own_domain_env(59), capture_output=True, text=True,
+                           *args], env=own_domain_env(14), capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
 
 
@@ -233,7 +233,7 @@ def test_a_graph_that_does_not_start_says_who_waits_for_what(tmp_path, monkeypat
     time 0 until the wall timeout, saying only "not finished")."""
     from pip_rover_sim import mission
     monkeypatch.setattr(mission, 'START_LIMIT_S', 4.0)
-    monkeypatch.setenv('ROS_DOMAIN_ID', str(own_domain_env(58)['ROS_DOMAIN_ID']))
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(own_domain_env(13)['ROS_DOMAIN_ID']))
     setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {'left_pip': {'wheel': 'right'}},
                             tmp_path)
     with pytest.raises(mission.MissionError, match='no sample after 4 s: the graph is not ready '
@@ -290,7 +290,7 @@ def test_seeded_noisy_missions_are_byte_identical(tmp_path):
     csvs = []
     for i in range(4):
         out = tmp_path / f'run{i}'
-        summary, stdout = run_mission(config, out, 60 + i, '--max-sim-time', '20',
+        summary, stdout = run_mission(config, out, 15 + i, '--max-sim-time', '20',
                                       *(['--in-process'] if i % 2 else []))
         assert summary['ended'] == 'max sim time' and 'cut short at 20 s' in stdout
         csvs.append((out / 'mission.csv').read_bytes())
@@ -372,7 +372,7 @@ def test_a_killed_mission_leaves_no_node_behind(tmp_path):
     import time
     runner = subprocess.Popen([executable('pip_rover_sim', 'mission'), '--config',
                                str(ROOT / 'config' / 'rover.yaml'), '--out', str(tmp_path),
-                               '--set', 'rover_sim:seed=1'], env=own_domain_env(70),
+                               '--set', 'rover_sim:seed=1'], env=own_domain_env(25),
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def ours() -> list[int]:

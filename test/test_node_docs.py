@@ -44,7 +44,7 @@ def test_a_pages_parameter_table_is_its_nodes_spec(doc):
 def test_the_pages_are_what_the_nodes_give_and_a_stale_one_is_found(tmp_path):
     """scripts/docs --check starts every node and compares; a page with a row changed
     by hand is named, exit 1."""
-    env = own_domain_env(93)
+    env = own_domain_env(48)
     done = subprocess.run([str(ROOT / 'scripts' / 'docs'), '--check'], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]

@@ -155,7 +155,7 @@ def test_a_group_sigterm_is_a_normal_stop_for_rover_sim():
     proc = subprocess.Popen([executable('pip_rover_sim', 'rover_sim'), '--ros-args',
                              '--params-file', CONFIG], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                            env=own_domain_env(50))
+                            env=own_domain_env(5))
     try:
         end = time.monotonic() + 30
         line = ''

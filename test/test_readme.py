@@ -165,7 +165,7 @@ def workdir(tmp_path_factory):
 def run_shell(script: str, cwd: Path) -> subprocess.CompletedProcess:
     """``script`` in bash after ``source scripts/env.sh``, in its own process group, which is
     ended afterwards whatever the script left in the background."""
-    env = own_domain_env(60)
+    env = own_domain_env(15)
     proc = subprocess.Popen(['bash', '-c', f'set -eo pipefail\nsource scripts/env.sh\n{script}'],
                             cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)

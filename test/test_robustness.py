@@ -102,7 +102,7 @@ def test_statistics_count_what_ran_against_the_tolerances():
 
 # --- the command ----------------------------------------------------------------------
 
-def robustness(*args, offset=70, timeout=300):
+def robustness(*args, offset=25, timeout=300):
     """The installed executable, in its own ROS domain."""
     return subprocess.run([executable('pip_rover_sim', 'robustness'), *map(str, args)],
                           env=own_domain_env(offset), capture_output=True, text=True,
@@ -171,7 +171,7 @@ def test_an_unstable_draw_is_reported_as_such_with_allow_unstable(tmp_path):
     spec_file = tmp_path / 'unstable.yaml'
     spec_file.write_text('rover_sim:\n  left.pole_mismatch: {uniform: [4.5, 5.0]}\n')
     res = robustness('--perturb', spec_file, '--runs', 3, '--jobs', 1, '--out', tmp_path / 'mc',
-                     '--allow-unstable', offset=71)
+                     '--allow-unstable', offset=26)
     assert res.returncode == 0, res.stderr
     rows = list(csv.DictReader(open(tmp_path / 'mc' / 'runs.csv')))
     assert [r['outcome'] for r in rows] == ['unstable plant'] * 3
@@ -188,7 +188,7 @@ def test_compare_runs_the_same_draws_paired_and_a_run_replays_alone(tmp_path):
     out = tmp_path / 'mc'
     res = robustness('--perturb', ROOT / 'config' / 'perturb.yaml', '--runs', 2, '--jobs', 2,
                      '--out', out, '--compare', 'config/rover.yaml', 'config/rover_matched.yaml',
-                     offset=72)
+                     offset=27)
     assert res.returncode == 0, res.stderr[-2000:]
     names = ['rover_closed_loop', 'rover_open_loop', 'rover_matched_closed_loop',
              'rover_matched_open_loop']
@@ -216,7 +216,7 @@ def test_compare_runs_the_same_draws_paired_and_a_run_replays_alone(tmp_path):
     assert all(float(r['true_final_position_error_m']) > 1.0 for r in opened)
 
     res = robustness('--perturb', ROOT / 'config' / 'perturb.yaml', '--runs', 2, '--run', 1,
-                     '--out', out, '--compare', 'config/rover.yaml', offset=73)
+                     '--out', out, '--compare', 'config/rover.yaml', offset=28)
     assert res.returncode == 0, res.stderr[-2000:]
     for n, row in ((n, closed[1] if n.endswith('closed_loop') else opened[1]) for n in names[:2]):
         replay = json.loads((out / f'{n}_run_1' / 'summary.json').read_text())
@@ -232,11 +232,11 @@ def test_a_headless_study_is_verified_in_the_graph(tmp_path):
     in the graph, and its figures are the headless ones to the last digit."""
     spec = ROOT / 'config' / 'perturb.yaml'
     res = robustness('--perturb', spec, '--runs', 2, '--jobs', 2, '--out', tmp_path / 'h',
-                     '--verify', 2, offset=76)
+                     '--verify', 2, offset=31)
     assert res.returncode == 0, res.stderr[-2000:]
     assert 'headless' in res.stdout and 'verified: 2 runs give the same mission.csv' in res.stdout
     res = robustness('--perturb', spec, '--runs', 2, '--jobs', 2, '--out', tmp_path / 'g',
-                     '--graph', offset=77)
+                     '--graph', offset=32)
     assert res.returncode == 0, res.stderr[-2000:]
     assert 'in the graph' in res.stdout
     figures = ('true_final_position_error_m', 'true_final_heading_error_deg',
@@ -257,7 +257,7 @@ def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_the_finished_runs(tmp_path, h
     proc = subprocess.Popen(as_in_a_terminal([executable('pip_rover_sim', 'robustness'),
                                               '--perturb', ROOT / 'config' / 'perturb.yaml',
                                               '--runs', '60', '--jobs', '2', '--out', out]),
-                            env=own_domain_env(74), cwd=ROOT,
+                            env=own_domain_env(29), cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:

@@ -51,7 +51,7 @@ def test_every_ranged_parameter_refuses_a_bad_start_value(ros_context):
     ('pip_rover_planner', 'path_planner', 'tracking.mode:=sideways'),
 ])
 def test_a_bad_start_parameter_is_one_line_and_exit_2(pkg, exe, arg):
-    res = subprocess.run([executable(pkg, exe), '--ros-args', '-p', arg], env=own_domain_env(80),
+    res = subprocess.run([executable(pkg, exe), '--ros-args', '-p', arg], env=own_domain_env(35),
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert res.stderr.startswith(f'{exe}: error: ')
@@ -85,7 +85,7 @@ def test_the_commands_are_the_ones_named_here():
 @pytest.mark.processes
 @pytest.mark.parametrize('pkg, exe', COMMANDS)
 def test_every_command_refuses_an_unknown_option_in_one_line_exit_2(pkg, exe):
-    res = subprocess.run([executable(pkg, exe), '--no-such-option'], env=own_domain_env(80),
+    res = subprocess.run([executable(pkg, exe), '--no-such-option'], env=own_domain_env(35),
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert res.stderr.startswith(f'{exe}: error: ') and 'Traceback' not in res.stderr
@@ -114,7 +114,7 @@ def test_every_command_refuses_an_unknown_option_in_one_line_exit_2(pkg, exe):
 ])
 def test_a_bad_number_is_one_line_exit_2(pkg, exe, args):
     from helpers import ROOT
-    res = subprocess.run([executable(pkg, exe), *args], env=own_domain_env(80), cwd=ROOT,
+    res = subprocess.run([executable(pkg, exe), *args], env=own_domain_env(35), cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert res.stderr.startswith(f'{exe}: error: ') and 'Traceback' not in res.stderr

@@ -29,6 +29,7 @@
   <!-- mcap (module mcap: bags) has no rosdep key: pip install mcap (README). -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-xdist</test_depend>
 
   <export>
     <build_type>ament_python</build_type>
