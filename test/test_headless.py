@@ -135,11 +135,12 @@ def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
     pose follows the twist (eqs. 1-5, to the sampling), the plan ends at rest on the goal,
     and in closed loop the achieved velocity follows the plan's, in the world frame.
 
-    Target: 0.05 m/s RMS on the default job. Measured: 0.057 m/s, not met: with the
-    paper's gains the right wheel's loop settles in 104 samples, and the equalised wheels
-    lag the plan on the ramps and round each arc of the S-curve (0.21 m/s at the start
-    ramp, 0.08 m/s on the arcs). The matched configuration meets it (0.021 m/s); open loop
-    (the paper's law) misses it by far."""
+    Target: 0.05 m/s RMS on the default job. With the paper's gains the right wheel's
+    loop settles in 104 samples and lags its reference by 27 samples on average, so the
+    references lead the plan by that much (``tracking.preview``): 0.027 m/s. Without the
+    lead the equalised wheels lag the plan on the ramps and round each arc of the
+    S-curve, 0.057 m/s. The matched configuration: 0.005 m/s; open loop (the paper's law,
+    no lead) misses it by far."""
     import numpy as np
     rec, summary, rms = _plan_and_truth('rover.yaml')
     T = rec.sample_time_s
@@ -155,8 +156,10 @@ def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
     assert v[ok][-1] == 0.0 and rec.col('plan_w')[ok][-1] == 0.0
     # The goal, less the lag trim (a plan made at cruise trims more: 0.37 m).
     assert abs(x[ok][-1] - 20.0) < 0.5 and abs(y[ok][-1]) < 1e-4
-    assert 0.05 < rms < 0.06, rms
-    assert _plan_and_truth('rover_matched.yaml')[2] < 0.05
+    assert rms < 0.03, rms
+    lagging = _plan_and_truth('rover.yaml', {'path_planner': {'tracking.preview': False}})
+    assert 0.05 < lagging[2] < 0.06, lagging[2]
+    assert _plan_and_truth('rover_matched.yaml')[2] < 0.01
     open_loop = _plan_and_truth('rover.yaml', {'path_planner': {'tracking.mode': 'open_loop'}})
     assert open_loop[2] > 0.2
 

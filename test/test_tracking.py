@@ -23,7 +23,7 @@ from pip_rover_planner.cascade import (
     design_tracking,
     gains_from_spec,
 )
-from pip_rover_planner.expected_path import ExpectedPath, lag_trimmed_plan
+from pip_rover_planner.expected_path import ExpectedPath, lag_trimmed_plan, led_samples
 from pip_rover_planner.tracking import PlanTracker, PoseSample, limit_twist, pose_error, pose_problem
 from pip_rover_planner.wheel_loops import SIDES, TrackingError, WheelLoop, equaliser
 from pip_rover_sim.plant import PAPER_MODELS, MotorConfig, RoverPlant, SimConfig
@@ -56,6 +56,44 @@ def test_wheel_loop_metrics_match_the_design():
         _, h = scipy.signal.freqz(LOOPS[s].num, LOOPS[s].den, worN=[bw * T])
         assert abs(h[0]) == pytest.approx(1 / math.sqrt(2), abs=2e-3)
     assert LOOPS['right'].bandwidth_rad_s() < LOOPS['left'].bandwidth_rad_s()
+
+
+def test_mean_delay_is_the_impulse_responses_centre():
+    """The closed form N'(1)/N(1) - D'(1)/D(1) against the impulse response's own first
+    moment (lfilter); the paper's right loop lags by 27 samples, the left by 8."""
+    for loop in (*LOOPS.values(), IDEAL, WheelLoop(np.array([0.0, 0.0, 0.3, 0.2]),
+                                                   np.array([1.0, -0.6, 0.1]), T)):
+        g = scipy.signal.lfilter(loop.num, loop.den, np.r_[1.0, np.zeros(4000)])
+        assert loop.mean_delay_samples() == pytest.approx(np.dot(np.arange(g.size), g) / g.sum(),
+                                                          rel=1e-9)
+    assert IDEAL.mean_delay_samples() == 1.0
+    assert round(LOOPS['right'].mean_delay_samples()) == 27
+    assert round(LOOPS['left'].mean_delay_samples()) == 8
+    cfg = TrackingConfig()
+    assert design_tracking(LOOPS, cfg, 0.4).preview_samples == 27
+    assert design_tracking(LOOPS, TrackingConfig(preview=False), 0.4).preview_samples == 0
+
+
+def test_the_references_lead_the_plan_by_skipping_straight_samples_only():
+    """The lead builds up one sample a tick on the first straight and then holds, so every
+    turn of the plan is sent (the heading the references turn is the plan's) and the
+    references never step: each tick moves one or two samples on."""
+    cfg = PlannerConfig(geometry=G)
+    plan = plan_path(Pose2D(), Obstacle.cube(10.0, 0.3, 2.0), cfg)
+    n = plan.t.size
+    led = led_samples(plan, 27, n + 50)
+    step = np.diff(led)
+    assert set(step[:n - 40].tolist()) <= {1, 2} and led[0] == 0 and led[-1] == n - 1
+    ahead = led - np.arange(led.size)
+    assert ahead.max() == 27 and np.all(np.diff(ahead[:n - 30]) >= 0)
+    assert ahead[27] == 27                           # within 27 ticks, on the first straight
+    straight = plan.omega_left == plan.omega_right
+    skipped = np.setdiff1d(np.arange(n), led)
+    assert skipped.size == 27 and straight[skipped].all()
+    w = body_velocity(plan.omega_left, plan.omega_right, G)[1]
+    assert w[led[:np.searchsorted(led, n - 1)]].sum() == pytest.approx(w.sum(), abs=1e-9)
+    # No lead asked: every sample in turn.
+    np.testing.assert_array_equal(led_samples(plan, 0, n), np.arange(n))
 
 
 def _unicycle_run(gains, ey0, eth0, ex0, v_r, n, dt):
@@ -174,9 +212,9 @@ def _mission(tracker_cfg=TrackingConfig(), gains=(1.0, 1.0), pose_hook=None, n=3
     design = design_tracking(LOOPS, tracker_cfg, cfg.cruise_speed_m_s)
     obs = Obstacle.cube(10.0, 0.3, 2.0)
     goal = plan_path(Pose2D(), obs, cfg).end_pose
-    plan, exp = lag_trimmed_plan(lambda trim: plan_path(Pose2D(), obs, cfg, end_trim_m=trim),
-                                 goal, design.loops[design.slow], G)
     tr = PlanTracker(design, tracker_cfg, G, T, cfg.max_wheel_speed_rad_s, cfg.max_accel_m_s2)
+    plan, exp = lag_trimmed_plan(lambda trim: plan_path(Pose2D(), obs, cfg, end_trim_m=trim),
+                                 goal, design.loops[design.slow], G, preview=tr.preview)
     tr.set_plan(plan, goal=goal, expected=exp)
     plant = RoverPlant(SimConfig(left=MotorConfig(PAPER_MODELS['left'], gain_mismatch=gains[0]),
                                  right=MotorConfig(PAPER_MODELS['right'], gain_mismatch=gains[1])))
@@ -199,10 +237,13 @@ def _mission(tracker_cfg=TrackingConfig(), gains=(1.0, 1.0), pose_hook=None, n=3
 
 
 def _plan_refs(tr, n):
+    """The plan's references as the tracker sends them before any correction: each
+    tick's led sample, 0 after the plan."""
     p = tr.plan
     out = np.zeros((n, 2))
     m = min(n, p.t.size)
-    out[:m, 0], out[:m, 1] = p.omega_left[:m], p.omega_right[:m]
+    led = [tr.led_sample(k) for k in range(m)]
+    out[:m, 0], out[:m, 1] = p.omega_left[led], p.omega_right[led]
     return out
 
 
@@ -349,7 +390,9 @@ def test_mode_switch_is_bumpless():
     assert w[579] == pytest.approx(1.0)
     assert np.all(np.abs(np.diff(w)) <= T / 1.0 + 1e-12)
     corr = refs - _plan_refs(tr, refs.shape[0])
-    assert np.abs(np.diff(corr[480:620], axis=0)).max() < 0.05
+    # (to tick 600: the first arc's curvature step comes at 602, which the equalised
+    # references round while the plan's step)
+    assert np.abs(np.diff(corr[480:600], axis=0)).max() < 0.05
     assert np.all(corr[520:560] == 0.0)
     assert tr.status.phase == 'plan'
     with pytest.raises(ValueError, match='tracking.mode'):

@@ -146,6 +146,8 @@ class TrackingConfig:
     mode: str = setting('closed_loop', 'closed_loop: track the pose; open_loop: the plan\'s '
                         'references alone (the paper)', choices=MODES)
     equalise: bool = setting(True, 'pass the faster wheel\'s reference through G_slow/G_fast')
+    preview: bool = setting(True, 'the references lead the plan by the slower wheel loop\'s '
+                            'mean delay, so that the rover drives the plan on time')
     bandwidth_rad_s: float = setting(0.0, 'the pose loop\'s bandwidth (0: half the slower '
                                      'wheel loop\'s)', unit='rad/s', range=(0.0, 100.0))
     damping: float = setting(1.0, 'the lateral error\'s damping ratio', range=(0.05, 10.0))
@@ -194,13 +196,18 @@ class TrackingDesign:
     gains: TrackingGains
     bandwidth_rad_s: float
     spectral_radius: float
+    #: How many samples ahead of the plan the references are taken (``preview``: the
+    #: slower loop's mean delay, rounded; else 0).
+    preview_samples: int = 0
 
     def describe(self) -> str:
         g = self.gains
         return (f'tracking: both wheels as the {self.slow} loop '
                 f'({self.loops[self.slow].settling_samples()} samples to settle), bandwidth '
                 f'{self.bandwidth_rad_s:.3g} rad/s, k_x {g.k_x:.4g} 1/s, k_y {g.k_y:.4g} 1/m^2, '
-                f'k_theta {g.k_theta:.4g} 1/m, cascade spectral radius {self.spectral_radius:.4f}')
+                f'k_theta {g.k_theta:.4g} 1/m, cascade spectral radius {self.spectral_radius:.4f}'
+                + (f', references {self.preview_samples} samples ahead of the plan'
+                   if self.preview_samples else ''))
 
 
 def design_tracking(loops: dict[str, WheelLoop], config: TrackingConfig,
@@ -216,5 +223,6 @@ def design_tracking(loops: dict[str, WheelLoop], config: TrackingConfig,
     bw = config.bandwidth_rad_s or AUTO_BANDWIDTH_FRACTION * target.bandwidth_rad_s()
     gains = gains_from_spec(bw, config.damping, speed_m_s)
     rho = cascade_check(gains, target, speed_m_s, POSE_LATENCY_SAMPLES)
+    preview = int(round(target.mean_delay_samples())) if config.preview else 0
     return TrackingDesign(loops=dict(loops), slow=slow, prefilters=prefilters, gains=gains,
-                          bandwidth_rad_s=bw, spectral_radius=rho)
+                          bandwidth_rad_s=bw, spectral_radius=rho, preview_samples=max(0, preview))

@@ -47,7 +47,8 @@ RENAMED = [Renamed(f'start.{a}', f'initial_pose.{a}') for a in ('x', 'y', 'yaw')
     Renamed('tracking.min_wheel_speed_rad_s', 'min_wheel_speed_rad_s')]
 #: Parameters that retune the tracking, or hand the wheels over, and need no new plan.
 TRACKING_ONLY = {p.name for p in rows(TrackingConfig, 'tracking.')} - {
-    'tracking.max_cross_track_m', 'tracking.mode'}    # the mode changes the plan too
+    'tracking.max_cross_track_m', 'tracking.mode',    # the mode changes the plan too,
+    'tracking.preview'}                                # and the lead is the plan's
 TRACKING_ONLY.add('enabled')
 #: Parameters that move the start.
 START = {p.name for p in INITIAL_POSE}

@@ -531,7 +531,8 @@ class PlanSession:
         expected = None
         if self.design is not None and self.closed_loop:      # open loop: the paper's plan
             plan, expected = lag_trimmed_plan(make, goal, self.design.loops[self.design.slow],
-                                              self.cfg.geometry, initial)
+                                              self.cfg.geometry, initial,
+                                              preview=self.tracker.preview)
         self.plan = plan
         self.plan_id += 1
         self.replanned = replan
@@ -540,11 +541,14 @@ class PlanSession:
         self._refs_over_ns = None
         self._news.plan = self._news.status = self._news.finished = True
         end = plan.end_pose
+        short = (goal.x - end.x) * math.cos(goal.yaw) + (goal.y - end.y) * math.sin(goal.yaw)
         self._say(ERROR if plan.status == 'stop' else INFO,
                   f'plan: {plan.status}, {plan.length_m:.2f} m in {plan.t[-1]:.1f} s, goal '
                   f'({goal.x:.2f}, {goal.y:.2f}, {math.degrees(goal.yaw):.1f} deg)'
-                  + (f', references end {math.hypot(goal.x - end.x, goal.y - end.y):.3f} m short '
-                     'of it for the wheel loops\' lag' if expected is not None else '')
+                  + ('' if expected is None else
+                     f', references end {short:.3f} m short of it for the wheel loops\' lag'
+                     if short >= 0.0 else
+                     f', references end {-short:.3f} m past it for the samples their lead skips')
                   + (f', min clearance {plan.min_clearance_m:.2f} m'
                      if math.isfinite(plan.min_clearance_m) else '')
                   + (f' with {self.margin_m:.2f} m of it for the pose\'s uncertainty'
@@ -561,7 +565,10 @@ class PlanSession:
         pose loop would see the rover that far behind and pull its speed down."""
         k = min(self._k, len(self.plan.t) - 1)
         if v0 is None:
-            v0, initial = float(self.plan.v[k]), self.tracker.expected_wheels(self._k)
+            # The speed the references are at (they lead the plan), so that the new
+            # plan's, which start without a lead, continue them.
+            v0 = float(self.plan.v[self.tracker.led_sample(self._k)])
+            initial = self.tracker.expected_wheels(self._k)
         else:
             initial = (v0 / self.cfg.geometry.wheel_radius_m,) * 2
         pose = pose or self.odom_pose or Pose2D(*self.plan.poses[k])

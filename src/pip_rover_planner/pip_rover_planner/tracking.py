@@ -30,7 +30,7 @@ from pip_rover_common.kinematics import (
 )
 
 from .cascade import APPROACH_AIM, APPROACH_SPEED_FRACTION, TrackingConfig, TrackingDesign
-from .expected_path import ExpectedPath
+from .expected_path import ExpectedPath, led_samples
 from .planner import Plan
 from .wheel_loops import SIDES, StreamFilter
 
@@ -161,6 +161,8 @@ class PlanTracker:
         self.plan: Plan | None = None
         self.expected: ExpectedPath | None = None
         self._initial = (0.0, 0.0)
+        self._preview = 0                          # the plan's lead, fixed when it starts
+        self._led: list[int] = []                  # the plan's sample each tick sends
         self._goal = Pose2D()
         self._correction = (0.0, 0.0)
         self._stop_from: tuple[float, float] | None = None
@@ -187,7 +189,7 @@ class PlanTracker:
         self.status.mode = config.mode
         if self.plan is not None and design is not None:
             self.expected = ExpectedPath.of(self.plan, design.loops[design.slow], self.geometry,
-                                            self._initial)
+                                            self._initial, self._preview)
 
     def set_limits(self, max_wheel_speed_rad_s: float, max_accel_m_s2: float | None = None,
                    geometry: DriveGeometry | None = None) -> None:
@@ -198,6 +200,19 @@ class PlanTracker:
             self.max_accel = max_accel_m_s2
         if geometry is not None:
             self.geometry = geometry
+
+    @property
+    def preview(self) -> int:
+        """The samples by which a plan started now leads its references: the design's
+        ``preview_samples`` in closed loop, 0 in open loop (the paper's law).  A plan keeps
+        the lead it started with (a new design or mode makes the plan anew)."""
+        if self.design is None or self.config.mode != 'closed_loop':
+            return 0
+        return self.design.preview_samples
+
+    def led_sample(self, k: int) -> int:
+        """The plan's sample whose references tick ``k`` sends (its last past the end)."""
+        return self._led[k] if 0 <= k < len(self._led) else self.plan.t.size - 1
 
     def expected_wheels(self, k: int) -> tuple[float, float]:
         """The wheel speeds expected at the plan's sample ``k`` (0, 0 without a design)."""
@@ -215,9 +230,14 @@ class PlanTracker:
         self.plan = plan
         self._goal = goal or plan.end_pose
         self._initial = initial
+        self._preview = self.preview
+        self._led = [int(j) for j in led_samples(plan, self._preview, plan.t.size)]
+        if expected is not None and expected.preview != self._preview:
+            raise ValueError(f'the expected path leads the plan by {expected.preview} samples, '
+                             f'the tracker by {self._preview}')
         if expected is None and self.design is not None:
             expected = ExpectedPath.of(plan, self.design.loops[self.design.slow], self.geometry,
-                                       initial)
+                                       initial, self._preview)
         self.expected = expected
         if self.status.phase in ('done', 'stopped'):
             for s, w in zip(SIDES, initial, strict=True):
@@ -288,10 +308,12 @@ class PlanTracker:
             f.reset(0.0)
 
     def _feedforward(self, k: int) -> tuple[bool, float, float, float]:
-        """Whether tick ``k`` is in the plan, and the plan's speed and wheel references."""
+        """Whether tick ``k`` is in the plan, and the plan's speed and wheel references up
+        to ``preview`` samples ahead of it (:func:`.expected_path.led_samples`)."""
         plan = self.plan
         if k < plan.t.size:
-            return True, float(plan.v[k]), float(plan.omega_left[k]), float(plan.omega_right[k])
+            j = self._led[k]
+            return True, float(plan.v[j]), float(plan.omega_left[j]), float(plan.omega_right[j])
         return False, 0.0, 0.0, 0.0
 
     def _track(self, pose: PoseSample) -> tuple[float, float, float]:

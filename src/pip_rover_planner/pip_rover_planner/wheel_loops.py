@@ -72,6 +72,17 @@ class WheelLoop:
     def dc_gain(self) -> float:
         return float(np.sum(self.num) / np.sum(self.den))
 
+    def mean_delay_samples(self) -> float:
+        """The impulse response's centre, ``sum k g_k / sum g_k`` in samples: the lag by
+        which the loop's output follows a slowly varying reference.  In closed form from
+        ``G(q) = N(q) / D(q)`` in ``q = z^-1``: ``q G'(q) / G(q)`` at ``q = 1``, that is
+        ``N'(1) / N(1) - D'(1) / D(1)`` (needs a non-zero DC gain)."""
+        k = np.arange(self.num.size)
+        n1, d1 = float(np.sum(self.num)), float(np.sum(self.den))
+        if n1 == 0.0:
+            raise TrackingError('a wheel\'s closed loop has no DC gain: it has no mean delay')
+        return float(np.dot(k, self.num) / n1 - np.dot(k, self.den) / d1)
+
     def step(self, samples: int) -> NDArray[np.float64]:
         return scipy.signal.lfilter(self.num, self.den, np.ones(samples))
 
