@@ -458,6 +458,29 @@ def test_the_pass_keeps_k_sigma_of_the_lateral_uncertainty_and_widens_as_it_grow
     assert s.plan_id == plan_id + 1
 
 
+def test_no_pass_is_made_anew_once_the_references_sent_have_begun_its_lane_change():
+    """The references lead the plan (10 samples for this loop): once the last of them is
+    in the first arc, the wheels have been told to turn, so a grown uncertainty no longer
+    makes the pass anew, though the plan's own sample is still on the first straight (a
+    new plan starts parallel to the line, and its expected path would carry the turn
+    already sent)."""
+    s = session(loops=False)
+    for side in ('left', 'right'):
+        s.set_wheel_loop(side, [0.0, 0.1], [1.0, -0.9], T, math.inf)
+    rover = Rover(s)
+    rover.uncertainty = _uncertainty(0.05)
+    rover.step()
+    assert s.tracker.preview == 10
+    first = s.plan.segments[0].length_m
+    while s.tracker.straight_ahead(s._k):
+        rover.step()
+    assert s.plan.s[s._k] < first                     # the plan's own sample: the straight
+    plan_id, margin = s.plan_id, s.margin_m
+    rover.uncertainty = _uncertainty(0.1)             # as in the test above: a wider pass...
+    rover.step()
+    assert s.plan_id == plan_id and s.margin_m == margin     # ... but not any more
+
+
 def test_it_stops_before_the_obstacle_when_no_lane_change_covers_the_uncertainty():
     s = session()
     rover = Rover(s)

@@ -51,12 +51,13 @@ def led_samples(plan: Plan, preview: int, ticks: int) -> NDArray[np.int64]:
     n = plan.t.size
     straight = plan.omega_left == plan.omega_right
     out = np.empty(ticks, dtype=np.int64)
-    j, ahead = 0, 0
-    for k in range(ticks):
-        out[k] = j if j < n else n - 1
-        j += 1
-        if ahead < preview and j < n and straight[j]:
+    j, ahead, k = 0, 0, 0
+    while k < ticks and ahead < preview and j < n - 1:        # the lead's build-up
+        out[k] = j
+        j, k = j + 1, k + 1
+        if straight[j] and j < n - 1:
             j, ahead = j + 1, ahead + 1
+    out[k:] = np.minimum(np.arange(j, j + ticks - k), n - 1)  # then one sample a tick
     return out
 
 

@@ -409,7 +409,8 @@ class PlanSession:
         lane change has begun, while the plan is followed."""
         if self.tracker.status.phase != 'plan' or not self.closed_loop:
             return False
-        k = min(self._k, len(self.plan.t) - 1)
+        # The references the wheels have been sent lead the plan: judge by the last of them.
+        k = self.tracker.led_sample(self._k)
         i, seg = self.plan.segment_at(float(self.plan.s[k]))
         if i > 0 or seg.curvature != 0.0:
             return False
@@ -584,9 +585,11 @@ class PlanSession:
         self._k = 0
 
     def _on_straight(self) -> bool:
+        """On a straight, with no turn in the references already sent (they lead the plan)."""
         k = min(self._k, len(self.plan.t) - 1)
         _, seg = self.plan.segment_at(float(self.plan.s[k]))
-        return seg.curvature == 0.0 or k >= len(self.plan.t) - 1
+        return k >= len(self.plan.t) - 1 or (seg.curvature == 0.0
+                                              and self.tracker.straight_ahead(self._k))
 
     def _request_replan(self) -> None:
         """Replan now, or during a turn at the next straight (a lane change assumes a

@@ -214,6 +214,14 @@ class PlanTracker:
         """The plan's sample whose references tick ``k`` sends (its last past the end)."""
         return self._led[k] if 0 <= k < len(self._led) else self.plan.t.size - 1
 
+    def straight_ahead(self, k: int) -> bool:
+        """Whether every sample from the plan's ``k`` up to the one tick ``k`` sends is on a
+        straight: the wheels have been told no turn that the rover has not yet begun."""
+        plan = self.plan
+        j = self.led_sample(k)
+        k = min(max(k, 0), plan.t.size - 1)
+        return bool(np.all(plan.omega_left[k:j + 1] == plan.omega_right[k:j + 1]))
+
     def expected_wheels(self, k: int) -> tuple[float, float]:
         """The wheel speeds expected at the plan's sample ``k`` (0, 0 without a design)."""
         if self.expected is None:
