@@ -460,10 +460,10 @@ def test_the_pass_keeps_k_sigma_of_the_lateral_uncertainty_and_widens_as_it_grow
 
 def test_no_pass_is_made_anew_once_the_references_sent_have_begun_its_lane_change():
     """The references lead the plan (10 samples for this loop): once the last of them is
-    in the first arc, the wheels have been told to turn, so a grown uncertainty no longer
-    makes the pass anew, though the plan's own sample is still on the first straight (a
-    new plan starts parallel to the line, and its expected path would carry the turn
-    already sent)."""
+    in the first arc, the wheels have been told to turn, and from then on a grown
+    uncertainty does not make the pass anew, though the plan's own sample is still on the
+    first straight (a new plan starts parallel to the line, and its expected path would
+    carry the turn already sent)."""
     s = session(loops=False)
     for side in ('left', 'right'):
         s.set_wheel_loop(side, [0.0, 0.1], [1.0, -0.9], T, math.inf)
