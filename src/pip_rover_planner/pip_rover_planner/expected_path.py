@@ -67,9 +67,8 @@ class ExpectedPath:
     """The plan as the equalised wheels are expected to drive it, per sample from the plan's
     tick 0: wheel speeds (``target`` loop applied to the references the tracker sends, up
     to ``preview`` samples ahead of the plan (:func:`led_samples`), started in the steady
-    state of ``initial``),
-    body speed and poses (exact arcs of the trapezoid, as the plant and the odometry
-    integrate)."""
+    state of ``initial``), body speed and poses (exact arcs of the trapezoid, as the plant
+    and the odometry integrate)."""
 
     omega_left: NDArray[np.float64]
     omega_right: NDArray[np.float64]
