@@ -14,7 +14,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
 # scripts/test runs the suite in two pytest-xdist workers.  Each takes a band of its own
 # of the 100 domains, 50 apart, and a test's private domains lie inside its worker's
 # band (helpers.own_domain_env), so the two workers' graphs never discover each other.
-DOMAIN_BAND = 50
+from helpers import DOMAIN_BAND  # noqa: E402  (the band is stated once, in helpers)
 _worker = os.environ.get('PYTEST_XDIST_WORKER', '')
 if _worker:
     _base = int(os.environ['ROS_DOMAIN_ID'])

@@ -5,6 +5,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+#: The ROS domains of each pytest worker (conftest.py): a test's own domains are offsets
+#: 1 to DOMAIN_BAND - 1 from its worker's ROS_DOMAIN_ID.
+DOMAIN_BAND = 50
 
 
 def make_node(executor, cls, name, params=None, **kwargs):
@@ -60,9 +63,10 @@ def own_domain_env(offset: int) -> dict:
     this test process's nodes, live or just destroyed); discovery stays on this host.
 
     ``offset`` is 1 to 49, one per test (a graph's jobs take the next few): the domains
-    stay inside this pytest worker's band (conftest.DOMAIN_BAND)."""
-    if not 0 < offset < 50:
-        raise ValueError(f'own_domain_env: offset {offset} is outside 1..49, its worker\'s band')
+    stay inside this pytest worker's band (:data:`DOMAIN_BAND`)."""
+    if not 0 < offset < DOMAIN_BAND:
+        raise ValueError(f'own_domain_env: offset {offset} is outside 1..{DOMAIN_BAND - 1}, '
+                         'its worker\'s band')
     env = dict(os.environ)
     base = int(env['ROS_DOMAIN_ID'])
     env['ROS_DOMAIN_ID'] = str((base + offset - 1) % 100 + 1)

@@ -37,6 +37,12 @@ from .wheel_loops import WheelLoop
 
 
 # --- the references' lead on the plan ---------------------------------------------------------
+def straight_samples(plan: Plan) -> NDArray[np.bool_]:
+    """Per sample of ``plan``, whether it drives straight (both wheel references equal):
+    the samples a lead may skip without losing a turn."""
+    return plan.omega_left == plan.omega_right
+
+
 def led_samples(plan: Plan, preview: int, ticks: int) -> NDArray[np.int64]:
     """The plan's sample whose references each of ``ticks`` ticks sends: up to ``preview``
     samples ahead (the slower wheel loop's mean delay), so that the lagging wheels drive
@@ -49,7 +55,7 @@ def led_samples(plan: Plan, preview: int, ticks: int) -> NDArray[np.int64]:
     be lost from the heading; a skipped straight sample only moves the rover along
     sooner, and the expected path, made from the same references, knows it."""
     n = plan.t.size
-    straight = plan.omega_left == plan.omega_right
+    straight = straight_samples(plan)
     out = np.empty(ticks, dtype=np.int64)
     j, ahead, k = 0, 0, 0
     while k < ticks and ahead < preview and j < n - 1:        # the lead's build-up

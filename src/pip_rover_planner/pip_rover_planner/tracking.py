@@ -30,7 +30,7 @@ from pip_rover_common.kinematics import (
 )
 
 from .cascade import APPROACH_AIM, APPROACH_SPEED_FRACTION, TrackingConfig, TrackingDesign
-from .expected_path import ExpectedPath, led_samples
+from .expected_path import ExpectedPath, led_samples, straight_samples
 from .planner import Plan
 from .wheel_loops import SIDES, StreamFilter
 
@@ -217,10 +217,9 @@ class PlanTracker:
     def straight_ahead(self, k: int) -> bool:
         """Whether every sample from the plan's ``k`` up to the one tick ``k`` sends is on a
         straight: the wheels have been told no turn that the rover has not yet begun."""
-        plan = self.plan
         j = self.led_sample(k)
-        k = min(max(k, 0), plan.t.size - 1)
-        return bool(np.all(plan.omega_left[k:j + 1] == plan.omega_right[k:j + 1]))
+        k = min(max(k, 0), self.plan.t.size - 1)
+        return bool(np.all(straight_samples(self.plan)[k:j + 1]))
 
     def expected_wheels(self, k: int) -> tuple[float, float]:
         """The wheel speeds expected at the plan's sample ``k`` (0, 0 without a design)."""
