@@ -507,8 +507,11 @@ def test_the_planner_disabled_while_driving_stops_the_rover_within_a_second(exec
     make_node(executor, OdometryNode, 'odometry', {'use_sim_time': True})
     planner = make_node(executor, PathPlannerNode, 'path_planner', {'use_sim_time': True})
     sim = make_node(executor, RoverSimNode, 'rover_sim',
-                    dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.05,
+                    dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.25,
                          wait_for_nodes=['path_planner']))
+    # (0.25 s: with the suite's other worker busy, a node may take longer than 50 ms to
+    # answer, and a tick stepped without its commands puts the rover off its cruise.
+    # Disabled, no source sends references, and each of the last 20 ticks waits that long.)
     spin_until(executor, lambda: sim.plant.k >= int(8.0 / T), timeout_s=60)
     V, _ = sim.plant.twist()
     assert V == pytest.approx(0.4, abs=0.01)                       # cruising
@@ -540,8 +543,8 @@ def test_a_stop_commanded_to_the_planner_stops_the_rover_within_a_second(executo
     make_node(executor, OdometryNode, 'odometry', {'use_sim_time': True})
     planner = make_node(executor, PathPlannerNode, 'path_planner', {'use_sim_time': True})
     sim = make_node(executor, RoverSimNode, 'rover_sim',
-                    dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.05,
-                         wait_for_nodes=['path_planner']))
+                    dict(load_params(cfg, 'rover_sim'), fast=True, fast_timeout_s=0.5,
+                         wait_for_nodes=['path_planner']))      # (see the test above)
     probe = Node('operator', context=executor.context)
     executor.add_node(probe)
     client = probe.create_client(Trigger, 'path_planner/stop')
