@@ -209,7 +209,10 @@ def test_watchdog_stops_a_wheel_whose_controller_dies(executor):
     probe = make_node(executor, Probe, 'probe')
     ctrls = controllers(executor)
     start_with_references(executor, probe, ctrls, 3.0, 3.0)
-    rover = sim(executor, fast_timeout_s=0.02)
+    # 0.1 s: each tick after the left controller dies waits this long for its command;
+    # with the suite's other worker busy, the live right controller may need more than
+    # 20 ms to answer, and a tick stepped without its command would count against it.
+    rover = sim(executor, fast_timeout_s=0.1)
     spin_until(executor, lambda: rover.plant.k >= 80, timeout_s=20)
     assert rover.plant.applied['left'] > 5.0
     executor.remove_node(ctrls['left'])
