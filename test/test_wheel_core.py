@@ -470,3 +470,21 @@ def test_a_stop_puts_the_wheel_in_standstill_at_its_sample():
     (cmd,) = c.on_sample(0.0, 50 * T_NS, 50 * T_NS)
     assert not c.status.standstill
     assert cmd.u == pytest.approx(0.1036 * 3.0 / RPM, rel=1e-3)   # from rest: k_I (r - y)
+
+
+def test_a_design_asked_for_again_is_the_one_made_and_cannot_be_changed():
+    from pip_rover_control.tdc import lq_design
+    from pip_rover_control.wheel import build_design
+    model = TransferFunction(a=[-0.2507], b=[0.9572])
+    spec = DesignSpec(q=(700.0, 1.0), r=10.0)
+    first = build_design(model, spec)
+    again = build_design(TransferFunction(a=[-0.2507], b=[0.9572]), DesignSpec(q=(700.0, 1.0), r=10.0))
+    assert again is first
+    with pytest.raises(ValueError):
+        first.k[0] = 1.0                      # shared, so read-only
+    # Any difference in the model or the spec is a design of its own, made afresh.
+    other = build_design(TransferFunction(a=[-0.2507], b=[0.9573]), spec)
+    assert other is not first
+    assert not np.array_equal(other.k, first.k)
+    assert build_design(model, DesignSpec(q=(700.0, 1.0), r=11.0)) is not first
+    np.testing.assert_array_equal(first.k, lq_design(model, [700.0, 1.0], 10.0).k)

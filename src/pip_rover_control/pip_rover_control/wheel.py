@@ -139,8 +139,40 @@ class ControllerConfig:
         return Y_UNITS_TO_RAD_S[self.model.y_unit]
 
 
+#: The designs made so far, by model and spec (:func:`build_design`), at most
+#: :data:`DESIGNS_KEPT`: a design is a pure function of the two, and a robustness study
+#: builds the same two controllers for each of its hundreds of missions (the Riccati
+#: recursion and the step response took a tenth of a headless mission).
+_DESIGNS: dict[tuple, PIPDesign] = {}
+DESIGNS_KEPT = 32
+
+
+def _model_key(model: TransferFunction | None) -> tuple | None:
+    return None if model is None else (model.a.tobytes(), model.b.tobytes(), model.delay,
+                                       model.sample_time_s, model.y_unit, model.u_unit)
+
+
 def build_design(model: TransferFunction, spec: DesignSpec) -> PIPDesign:
-    """Make the gains ``spec`` asks for on ``model``; ValueError says why it cannot."""
+    """Make the gains ``spec`` asks for on ``model``; ValueError says why it cannot.
+
+    A design asked for again is the one made before (its arrays are read-only, as it is
+    shared)."""
+    key = (_model_key(model), spec.method, spec.q, spec.r, spec.poles, spec.gains,
+           _model_key(spec.match_model))
+    design = _DESIGNS.get(key)
+    if design is None:
+        design = _make_design(model, spec)
+        for a in (design.k, design.closed_loop_poles, design.P, design.metrics.y,
+                  design.metrics.u):
+            if a is not None:
+                a.setflags(write=False)
+        if len(_DESIGNS) >= DESIGNS_KEPT:
+            _DESIGNS.clear()
+        _DESIGNS[key] = design
+    return design
+
+
+def _make_design(model: TransferFunction, spec: DesignSpec) -> PIPDesign:
     if spec.method == 'lq':
         return lq_design(model, list(spec.q), spec.r)
     if spec.method == 'poles':

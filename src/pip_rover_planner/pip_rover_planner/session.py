@@ -476,7 +476,8 @@ class PlanSession:
         st = self.status
         wanted = (st.pose_problem if self.tracking.mode == 'closed_loop'
                   and st.phase in ('plan', 'approach') else '')
-        if problem_kind(wanted) != problem_kind(self._reported_problem):
+        if (wanted != self._reported_problem
+                and problem_kind(wanted) != problem_kind(self._reported_problem)):
             if wanted:
                 self._say(WARN, f'tracking falls back to open loop: {wanted}')
             elif self._reported_problem:

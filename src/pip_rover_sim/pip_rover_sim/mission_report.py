@@ -449,16 +449,27 @@ def stop_reason(plan_status: Mapping[str, Any]) -> str:
 def cross_track(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Each point's distance to the polyline ``path`` (the true rover against its plan)."""
     # By components, not einsum and linalg.norm over (n, m, 2) arrays: the same sums in
-    # the same order (the same distances to the bit), without the pairs' temporaries.
+    # the same order (the same distances to the bit), in place, without the pairs'
+    # temporaries; the root of the smallest square only (the root is monotonic).
     ax, ay = path[:-1, 0], path[:-1, 1]
     bx, by = path[1:, 0] - ax, path[1:, 1] - ay
     denom = np.maximum(bx * bx + by * by, 1e-300)
     out = np.empty(points.shape[0])
     for i in range(0, points.shape[0], 512):          # blocks: bounded memory
         qx, qy = points[i:i + 512, 0, None], points[i:i + 512, 1, None]
-        t = np.clip(((qx - ax) * bx + (qy - ay) * by) / denom, 0.0, 1.0)
-        dx, dy = qx - (ax + t * bx), qy - (ay + t * by)
-        out[i:i + 512] = np.sqrt(dx * dx + dy * dy).min(axis=1)
+        t = (qx - ax) * bx
+        t += (qy - ay) * by
+        t /= denom
+        np.clip(t, 0.0, 1.0, out=t)
+        dx, dy = t * bx, t * by                       # the nearest point, less the vertex
+        dx += ax
+        dy += ay
+        np.subtract(qx, dx, out=dx)
+        np.subtract(qy, dy, out=dy)
+        dx *= dx
+        dy *= dy
+        dx += dy
+        out[i:i + 512] = np.sqrt(dx.min(axis=1))
     return out
 
 

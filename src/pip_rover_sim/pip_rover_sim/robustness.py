@@ -429,11 +429,23 @@ def report(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Path, t
     return stats
 
 
+def log_axis(ax, which: str) -> None:
+    """A log scale labelled in plain numbers (0.01, 0.1, 1), without minor ticks: the
+    default's 10^x labels go through mathtext and its minor ticks are artists of their
+    own, and the two took most of a study's plotting time."""
+    from matplotlib import ticker
+    axis = ax.xaxis if which == 'x' else ax.yaxis
+    (ax.set_xscale if which == 'x' else ax.set_yscale)('log')
+    axis.set_major_formatter(ticker.FuncFormatter(lambda value, _pos: f'{value:g}'))
+    axis.set_minor_locator(ticker.NullLocator())
+
+
 def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Path,
                title: str) -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
     from matplotlib.patches import Polygon
     ran = [r for r in rows if r['outcome'] in ('pass', 'fail')]
     if not ran:
@@ -443,7 +455,7 @@ def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Pat
     bins = np.logspace(np.log10(err.min()) - 0.1, np.log10(max(err.max(), tol.position_m)) + 0.1, 30)
     ax.hist(err, bins=bins, color='C0', edgecolor='k', lw=0.5)
     ax.axvline(tol.position_m, color='r', ls='--', label=f'tolerance {tol.position_m:g} m')
-    ax.set_xscale('log')
+    log_axis(ax, 'x')
     ax.set_xlabel('true final position error [m]')
     ax.set_ylabel('runs')
     ax.set_title(f'{title}: final position error, {len(ran)} runs')
@@ -462,7 +474,7 @@ def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Pat
         ax.scatter(x[ok], err[ok], s=10, c='C0', label='pass')
         ax.scatter(x[~ok], err[~ok], s=12, c='r', label='fail')
         ax.axhline(tol.position_m, color='k', ls='--', lw=0.8)
-        ax.set_yscale('log')
+        log_axis(ax, 'y')
         ax.set_xlabel(key)
         ax.set_ylabel('final position error [m]')
         ax.grid(alpha=0.3)
@@ -475,12 +487,14 @@ def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Pat
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(10, 4.5))
+    # One collection for the passes and one for the failures (drawn over them): a line
+    # artist for each of hundreds of runs costs more to make than to draw.
+    for failed, style in ((False, {'colors': 'C0', 'linewidths': 0.5, 'alpha': 0.35}),
+                          (True, {'colors': 'r', 'linewidths': 0.8, 'alpha': 0.9})):
+        ax.add_collection(LineCollection(
+            [r['_trajectory'] for r in ran if (r['outcome'] == 'fail') == failed], **style))
     drawn = set()
-    for r in sorted(ran, key=lambda r: r['outcome'] == 'fail'):
-        xy = np.asarray(r['_trajectory'])
-        failed = r['outcome'] == 'fail'
-        ax.plot(xy[:, 0], xy[:, 1], color='r' if failed else 'C0', lw=0.8 if failed else 0.5,
-                alpha=0.9 if failed else 0.35)
+    for r in ran:
         if r.get('_obstacle') and tuple(map(tuple, r['_obstacle'])) not in drawn:
             drawn.add(tuple(map(tuple, r['_obstacle'])))
             ax.add_patch(Polygon(np.asarray(r['_obstacle']), closed=True, fill=len(drawn) == 1,
@@ -539,7 +553,7 @@ def compare(rows: dict[str, list[dict]], stats: dict[str, dict], out: Path,
     data = [[max(r['true_final_position_error_m'], 1e-6) for r in by_run[n].values()] for n in names]
     a1.boxplot(data, vert=False, whis=(0, 100))
     a1.set_yticks(range(1, len(names) + 1), names)
-    a1.set_xscale('log')
+    log_axis(a1, 'x')
     a1.axvline(tol.position_m, color='r', ls='--', lw=1)
     a1.set_xlabel('true final position error [m] (whiskers: min and max)')
     a1.invert_yaxis()
