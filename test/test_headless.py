@@ -178,3 +178,23 @@ def test_a_mission_that_stops_short_says_why_and_does_not_count_as_finished(tmp_
     assert Tolerances().judge(summary)['finished'] is False
     line = mission.plan_line({'status': 'stop', 'length_m': 1.0}, 20, summary, None)
     assert line.endswith('stopped short of the goal: ' + summary['stop_reason'])
+
+
+def test_a_wheel_still_turning_at_the_goal_is_stopped_there(tmp_path):
+    """Motors with a 4.5 % dead zone and a right motor 8 % weaker than its model (a draw of
+    the 200-run study): the pose reaches the goal while the wheel loops' tail still
+    turns the wheels, and the tail is cut there with a stop, on which the controllers
+    drive 0 at once. Tracking the zero reference down through the paper's right loop
+    (5 s to settle) instead carried the rover 5.3 cm past the goal."""
+    from pip_rover_sim import mission
+    gaps = {'left.gain_mismatch': 0.988, 'right.gain_mismatch': 0.919,
+            'left.pole_mismatch': 0.922, 'right.pole_mismatch': 0.814, 'dead_zone_percent': 4.5}
+    setup = mission.prepare(ROOT / 'config' / 'rover.yaml',
+                            {'rover_sim': gaps, 'path_planner': {'obstacle.x': 8.44,
+                                                                 'obstacle.y': 0.33,
+                                                                 'obstacle.size': 1.43}},
+                            tmp_path)
+    rec, summary = _headless(setup, None)
+    past = rec.col('true_x').max() - 20.0
+    assert past < 0.03, past
+    assert summary['true_final_position_error_m'] < 0.05

@@ -205,9 +205,11 @@ def test_lag_trimmed_plan_expected_path_ends_at_the_goal():
     np.testing.assert_allclose(exp.omega_left, want, atol=1e-12)
 
 
-def _mission(tracker_cfg=TrackingConfig(), gains=(1.0, 1.0), pose_hook=None, n=3000, on_tick=None):
+def _mission(tracker_cfg=TrackingConfig(), gains=(1.0, 1.0), pose_hook=None, n=3000, on_tick=None,
+             outputs=None):
     """rover_sim's plant under the paper's PIP laws, the tracker closing the pose loop on
-    the true pose one sample late (as in lock step)."""
+    the true pose one sample late (as in lock step); ``outputs``: a list that takes each
+    tick's TrackerOutput."""
     cfg = PlannerConfig(geometry=G, tracking_budget_m=tracker_cfg.max_cross_track_m)
     design = design_tracking(LOOPS, tracker_cfg, cfg.cruise_speed_m_s)
     obs = Obstacle.cube(10.0, 0.3, 2.0)
@@ -226,6 +228,8 @@ def _mission(tracker_cfg=TrackingConfig(), gains=(1.0, 1.0), pose_hook=None, n=3
             on_tick(k, tr, design)
         out = tr.step(k, *((prev, '') if pose_hook is None else pose_hook(k, prev)))
         refs.append((out.omega_left, out.omega_right))
+        if outputs is not None:
+            outputs.append(out)
         weights.append(tr.status.weight)
         prev = PoseSample(plant.pose, k)          # the pose of sample k, used at tick k + 1
         y = plant.measured
@@ -295,9 +299,10 @@ def test_at_rest_the_tracker_turns_only_where_the_turn_is_above_the_wheel_noise(
 def test_past_the_goal_in_the_loops_tail_the_references_drop_to_zero_at_once(past_m):
     """After the plan, while the wheel loops' tail is still expected to carry the rover,
     a pose at or past the goal along the track ends the tail: both references are 0
-    from the next tick (the rover settles where it is); without it (None) the tail
-    runs on to the end of the expected path."""
-    ticks = []
+    from the next tick (the rover settles where it is), and that tick's go out as a stop
+    (the controllers drive 0 at once, rather than track 0 down through their loops);
+    without it (None) the tail runs on to the end of the expected path, with no stop."""
+    ticks, outs = [], []
 
     def hook(k, prev):
         tr = hook.tr
@@ -312,13 +317,16 @@ def test_past_the_goal_in_the_loops_tail_the_references_drop_to_zero_at_once(pas
         if tr.status.phase == 'approach' and k < tr.expected.samples:
             ticks.append(k)
     hook.tr = None
-    tr, _, _, refs, _ = _mission(pose_hook=hook, on_tick=on_tick)
+    tr, _, _, refs, _ = _mission(pose_hook=hook, on_tick=on_tick, outputs=outs)
     tail = refs[ticks[0] + 1:tr.expected.samples]
     assert tail.size > 20                                  # samples of the tail, not none
+    stops = [k for k, out in enumerate(outs) if out.stop]
     if past_m is None:
         assert np.all(tail > 0.0)                          # the loops' tail, to the end
+        assert stops == []
     else:
         assert np.all(tail == 0.0) and tr.status.phase == 'done'
+        assert stops == [ticks[0]]                         # the tick of the cut, and no other
 
 
 def test_open_loop_is_the_paper_and_misses():

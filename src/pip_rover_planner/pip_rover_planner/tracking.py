@@ -172,6 +172,7 @@ class PlanTracker:
         self._creep: bool = True                   # the final approach's two corrections
         self._turn: float | None = None
         self._past_goal = False                    # the expected motion cut short at the goal
+        self._stop_at_cut = False                  # ... on this tick: a stop goes out
 
     def reconfigure(self, design: TrackingDesign | None, config: TrackingConfig) -> None:
         """New gains or settings.  A prefilter that changes (new wheel loops: a live
@@ -252,7 +253,7 @@ class PlanTracker:
         self.status.phase = 'plan'
         self._settled = 0
         self._creep, self._turn = True, None
-        self._past_goal = False
+        self._past_goal = self._stop_at_cut = False
         self.status.goal_reached = None
         self.status.stop_reason = ''
         self._stop_from = None
@@ -309,8 +310,16 @@ class PlanTracker:
         the tail ends at the goal and this does not happen before it; with noise the
         tail's speeds sink below the tachometer noise, and what the loops make of them
         (the noise rectified by the clip at 0) would carry the rover past the goal,
-        which wheels that do not reverse cannot undo."""
-        self._past_goal = True
+        which wheels that do not reverse cannot undo.
+
+        That tick's references go out as a stop, on which the controllers drive 0 at
+        once: a zero reference alone is tracked down through the closed loops, and the
+        paper's right loop takes 5 s to settle, over which a wheel still turning at the
+        goal carried the rover centimetres past it (a motor with a dead zone, left at its
+        speed by a model gain too high).  The settling that follows starts each wheel
+        from rest: a zero reference holds a wheel at standstill, and the turn's outer
+        wheel leaves it."""
+        self._past_goal = self._stop_at_cut = True
         for f in self._filters.values():
             f.reset(0.0)
 
@@ -411,6 +420,9 @@ class PlanTracker:
             out_l = out_r = 0.0
         lo = cfg.min_wheel_speed_rad_s
         out_l, out_r = min(max(out_l, lo), self.hi), min(max(out_r, lo), self.hi)
+        if self._stop_at_cut:                      # the tail cut at the goal (_cut_at_goal)
+            self._stop_at_cut = False
+            return TrackerOutput(0.0, 0.0, finished=False, replan=replan, stop=True)
         return TrackerOutput(out_l, out_r, finished=st.phase == 'done' and out_l == out_r == 0.0,
                              replan=replan)
 

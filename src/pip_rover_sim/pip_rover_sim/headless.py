@@ -260,7 +260,7 @@ class HeadlessMission:
             log.plan_rows[refs.stamp_ns] = refs.plan
             for side, w in (('left', refs.omega_left), ('right', refs.omega_right)):
                 self._commands(side, self.controllers[side].on_reference(
-                    w, refs.stamp_ns, stamp, PLANNER))
+                    w, refs.stamp_ns, stamp, PLANNER, refs.stop))
         self._flush()
         if not self.loop.answered:
             raise RuntimeError(f'sample {k}: a controller did not answer (its reference for '
