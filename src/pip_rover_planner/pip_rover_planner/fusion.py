@@ -38,6 +38,7 @@ Joseph form, so the covariance stays symmetric and positive definite.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -52,6 +53,14 @@ from pip_rover_common.kinematics import NO_HEADING_VARIANCE, DriveGeometry, Pose
 from pip_rover_common.params import check, setting, shared
 
 from .odometry import WHEEL_SPEED_NOISE, WheelNoise, planar_block, planar_pose_covariance
+
+@functools.lru_cache(maxsize=16)
+def gate_threshold(probability: float, dof: int) -> float:
+    """The chi-square quantile of ``probability`` for ``dof`` degrees of freedom: the
+    gate on a fix's squared Mahalanobis distance.  Kept once computed: scipy's quantile
+    takes about 0.1 ms a call, and every fix of a kind asks for the same one."""
+    return float(scipy.stats.chi2.ppf(probability, dof))
+
 
 #: A run of gated fixes spanning this long (s of fix time) is reported as WARN ...
 GATED_WARN_S = 5.0
@@ -342,7 +351,7 @@ class PoseFusion:
         S = Hm @ P @ Hm.T + fix.covariance
         nis = float(nu @ np.linalg.solve(S, nu))
         self.stats.last_nis = nis
-        if nis > scipy.stats.chi2.ppf(self.config.gate_probability, m):
+        if nis > gate_threshold(self.config.gate_probability, m):
             return None
         K = np.linalg.solve(S, Hm @ P).T          # P H' S^-1 (S symmetric)
         s1 = s + K @ nu
