@@ -75,7 +75,9 @@ def write_page(name: str, result: dict, tables: str = '') -> Path:
     DOCS.mkdir(parents=True, exist_ok=True)
     now = datetime.datetime.now(datetime.timezone.utc)
     end = os.getloadavg()
-    command = 'scripts/bench ' + ' '.join([name, *sys.argv[1:]])
+    # The bench's own name (a page's name may differ: ``robustness --noise`` writes
+    # robustness_noise), so that the command shown is one that runs.
+    command = 'scripts/bench ' + ' '.join([Path(sys.argv[0]).stem, *sys.argv[1:]])
     lines = [f'# Benchmark: {name}', '',
              f'Written by `{command}` on {now:%Y-%m-%d %H:%M} UTC.', '',
              f'Host: {os.cpu_count()} cores ({_cpu()}), Python {platform.python_version()}; '

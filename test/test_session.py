@@ -240,7 +240,7 @@ def test_disabled_it_answers_nothing_and_enabled_it_plans_anew_at_rest():
     s.set_enabled(False)
     assert s.state() == ('info', 'disabled: stopping')
     out = rover.step()                         # one stop (the controllers drive 0 at once) ...
-    assert out.stop and (out.omega_left, out.omega_right) == (0.0, 0.0)
+    assert out.stop == (True, True) and (out.omega_left, out.omega_right) == (0.0, 0.0)
     assert s.state() == ('info', 'disabled')
     rover.run(5)
     seen = rover.pose
@@ -263,13 +263,13 @@ def test_a_commanded_stop_sends_stops_at_once_and_ends_the_plan_as_stopped():
     assert s.commanded_stop()[0]
     assert ('info', f'stopping the rover: {COMMANDED_STOP}') in logged(s)
     outs = [rover.step() for _ in range(5)]
-    assert all(o.stop and (o.omega_left, o.omega_right) == (0.0, 0.0) for o in outs)
+    assert all(o.stop == (True, True) and (o.omega_left, o.omega_right) == (0.0, 0.0) for o in outs)
     assert s.state() == ('info', f'stopped: {COMMANDED_STOP}')
     s.set_enabled(False)
     assert s.commanded_stop() == (False, 'disabled: the planner is not driving')
     s.set_enabled(True)                                        # plans anew, at rest
     out = rover.step()
-    assert not out.stop and s.status.phase == 'plan'
+    assert out.stop == (False, False) and s.status.phase == 'plan'
 
 
 def test_a_parameter_change_is_checked_whole_and_applied_with_or_without_a_plan():

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
+from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose, wrap_angle
 from pip_rover_control.tdc import ActuatorLimits, PIPLaw, closed_loop_tf, lq_design
 from pip_rover_control.tdc.model import Y_UNITS_TO_RAD_S
 from pip_rover_planner.planner import Obstacle, PlannerConfig, plan_path
@@ -320,13 +320,51 @@ def test_past_the_goal_in_the_loops_tail_the_references_drop_to_zero_at_once(pas
     tr, _, _, refs, _ = _mission(pose_hook=hook, on_tick=on_tick, outputs=outs)
     tail = refs[ticks[0] + 1:tr.expected.samples]
     assert tail.size > 20                                  # samples of the tail, not none
-    stops = [k for k, out in enumerate(outs) if out.stop]
+    stops = [(k, out.stop) for k, out in enumerate(outs) if any(out.stop)]
     if past_m is None:
         assert np.all(tail > 0.0)                          # the loops' tail, to the end
         assert stops == []
     else:
         assert np.all(tail == 0.0) and tr.status.phase == 'done'
-        assert stops == [ticks[0]]                         # the tick of the cut, and no other
+        # The tick of the cut, and no other; both wheels, as the goal's heading needs no
+        # turn on the spot here.
+        assert stops == [(ticks[0], (True, True))]
+
+
+def test_a_turn_on_the_spot_after_a_cut_tail_is_a_stop_for_the_inner_wheel_then_both():
+    """Past the goal with the heading 2 degrees off (the pose as an estimate would give it):
+    the tail is cut, and on that tick the inner wheel of the turn on the spot gets its 0
+    as a stop while the outer one starts the turn from its loop's state; the turn ends,
+    within half the heading tolerance, with a stop of both (the outer wheel may still run
+    at the tail's speed, which would carry the turn on)."""
+    off = math.radians(2.0)
+    outs, ticks = [], []
+
+    def hook(k, prev):
+        tr = hook.tr
+        if prev is None or tr is None or tr.status.phase != 'approach':
+            return prev, ''
+        g, p = tr.goal, prev.pose
+        return PoseSample(Pose2D(g.x + 0.05 * math.cos(g.yaw), g.y + 0.05 * math.sin(g.yaw),
+                                 p.yaw + off), prev.j), ''
+
+    def on_tick(k, tr, design):
+        hook.tr = tr
+        if tr.status.phase == 'approach':
+            ticks.append(k)
+    hook.tr = None
+    tr, plant, goal, refs, _ = _mission(pose_hook=hook, on_tick=on_tick, outputs=outs)
+    stops = [(k, out.stop) for k, out in enumerate(outs) if any(out.stop)]
+    assert len(stops) == 2, stops
+    (cut, first), (end, second) = stops
+    assert cut == ticks[0]
+    # The estimate's heading is 2 degrees left of the goal's: the turn is to the right,
+    # on the right wheel; the left (outer) one turns.
+    assert first == (False, True) and refs[cut, 0] > 0.0
+    assert second == (True, True) and end > cut + 1 and np.all(refs[cut + 1:end, 0] > 0.0)
+    assert np.all(refs[end:] == 0.0) and tr.status.phase == 'done'
+    turned = math.degrees(wrap_angle(goal.yaw - plant.pose.yaw))
+    assert 1.0 < turned < 2.5, turned       # the estimate's 2 degrees, less the aim
 
 
 def test_open_loop_is_the_paper_and_misses():

@@ -193,11 +193,11 @@ class PathPlannerNode(Node):
         self._status_pub.publish(session_status(self.session, self.frame_id, self._stamp_ns()))
 
     def _publish_references(self, stamp_ns: int, wl: float, wr: float, *,
-                            stop: bool = False) -> None:
-        """Both wheels' references for the sample stamped ``stamp_ns`` (``stop``: as a
-        stop), and the two-wheel copy for recorders."""
-        out = self._stop_msgs if stop else self._ref_msgs
-        for side, w in (('left', wl), ('right', wr)):
+                            stop: tuple[bool, bool] = (False, False)) -> None:
+        """Both wheels' references for the sample stamped ``stamp_ns`` (``stop``: which of
+        them as a stop, left and right), and the two-wheel copy for recorders."""
+        for side, w, as_stop in (('left', wl, stop[0]), ('right', wr, stop[1])):
+            out = self._stop_msgs if as_stop else self._ref_msgs
             self._ref_pubs[side].publish(out[side](stamp_ns, w))
         js = JointState()
         js.header.stamp = msgs.ns_to_stamp(stamp_ns)

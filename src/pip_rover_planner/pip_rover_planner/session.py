@@ -40,7 +40,7 @@ from .cascade import TrackingConfig, TrackingDesign, design_tracking
 from .expected_path import lag_trimmed_plan
 from .odometry import lateral_variance_ahead, planar_block
 from .planner import Obstacle, Plan, PlannerConfig, PlanningError, plan_path
-from .tracking import PlanTracker, PoseSample
+from .tracking import BOTH_STOP, NO_STOP, PlanTracker, PoseSample
 from .wheel_loops import SIDES, TrackingError, WheelLoop
 
 #: Where a plan's start came from (the values of PlanStatus.start_source).
@@ -114,9 +114,10 @@ class References:
     omega_left: float
     omega_right: float
     plan: tuple[float, float, float, float, float]
-    #: A stop (both 0): the controllers drive 0 at once (the planner disabled while
-    #: driving, or a commanded stop).
-    stop: bool = False
+    #: Which wheels' references are stops, (left, right): each 0, on which its
+    #: controller drives 0 at once (both: the planner disabled while driving, or a
+    #: commanded stop; one: the wheel loops' tail cut at the goal, PlanTracker).
+    stop: tuple[bool, bool] = NO_STOP
 
 
 @dataclass
@@ -278,7 +279,7 @@ class PlanSession:
                 return None
             self._stop_owed = False              # one stop, then silent
             self.stamp_ns = stamp_ns + self.period_ns
-            return References(self.stamp_ns, 0.0, 0.0, self.plan_at(self._k), stop=True)
+            return References(self.stamp_ns, 0.0, 0.0, self.plan_at(self._k), stop=BOTH_STOP)
         if usable and uncertainty is not None:
             self._note_variance(stamp_ns, uncertainty)
         if not self.start_source:

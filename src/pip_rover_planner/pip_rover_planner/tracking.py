@@ -122,17 +122,21 @@ def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_fr
     return ''
 
 
+#: Which wheels' references are stops, (left, right): none, or both.
+NO_STOP, BOTH_STOP = (False, False), (True, True)
+
+
 @dataclass
 class TrackerOutput:
     """One tick's references; ``finished``: 0 for good; ``replan``: why the plan should be
-    made anew from the pose just tracked ('' if not); ``stop``: the references are a stop
-    (both 0, on which the controllers drive 0 at once)."""
+    made anew from the pose just tracked ('' if not); ``stop``: which wheels' references
+    are stops, (left, right) (each 0, on which its controller drives 0 at once)."""
 
     omega_left: float
     omega_right: float
     finished: bool
     replan: str = ''
-    stop: bool = False
+    stop: tuple[bool, bool] = NO_STOP
 
 
 class PlanTracker:
@@ -312,13 +316,16 @@ class PlanTracker:
         (the noise rectified by the clip at 0) would carry the rover past the goal,
         which wheels that do not reverse cannot undo.
 
-        That tick's references go out as a stop, on which the controllers drive 0 at
-        once: a zero reference alone is tracked down through the closed loops, and the
-        paper's right loop takes 5 s to settle, over which a wheel still turning at the
-        goal carried the rover centimetres past it (a motor with a dead zone, left at its
-        speed by a model gain too high).  The settling that follows starts each wheel
-        from rest: a zero reference holds a wheel at standstill, and the turn's outer
-        wheel leaves it."""
+        On that tick each wheel whose reference is 0 gets it as a stop, on which its
+        controller drives 0 at once: a zero reference alone is tracked down through the
+        closed loop, and the paper's right loop takes 5 s to settle, over which a wheel
+        still turning at the goal carried the rover centimetres past it (a motor with a
+        dead zone, left at its speed by a model gain too high).  A zero reference then
+        holds the wheel at standstill.  The outer wheel of a turn on the spot keeps its
+        loop's state: started from rest, a turn slow enough for the loops' lag waits on
+        a motor's dead zone for as long as the integral takes to cross it (20 s for
+        3.8 %).  That wheel may still run at the tail's speed, so the turn ends the same
+        way (:meth:`_settle` calls this again): both references 0, as stops."""
         self._past_goal = self._stop_at_cut = True
         for f in self._filters.values():
             f.reset(0.0)
@@ -372,6 +379,8 @@ class PlanTracker:
         aim = max(APPROACH_AIM * cfg.yaw_goal_tolerance_rad, noisy)
         if self._turn and (abs(eth) <= aim or math.copysign(1.0, eth) != self._turn):
             self._turn = 0.0
+            if self._past_goal:
+                self._cut_at_goal()        # ended as the tail was: with stops
         self._correction = (0.0, self.design.bandwidth_rad_s * math.sin(eth) if self._turn else 0.0)
         return ex, ey, eth
 
@@ -420,11 +429,12 @@ class PlanTracker:
             out_l = out_r = 0.0
         lo = cfg.min_wheel_speed_rad_s
         out_l, out_r = min(max(out_l, lo), self.hi), min(max(out_r, lo), self.hi)
+        stop = NO_STOP
         if self._stop_at_cut:                      # the tail cut at the goal (_cut_at_goal)
             self._stop_at_cut = False
-            return TrackerOutput(0.0, 0.0, finished=False, replan=replan, stop=True)
+            stop = (out_l == 0.0, out_r == 0.0)
         return TrackerOutput(out_l, out_r, finished=st.phase == 'done' and out_l == out_r == 0.0,
-                             replan=replan)
+                             replan=replan, stop=stop)
 
     def _goal_check(self, pose: PoseSample | None, fraction: float = 1.0) -> bool | None:
         """Within ``fraction`` of the goal tolerances (None: no pose to tell)."""
@@ -465,7 +475,8 @@ class PlanTracker:
         hold exactly 0 once both references are below 1e-4 rad/s."""
         self.status.weight = 0.0
         if self._stopped:
-            return TrackerOutput(0.0, 0.0, finished=True, stop=self._halted)
+            return TrackerOutput(0.0, 0.0, finished=True,
+                                 stop=BOTH_STOP if self._halted else NO_STOP)
         v0, w0 = self._stop_from
         v1 = max(0.0, v0 - self.max_accel * self.T)
         w1 = w0 * (v1 / v0) if v0 > 0 else 0.0

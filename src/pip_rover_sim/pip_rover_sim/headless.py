@@ -258,9 +258,10 @@ class HeadlessMission:
         if refs is not None:
             log.ref_rows[refs.stamp_ns] = (refs.omega_left, refs.omega_right)
             log.plan_rows[refs.stamp_ns] = refs.plan
-            for side, w in (('left', refs.omega_left), ('right', refs.omega_right)):
+            for side, w, stop in (('left', refs.omega_left, refs.stop[0]),
+                                  ('right', refs.omega_right, refs.stop[1])):
                 self._commands(side, self.controllers[side].on_reference(
-                    w, refs.stamp_ns, stamp, PLANNER, refs.stop))
+                    w, refs.stamp_ns, stamp, PLANNER, stop))
         self._flush()
         if not self.loop.answered:
             raise RuntimeError(f'sample {k}: a controller did not answer (its reference for '
