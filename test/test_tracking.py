@@ -334,9 +334,10 @@ def test_past_the_goal_in_the_loops_tail_the_references_drop_to_zero_at_once(pas
 def test_a_turn_on_the_spot_after_a_cut_tail_is_a_stop_for_the_inner_wheel_then_both():
     """Past the goal with the heading 2 degrees off (the pose as an estimate would give it):
     the tail is cut, and on that tick the inner wheel of the turn on the spot gets its 0
-    as a stop while the outer one starts the turn from its loop's state; the turn ends,
-    within half the heading tolerance, with a stop of both (the outer wheel may still run
-    at the tail's speed, which would carry the turn on)."""
+    as a stop while the outer one starts the turn from its loop's state; from its aim
+    (half the heading tolerance) the turn coasts on, and where it passes the goal heading
+    it is stopped, both wheels (the outer one may still run at the tail's speed, which
+    would carry the turn on)."""
     off = math.radians(2.0)
     outs, ticks = [], []
 
@@ -364,7 +365,8 @@ def test_a_turn_on_the_spot_after_a_cut_tail_is_a_stop_for_the_inner_wheel_then_
     assert second == (True, True) and end > cut + 1 and np.all(refs[cut + 1:end, 0] > 0.0)
     assert np.all(refs[end:] == 0.0) and tr.status.phase == 'done'
     turned = math.degrees(wrap_angle(goal.yaw - plant.pose.yaw))
-    assert 1.0 < turned < 2.5, turned       # the estimate's 2 degrees, less the aim
+    # The estimate's 2 degrees, and a little past them: stopped at the aim, 1.75.
+    assert 1.9 < turned < 2.3, turned
 
 
 def test_open_loop_is_the_paper_and_misses():

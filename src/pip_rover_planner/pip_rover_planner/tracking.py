@@ -175,6 +175,7 @@ class PlanTracker:
         self._settled = 0
         self._creep: bool = True                   # the final approach's two corrections
         self._turn: float | None = None
+        self._coast = 0.0                           # a turn past its aim, coasting on (_settle)
         self._past_goal = False                    # the expected motion cut short at the goal
         self._stop_at_cut = False                  # ... on this tick: a stop goes out
 
@@ -256,7 +257,7 @@ class PlanTracker:
                 self._filters[s].reset(w)
         self.status.phase = 'plan'
         self._settled = 0
-        self._creep, self._turn = True, None
+        self._creep, self._turn, self._coast = True, None, 0.0
         self._past_goal = self._stop_at_cut = False
         self.status.goal_reached = None
         self.status.stop_reason = ''
@@ -324,8 +325,9 @@ class PlanTracker:
         holds the wheel at standstill.  The outer wheel of a turn on the spot keeps its
         loop's state: started from rest, a turn slow enough for the loops' lag waits on
         a motor's dead zone for as long as the integral takes to cross it (20 s for
-        3.8 %).  That wheel may still run at the tail's speed, so the turn ends the same
-        way (:meth:`_settle` calls this again): both references 0, as stops."""
+        3.8 %).  That wheel may still run at the tail's speed, so the turn, which coasts
+        on from its aim, is stopped the same way where it passes the goal heading
+        (:meth:`_settle` calls this again): both references 0, as stops."""
         self._past_goal = self._stop_at_cut = True
         for f in self._filters.values():
             f.reset(0.0)
@@ -378,9 +380,17 @@ class PlanTracker:
                               / (self.geometry.track_m * self.design.bandwidth_rad_s)))
         aim = max(APPROACH_AIM * cfg.yaw_goal_tolerance_rad, noisy)
         if self._turn and (abs(eth) <= aim or math.copysign(1.0, eth) != self._turn):
+            passed = math.copysign(1.0, eth) != self._turn
+            # After a cut tail the outer wheel may still run at the tail's speed: from its
+            # aim the turn coasts on toward the goal heading, and is stopped where it
+            # passes it, as the tail was (_cut_at_goal).
+            self._coast = self._turn if self._past_goal and not passed else 0.0
             self._turn = 0.0
-            if self._past_goal:
-                self._cut_at_goal()        # ended as the tail was: with stops
+            if self._past_goal and passed:
+                self._cut_at_goal()
+        elif self._coast and math.copysign(1.0, eth) != self._coast:
+            self._coast = 0.0
+            self._cut_at_goal()
         self._correction = (0.0, self.design.bandwidth_rad_s * math.sin(eth) if self._turn else 0.0)
         return ex, ey, eth
 
