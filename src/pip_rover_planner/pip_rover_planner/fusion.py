@@ -54,6 +54,7 @@ from pip_rover_common.params import check, setting, shared
 
 from .odometry import WHEEL_SPEED_NOISE, WheelNoise, planar_block, planar_pose_covariance
 
+
 @functools.lru_cache(maxsize=16)
 def gate_threshold(probability: float, dof: int) -> float:
     """The chi-square quantile of ``probability`` for ``dof`` degrees of freedom: the

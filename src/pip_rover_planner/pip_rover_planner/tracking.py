@@ -320,7 +320,7 @@ class PlanTracker:
         On that tick each wheel whose reference is 0 gets it as a stop, on which its
         controller drives 0 at once: a zero reference alone is tracked down through the
         closed loop, and the paper's right loop takes 5 s to settle, over which a wheel
-        still turning at the goal carried the rover centimetres past it (a motor with a
+        still turning at the goal carries the rover centimetres past it (a motor with a
         dead zone, left at its speed by a model gain too high).  A zero reference then
         holds the wheel at standstill.  The outer wheel of a turn on the spot keeps its
         loop's state: started from rest, a turn slow enough for the loops' lag waits on
