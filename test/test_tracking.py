@@ -295,6 +295,34 @@ def test_at_rest_the_tracker_turns_only_where_the_turn_is_above_the_wheel_noise(
         assert abs(math.degrees(plant.pose.yaw - goal.yaw)) < 0.5     # where it stood
 
 
+def test_after_a_cut_tail_the_tracker_turns_under_the_wheel_noise_too():
+    """The case the rule above leaves be (1 degree off, a turn for less than 2 asked below
+    the wheel noise), but with the pose past the goal in the loops' tail: the tail is cut
+    and the inner wheel stands at a stop, its controller driving 0 whatever its tachometer
+    says, so nothing rectifies the noise into creep, and the turn is made."""
+    seen, outs = [], []
+
+    def hook(k, prev):
+        tr = hook.tr
+        if prev is None or tr is None or tr.status.phase != 'approach':
+            return prev, ''
+        noise = (math.sin(math.radians(2.0)) * G.track_m
+                 * tr.design.bandwidth_rad_s / G.wheel_radius_m)
+        g, p = tr.goal, prev.pose
+        return PoseSample(Pose2D(g.x + 0.05 * math.cos(g.yaw), g.y + 0.05 * math.sin(g.yaw),
+                                 p.yaw - math.radians(1.0)), prev.j, noise), ''
+
+    def on_tick(k, tr, design):
+        hook.tr = tr
+        if tr.status.phase == 'approach':
+            seen.append(tr._correction[1])
+    hook.tr = None
+    tr, _, _, _, _ = _mission(pose_hook=hook, on_tick=on_tick, outputs=outs)
+    assert tr.status.phase == 'done'
+    assert max(abs(w) for w in seen) > 1e-3                           # it turned
+    assert [o.stop for o in outs if any(o.stop)] == [(True, False), (True, True)]
+
+
 @pytest.mark.parametrize('past_m', [0.05, None])
 def test_past_the_goal_in_the_loops_tail_the_references_drop_to_zero_at_once(past_m):
     """After the plan, while the wheel loops' tail is still expected to carry the rover,

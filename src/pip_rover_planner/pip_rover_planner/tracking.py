@@ -362,7 +362,11 @@ class PlanTracker:
         At rest a heading error is not turned for when the turn would ask the outer wheel
         (the inner one stands: the wheels do not reverse) for less than the wheel-speed
         noise: the loops deliver such a speed only as noise rectified by the clip at 0,
-        which creeps the rover forward more than it turns it.
+        which creeps the rover forward more than it turns it.  After a tail cut at the
+        goal the inner wheel stands at a stop instead, its controller driving 0 whatever
+        its tachometer says, and the turn is stopped where it passes the goal heading
+        (:meth:`_cut_at_goal`), so it is made for any error beyond the aim: with 2 Hz
+        fixes the true heading then ends near the fused estimate's own error.
         """
         cfg, g = self.config, self.design.gains
         ex, ey, eth = pose_error(self.goal, pose.pose)
@@ -378,7 +382,7 @@ class PlanTracker:
         # The smallest turn whose outer wheel (omega H / r on a pivot) reaches the noise.
         noisy = math.asin(min(1.0, pose.wheel_noise_rad_s * self.geometry.wheel_radius_m
                               / (self.geometry.track_m * self.design.bandwidth_rad_s)))
-        aim = max(APPROACH_AIM * cfg.yaw_goal_tolerance_rad, noisy)
+        aim = max(APPROACH_AIM * cfg.yaw_goal_tolerance_rad, 0.0 if self._past_goal else noisy)
         if self._turn and (abs(eth) <= aim or math.copysign(1.0, eth) != self._turn):
             passed = math.copysign(1.0, eth) != self._turn
             # After a cut tail the outer wheel may still run at the tail's speed: from its
