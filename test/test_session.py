@@ -96,7 +96,9 @@ def test_each_sample_brings_the_next_samples_references_once():
 def test_a_drive_reaches_the_goal_and_finishes_once_both_wheels_stand_still(wheels):
     s = session()
     news = s.take_news()
-    assert news.plan and 'references end' in news.log[-1][1]
+    # The ideal loops lead by one sample, whose build-up skips one of the ramp's.
+    assert s.tracker.preview == 1
+    assert news.plan and 'm past it for the samples their lead skips' in news.log[-1][1]
     assert s.needs() == [] and s.start_source == ''
     rover = Rover(s)
     rover.run(until=lambda: s.status.phase == 'done')
@@ -527,6 +529,7 @@ def test_open_loop_is_the_papers_plan_exactly_and_a_switch_of_mode_replans():
     assert s.plan_id == plan_id + 1 and s.cfg.uncertainty_margin_m == s.margin_m
     end = s.plan.end_pose
     assert end.x < 20.0 - 0.01                                           # trimmed for the lag
+    assert any('m short of it for the wheel loops\' lag' in text for _, text in logged(s))
     # With the references' lead (10 samples for this loop), built up from rest on the ramp
     # by skipping every other sample, the plan runs past the goal by what they skip.
     s.apply(s.check(s.asked, s.origin, s.obstacle, TrackingConfig(bandwidth_rad_s=0.5)),

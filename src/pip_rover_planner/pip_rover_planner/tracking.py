@@ -167,6 +167,7 @@ class PlanTracker:
         self._initial = (0.0, 0.0)
         self._preview = 0                          # the plan's lead, fixed when it starts
         self._led: list[int] = []                  # the plan's sample each tick sends
+        self._straight = np.zeros(0, dtype=bool)   # the plan's samples on a straight
         self._goal = Pose2D()
         self._correction = (0.0, 0.0)
         self._stop_from: tuple[float, float] | None = None
@@ -225,7 +226,7 @@ class PlanTracker:
         straight: the wheels have been told no turn that the rover has not yet begun."""
         j = self.led_sample(k)
         k = min(max(k, 0), self.plan.t.size - 1)
-        return bool(np.all(straight_samples(self.plan)[k:j + 1]))
+        return bool(np.all(self._straight[k:j + 1]))
 
     def expected_wheels(self, k: int) -> tuple[float, float]:
         """The wheel speeds expected at the plan's sample ``k`` (0, 0 without a design)."""
@@ -245,6 +246,7 @@ class PlanTracker:
         self._initial = initial
         self._preview = self.preview
         self._led = [int(j) for j in led_samples(plan, self._preview, plan.t.size)]
+        self._straight = straight_samples(plan)
         if expected is not None and expected.preview != self._preview:
             raise ValueError(f'the expected path leads the plan by {expected.preview} samples, '
                              f'the tracker by {self._preview}')
