@@ -74,7 +74,7 @@ def one(task: tuple) -> dict:
                 x, y, yaw = m.log.truth[:3]
                 odo = m.odometry
                 e = np.array([x - odo.pose.x, y - odo.pose.y, wrap_angle(yaw - odo.pose.yaw)])
-                nees['odometry'][checks[k]] = _nees(e, odo.P)
+                nees['odometry'][checks[k]] = _nees(e, odo.covariance())
                 if m.fusion is not None:
                     f = m.fusion.pose
                     e = np.array([x - f.x, y - f.y, wrap_angle(yaw - f.yaw)])

@@ -11,7 +11,8 @@ by the mission's own rule and not stopped short of the goal.  ``--headless`` run
 each mission headless (the same figures, faster, no node logs); ``--noise S`` adds
 S rad/s of tachometer noise to
 every case that has none, and the record lists the closed-loop runs that came within
-0.3 m of the obstacle.  Fixes off, the targets hold for the plant-side
+0.3 m of the obstacle.  The geometry's cases (a radius or the track 2 % off) tell the
+configuration that the geometry is known to 1 %.  Fixes off, the targets hold for the plant-side
 cases (gains, poles, dead zone, obstacle placements, drive limit); fixes on,
 for every case.  Writes results/bench_robustness.json, results/robustness.md
 (the table of docs/figures.md) and results/robustness.png.
@@ -50,10 +51,15 @@ def cases() -> list[tuple[str, bool, list[str]]]:
             out.append((f'tach noise {noise:g} (seed {seed})', False,
                         [f'rover_sim:tach_noise_std_rad_s={noise}', f'rover_sim:seed={seed}']))
     out.append(('dead zone 5 %', True, ['rover_sim:dead_zone_percent=5.0']))
-    out.append(('right radius +2 %', False, ['rover_sim:right.radius_m=0.102']))
-    out.append(('both radii +2 %', False, ['rover_sim:left.radius_m=0.102',
-                                           'rover_sim:right.radius_m=0.102']))
-    out.append(('track +2 %', False, ['rover_sim:track_m=0.51']))
+    # A geometry off its statement by 2 %, the configuration told that it is known to 1 %
+    # (1 sigma): odometry's covariance considers it, and the pass covers it or the rover
+    # stops (a geometry told exact is one the wheel odometry follows into the obstacle).
+    told = ['odometry:wheel_radius_std_rel=0.01', 'odometry:track_std_rel=0.01',
+            'path_planner:wheel_radius_std_rel=0.01']
+    out.append(('right radius +2 % (told 1 %)', False, ['rover_sim:right.radius_m=0.102', *told]))
+    out.append(('both radii +2 % (told 1 %)', False, ['rover_sim:left.radius_m=0.102',
+                                           'rover_sim:right.radius_m=0.102', *told]))
+    out.append(('track +2 % (told 1 %)', False, ['rover_sim:track_m=0.51', *told]))
     out.append(('tach quantum 0.1 rad/s', False, ['rover_sim:tach_quantum_rad_s=0.1']))
     # The drive limited to 30 %, and the controllers told (their limits.u_max): the planner
     # then plans within what the wheels reach.

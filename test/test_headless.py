@@ -198,3 +198,35 @@ def test_a_wheel_still_turning_at_the_goal_is_stopped_there(tmp_path):
     past = rec.col('true_x').max() - 20.0
     assert past < 0.03, past
     assert summary['true_final_position_error_m'] < 0.05
+
+
+def _radius_gap(tmp_path, tolerance):
+    """The default job with the right wheel's true radius 2 % above wheel_radius_m, no
+    fixes, and the radius declared known to ``tolerance`` (and the track as well)."""
+    from pip_rover_sim import mission
+    told = {'wheel_radius_std_rel': tolerance}
+    setup = mission.prepare(ROOT / 'config' / 'rover.yaml',
+                            {'rover_sim': {'right.radius_m': 0.102},
+                             'odometry': {**told, 'track_std_rel': tolerance},
+                             'path_planner': told}, tmp_path)
+    return _headless(setup, None)
+
+
+def test_a_radius_known_only_to_a_tolerance_is_covered_by_a_stop_not_driven_into(tmp_path):
+    """Wheel odometry cannot see a radius 2 % off: told the radius is exact (the default),
+    the rover follows its odometry into the obstacle. Told it is known to 1 %, odometry's
+    covariance considers it, the pass would need metres more than any lane change of the
+    planner's limits gives, and the rover stops before the obstacle, saying why; told
+    0.1 %, the pass widens by 0.69 m (3 sigma of what 0.1 % does over the 12.7 m to the
+    pass's end; a 2 % error is then far beyond what the rover was told)."""
+    import numpy as np
+    exact_rec, exact = _radius_gap(tmp_path / 'exact', 0.0)
+    assert exact['min_obstacle_clearance_m'] < 0.0
+    _, told = _radius_gap(tmp_path / 'told', 0.01)
+    assert 'stopping before it' in told['stop_reason'], told['stop_reason']
+    assert told['min_obstacle_clearance_m'] >= 0.3
+    wider_rec, wider = _radius_gap(tmp_path / 'wider', 0.001)
+    assert wider['stop_reason'] == ''
+    # The pass goes right of the obstacle (0.3 m left of the line).
+    widened = np.nanmin(exact_rec.col('plan_y')) - np.nanmin(wider_rec.col('plan_y'))
+    assert 0.4 < widened < 0.7, widened

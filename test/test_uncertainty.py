@@ -113,6 +113,36 @@ def test_the_lateral_variance_ahead_is_the_integrators_own_recursion():
     assert lateral_variance_ahead(np.diag([0.0, 0.01, 0.0]), 0.0, 1.0, -1.0, 0.4, T) == 0.01
 
 
+def test_the_lateral_variance_ahead_bounds_the_integrators_with_a_radius_tolerance():
+    """With a radius tolerance the integrator's own covariance ahead (the speed noise's and
+    the geometry's it considers) is the closed form from rest, and below it from a pose
+    whose covariance already holds some of the geometry's error."""
+    cfg = OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.1, wheel_radius_std_rel=0.01,
+                         track_std_rel=0.01)
+    for yaw, before, n in ((0.3, 0, 300), (0.3, 60, 300), (-2.0, 120, 40)):
+        odo = OdometryIntegrator(cfg, Pose2D(1.0, -2.0, yaw))
+        odo.update(4.0, 4.0, 0.0)
+        if before:
+            for k in range(1, before + 1):
+                odo.update(4.0 + 0.3 * math.sin(k / 9.0), 4.0, k * T)   # some turning, too
+            odo.update(4.0, 4.0, (before + 1) * T)
+            before += 1
+        yaw = odo.pose.yaw
+        P0 = odo.covariance()
+        for k in range(before + 1, before + 1 + n):
+            odo.update(4.0, 4.0, k * T)
+        across = np.array([-math.sin(yaw), math.cos(yaw)])
+        want = across @ odo.covariance()[:2, :2] @ across
+        got = lateral_variance_ahead(P0, yaw, odo.twist_variance()[1], n * 0.4 * T, 0.4, T,
+                                     0.01, G.track_m)
+        if before == 0:
+            assert got == pytest.approx(want, rel=1e-9)
+        else:
+            assert want <= got * (1 + 1e-12) and got < 1.5 * want, (got, want)
+        without = lateral_variance_ahead(P0, yaw, odo.twist_variance()[1], n * 0.4 * T, 0.4, T)
+        assert without < 0.9 * want
+
+
 def _nees_mean(noise_told, noise_true, seeds=200):
     """Odometry over an S of arcs from exact wheel speeds plus white noise: the mean over
     ``seeds`` of the NEES at the end."""
@@ -145,6 +175,55 @@ def test_odometrys_covariance_is_honest_when_it_knows_the_noise_and_not_when_it_
     assert lo <= mean <= hi, (lo, mean, hi)
     mean, _ = _nees_mean(0.05, 0.2)                      # told a quarter of the noise
     assert mean > 10 * hi
+
+
+def _nees_with_geometry(tolerance_told, tolerance_true, seeds=200):
+    """Odometry over an S of arcs whose true radii and track are drawn about the stated
+    ones with relative spread ``tolerance_true``, told ``tolerance_told``: the mean over
+    ``seeds`` of the NEES at the end, from wheel speeds with a little white noise."""
+    rng = np.random.default_rng(11)
+    twists = [(0.4, 0.0)] * 100 + [(0.4, 0.3)] * 100 + [(0.4, -0.3)] * 100 + [(0.4, 0.0)] * 100
+    wheels = np.array([wheels_from_twist(v, w, G) for v, w in twists])
+    cfg = OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.02,
+                         wheel_radius_std_rel=tolerance_told, track_std_rel=tolerance_told)
+    values = []
+    for _ in range(seeds):
+        e_l, e_r, e_h = tolerance_true * rng.standard_normal(3)
+        odo = OdometryIntegrator(cfg)
+        truth = Pose2D()
+        noisy = wheels + 0.02 * rng.standard_normal(wheels.shape)
+        for k, (wl, wr) in enumerate(noisy):
+            odo.update(wl, wr, k * T)
+            if k:
+                # The truth on the true geometry, from the true (noise-free) wheel speeds
+                # of the interval (constant within it but at a change of arc: its mean).
+                ml, mr = 0.5 * (wheels[k - 1] + wheels[k])
+                vl, vr = G.wheel_radius_m * (1 + e_l) * ml, G.wheel_radius_m * (1 + e_r) * mr
+                truth = integrate_pose(truth, 0.5 * (vl + vr), (vr - vl) / (G.track_m * (1 + e_h)),
+                                       T)
+        e = np.array([truth.x - odo.pose.x, truth.y - odo.pose.y,
+                      math.remainder(truth.yaw - odo.pose.yaw, 2 * math.pi)])
+        values.append(float(e @ np.linalg.solve(odo.covariance(), e)))
+    return float(np.mean(values))
+
+
+def test_odometrys_covariance_is_honest_for_a_geometry_known_to_a_tolerance():
+    """The geometry's error is no noise: it is the same all run, and it turns the heading
+    in proportion to the distance (0.1 % on the radii here is 16 times the heading
+    variance the speed noise makes). Considered, the NEES lies in its 95 % interval; told
+    the geometry is exact, the covariance is far too small.
+
+    The covariance is the error's to first order. At 1 % the heading is 13 degrees off
+    over these 8 m (1 sigma), and the second-order error along the track (the cosine of
+    that heading) lies in the covariance's thinnest direction: the NEES is 12.5, while
+    each coordinate's own normalised error stays within 0.9-1.3 of its variance."""
+    lo = scipy.stats.chi2.ppf(0.025, 3 * 200) / 200
+    hi = scipy.stats.chi2.ppf(0.975, 3 * 200) / 200
+    mean = _nees_with_geometry(0.001, 0.001)
+    assert lo <= mean <= hi, (lo, mean, hi)
+    assert _nees_with_geometry(0.0, 0.001) > 5 * hi
+    cfg = OdometryConfig(geometry=G)
+    assert OdometryIntegrator(cfg).S is None               # exact geometry: nothing kept
 
 
 def test_the_speed_kalman_filter_is_the_riccati_recursions_steady_state():

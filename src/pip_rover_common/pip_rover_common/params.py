@@ -226,6 +226,13 @@ MAX_WHEEL_SPEED_RAD_S = Param('max_wheel_speed_rad_s', 5.76, 'highest wheel-spee
 MIN_WHEEL_SPEED_RAD_S = Param('min_wheel_speed_rad_s', 0.0, 'lowest wheel-speed reference '
                               '(0: the wheels do not reverse, as in the paper)',
                               (-1000.0, 1000.0), unit='rad/s')
+#: How well the wheel radius is known: what odometry's covariance considers and the pass
+#: round the obstacle covers (both nodes take it, so a params file states it once, under /**).
+WHEEL_RADIUS_STD_REL = Param('wheel_radius_std_rel', 0.0, 'relative standard deviation of '
+                             'each wheel\'s true radius about wheel_radius_m, each on its own '
+                             '(0.01: known to 1 %); odometry\'s covariance considers it and the '
+                             'pass round the obstacle covers it (0: wheel_radius_m is exact)',
+                             (0.0, 0.2), fixed=True)
 #: Where the rover starts, in the odom frame.
 INITIAL_POSE = [
     Param('initial_pose.x', 0.0, 'starting x', (-1e6, 1e6), fixed=True, unit='m'),

@@ -3,7 +3,9 @@
 Pure numpy (no rclpy).  Between two samples the wheel speeds are taken at
 their interval mean (trapezoid) and the pose moves along the arc of that
 (V, Omega), which is exact for a constant twist, not an Euler step.  The
-pose covariance is propagated from a per-wheel speed noise.
+pose covariance is propagated from a per-wheel speed noise, and considers how well
+the geometry is known (``wheel_radius_std_rel``, ``track_std_rel``): a radius or a track
+off by a fraction is an error no reading shows, which grows with the distance driven.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pip_rover_common import validate as v
-from pip_rover_common.params import SAMPLE_RATE_HZ, Param, check, setting, shared
+from pip_rover_common.params import (SAMPLE_RATE_HZ, WHEEL_RADIUS_STD_REL, Param, check,
+                                     setting, shared)
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, body_velocity, integrate_pose
 
 #: The per-wheel speed noise the covariances assume (the odometry's and the fusion's).
@@ -109,6 +112,10 @@ class WheelNoise:
 class OdometryConfig:
     geometry: DriveGeometry = field(default_factory=DriveGeometry)
     wheel_speed_noise_std_rad_s: float = shared(WHEEL_SPEED_NOISE)
+    wheel_radius_std_rel: float = shared(WHEEL_RADIUS_STD_REL)
+    track_std_rel: float = setting(0.0, 'relative standard deviation of the true track about '
+                                   'track_m, which odometry\'s covariance considers (0: track_m '
+                                   'is exact)', range=(0.0, 0.2), fixed=True)
     max_dt_s: float = 1.0
     reject_wheel_speed_rad_s: float = setting(
         20.0, 'a wheel speed beyond this (no motor turns so fast: a corrupt reading) is '
@@ -122,7 +129,17 @@ class OdometryConfig:
 
 
 class OdometryIntegrator:
-    """Integrates wheel-speed samples into a pose with covariance."""
+    """Integrates wheel-speed samples into a pose with covariance.
+
+    The covariance has two parts.  ``P`` is what the wheels' speed noise makes of the pose
+    (white noise, integrated).  The geometry's error is a consider parameter, as in a
+    Schmidt filter: the relative errors ``c = (e_L, e_R, e_H)`` of the two radii and the
+    track are constant over a run, unknown, and not estimated (only fixes could tell
+    them: :mod:`.fusion` does).  Their effect on the pose is linear, ``S c``, with the
+    sensitivity ``S`` integrated along the path (:func:`_sensitivity`), so that the pose's
+    covariance is ``P + S diag(s_r^2, s_r^2, s_H^2) S^T`` (:meth:`covariance`), the two
+    independent.  Without a tolerance (the defaults) ``S`` is not kept.
+    """
 
     def __init__(self, config: OdometryConfig, pose: Pose2D | None = None,
                  noise: WheelNoise | None = None) -> None:
@@ -132,7 +149,12 @@ class OdometryIntegrator:
 
     def reset(self, pose: Pose2D | None = None) -> None:
         self.pose = pose or Pose2D()
-        self.P = np.zeros((3, 3))            # x, y, yaw
+        self.P = np.zeros((3, 3))            # x, y, yaw: from the speed noise
+        cfg = self.config
+        self._tolerance = np.array([cfg.wheel_radius_std_rel, cfg.wheel_radius_std_rel,
+                                    cfg.track_std_rel]) ** 2
+        # The pose's sensitivity to (e_L, e_R, e_H), row by row; None: the geometry is exact.
+        self.S: tuple[float, ...] | None = (0.0,) * 9 if self._tolerance.any() else None
         self.v = 0.0
         self.w = 0.0
         self.distance_m = 0.0
@@ -183,19 +205,47 @@ class OdometryIntegrator:
                 self.pose = integrate_pose(self.pose, v, w, dt)
                 self.distance_m += abs(v) * dt
                 self.P = _propagate(self.P, v * dt, yaw, dt, *self.twist_variance())
+                if self.S is not None:
+                    r = g.wheel_radius_m
+                    self.S = _sensitivity(self.S, v * dt, yaw, dt, r * 0.5 * (wl0 + omega_l),
+                                          r * 0.5 * (wr0 + omega_r), w, g.track_m)
         self.v, self.w = body_velocity(omega_l, omega_r, g)
         self._last = (t_s, omega_l, omega_r)
         return self.pose
 
+    def covariance(self) -> NDArray[np.float64]:
+        """The 3 x 3 of (x, y, yaw): the speed noise's, and the geometry's it considers."""
+        if self.S is None:
+            return self.P
+        S = np.array(self.S).reshape(3, 3)
+        return self.P + (S * self._tolerance) @ S.T
+
     def pose_covariance(self) -> NDArray[np.float64]:
         """Row-major 6x6 of (x, y, z, roll, pitch, yaw), as nav_msgs/Odometry wants it."""
-        return planar_pose_covariance(self.P)
+        return planar_pose_covariance(self.covariance())
 
     def twist_covariance(self) -> NDArray[np.float64]:
         """Row-major 6x6 of (vx, vy, vz, wx, wy, wz), as nav_msgs/Odometry wants it."""
         C = _TWIST_BASE.copy()
         C[0], C[35] = self.twist_variance()
         return C
+
+
+def _sensitivity(S: tuple[float, ...], ds: float, yaw: float, dt: float, v_l: float,
+                 v_r: float, w: float, track_m: float) -> tuple[float, ...]:
+    """``F S + G M``: the pose's sensitivity to the geometry's relative errors
+    ``(e_L, e_R, e_H)`` one step on, with :func:`_propagate`'s ``F`` and ``G``.  A true
+    radius ``r (1 + e)`` makes its wheel's ground speed ``v (1 + e)``, and a true track
+    ``H (1 + e_H)`` the turn rate ``Omega (1 - e_H)``, so the twist's error is ``M c``
+    with ``M = [[v_L/2, v_R/2, 0], [-v_L/H, v_R/H, -Omega]]`` (eqs. 3-4 differentiated;
+    ``v_L, v_R`` the wheels' ground speeds over the step)."""
+    a, b = -ds * math.sin(yaw), ds * math.cos(yaw)
+    c, s = dt * math.cos(yaw), dt * math.sin(yaw)
+    s00, s01, s02, s10, s11, s12, s20, s21, s22 = S
+    hl, hr = 0.5 * v_l, 0.5 * v_r
+    return (s00 + a * s20 + c * hl, s01 + a * s21 + c * hr, s02 + a * s22,
+            s10 + b * s20 + s * hl, s11 + b * s21 + s * hr, s12 + b * s22,
+            s20 - dt * v_l / track_m, s21 + dt * v_r / track_m, s22 - dt * w)
 
 
 def _propagate(P: NDArray[np.float64], ds: float, yaw: float, dt: float, var_v: float,
@@ -222,7 +272,8 @@ def _propagate(P: NDArray[np.float64], ds: float, yaw: float, dt: float, var_v: 
 
 
 def lateral_variance_ahead(P: NDArray[np.float64], line_yaw: float, var_w: float,
-                           distance_m: float, speed_m_s: float, dt_s: float) -> float:
+                           distance_m: float, speed_m_s: float, dt_s: float,
+                           radius_std_rel: float = 0.0, track_m: float = 1.0) -> float:
     """The variance of the position across a line of heading ``line_yaw`` that
     :class:`OdometryIntegrator` will have after driving ``distance_m`` along it at
     ``speed_m_s``, from the covariance ``P`` (x, y, yaw) it has now, with the turn-rate
@@ -233,7 +284,16 @@ def lateral_variance_ahead(P: NDArray[np.float64], line_yaw: float, var_w: float
     ``s = V dt`` and ``a = var_w dt^2`` (the speed noise moves the rover along the line,
     not across it).  Summed over ``n = distance / s`` samples that is the closed form
     below, so that the planner can ask it every sample; a test checks it against the
-    integrator itself."""
+    integrator itself.
+
+    With a radius tolerance ``radius_std_rel`` (:data:`WHEEL_RADIUS_STD_REL`, the track
+    ``track_m``) the radii's difference ``e_R - e_L`` also turns the heading by ``(e_R -
+    e_L) s / H`` per sample, which moves the rover ``(e_R - e_L) s^2 n (n - 1) / (2 H)``
+    across the line over the ``n`` samples (the track's error acts only in turns).  That
+    error is the one the covariance ``P`` already considers, so the two are correlated in
+    a way ``P`` alone does not tell: their standard deviations are added, a bound that
+    holds whatever the correlation, and the speed noise still to come is independent of
+    both."""
     if distance_m <= 0.0 or speed_m_s <= 0.0:
         n = 0.0
     else:
@@ -247,7 +307,13 @@ def lateral_variance_ahead(P: NDArray[np.float64], line_yaw: float, var_w: float
     a = var_w * dt_s * dt_s
     sum_t = n * t0 + a * n * (n - 1) / 2.0                 # sum of P_tt(k), k < n
     sum_c = n * c0 + s * (t0 * n * (n - 1) / 2.0 + a * n * (n - 1) * (n - 2) / 6.0)
-    return l0 + 2.0 * s * sum_c + s * s * sum_t
+    if radius_std_rel == 0.0:
+        return l0 + 2.0 * s * sum_c + s * s * sum_t
+    d = n * s
+    now = max(l0 + 2.0 * d * c0 + d * d * t0, 0.0)       # the error there is, carried on
+    noise = s * s * a * (n * (n - 1) * (n - 2) / 3.0 + n * (n - 1) / 2.0)
+    geometry = math.sqrt(2.0) * radius_std_rel * s * s * n * (n - 1) / (2.0 * track_m)
+    return (math.sqrt(now) + geometry) ** 2 + noise
 
 
 class RestDetector:

@@ -29,7 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pip_rover_common import validate as v
-from pip_rover_common.params import MAX_WHEEL_SPEED_RAD_S, SAMPLE_RATE_HZ, check, setting, shared
+from pip_rover_common.params import (MAX_WHEEL_SPEED_RAD_S, SAMPLE_RATE_HZ, WHEEL_RADIUS_STD_REL,
+                                     check, setting, shared)
 from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_poses, wheels_from_twist
 
 MAX_OBSTACLE_SIDE_M = 3.0       # the paper: the cube's side does not exceed 3 m
@@ -120,6 +121,8 @@ class PlannerConfig:
     clearance_sigmas: float = setting(
         3.0, 'the pass also keeps this many standard deviations of the lateral position '
         'the pose estimate expects to have beside the obstacle (0: none)', range=(0.0, 10.0))
+    #: How well the wheel radius is known: the margin covers what it can do by the pass.
+    wheel_radius_std_rel: float = shared(WHEEL_RADIUS_STD_REL)
     #: ``clearance_sigmas`` standard deviations, in m (the plan session sets it from the
     #: pose covariance, :func:`.odometry.lateral_variance_ahead`).
     uncertainty_margin_m: float = 0.0

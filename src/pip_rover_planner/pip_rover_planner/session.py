@@ -352,7 +352,8 @@ class PlanSession:
         """``clearance_sigmas`` standard deviations of the position across the original
         line that the pose estimate expects to have at the end of the pass (the
         obstacle's far side plus the corridor, without this margin), driving there at cruise speed from
-        ``pose`` with ``uncertainty`` (:func:`.odometry.lateral_variance_ahead`), or for
+        ``pose`` with ``uncertainty`` and the radius tolerance
+        (:func:`.odometry.lateral_variance_ahead`), or for
         :meth:`fix_horizon_s` if that is sooner; 0 without an obstacle, None once the
         rover is past it."""
         cfg, ob, o = self.cfg, self.obstacle, self.origin
@@ -371,7 +372,8 @@ class PlanSession:
         horizon = self.fix_horizon_s()
         distance = min(distance, horizon * cfg.cruise_speed_m_s)
         var = lateral_variance_ahead(uncertainty.P, o.yaw, uncertainty.var_w, distance,
-                                     cfg.cruise_speed_m_s, cfg.sample_time_s)
+                                     cfg.cruise_speed_m_s, cfg.sample_time_s,
+                                     cfg.wheel_radius_std_rel, cfg.geometry.track_m)
         return cfg.clearance_sigmas * math.sqrt(max(var, 0.0))
 
     def _note_variance(self, stamp_ns: int, uncertainty: PoseUncertainty) -> None:
