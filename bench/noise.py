@@ -17,7 +17,8 @@ Headless missions of ``config/rover.yaml`` with tachometer noise, one per seed
   percentile over the seeds of the true final position and heading errors, and of the
   fused estimate's own error at the end, beside the heading floor: 1.96 times the
   smallest heading spread any estimator can hold with those fixes on a straight at
-  0.4 and 0.1 m/s (:func:`heading_floor_deg`, scipy's DARE).
+  0.4 and 0.1 m/s (:func:`heading_floor_deg`, scipy's DARE); and the same with the
+  plan's final approach (:data:`FINAL_APPROACH`: its last 0.6 m at 0.1 m/s).
 
 A figure (docs/benchmarks/noise-nees.png) draws the NEES against its interval.  Writes
 results/bench_noise.json.
@@ -43,6 +44,9 @@ CLEARANCE_LEVELS = (0.05, 0.1, 0.2, 0.3)
 NEES_LEVELS = (0.05, 0.2)
 PRECISION_LEVELS = (0.05, 0.1)
 MAX_SIM_S = 150.0
+#: The final approach of the precision runs that have one (path_planner's
+#: final_approach_m, final_approach_speed_m_s).
+FINAL_APPROACH = (0.6, 0.1)
 
 
 def _nees(e: np.ndarray, P: np.ndarray) -> float:
@@ -51,7 +55,7 @@ def _nees(e: np.ndarray, P: np.ndarray) -> float:
 
 def one(task: tuple) -> dict:
     """One headless mission: its clearance, its end, and the NEES at the checkpoints."""
-    noise, seed, fixes = task
+    noise, seed, fixes, approach = task
     from pip_rover_common.kinematics import wrap_angle
     from pip_rover_sim import mission
     from pip_rover_sim.headless import HeadlessMission
@@ -60,6 +64,9 @@ def one(task: tuple) -> dict:
         for node, values in mission.pose_fix_overrides(2.0).items():
             overrides.setdefault(node, {}).update(values)
         overrides['rover_sim']['pose_fix.noise_std_m'] = 0.03
+    if approach:
+        overrides.setdefault('path_planner', {}).update(
+            final_approach_m=FINAL_APPROACH[0], final_approach_speed_m_s=FINAL_APPROACH[1])
     with tempfile.TemporaryDirectory() as tmp:
         setup = mission.prepare(ROOT / 'config' / 'rover.yaml', overrides, Path(tmp))
         m = HeadlessMission(setup.data)
@@ -85,7 +92,7 @@ def one(task: tuple) -> dict:
         if end is None:
             end = _end_of(m, setup)
     summary, fused, fused_yaw_std = end
-    return {'noise': noise, 'seed': seed, 'fixes': fixes, 'nees': nees,
+    return {'noise': noise, 'seed': seed, 'fixes': fixes, 'approach': approach, 'nees': nees,
             'clearance_m': summary['min_obstacle_clearance_m'],
             'true_position_m': summary['true_final_position_error_m'],
             'true_heading_deg': summary['true_final_heading_error_deg'],
@@ -173,10 +180,12 @@ def main() -> int:
                    help='seeds per precision level (default 50)')
     p.add_argument('--jobs', type=int, default=2)
     args = p.parse_args()
-    tasks = ([(n, s, False) for n in CLEARANCE_LEVELS for s in range(args.clearance_seeds)]
-             + [(n, s, False) for n in NEES_LEVELS for s in range(args.clearance_seeds, args.seeds)]
-             + [(n, s, True) for n in sorted(set(NEES_LEVELS) | set(PRECISION_LEVELS))
-                for s in range(max(args.seeds, args.precision_seeds))])
+    tasks = ([(n, s, False, False) for n in CLEARANCE_LEVELS for s in range(args.clearance_seeds)]
+             + [(n, s, False, False) for n in NEES_LEVELS
+                for s in range(args.clearance_seeds, args.seeds)]
+             + [(n, s, True, False) for n in sorted(set(NEES_LEVELS) | set(PRECISION_LEVELS))
+                for s in range(max(args.seeds, args.precision_seeds))]
+             + [(n, s, True, True) for n in PRECISION_LEVELS for s in range(args.precision_seeds)])
     t0 = time.monotonic()
     runs = []
     with multiprocessing.Pool(args.jobs) as pool:
@@ -204,7 +213,7 @@ def main() -> int:
     for n in NEES_LEVELS:
         for fixes, kind in ((False, 'odometry'), (True, 'fused')):
             rs = [r for r in runs if r['noise'] == n and r['fixes'] == fixes
-                  and r['seed'] < args.seeds]
+                  and not r['approach'] and r['seed'] < args.seeds]
             at = {t: [r['nees'][kind][t] for r in rs if t in r['nees'][kind]]
                   for t in CHECKPOINTS_S}
             if min(len(v) for v in at.values()) < len(rs):
@@ -220,13 +229,16 @@ def main() -> int:
                                  'in_interval': all(lo <= v <= hi for v in by_t.values())}
     result['nees'] = nees_table
     precision = {}
-    for n in PRECISION_LEVELS:
-        rs = [r for r in runs if r['noise'] == n and r['fixes'] and r['seed'] < args.precision_seeds]
+    for n, approach in ((n, a) for a in (False, True) for n in PRECISION_LEVELS):
+        rs = [r for r in runs if r['noise'] == n and r['fixes'] and r['approach'] == approach
+              and r['seed'] < args.precision_seeds]
         pos = np.array([r['true_position_m'] for r in rs])
         head = np.array([r['true_heading_deg'] for r in rs])
         fpos = np.array([r['fused_error'][0] for r in rs])
         fhead = np.array([r['fused_error'][1] for r in rs])
-        precision[f'{n:g} rad/s'] = {
+        label = (f'{n:g} rad/s, final approach {FINAL_APPROACH[0]:g} m at '
+                 f'{FINAL_APPROACH[1]:g} m/s' if approach else f'{n:g} rad/s')
+        precision[label] = {
             'seeds': len(rs), 'true_position_p95_m': round(float(np.percentile(pos, 95)), 4),
             'true_heading_p95_deg': round(float(np.percentile(head, 95)), 3),
             'fused_estimate_position_error_p95_m': round(float(np.percentile(fpos, 95)), 4),

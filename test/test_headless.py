@@ -230,3 +230,32 @@ def test_a_radius_known_only_to_a_tolerance_is_covered_by_a_stop_not_driven_into
     # The pass goes right of the obstacle (0.3 m left of the line).
     widened = np.nanmin(exact_rec.col('plan_y')) - np.nanmin(wider_rec.col('plan_y'))
     assert 0.4 < widened < 0.7, widened
+
+
+def _fixed_noisy(tmp_path, seed, approach):
+    """The default job with 0.1 rad/s of tachometer noise (seed ``seed``) and 2 Hz fixes
+    of 3 cm, with the final approach ``approach`` ((m, m/s), or None)."""
+    from pip_rover_sim import mission
+    overrides = {'rover_sim': {'tach_noise_std_rad_s': 0.1, 'seed': seed,
+                               'pose_fix.noise_std_m': 0.03}}
+    for node, values in mission.pose_fix_overrides(2.0).items():
+        overrides.setdefault(node, {}).update(values)
+    if approach:
+        overrides['path_planner'].update(final_approach_m=approach[0],
+                                         final_approach_speed_m_s=approach[1])
+    setup = mission.prepare(ROOT / 'config' / 'rover.yaml', overrides, tmp_path)
+    return _headless(setup, None)[1]
+
+
+def test_a_final_approach_brings_a_noisy_rover_onto_the_goal_across_the_line(tmp_path):
+    """The worst seed of the noise bench at 0.1 rad/s: at cruise the tracking halves a
+    lateral error over 1.8 m, and the rover, held on the line its fused estimate drifts
+    from over the last metre, ends 7.1 cm off across it. Over a final 0.6 m at 0.1 m/s,
+    with the gains scheduled on the speed (the same poles in time: a quarter of the
+    distance), it ends within 5 cm."""
+    cruise = _fixed_noisy(tmp_path / 'cruise', 36, None)
+    assert cruise['true_final_position_error_m'] > 0.06
+    approach = _fixed_noisy(tmp_path / 'approach', 36, (0.6, 0.1))
+    assert approach['true_final_position_error_m'] < 0.04, approach['true_final_position_error_m']
+    assert approach['goal_reached'] in (True, False)             # a finished mission
+    assert approach['stop_reason'] == ''

@@ -102,6 +102,33 @@ def test_speed_profile_ramps_within_the_limit_and_ends_at_rest():
     np.testing.assert_allclose(np.diff(s), v[:-1] * 0.05, atol=1e-12)
 
 
+def test_a_final_approach_is_driven_at_its_speed_after_a_discrete_braking_to_it():
+    s, v = speed_profile(20.0, 0.0, 0.4, 0.2, 0.05, final_m=0.6, final_v=0.1)
+    assert s[-1] == pytest.approx(20.0) and v[-1] == 0.0 and v.max() == pytest.approx(0.4)
+    # The last samples drive what remains (a step of up to a few per cent more than a dt,
+    # as any length not a whole number of the ramp's steps gives without an approach).
+    steps = np.abs(np.diff(np.r_[0.0, v]))
+    assert np.max(steps[:-2]) <= 0.2 * 0.05 + 1e-12 and np.max(steps) < 1.1 * 0.2 * 0.05
+    np.testing.assert_allclose(np.diff(s), v[:-1] * 0.05, atol=1e-12)
+    final = s[:-1] >= 20.0 - 0.6 - 1e-12             # samples that start within the last 0.6 m
+    assert np.all(v[:-1][final] <= 0.1 + 1e-12)
+    # It arrives there at the approach's speed (the braking ends on it, not below it) and
+    # holds it until its own stop ramp: 0.1 m/s down to rest takes 0.025 m.
+    assert v[:-1][final][0] == pytest.approx(0.1, abs=0.2 * 0.05)
+    hold = final & (s[:-1] < 20.0 - 0.03)
+    assert np.all(np.abs(v[:-1][hold] - 0.1) < 1e-9)
+    # Without it, the profile of before.
+    s0, v0 = speed_profile(20.0, 0.0, 0.4, 0.2, 0.05)
+    np.testing.assert_array_equal(v0, speed_profile(20.0, 0.0, 0.4, 0.2, 0.05, 0.0, 0.1)[1])
+    # 0.6 m at 0.1 m/s rather than 0.4: 4.5 s more, give or take the ramps' samples.
+    assert 4.0 < (s.size - s0.size) * 0.05 < 5.5
+
+
+def test_a_final_approach_faster_than_the_cruise_is_refused():
+    with pytest.raises(ValueError, match='final_approach_speed_m_s 0.5 is above cruise_speed_m_s 0.4'):
+        PlannerConfig(final_approach_m=1.0, final_approach_speed_m_s=0.5)
+
+
 def _check_plan(plan, cfg):
     # Continuity of position and heading at every joint: consecutive samples are close.
     step = np.hypot(*np.diff(plan.poses[:, :2], axis=0).T)

@@ -145,6 +145,25 @@ def test_cascade_check_passes_the_default_and_fails_a_fast_gain():
     assert cascade_check(fast, IDEAL, 0.4, latency_samples=0) < 1.0
 
 
+def test_gains_scheduled_on_the_speed_keep_the_cascades_poles():
+    """Kanayama's lateral loop at speed V has the poles of the design speed's when its gains
+    are the spec's at V (``TrackingDesign.gains_at``): e_y / V makes the two cascade matrices
+    similar. The design's own gains at a quarter of the speed have slower poles."""
+    from pip_rover_planner.cascade import cascade_matrix
+    d = design_tracking(LOOPS, TrackingConfig(), 0.4)
+    assert d.speed_m_s == 0.4 and d.gains_at(0.4) == (d.gains.k_y, d.gains.k_theta)
+    assert d.gains_at(0.5) == (d.gains.k_y, d.gains.k_theta)
+    k_y, k_theta = d.gains_at(0.1)
+    assert k_y == pytest.approx(16 * d.gains.k_y) and k_theta == pytest.approx(4 * d.gains.k_theta)
+    scheduled = TrackingGains(d.gains.k_x, k_y, k_theta)
+
+    def poles(gains, V):
+        return np.sort_complex(np.linalg.eigvals(cascade_matrix(gains, LOOPS['right'], V)))
+    np.testing.assert_allclose(poles(scheduled, 0.1), poles(d.gains, 0.4), atol=1e-9)
+    slow = np.max(np.abs(poles(d.gains, 0.1)))
+    assert slow > np.max(np.abs(poles(d.gains, 0.4))) + 1e-3
+
+
 def _cascade_sim(gains, loop, V, n):
     """The linearised loop simulated directly: errors -> corrections (one sample late) ->
     wheel loop (lfilter) -> errors by the trapezoid."""

@@ -199,6 +199,20 @@ class TrackingDesign:
     #: How many samples ahead of the plan the references are taken (``preview``: the
     #: slower loop's mean delay, rounded; else 0).
     preview_samples: int = 0
+    #: The speed the gains are designed for (the cruise speed).
+    speed_m_s: float = 0.0
+
+    def gains_at(self, speed_m_s: float) -> tuple[float, float]:
+        """``(k_y, k_theta)`` scheduled for a reference speed below the design speed: the
+        gains :func:`gains_from_spec` gives at that speed, so that the linearised lateral
+        error has the same poles in time at any speed (with ``e_y / V`` for ``e_y`` the
+        cascade's matrix is the design speed's), and decays over a quarter of the
+        distance at a quarter of the speed.  At or above the design speed, the gains."""
+        g = self.gains
+        if not 0.0 < speed_m_s < self.speed_m_s:
+            return g.k_y, g.k_theta
+        f = self.speed_m_s / speed_m_s
+        return g.k_y * f * f, g.k_theta * f
 
     def describe(self) -> str:
         g = self.gains
@@ -225,4 +239,5 @@ def design_tracking(loops: dict[str, WheelLoop], config: TrackingConfig,
     rho = cascade_check(gains, target, speed_m_s, POSE_LATENCY_SAMPLES)
     preview = int(round(target.mean_delay_samples())) if config.preview else 0
     return TrackingDesign(loops=dict(loops), slow=slow, prefilters=prefilters, gains=gains,
-                          bandwidth_rad_s=bw, spectral_radius=rho, preview_samples=max(0, preview))
+                          bandwidth_rad_s=bw, spectral_radius=rho, preview_samples=max(0, preview),
+                          speed_m_s=speed_m_s)

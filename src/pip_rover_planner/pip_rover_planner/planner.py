@@ -123,6 +123,13 @@ class PlannerConfig:
         'the pose estimate expects to have beside the obstacle (0: none)', range=(0.0, 10.0))
     #: How well the wheel radius is known: the margin covers what it can do by the pass.
     wheel_radius_std_rel: float = shared(WHEEL_RADIUS_STD_REL)
+    final_approach_m: float = setting(
+        0.0, 'the plan\'s last metres are driven at final_approach_speed_m_s, and tracked with '
+        'the gains scheduled on the speed: the lateral error then decays over a shorter '
+        'distance and more fixes see it (0: none)', unit='m', range=(0.0, 100.0))
+    final_approach_speed_m_s: float = setting(
+        0.1, 'speed of the final approach (at most cruise_speed_m_s)', unit='m/s',
+        range=(0.001, 10.0))
     #: ``clearance_sigmas`` standard deviations, in m (the plan session sets it from the
     #: pose covariance, :func:`.odometry.lateral_variance_ahead`).
     uncertainty_margin_m: float = 0.0
@@ -132,6 +139,9 @@ class PlannerConfig:
         v.real_scalar('sample_time_s', self.sample_time_s, positive=True)
         v.real_scalar('tracking_budget_m', self.tracking_budget_m, nonnegative=True)
         v.real_scalar('uncertainty_margin_m', self.uncertainty_margin_m, nonnegative=True)
+        if self.final_approach_m > 0.0 and self.final_approach_speed_m_s > self.cruise_speed_m_s:
+            raise ValueError(f'final_approach_speed_m_s {self.final_approach_speed_m_s} is above '
+                             f'cruise_speed_m_s {self.cruise_speed_m_s}: lower it')
         top = self.cruise_speed_m_s / self.geometry.wheel_radius_m
         if top > self.max_wheel_speed_rad_s:
             raise ValueError(f'cruise speed {self.cruise_speed_m_s} m/s needs {top:.3f} rad/s at '
@@ -140,6 +150,8 @@ class PlannerConfig:
         # round an obstacle adds at most half the distance again.
         duration = (1.5 * self.goal_distance_m / self.cruise_speed_m_s
                     + self.cruise_speed_m_s / self.max_accel_m_s2)
+        if self.final_approach_m > 0.0:
+            duration += self.final_approach_m / self.final_approach_speed_m_s
         if duration > MAX_PLAN_S:
             raise ValueError(f'a plan of goal_distance_m {self.goal_distance_m:g} m at '
                              f'cruise_speed_m_s {self.cruise_speed_m_s:g} m/s could last '
@@ -204,6 +216,8 @@ class Plan:
     min_clearance_m: float
     status: str
     message: str = ''
+    #: The speed of the plan's final approach (``final_approach_m``), 0 if it has none.
+    approach_speed_m_s: float = 0.0
 
     @property
     def end_pose(self) -> Pose2D:
@@ -356,13 +370,16 @@ def _stop_plan(start: Pose2D, x0: float, x_stop: float, v0: float, cfg: PlannerC
 
 # --- timing ----------------------------------------------------------------------------
 def speed_profile(length: float, v0: float, v_max: float, a_max: float,
-                  dt: float) -> tuple[NDArray, NDArray]:
+                  dt: float, final_m: float = 0.0, final_v: float = 0.0) -> tuple[NDArray, NDArray]:
     """Arc length and speed per sample: from ``v0`` up to ``v_max`` and down to rest at ``length``.
 
     ``v_k`` is held over ``[t_k, t_k+1)`` and ``s_(k+1) = s_k + v_k dt``; consecutive
     speeds differ by at most ``a_max dt``, the last speed is 0 and ``s`` ends at
     ``length``.  The braking bound is the discrete one: from speed v, stepping
-    down by ``a dt`` each sample covers ``v^2/(2a) + v dt/2``.
+    down by ``a dt`` each sample covers ``v^2/(2a) + v dt/2``.  With ``final_m`` the
+    last ``final_m`` are driven at ``final_v`` at most, and the braking bound before them
+    is the one down to ``final_v``: stepping from v to ``final_v`` covers
+    ``(v^2 - final_v^2)/(2a) + (v - final_v) dt/2``.
     """
     if length <= 0:
         return np.array([0.0]), np.array([0.0])
@@ -379,6 +396,14 @@ def speed_profile(length: float, v0: float, v_max: float, a_max: float,
             vel = prev + dv
         if v_max < vel:
             vel = v_max
+        if final_m > 0.0:
+            if rem <= final_m:
+                cap = final_v
+            else:
+                cap = -a_max * dt / 2.0 + sqrt(a_max * a_max * quarter_dt2 + final_v * final_v
+                                              + a_max * dt * final_v + 2.0 * a_max * (rem - final_m))
+            if cap < vel:
+                vel = cap
         least = rem / dt if rem / dt < dv else dv   # never crawl forever at the end
         if vel < least:
             vel = least
@@ -405,7 +430,9 @@ def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: Planner
                             _timed(start, (), v0, cfg, obstacle, 'stop', 'the plan would be too long',
                                    stop_within=True))
     dt = cfg.sample_time_s
-    s, v = speed_profile(total, v0, cfg.cruise_speed_m_s, cfg.max_accel_m_s2, dt)
+    # A plan to the goal ends with its final approach; a stop before an obstacle does not.
+    final = (cfg.final_approach_m, cfg.final_approach_speed_m_s) if not stop_within else (0.0, 0.0)
+    s, v = speed_profile(total, v0, cfg.cruise_speed_m_s, cfg.max_accel_m_s2, dt, *final)
     ends = np.cumsum([seg.length_m for seg in segments]) if segments else np.zeros(0)
     # The heading the geometry has at each sample's arc length, exactly along lines and
     # arcs: each segment adds its curvature times the arc length of it behind the sample
@@ -431,5 +458,5 @@ def _timed(start: Pose2D, segments: tuple[Segment, ...], v0: float, cfg: Planner
         clearance = float(np.min(obstacle.distance(poses[:, :2]))) - cfg.rover_half_width_m
     return Plan(start=start, segments=segments, t=np.arange(s.size) * dt, s=s, v=v, poses=poses,
                 omega_left=wl, omega_right=wr, min_clearance_m=clearance, status=status,
-                message=message)
+                message=message, approach_speed_m_s=final[1] if final[0] > 0.0 else 0.0)
 

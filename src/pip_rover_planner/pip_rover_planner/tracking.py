@@ -344,12 +344,21 @@ class PlanTracker:
         return False, 0.0, 0.0, 0.0
 
     def _track(self, pose: PoseSample) -> tuple[float, float, float]:
-        """Kanayama's correction against the expected pose; returns the error."""
+        """Kanayama's correction against the expected pose; returns the error.  A plan
+        with a final approach is tracked with the gains scheduled on the reference speed
+        (:meth:`.cascade.TrackingDesign.gains_at`, never beyond the approach speed's), so
+        that at the approach's speed its lateral error decays over a fraction of the
+        distance; without one, with the design's gains throughout."""
         g = self.design.gains
         exp_pose, v_r = self.expected.at(pose.j)
         ex, ey, eth = pose_error(exp_pose, pose.pose)
+        floor = self.plan.approach_speed_m_s
+        if floor:
+            k_y, k_theta = self.design.gains_at(max(v_r, floor))
+        else:
+            k_y, k_theta = g.k_y, g.k_theta
         self._correction = (v_r * (math.cos(eth) - 1.0) + g.k_x * ex,
-                            v_r * (g.k_y * ey + g.k_theta * math.sin(eth)))
+                            v_r * (k_y * ey + k_theta * math.sin(eth)))
         return ex, ey, eth
 
     def _settle(self, pose: PoseSample) -> tuple[float, float, float]:
