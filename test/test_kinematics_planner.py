@@ -117,6 +117,11 @@ def test_a_final_approach_is_driven_at_its_speed_after_a_discrete_braking_to_it(
     assert v[:-1][final][0] == pytest.approx(0.1, abs=0.2 * 0.05)
     hold = final & (s[:-1] < 20.0 - 0.03)
     assert np.all(np.abs(v[:-1][hold] - 0.1) < 1e-9)
+    # A plan that starts at cruise within the approach (a replan near the goal) brakes
+    # into it at the ramps' rate, and still stops at its end.
+    s2, v2 = speed_profile(0.5, 0.4, 0.4, 0.2, 0.05, final_m=0.6, final_v=0.1)
+    assert np.max(np.abs(np.diff(np.r_[0.4, v2]))[:-2]) <= 0.2 * 0.05 + 1e-12
+    assert s2[-1] == pytest.approx(0.5) and v2[-1] == 0.0
     # Without it, the profile of before.
     s0, v0 = speed_profile(20.0, 0.0, 0.4, 0.2, 0.05)
     np.testing.assert_array_equal(v0, speed_profile(20.0, 0.0, 0.4, 0.2, 0.05, 0.0, 0.1)[1])

@@ -207,7 +207,10 @@ class TrackingDesign:
         gains :func:`gains_from_spec` gives at that speed, so that the linearised lateral
         error has the same poles in time at any speed (with ``e_y / V`` for ``e_y`` the
         cascade's matrix is the design speed's), and decays over a quarter of the
-        distance at a quarter of the speed.  At or above the design speed, the gains."""
+        distance at a quarter of the speed.  At or above the design speed, the gains.
+        Held at a floor speed ``f`` below it (:meth:`.tracking.PlanTracker._track`), they
+        are at a speed ``V < f`` the design's gains at ``V V_d / f`` (the same change of
+        variable), a speed the design's check covers."""
         g = self.gains
         if not 0.0 < speed_m_s < self.speed_m_s:
             return g.k_y, g.k_theta

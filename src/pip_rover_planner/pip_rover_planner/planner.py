@@ -402,6 +402,11 @@ def speed_profile(length: float, v0: float, v_max: float, a_max: float,
             else:
                 cap = -a_max * dt / 2.0 + sqrt(a_max * a_max * quarter_dt2 + final_v * final_v
                                               + a_max * dt * final_v + 2.0 * a_max * (rem - final_m))
+            # The approach's speed is kept as the ramps allow: a plan that starts too fast
+            # for it (a replan near the goal) brakes into it, never faster than a_max (the
+            # bound above is the ramp's own, to rounding, on the way into the approach).
+            if cap < prev - dv - 1e-9:
+                cap = prev - dv
             if cap < vel:
                 vel = cap
         least = rem / dt if rem / dt < dv else dv   # never crawl forever at the end
