@@ -83,6 +83,12 @@ class ExpectedPath:
     sample_time_s: float
     preview: int = 0                    # the references' lead it was made with
 
+    def __post_init__(self) -> None:
+        # The poses and speeds as lists of Python floats, for :meth:`at` (a sample a tick:
+        # a list's items and a float's arithmetic cost a fraction of numpy's scalars').
+        object.__setattr__(self, '_rows', self.poses.tolist())
+        object.__setattr__(self, '_speeds', self.v.tolist())
+
     @classmethod
     def of(cls, plan: Plan, target: WheelLoop, geometry: DriveGeometry,
            initial: tuple[float, float] = (0.0, 0.0), preview: int = 0) -> 'ExpectedPath':
@@ -111,18 +117,20 @@ class ExpectedPath:
         """Pose and speed at the (fractional) sample ``j``, linear between samples; before
         sample 0 (the pose a replan's first sample brings is one sample older than the
         plan) the rover drives into the plan along its start heading at its first speed."""
+        rows, v = self._rows, self._speeds
+        n = len(v)
         if j < 0.0:
-            x, y, yaw = self.poses[0]
-            back = j * float(self.v[0]) * self.sample_time_s
-            return Pose2D(x + back * math.cos(yaw), y + back * math.sin(yaw), yaw), float(self.v[0])
-        j = min(j, self.samples - 1.0)
-        i = min(int(math.floor(j)), self.samples - 2) if self.samples > 1 else 0
-        f = j - i if self.samples > 1 else 0.0
-        p0 = self.poses[i]
-        p1 = self.poses[min(i + 1, self.samples - 1)]
-        yaw = p0[2] + f * wrap_angle(p1[2] - p0[2])
-        return (Pose2D(p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1]), yaw),
-                float(self.v[i] + f * (self.v[min(i + 1, self.samples - 1)] - self.v[i])))
+            x, y, yaw = rows[0]
+            back = j * v[0] * self.sample_time_s
+            return Pose2D(x + back * math.cos(yaw), y + back * math.sin(yaw), yaw), v[0]
+        j = min(j, n - 1.0)
+        i = min(int(math.floor(j)), n - 2) if n > 1 else 0
+        f = j - i if n > 1 else 0.0
+        x0, y0, yaw0 = rows[i]
+        i1 = min(i + 1, n - 1)
+        x1, y1, yaw1 = rows[i1]
+        yaw = yaw0 + f * wrap_angle(yaw1 - yaw0)
+        return Pose2D(x0 + f * (x1 - x0), y0 + f * (y1 - y0), yaw), v[i] + f * (v[i1] - v[i])
 
 
 def lag_trimmed_plan(make_plan: Callable[[float], Plan], goal: Pose2D, target: WheelLoop,

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -218,6 +219,15 @@ class Plan:
     message: str = ''
     #: The speed of the plan's final approach (``final_approach_m``), 0 if it has none.
     approach_speed_m_s: float = 0.0
+
+    @cached_property
+    def per_sample(self) -> tuple[list, list, list, list]:
+        """``(poses, v, omega_left, omega_right)`` per sample as lists of Python floats, for
+        the tracker and the session to read a sample a tick: indexing a numpy array and
+        its scalars' arithmetic cost several times a list's and a float's (the same
+        values)."""
+        return (self.poses.tolist(), self.v.tolist(), self.omega_left.tolist(),
+                self.omega_right.tolist())
 
     @property
     def end_pose(self) -> Pose2D:

@@ -323,14 +323,13 @@ class PlanSession:
         """The plan in force at its sample ``k``: ``(x, y, yaw, v, w)``, its pose and its
         body twist (from the plan's own wheel references, eqs. 3-4), before any
         correction; past its end, the end pose at rest."""
-        plan = self.plan
-        if not 0 <= k < len(plan.t):
-            x, y, yaw = plan.poses[0 if k < 0 else -1]
-            return float(x), float(y), float(yaw), 0.0, 0.0
-        x, y, yaw = plan.poses[k]
-        v, w = body_velocity(float(plan.omega_left[k]), float(plan.omega_right[k]),
-                             self.cfg.geometry)
-        return float(x), float(y), float(yaw), float(v), float(w)
+        poses, _, wl, wr = self.plan.per_sample
+        if not 0 <= k < len(poses):
+            x, y, yaw = poses[0 if k < 0 else -1]
+            return x, y, yaw, 0.0, 0.0
+        x, y, yaw = poses[k]
+        v, w = body_velocity(wl[k], wr[k], self.cfg.geometry)
+        return x, y, yaw, v, w
 
     @property
     def closed_loop(self) -> bool:

@@ -340,7 +340,8 @@ class PlanTracker:
         plan = self.plan
         if k < plan.t.size:
             j = self._led[k]
-            return True, float(plan.v[j]), float(plan.omega_left[j]), float(plan.omega_right[j])
+            _, v, wl, wr = plan.per_sample
+            return True, v[j], wl[j], wr[j]
         return False, 0.0, 0.0, 0.0
 
     def _track(self, pose: PoseSample) -> tuple[float, float, float]:

@@ -51,6 +51,10 @@ from .device import EXTRA
 
 #: The planner's fully qualified name, as its references name their source.
 PLANNER = '/path_planner'
+# HeadlessMission.tick unpacks the sim's extras in this order.
+if EXTRA != ('x', 'y', 'yaw', 'true_left_rad_s', 'true_right_rad_s', 'applied_left',
+             'applied_right', 'k', 'true_v', 'true_w'):
+    raise ImportError(f'the sim\'s extras are {EXTRA}: HeadlessMission.tick unpacks another order')
 
 
 class _Quaternion:
@@ -214,13 +218,12 @@ class HeadlessMission:
     def tick(self, k: int) -> None:
         sample = self.loop.sample(Tick(k=k, deadline=0.0, lateness=0.0, missed=0))
         stamp = sample.stamp_ns
-        extra = dict(zip(EXTRA, sample.extra, strict=True))
+        tx, ty, tyaw, _, _, applied_l, applied_r, k_sim, true_v, true_w = sample.extra  # EXTRA
         log = self.log
         speeds = tuple(sample.speeds)
-        drive = (extra['applied_left'], extra['applied_right'])
+        drive = (applied_l, applied_r)
         # The record: the sim's ground truth and joint states.
-        log.truth = (extra['x'], extra['y'], carried_yaw(extra['yaw']), extra['true_v'],
-                     extra['true_w'])
+        log.truth = (tx, ty, carried_yaw(tyaw), true_v, true_w)
         log.truth_rows[stamp] = log.truth
         log.last_stamp = max(log.last_stamp, stamp)
         if log.first_stamp is None:
@@ -236,17 +239,20 @@ class HeadlessMission:
         rejected = odo.rejected
         pose = odo.update(wl, wr, t)
         log.odom_rows[stamp] = (pose.x, pose.y, carried_yaw(pose.yaw))
-        planner_pose = ((carried(pose), odo.pose_covariance(), self.odom_frame)
+        # The pose's (x, y, yaw) covariance as the planner takes it from the message's 6 x 6
+        # (the same values: PoseUncertainty.of reads that block back), without the 6 x 6.
+        planner_pose = ((carried(pose), odo.covariance().copy(), self.odom_frame)
                         if self.pose_topic == 'odom' else None)
-        twist_cov = odo.twist_covariance()            # both pose messages carry odometry's
+        var_w = odo.twist_variance()[1]             # both pose messages carry odometry's twist
         if self.fusion is not None:
             if odo.rejected == rejected:
                 self.fusion.predict(t, wl, wr)
             fused = self.fusion.pose
             log.fused_rows[stamp] = (fused.x, fused.y, carried_yaw(fused.yaw))
             if self.pose_topic == 'pose':
-                planner_pose = (carried(fused), self.fusion.pose_covariance(), self.map_frame)
-        self._fix(int(extra['k']), Pose2D(extra['x'], extra['y'], extra['yaw']), stamp)
+                planner_pose = (carried(fused), self.fusion.P[:3, :3].copy(), self.map_frame)
+        if self.takes_fixes:
+            self._fix(int(k_sim), Pose2D(tx, ty, tyaw), stamp)
         # The planner: sample k's pose makes the references of sample k+1.
         if planner_pose is None:
             refs = self.session.on_sample(stamp, None, f'no publisher of {self.pose_topic}')
@@ -254,7 +260,7 @@ class HeadlessMission:
             p, cov, frame = planner_pose
             refs = self.session.on_sample(
                 stamp, p, pose_problem(p, cov, frame, self.frame_id, 0.0, math.inf),
-                PoseUncertainty.of(cov, twist_cov))
+                PoseUncertainty(cov, var_w))
         if refs is not None:
             log.ref_rows[refs.stamp_ns] = (refs.omega_left, refs.omega_right)
             log.plan_rows[refs.stamp_ns] = refs.plan
@@ -271,8 +277,6 @@ class HeadlessMission:
     def _fix(self, k: int, truth: Pose2D, stamp_ns: int) -> None:
         """The sim's fixes out at sample ``k``; odometry takes each as its message gives it
         (the yaw through its quaternion; another frame refused, as a bad covariance)."""
-        if not self.takes_fixes:
-            return
         for fix_stamp, pose, covariance in self.fixes.step(k, truth, stamp_ns):
             if self.fix_frame != self.map_frame:
                 continue

@@ -201,13 +201,13 @@ class RoverPlant:
         The pose moves along the exact arc of the interval's mean ground speeds (the
         trapezoid of the true wheel speeds, each wheel's radius and this sample's slip).
         """
-        slip = dict(zip(SIDES, self.slip(self.k), strict=True))
-        before = {s: self.ground_speed_m_s(s, slip[s]) for s in SIDES}
+        sl, sr = self.slip(self.k)
+        before_l, before_r = self.ground_speed_m_s('left', sl), self.ground_speed_m_s('right', sr)
         for s in SIDES:
             self.applied[s] = self.actuate(s, commands[s])
             self._motors[s].advance(self.applied[s])
-        after = {s: self.ground_speed_m_s(s, slip[s]) for s in SIDES}
-        vl, vr = 0.5 * (before['left'] + after['left']), 0.5 * (before['right'] + after['right'])
+        vl = 0.5 * (before_l + self.ground_speed_m_s('left', sl))
+        vr = 0.5 * (before_r + self.ground_speed_m_s('right', sr))
         self.pose = integrate_pose(self.pose, 0.5 * (vl + vr),
                                    (vr - vl) / self.config.geometry.track_m,
                                    self.config.sample_time_s)

@@ -201,8 +201,14 @@ class ModelSimulator:
     def advance(self, u: float) -> float:
         """Apply ``u_k``; return ``y_(k+1) = -sum a_i y_(k+1-i) + sum b_i u_(k+1-i)``."""
         self._u = [float(u)] + self._u[:-1]
-        y_next = (sum(b * x for b, x in zip(self._num, self._u, strict=False))
-                  - sum(a * x for a, x in zip(self._den, self._y, strict=False)))
+        # Plain loops, not sum() over generators (the same sums, term by term in order):
+        # the sim runs this every sample of both motors.
+        bu = ay = 0
+        for b, x in zip(self._num, self._u):
+            bu += b * x
+        for a, x in zip(self._den, self._y):
+            ay += a * x
+        y_next = bu - ay
         self._y = [y_next] + self._y[:-1]
         self.y = y_next
         return y_next
