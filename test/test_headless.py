@@ -259,3 +259,33 @@ def test_a_final_approach_brings_a_noisy_rover_onto_the_goal_across_the_line(tmp
     assert approach['true_final_position_error_m'] < 0.04, approach['true_final_position_error_m']
     assert approach['goal_reached'] in (True, False)             # a finished mission
     assert approach['stop_reason'] == ''
+
+
+def test_a_plan_status_is_built_only_if_no_newer_one_replaces_it(monkeypatch):
+    """Headless defers each unfinished status (its message costs more than the planning of
+    the sample): the record keeps only the last, so only the last is built, and a status
+    fed as a message replaces one deferred. The byte-equality cases check the status the
+    record ends with against the graph's."""
+    from types import SimpleNamespace
+
+    import pip_rover_sim.mission_report as mr
+    monkeypatch.setattr(mr, 'plan_status_dict', lambda msg: {'from': msg})
+    built = []
+
+    def later(n):
+        def make():
+            built.append(n)
+            return f'message {n}'
+        return make
+
+    log = mr.MissionLog()
+    log.defer_status(later(1))
+    log.defer_status(later(2))
+    assert built == []
+    assert log.plan_status == {'from': 'message 2'} and built == [2]
+    assert log.plan_status == {'from': 'message 2'} and built == [2]       # built once
+    log.defer_status(later(3))
+    stamp = SimpleNamespace(sec=1, nanosec=0)
+    fed = SimpleNamespace(finished=False, header=SimpleNamespace(stamp=stamp))
+    log.feed('/plan/status', fed)
+    assert log.plan_status == {'from': fed} and built == [2]

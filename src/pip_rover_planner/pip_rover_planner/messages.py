@@ -7,6 +7,7 @@ Shared conversions (poses, paths, polygons, the wheel loop's JointStates) are in
 
 from __future__ import annotations
 
+import copy
 import math
 from typing import Sequence
 
@@ -34,13 +35,20 @@ def _nan(x: float | None) -> float:
 def session_status(session, frame_id: str, stamp_ns: int) -> PlanStatus:
     """The PlanStatus of a :class:`~.session.PlanSession` now, stamped ``stamp_ns`` (its
     finishing sample once it has finished)."""
+    return plan_status(**session_status_fields(session, frame_id, stamp_ns))
+
+
+def session_status_fields(session, frame_id: str, stamp_ns: int) -> dict:
+    """What :func:`plan_status` makes the session's PlanStatus of, as it is now (the
+    tracking status copied; the rest does not change in place), so that the message can
+    be built later, as it would have been now."""
     s = session
-    return plan_status(
+    return dict(
         stamp_ns=s.finished_ns if s.finished else stamp_ns, frame_id=frame_id,
         plan_id=s.plan_id, plan=s.plan, start=s.plan.start, start_source=s.plan_start_source,
         goal=s.goal, obstacle=s.obstacle.vertices if s.obstacle else (),
         rover_half_width_m=s.cfg.rover_half_width_m, clearance_m=s.cfg.clearance_m,
-        expected_min_clearance_m=s.expected_min_clearance_m, tracking=s.status,
+        expected_min_clearance_m=s.expected_min_clearance_m, tracking=copy.copy(s.status),
         finished=s.finished, design=s.design, pose_wait_timeouts=s.pose_timeouts)
 
 

@@ -206,13 +206,12 @@ class HeadlessMission:
                                 for p in path_poses(self.session.expected_path)])
 
     def _status_out(self) -> None:
-        import numpy as np
-
-        from pip_rover_planner.messages import session_status
-        msg = session_status(self.session, self.frame_id, self._stamp_ns())
-        for point in msg.obstacle.points:       # geometry_msgs/Point32: float32 on the wire
-            point.x, point.y = float(np.float32(point.x)), float(np.float32(point.y))
-        self.log.feed('/plan/status', msg)
+        from pip_rover_planner.messages import session_status_fields
+        fields = session_status_fields(self.session, self.frame_id, self._stamp_ns())
+        if fields['finished']:
+            self.log.feed('/plan/status', _status_message(fields))
+        else:                                   # built only if no newer status replaces it
+            self.log.defer_status(lambda: _status_message(fields))
 
     # --- one tick -----------------------------------------------------------------------
     def tick(self, k: int) -> None:
@@ -285,6 +284,18 @@ class HeadlessMission:
             except ValueError:
                 continue
             self.fusion.add_fix(fix)
+
+
+def _status_message(fields: dict):
+    """The PlanStatus of ``fields`` (:func:`~pip_rover_planner.messages.session_status_fields`)
+    as a reader gets it: the obstacle's vertices through geometry_msgs/Point32's float32."""
+    import numpy as np
+
+    from pip_rover_planner.messages import plan_status
+    msg = plan_status(**fields)
+    for point in msg.obstacle.points:
+        point.x, point.y = float(np.float32(point.x)), float(np.float32(point.y))
+    return msg
 
 
 def run_headless(data: dict, *, config: str, max_sim_time: float | None = None,

@@ -98,7 +98,8 @@ class MissionLog:
         self.truth = (0.0, 0.0, 0.0, 0.0, 0.0)
         self.last_stamp = 0
         self.first_stamp: int | None = None
-        self.plan_status: dict | None = None
+        self._plan_status: dict | None = None
+        self._deferred_status: Callable[[], Any] | None = None
         self.planned_path = np.zeros((0, 3))
         self.planned_path_stamp = 0                # the sample the last path starts at
         self.finished_stamp: int | None = None
@@ -117,6 +118,20 @@ class MissionLog:
 
     def feed(self, topic: str, msg: Any) -> None:
         self.handlers[topic](msg)
+
+    def defer_status(self, make: Callable[[], Any]) -> None:
+        """A plan status that is not finished, whose message ``make()`` builds: each status
+        replaces the last in the record, so it is built only if none comes after it
+        (headless: the 1 Hz statuses of a mission, built, cost more than its planning)."""
+        self._deferred_status = make
+
+    @property
+    def plan_status(self) -> dict | None:
+        """The last plan status, as :func:`plan_status_dict` gives it."""
+        if self._deferred_status is not None:
+            make, self._deferred_status = self._deferred_status, None
+            self._plan_status = plan_status_dict(make())
+        return self._plan_status
 
     def _on_joints(self, msg) -> None:
         if len(msg.velocity) >= 2:
@@ -150,7 +165,8 @@ class MissionLog:
             self.first_stamp = ns
 
     def _on_status(self, msg) -> None:
-        self.plan_status = plan_status_dict(msg)
+        self._deferred_status = None
+        self._plan_status = plan_status_dict(msg)
         if msg.finished and self.finished_stamp is None:
             self.finished_stamp = _ns(msg.header.stamp)
 

@@ -126,6 +126,7 @@ class RoverPlant:
     def __init__(self, config: SimConfig) -> None:
         self.config = config
         self._motors = {s: ModelSimulator(getattr(config, s).true_model()) for s in SIDES}
+        self._per_side()
         self.pose = config.initial_pose
         self.k = 0
         self.applied = {s: 0.0 for s in SIDES}
@@ -137,10 +138,17 @@ class RoverPlant:
         for s in SIDES:
             self._motors[s].set_model(getattr(config, s).true_model())
         self.config = config
+        self._per_side()
+
+    def _per_side(self) -> None:
+        """Each wheel's motor, its reading's rad/s per model unit and its true radius, as
+        the configuration has them (asked several times a sample)."""
+        self._side = {s: (self._motors[s], Y_UNITS_TO_RAD_S[self._motors[s].model.y_unit],
+                          self.config.radius(s)) for s in SIDES}
 
     def true_speed_rad_s(self, side: str) -> float:
-        motor = self._motors[side]
-        return motor.y * Y_UNITS_TO_RAD_S[motor.model.y_unit]
+        motor, to_rad_s, _ = self._side[side]
+        return motor.y * to_rad_s
 
     def noise(self, k: int) -> tuple[float, float]:
         """The tachometer noise of sample ``k`` (left, right): drawn from ``(seed, k)``, so
@@ -169,7 +177,8 @@ class RoverPlant:
 
     def ground_speed_m_s(self, side: str, slip: float) -> float:
         """The wheel's contact point's speed over the ground: ``r_true omega (1 - slip)``."""
-        return self.config.radius(side) * self.true_speed_rad_s(side) * (1.0 - slip)
+        motor, to_rad_s, radius = self._side[side]
+        return radius * (motor.y * to_rad_s) * (1.0 - slip)
 
     def twist(self) -> tuple[float, float]:
         """The true body twist (V, Omega) now, with this sample's slip."""
