@@ -342,7 +342,7 @@ class SpeedNoiseEstimator:
         self._n += 1
         if len(self._e) < self.MIN_SAMPLES or self._n % self.EVERY:
             return False
-        d = np.diff(self._e)
+        d = np.diff(np.fromiter(self._e, float, len(self._e)))    # a deque, read at C speed
         self.std_rad_s = float(1.4826 * np.median(np.abs(d - np.median(d))) * self.scale)
         return True
 
