@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
@@ -83,11 +84,12 @@ class ExpectedPath:
     sample_time_s: float
     preview: int = 0                    # the references' lead it was made with
 
-    def __post_init__(self) -> None:
-        # The poses and speeds as lists of Python floats, for :meth:`at` (a sample a tick:
-        # a list's items and a float's arithmetic cost a fraction of numpy's scalars').
-        object.__setattr__(self, '_rows', self.poses.tolist())
-        object.__setattr__(self, '_speeds', self.v.tolist())
+    @cached_property
+    def _lists(self) -> tuple[list, list]:
+        """The poses and speeds as lists of Python floats, for :meth:`at` (a sample a tick:
+        a list's items and a float's arithmetic cost a fraction of numpy's scalars'), made
+        when first asked (a lag-trimmed plan's trial paths never are)."""
+        return self.poses.tolist(), self.v.tolist()
 
     @classmethod
     def of(cls, plan: Plan, target: WheelLoop, geometry: DriveGeometry,
@@ -117,7 +119,7 @@ class ExpectedPath:
         """Pose and speed at the (fractional) sample ``j``, linear between samples; before
         sample 0 (the pose a replan's first sample brings is one sample older than the
         plan) the rover drives into the plan along its start heading at its first speed."""
-        rows, v = self._rows, self._speeds
+        rows, v = self._lists
         n = len(v)
         if j < 0.0:
             x, y, yaw = rows[0]
