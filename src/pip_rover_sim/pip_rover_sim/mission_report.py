@@ -133,6 +133,11 @@ class MissionLog:
             self._plan_status = plan_status_dict(make())
         return self._plan_status
 
+    @plan_status.setter
+    def plan_status(self, value: dict | None) -> None:
+        self._deferred_status = None
+        self._plan_status = value
+
     def _on_joints(self, msg) -> None:
         if len(msg.velocity) >= 2:
             eff = tuple(msg.effort[:2]) if len(msg.effort) >= 2 else (math.nan, math.nan)
