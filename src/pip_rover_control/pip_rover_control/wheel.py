@@ -43,7 +43,7 @@ from .tdc import (
     matched_design,
     pole_design,
 )
-from .tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator
+from .tdc.model import Y_UNITS_TO_RAD_S, ModelSimulator, dot
 
 METHODS = ('lq', 'poles', 'gains', 'matched')
 WHEELS = ('left', 'right')
@@ -331,13 +331,7 @@ class SpeedNoiseEstimator:
         del self._y[len(self.den):]
         if len(self._y) < len(self.den) or len(self._u) < len(self.num) - 1:
             return False
-        # Plain loops, not sum() over a generator: this runs every sample of both wheels.
-        a_y = b_u = 0.0
-        for a, x in zip(self.den, self._y):
-            a_y += a * x
-        for b, x in zip(self._num_tail, self._u):
-            b_u += b * x
-        e = a_y - b_u
+        e = dot(self.den, self._y) - dot(self._num_tail, self._u)
         self._e.append(e)
         self._n += 1
         if len(self._e) < self.MIN_SAMPLES or self._n % self.EVERY:

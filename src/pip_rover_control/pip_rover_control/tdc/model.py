@@ -170,6 +170,16 @@ class TransferFunction:
         return cls(**data)
 
 
+def dot(coefficients, values) -> float:
+    """``sum c_i x_i`` over the pairs there are, term by term in order, in plain floats: a
+    difference equation's sum, once a sample, where numpy's call or a generator costs more
+    than the few terms."""
+    acc = 0.0
+    for c, x in zip(coefficients, values):
+        acc += c * x
+    return acc
+
+
 class ModelSimulator:
     """Run a :class:`TransferFunction` one sample at a time, as a plant.
 
@@ -201,14 +211,7 @@ class ModelSimulator:
     def advance(self, u: float) -> float:
         """Apply ``u_k``; return ``y_(k+1) = -sum a_i y_(k+1-i) + sum b_i u_(k+1-i)``."""
         self._u = [float(u)] + self._u[:-1]
-        # Plain loops, not sum() over generators (the same sums, term by term in order):
-        # the sim runs this every sample of both motors.
-        bu = ay = 0
-        for b, x in zip(self._num, self._u):
-            bu += b * x
-        for a, x in zip(self._den, self._y):
-            ay += a * x
-        y_next = bu - ay
+        y_next = dot(self._num, self._u) - dot(self._den, self._y)
         self._y = [y_next] + self._y[:-1]
         self.y = y_next
         return y_next
