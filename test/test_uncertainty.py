@@ -216,7 +216,8 @@ def test_odometrys_covariance_is_honest_for_a_geometry_known_to_a_tolerance():
     The covariance is the error's to first order. At 1 % the heading is 13 degrees off
     over these 8 m (1 sigma), and the second-order error along the track (the cosine of
     that heading) lies in the covariance's thinnest direction: the NEES is 12.5, while
-    each coordinate's own normalised error stays within 0.9-1.3 of its variance."""
+    each coordinate's own normalised error stays within 0.9-1.4 of its variance (500-1000
+    draws)."""
     lo = scipy.stats.chi2.ppf(0.025, 3 * 200) / 200
     hi = scipy.stats.chi2.ppf(0.975, 3 * 200) / 200
     mean = _nees_with_geometry(0.001, 0.001)

@@ -122,7 +122,8 @@ class MissionLog:
     def defer_status(self, make: Callable[[], Any]) -> None:
         """A plan status that is not finished, whose message ``make()`` builds: each status
         replaces the last in the record, so it is built only if none comes after it
-        (headless: the 1 Hz statuses of a mission, built, cost more than its planning)."""
+        (headless: a status's message costs several times a sample's tracking, and they
+        come at 1 Hz)."""
         self._deferred_status = make
 
     @property
@@ -214,7 +215,10 @@ class MissionLog:
                    and (self.lock_step_timeouts is not None or not fast))
         if stamp is None:
             return reports
+        # The fused pose too, once it comes (with fixes): /pose is a topic of its own, which
+        # DDS does not order against /odom, and the summary reads it at the end.
         return (reports and stamp in self.joint_rows and stamp in self.odom_rows
+                and (not self.fused_rows or stamp in self.fused_rows)
                 and max(self.ref_rows, default=-1) >= stamp)
 
     @property
