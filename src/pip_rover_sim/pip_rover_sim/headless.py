@@ -21,14 +21,15 @@ as its ``ClosedLoop`` message does.  The record is the one the mission's monitor
 builds from the messages (:class:`~.mission_report.MissionLog`): every value that a
 message carries goes through the same conversion (a yaw through its quaternion, the
 obstacle's vertices through float32, the planned path's yaws through their
-quaternions), and the plan's status through the message itself, so that
+quaternions), and the plan's status through the message itself (built only if no newer
+status replaces it in the record, as each does), so that
 ``mission.csv`` and the summary come out the same to the byte as the graph's in
 process.  What only the graph has is left out: no bag, no
 diagnostics, and no lock-step timeouts (there is no wall clock to wait on).
 
 No rclpy: a test runs a mission with rclpy made unimportable.  The message packages
-are plain Python here (the plan's status is built as a message, a few per plan; the
-per-sample values and the path are not).
+are plain Python here (the plan's status is built as a message, the finished one and
+the last; the per-sample values and the path are not).
 """
 
 from __future__ import annotations
