@@ -257,7 +257,7 @@ def test_a_final_approach_brings_a_noisy_rover_onto_the_goal_across_the_line(tmp
     assert cruise['true_final_position_error_m'] > 0.06
     approach = _fixed_noisy(tmp_path / 'approach', 36, (0.6, 0.1))
     assert approach['true_final_position_error_m'] < 0.04, approach['true_final_position_error_m']
-    assert approach['goal_reached'] in (True, False)             # a finished mission
+    assert approach['ended'] == 'at rest'                        # finished, not cut short
     assert approach['stop_reason'] == ''
 
 

@@ -180,13 +180,14 @@ def test_odometrys_covariance_is_honest_when_it_knows_the_noise_and_not_when_it_
 def _nees_with_geometry(tolerance_told, tolerance_true, seeds=200):
     """Odometry over an S of arcs whose true radii and track are drawn about the stated
     ones with relative spread ``tolerance_true``, told ``tolerance_told``: the mean over
-    ``seeds`` of the NEES at the end, from wheel speeds with a little white noise."""
+    ``seeds`` of the NEES at the end, and of each coordinate's own normalised error
+    squared (x, y, yaw), from wheel speeds with a little white noise."""
     rng = np.random.default_rng(11)
     twists = [(0.4, 0.0)] * 100 + [(0.4, 0.3)] * 100 + [(0.4, -0.3)] * 100 + [(0.4, 0.0)] * 100
     wheels = np.array([wheels_from_twist(v, w, G) for v, w in twists])
     cfg = OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.02,
                          wheel_radius_std_rel=tolerance_told, track_std_rel=tolerance_told)
-    values = []
+    values, each = [], []
     for _ in range(seeds):
         e_l, e_r, e_h = tolerance_true * rng.standard_normal(3)
         odo = OdometryIntegrator(cfg)
@@ -203,8 +204,10 @@ def _nees_with_geometry(tolerance_told, tolerance_true, seeds=200):
                                        T)
         e = np.array([truth.x - odo.pose.x, truth.y - odo.pose.y,
                       math.remainder(truth.yaw - odo.pose.yaw, 2 * math.pi)])
-        values.append(float(e @ np.linalg.solve(odo.covariance(), e)))
-    return float(np.mean(values))
+        P = odo.covariance()
+        values.append(float(e @ np.linalg.solve(P, e)))
+        each.append(e * e / np.diag(P))
+    return float(np.mean(values)), np.mean(each, axis=0)
 
 
 def test_odometrys_covariance_is_honest_for_a_geometry_known_to_a_tolerance():
@@ -216,13 +219,15 @@ def test_odometrys_covariance_is_honest_for_a_geometry_known_to_a_tolerance():
     The covariance is the error's to first order. At 1 % the heading is 13 degrees off
     over these 8 m (1 sigma), and the second-order error along the track (the cosine of
     that heading) lies in the covariance's thinnest direction: the NEES is 12.5, while
-    each coordinate's own normalised error stays within 0.9-1.4 of its variance (500-1000
-    draws)."""
+    each coordinate's own normalised error stays near 1 (1.18-1.25 over these draws)."""
     lo = scipy.stats.chi2.ppf(0.025, 3 * 200) / 200
     hi = scipy.stats.chi2.ppf(0.975, 3 * 200) / 200
-    mean = _nees_with_geometry(0.001, 0.001)
+    mean, _ = _nees_with_geometry(0.001, 0.001)
     assert lo <= mean <= hi, (lo, mean, hi)
-    assert _nees_with_geometry(0.0, 0.001) > 5 * hi
+    assert _nees_with_geometry(0.0, 0.001)[0] > 5 * hi
+    mean, each = _nees_with_geometry(0.01, 0.01)
+    assert mean > 3 * hi                                   # the linearisation shows in 3-D
+    assert np.all((0.8 < each) & (each < 1.5)), each        # each coordinate keeps near 1
     cfg = OdometryConfig(geometry=G)
     assert OdometryIntegrator(cfg).S is None               # exact geometry: nothing kept
 

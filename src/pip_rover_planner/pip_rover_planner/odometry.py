@@ -309,6 +309,9 @@ def lateral_variance_ahead(P: NDArray[np.float64], line_yaw: float, var_w: float
     sum_c = n * c0 + s * (t0 * n * (n - 1) / 2.0 + a * n * (n - 1) * (n - 2) / 6.0)
     if radius_std_rel == 0.0:
         return l0 + 2.0 * s * sum_c + s * s * sum_t
+    # The same sum split into the error there is, carried on, and the noise to come (the
+    # form above is kept where there is no tolerance: its last bits are the margins'
+    # every noisy study was measured with).
     d = n * s
     now = max(l0 + 2.0 * d * c0 + d * d * t0, 0.0)       # the error there is, carried on
     noise = s * s * a * (n * (n - 1) * (n - 2) / 3.0 + n * (n - 1) / 2.0)
