@@ -116,6 +116,23 @@ def test_a_params_file_of_the_wrong_type_is_refused_as_rclpy_refuses_it():
             resolve(spec, given, 'n')
 
 
+def test_a_yaw_comes_back_from_its_quaternion_as_from_the_message():
+    """headless.carried_yaw writes out quaternion_to_yaw of a message's quaternion: the
+    same float, its sign of zero included, across the circle and at its edges."""
+    import math
+
+    import numpy as np
+
+    from pip_rover_common.msgs import quaternion_to_yaw, yaw_to_quaternion
+    from pip_rover_sim.headless import carried_yaw
+    yaws = [0.0, -0.0, math.pi, -math.pi, 1e-300, -1e-300, 2 * math.pi, -7.5,
+            *np.random.default_rng(5).uniform(-10.0, 10.0, 2000)]
+    for yaw in map(float, yaws):
+        want = quaternion_to_yaw(yaw_to_quaternion(yaw))
+        got = carried_yaw(yaw)
+        assert got == want and math.copysign(1.0, got) == math.copysign(1.0, want), yaw
+
+
 def _plan_and_truth(config, overrides=None):
     import numpy as np
 

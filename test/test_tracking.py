@@ -222,6 +222,16 @@ def test_lag_trimmed_plan_expected_path_ends_at_the_goal():
     want = scipy.signal.lfilter(LOOPS['right'].num, LOOPS['right'].den,
                                 np.r_[plan.omega_left, np.zeros(exp.samples - plan.t.size)])
     np.testing.assert_allclose(exp.omega_left, want, atol=1e-12)
+    # Handed the untrimmed plan, it plans the rest only, to the same plan and path.
+    trims = []
+
+    def make(trim):
+        trims.append(trim)
+        return plan_path(Pose2D(), obs, cfg, end_trim_m=trim)
+    again, exp_again = lag_trimmed_plan(make, goal, LOOPS['right'], G,
+                                        untrimmed=plan_path(Pose2D(), obs, cfg))
+    assert 0.0 not in trims and len(trims) >= 1
+    assert np.array_equal(again.poses, plan.poses) and np.array_equal(exp_again.poses, exp.poses)
 
 
 def _mission(tracker_cfg=TrackingConfig(), gains=(1.0, 1.0), pose_hook=None, n=3000, on_tick=None,

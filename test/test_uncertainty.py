@@ -71,6 +71,17 @@ def _readings(side, sigma):
     return out[100:]
 
 
+def test_the_noise_estimators_median_is_numpys():
+    """The estimator's one-partition median is np.median's value, odd and even sizes."""
+    from pip_rover_control.wheel import _median
+    rng = np.random.default_rng(3)
+    for n in [*range(1, 12), 39, 40, 399, 400]:
+        for scale in (1e-4, 1.0, 1e4):
+            a = rng.normal(size=n) * scale
+            for x in (a, np.round(a, 1)):          # ties, as a quantised tachometer gives
+                assert _median(x) == np.median(x), (n, scale)
+
+
 @pytest.mark.parametrize('side', ['left', 'right'])
 def test_a_model_gain_error_is_not_taken_for_noise(side):
     """The motor's gain 5 % or 10 % off its model's: the residual follows the command (a

@@ -337,7 +337,7 @@ class SpeedNoiseEstimator:
         if len(self._e) < self.MIN_SAMPLES or self._n % self.EVERY:
             return False
         d = np.diff(np.fromiter(self._e, float, len(self._e)))    # a deque, read at C speed
-        self.std_rad_s = float(1.4826 * np.median(np.abs(d - np.median(d))) * self.scale)
+        self.std_rad_s = float(1.4826 * _median(np.abs(d - _median(d))) * self.scale)
         return True
 
     def command(self, u: float) -> None:
@@ -347,6 +347,18 @@ class SpeedNoiseEstimator:
 
     def reset(self) -> None:
         self._y, self._u, self._last_ns = [], [], None
+
+
+def _median(a: np.ndarray) -> float:
+    """``np.median`` of a finite 1-D array, the same value (its middle element, or the
+    mean of its two middle ones), from one partition: np.median's own checks and
+    dispatch cost twice the partition, and it runs every :data:`EVERY` samples of each
+    wheel (a test checks the two agree)."""
+    h = a.size // 2
+    if a.size % 2:
+        return np.partition(a, h)[h]
+    part = np.partition(a, (h - 1, h))
+    return (part[h - 1] + part[h]) / 2.0
 
 
 class LoopReport(NamedTuple):

@@ -137,7 +137,8 @@ class ExpectedPath:
 
 def lag_trimmed_plan(make_plan: Callable[[float], Plan], goal: Pose2D, target: WheelLoop,
                      geometry: DriveGeometry, initial: tuple[float, float] = (0.0, 0.0),
-                     iterations: int = 4, preview: int = 0) -> tuple[Plan, ExpectedPath]:
+                     iterations: int = 4, preview: int = 0,
+                     untrimmed: Plan | None = None) -> tuple[Plan, ExpectedPath]:
     """The plan whose *expected* path ends at ``goal``, and that path.
 
     The wheel loops' lag acts on V and Omega alike, so it rounds the heading of every
@@ -148,12 +149,13 @@ def lag_trimmed_plan(make_plan: Callable[[float], Plan], goal: Pose2D, target: W
     sample of the start ramp, which the rover then never drives (0.36 m for the paper's
     right wheel), so there the trim comes out below 0: the plan runs 0.25 m past the
     goal.  ``make_plan(trim)`` plans with the final straight shortened by ``trim``; a
-    few fixed-point steps on the along-line miss make it vanish.
+    few fixed-point steps on the along-line miss make it vanish.  ``untrimmed``: what
+    ``make_plan(0.0)`` returns, if the caller has made it already (the first step's).
     """
     trim = 0.0
     c, s = math.cos(goal.yaw), math.sin(goal.yaw)
-    for _ in range(iterations):
-        plan = make_plan(trim)
+    for i in range(iterations):
+        plan = untrimmed if i == 0 and untrimmed is not None else make_plan(trim)
         expected = ExpectedPath.of(plan, target, geometry, initial, preview)
         x, y, _ = expected.poses[-1]
         miss = c * (x - goal.x) + s * (y - goal.y)

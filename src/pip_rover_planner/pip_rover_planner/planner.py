@@ -71,13 +71,19 @@ class Obstacle:
         """Distance from each point (N x 2) to the polygon (0 inside)."""
         P = np.atleast_2d(points)
         V = self.array
-        d = np.full(P.shape[0], np.inf)
+        x, y = P[:, 0], P[:, 1]
+        # The nearest point of each edge, and the least squared distance to one: the
+        # square root once, of the least (it is monotonic, so the same values as the
+        # least of the norms), in columns (each plan asks this of every sample).
+        d2 = np.full(P.shape[0], np.inf)
         for a, b in zip(V, np.roll(V, -1, axis=0), strict=False):
             ab = b - a
-            t = np.clip(((P - a) @ ab) / max(ab @ ab, 1e-300), 0.0, 1.0)
-            d = np.minimum(d, np.linalg.norm(P - (a + t[:, None] * ab), axis=1))
-        inside = _inside(P, V)
-        d[inside] = 0.0
+            t = ((P - a) @ ab) / max(ab @ ab, 1e-300)
+            np.clip(t, 0.0, 1.0, out=t)
+            dx, dy = x - (a[0] + t * ab[0]), y - (a[1] + t * ab[1])
+            np.minimum(d2, dx * dx + dy * dy, out=d2)
+        d = np.sqrt(d2)
+        d[_inside(P, V)] = 0.0
         return d
 
 

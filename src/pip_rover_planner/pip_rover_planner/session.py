@@ -536,7 +536,7 @@ class PlanSession:
         if self.design is not None and self.closed_loop:      # open loop: the paper's plan
             plan, expected = lag_trimmed_plan(make, goal, self.design.loops[self.design.slow],
                                               self.cfg.geometry, initial,
-                                              preview=self.tracker.preview)
+                                              preview=self.tracker.preview, untrimmed=plan)
         self.plan = plan
         self.plan_id += 1
         self.replanned = replan

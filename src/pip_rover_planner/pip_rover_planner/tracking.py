@@ -109,11 +109,14 @@ def pose_problem(pose: Pose2D, covariance: ArrayLike | None, frame: str, want_fr
                  age_s: float, max_age_s: float) -> str:
     """Why a pose cannot be tracked ('' if it can): not finite (or beyond the magnitude
     the maths can square), a covariance that is not finite, another frame, or too old."""
-    if not all(math.isfinite(x) for x in (pose.x, pose.y, pose.yaw)):
+    # In plain floats: the planner asks this of every sample's pose, and numpy's
+    # isfinite().all() on a 3 x 3 costs more than the test of its nine floats.
+    if not (math.isfinite(pose.x) and math.isfinite(pose.y) and math.isfinite(pose.yaw)):
         return 'pose is not finite'
     if max(abs(pose.x), abs(pose.y)) > v.MAX_MAGNITUDE:
         return f'pose is beyond +-{v.MAX_MAGNITUDE:g} m'
-    if covariance is not None and not np.isfinite(np.asarray(covariance, dtype=float)).all():
+    if covariance is not None and not all(
+            map(math.isfinite, np.asarray(covariance, dtype=float).ravel().tolist())):
         return 'pose covariance is not finite'
     if frame and frame != want_frame:
         return f'pose in frame {frame!r}, expected {want_frame!r}'

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from pip_rover_common.fileio import node_parameters
-from pip_rover_common.kinematics import Pose2D, quaternion_to_yaw
+from pip_rover_common.kinematics import Pose2D
 from pip_rover_common.params import resolve
 from pip_rover_hw.io_core import Tick
 from pip_rover_planner.fusion import Fix
@@ -58,23 +58,13 @@ if EXTRA != ('x', 'y', 'yaw', 'true_left_rad_s', 'true_right_rad_s', 'applied_le
     raise ImportError(f'the sim\'s extras are {EXTRA}: HeadlessMission.tick unpacks another order')
 
 
-class _Quaternion:
-    """A yaw as a message carries it: (0, 0, sin(yaw/2), cos(yaw/2))."""
-
-    __slots__ = ('x', 'y', 'z', 'w')
-
-    def __init__(self, yaw: float) -> None:
-        self.x = self.y = 0.0
-        self.z, self.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
-
-
 def carried_yaw(yaw: float) -> float:
-    """``yaw`` as a reader gets it back from a message's quaternion."""
-    return quaternion_to_yaw(_Quaternion(yaw))
-
-
-def carried(pose: Pose2D) -> Pose2D:
-    return Pose2D(pose.x, pose.y, carried_yaw(pose.yaw))
+    """``yaw`` as a reader gets it back from a message's quaternion (0, 0, sin(yaw/2),
+    cos(yaw/2)): :func:`~pip_rover_common.kinematics.quaternion_to_yaw` with its x and y
+    terms, which are 0, written out (a test checks it against that function; ``+ 0.0``
+    is its ``x y`` term, which makes a -0.0 product +0.0 as it does there)."""
+    z, w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+    return math.atan2(2.0 * (w * z + 0.0), 1.0 - 2.0 * (z * z))
 
 
 @dataclass
@@ -238,19 +228,19 @@ class HeadlessMission:
         odo = self.odometry
         rejected = odo.rejected
         pose = odo.update(wl, wr, t)
-        log.odom_rows[stamp] = (pose.x, pose.y, carried_yaw(pose.yaw))
+        log.odom_rows[stamp] = row = (pose.x, pose.y, carried_yaw(pose.yaw))
         # The pose's (x, y, yaw) covariance as the planner takes it from the message's 6 x 6
         # (the same values: PoseUncertainty.of reads that block back), without the 6 x 6.
-        planner_pose = ((carried(pose), odo.covariance().copy(), self.odom_frame)
+        planner_pose = ((Pose2D(*row), odo.covariance().copy(), self.odom_frame)
                         if self.pose_topic == 'odom' else None)
         var_w = odo.twist_variance()[1]             # both pose messages carry odometry's twist
         if self.fusion is not None:
             if odo.rejected == rejected:
                 self.fusion.predict(t, wl, wr)
             fused = self.fusion.pose
-            log.fused_rows[stamp] = (fused.x, fused.y, carried_yaw(fused.yaw))
+            log.fused_rows[stamp] = row = (fused.x, fused.y, carried_yaw(fused.yaw))
             if self.pose_topic == 'pose':
-                planner_pose = (carried(fused), self.fusion.P[:3, :3].copy(), self.map_frame)
+                planner_pose = (Pose2D(*row), self.fusion.P[:3, :3].copy(), self.map_frame)
         if self.takes_fixes:
             self._fix(int(k_sim), Pose2D(tx, ty, tyaw), stamp)
         # The planner: sample k's pose makes the references of sample k+1.
@@ -281,7 +271,9 @@ class HeadlessMission:
             if self.fix_frame != self.map_frame:
                 continue
             try:
-                fix = Fix.from_pose_covariance(fix_stamp * 1e-9, carried(pose), covariance)
+                fix = Fix.from_pose_covariance(fix_stamp * 1e-9, Pose2D(pose.x, pose.y,
+                                                                         carried_yaw(pose.yaw)),
+                                               covariance)
             except ValueError:
                 continue
             self.fusion.add_fix(fix)
