@@ -32,9 +32,9 @@ import multiprocessing as mp
 import os
 import signal
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, NamedTuple, Protocol
 
 from pip_rover_common import validate as v
 from pip_rover_common.params import JOINT_NAMES, SAMPLE_RATE_HZ, Param, build, check, rows, setting
@@ -133,9 +133,8 @@ def set_realtime_priority(priority: int) -> str | None:
     return None
 
 
-@dataclass(frozen=True)
-class Sample:
-    """One sampling instant as the device saw it.
+class Sample(NamedTuple):
+    """One sampling instant as the device saw it (a NamedTuple, as :class:`.io_core.Tick`).
 
     ``stamp_ns`` is the sample's identity: its sampling instant ``t0 + k T`` on the
     node's clock (wall time in real time, sim time in lock step); every command for
@@ -152,7 +151,7 @@ class Sample:
     t_read: float
     speeds: tuple[float, float]
     applied: tuple[float, float]
-    extra: tuple[float, ...] = field(default=())
+    extra: tuple[float, ...] = ()
 
 
 class DeviceLoop:
@@ -172,6 +171,7 @@ class DeviceLoop:
         self.period_ns = int(round(cfg.period_s * 1e9))
         self.gates = {s: CommandGate(u_min=cfg.u_min, u_max=cfg.u_max,
                                      timeout_samples=cfg.timeout_samples) for s in SIDES}
+        self._gates = tuple(self.gates[s] for s in SIDES)     # (left, right), read each sample
         self.stats = LoopStats()
         self.backoff = Backoff(initial_s=cfg.retry_initial_s, max_s=cfg.retry_max_s)
         self.is_open = True
@@ -222,10 +222,12 @@ class DeviceLoop:
     @property
     def answered(self) -> bool:
         """Both motors have a command for the newest sample."""
-        return all(g.answered for g in self.gates.values())
+        left, right = self._gates
+        return left.answered and right.answered
 
     def take(self, k: int) -> tuple[float, float]:
-        return tuple(self.gates[s].take(k) for s in SIDES)  # type: ignore[return-value]
+        left, right = self._gates
+        return left.take(k), right.take(k)
 
     def actuate(self, k: int) -> None:
         """Write the drive for sample ``k``: each motor's command, or 0 by the watchdog

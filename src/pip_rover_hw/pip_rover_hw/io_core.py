@@ -14,19 +14,18 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
 
-@dataclass(frozen=True)
-class Tick:
+class Tick(NamedTuple):
     """One sampling instant.
 
     ``k`` is the sample index, ``deadline`` the planned instant and ``lateness``
     how late the loop woke (s).  ``missed`` counts deadlines skipped since the
-    previous tick because the loop overran.
+    previous tick because the loop overran.  (A NamedTuple, as the other records made
+    every sample are: it is made in half the time of a frozen dataclass.)
     """
 
     k: int

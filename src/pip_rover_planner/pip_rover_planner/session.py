@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -104,11 +105,11 @@ class PoseUncertainty:
         return cls(planar_block(pose_covariance), float(twist_covariance[35]))
 
 
-@dataclass(frozen=True)
-class References:
+class References(NamedTuple):
     """The wheel references for the sample stamped ``stamp_ns`` (rad/s), and the plan at
     that sample: ``plan`` is ``(x, y, yaw, v, w)``, its pose (m, rad) and its body twist
-    (m/s, rad/s) there (:meth:`PlanSession.plan_at`)."""
+    (m/s, rad/s) there (:meth:`PlanSession.plan_at`).  A NamedTuple: one is made every
+    sample, in half the time of a frozen dataclass."""
 
     stamp_ns: int
     omega_left: float

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -95,10 +96,10 @@ class TrackingStatus:
         return {k: num(getattr(self, k)) for k in self.__dataclass_fields__}
 
 
-@dataclass(frozen=True)
-class PoseSample:
+class PoseSample(NamedTuple):
     """A pose of the rover at the (fractional) plan sample ``j``, with the wheel-speed
-    noise its estimate was made with (rad/s; 0: none stated)."""
+    noise its estimate was made with (rad/s; 0: none stated).  A NamedTuple: one is made
+    every sample, in half the time of a frozen dataclass."""
 
     pose: Pose2D
     j: float

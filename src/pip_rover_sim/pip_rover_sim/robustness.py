@@ -39,7 +39,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import yaml
@@ -268,7 +268,9 @@ def single_threaded_blas():
 
 
 def _worker(domain: int, tasks, results) -> None:
-    """A worker process: its own ROS domain; Ctrl-C is the parent's (it sends SIGTERM)."""
+    """A worker process: its own ROS domain; Ctrl-C is the parent's (it sends SIGTERM).
+    It runs missions (:func:`run_one`) and, once they are done, draws figures
+    (:func:`plot_task`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -283,7 +285,50 @@ def _worker(domain: int, tasks, results) -> None:
             continue
         if task is None:
             break
-        results.put(run_one(task, stop))
+        results.put(plot_task(task) if task.get('kind') == 'plot' else run_one(task, stop))
+
+
+class Workers:
+    """The study's worker processes (:func:`_worker`), spawned with BLAS on one thread,
+    each on a ROS domain of its own: tasks in, rows (and plotted figures) out.
+    :meth:`close` ends them, at once if they are still busy."""
+
+    def __init__(self, jobs: int) -> None:
+        ctx = mp.get_context('spawn')
+        self.tasks, self.results = ctx.Queue(), ctx.Queue()
+        base = int(os.environ.get('ROS_DOMAIN_ID') or os.getpid() % 100 + 1)
+        # Ctrl-C and SIGTERM are the parent's: blocked while the workers start (they
+        # inherit the mask, and ignore SIGINT once running), so a worker's imports are
+        # never interrupted.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            with single_threaded_blas():
+                self.procs = [ctx.Process(target=_worker, args=(
+                    (base + 1 + j) % 100 + 1, self.tasks, self.results), daemon=True)
+                    for j in range(jobs)]
+                for w in self.procs:
+                    w.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+
+    def alive(self) -> bool:
+        return any(w.is_alive() for w in self.procs)
+
+    def close(self, at_once: bool = False) -> None:
+        """Each worker told to end after its queued tasks; one still running is stopped
+        (SIGTERM: it ends its mission, as on Ctrl-C), and killed after 15 s, or at once
+        (``at_once``: the study is refused or has failed, and nothing it does is kept)."""
+        for _ in self.procs:
+            self.tasks.put(None)
+        for w in self.procs:
+            if w.is_alive():
+                os.kill(w.pid, signal.SIGKILL if at_once else signal.SIGTERM)
+        end = time.monotonic() + 15.0
+        for w in self.procs:
+            w.join(timeout=max(0.1, end - time.monotonic()))
+            if w.is_alive():
+                w.kill()
+                w.join()
 
 
 # --- the study ------------------------------------------------------------------------
@@ -333,29 +378,14 @@ def task(args: argparse.Namespace, spec: PerturbSpec, v: Variant, i: int,
 
 
 def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
-              unstable: dict[int, str], out: Path) -> tuple[dict[str, list[dict]], bool]:
-    """Every run of every variant on ``--jobs`` workers; (rows by variant, interrupted)."""
+              unstable: dict[int, str], out: Path,
+              workers: Workers) -> tuple[dict[str, list[dict]], bool]:
+    """Every run of every variant on the ``workers``; (rows by variant, interrupted).
+    Interrupted, the workers are stopped."""
     tasks_list = [task(args, spec, v, i, unstable) for i in range(args.runs) for v in vs]
-    ctx = mp.get_context('spawn')
-    tasks, results = ctx.Queue(), ctx.Queue()
     for t in tasks_list:
-        tasks.put(t)
-    jobs = min(args.jobs, len(tasks_list))
-    for _ in range(jobs):
-        tasks.put(None)
-    base = int(os.environ.get('ROS_DOMAIN_ID') or os.getpid() % 100 + 1)
-    # Ctrl-C and SIGTERM are the parent's: blocked while the workers start (they inherit the
-    # mask, and ignore SIGINT once running), so a worker's imports are never interrupted.
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    try:
-        with single_threaded_blas():
-            workers = [ctx.Process(target=_worker, args=((base + 1 + j) % 100 + 1, tasks,
-                                                         results), daemon=True)
-                       for j in range(jobs)]
-            for w in workers:
-                w.start()
-    finally:
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+        workers.tasks.put(t)
+    results = workers.results
     rows: dict[str, list[dict]] = {v.name: [] for v in vs}
     tty = sys.stdout.isatty()
     t0 = time.monotonic()
@@ -366,8 +396,8 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
             try:
                 row = results.get(timeout=0.5)
             except queue.Empty:
-                if not any(w.is_alive() for w in workers):
-                    codes = sorted({w.exitcode for w in workers})
+                if not workers.alive():
+                    codes = sorted({w.exitcode for w in workers.procs})
                     print(('\n' if tty else '') + f'robustness: error: every worker process ended '
                           f'(exit codes {codes}) with {len(tasks_list) - done} runs left; the '
                           'finished ones are kept', file=sys.stderr, flush=True)
@@ -394,22 +424,15 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
         print(('\n' if tty else '') + 'robustness: interrupted: stopping the runs, keeping the '
               'finished ones', file=sys.stderr, flush=True)
     finally:
-        for w in workers:
-            if w.is_alive():
-                os.kill(w.pid, signal.SIGTERM)
-        end = time.monotonic() + 15.0
-        for w in workers:
-            w.join(timeout=max(0.1, end - time.monotonic()))
-            if w.is_alive():
-                w.kill()
-                w.join()
-        while True:                         # what finished while stopping
-            try:
-                row = results.get(timeout=0.1)
-            except queue.Empty:
-                break
-            if row['outcome'] != 'interrupted':
-                rows[row['variant']].append(row)
+        if interrupted or done < len(tasks_list):
+            workers.close()
+            while True:                         # what finished while stopping
+                try:
+                    row = results.get(timeout=0.1)
+                except queue.Empty:
+                    break
+                if row['outcome'] != 'interrupted':
+                    rows[row['variant']].append(row)
         if tty:
             print()
     columns = csv_columns(spec, [r for v in vs for r in rows[v.name]])
@@ -419,14 +442,53 @@ def run_study(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
     return rows, interrupted
 
 
-def report(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Path, title: str,
-           meta: dict) -> dict:
+def report(rows: list[dict], tol: Tolerances, folder: Path, meta: dict) -> dict:
+    """A variant's statistics, written to its summary.json (its figures: :func:`plot_study`)."""
     stats = statistics(rows, tol, FIGURES) | meta
     from pip_rover_common.fileio import atomic_open
     with atomic_open(folder / 'summary.json') as fh:
         json.dump(stats, fh, indent=2)
-    plot_study(rows, spec, tol, folder, title)
     return stats
+
+
+#: A study's figures of each variant, in its folder (:func:`plot_study`).
+STUDY_FIGURES = ('errors', 'sensitivity', 'trajectories')
+
+
+def plot_task(task: dict) -> dict:
+    """A worker's ``kind: plot`` task: one figure of :func:`plot_study`; what went wrong,
+    if anything, in the result's ``error``."""
+    try:
+        plot_study(task['rows'], task['spec'], task['tol'], task['folder'], task['title'],
+                   (task['figure'],))
+    except Exception as exc:                    # said by the parent, which waits on it
+        return {'kind': 'plotted', 'figure': task['figure'],
+                'error': f'{type(exc).__name__}: {exc}'.splitlines()[0]}
+    return {'kind': 'plotted', 'figure': task['figure'], 'error': ''}
+
+
+def plot_on(workers: Workers, plots: list[dict], meanwhile: Callable[[], None]) -> None:
+    """The study's figures (:func:`plot_task`'s tasks), one a task, drawn by the workers
+    in parallel (with the missions done they are idle, and each figure costs about as
+    much as several missions) while this process does ``meanwhile``; RuntimeError for
+    one that failed."""
+    for t in plots:
+        workers.tasks.put({'kind': 'plot', **t})
+    meanwhile()
+    failed = []
+    for _ in plots:
+        while True:
+            try:
+                got = workers.results.get(timeout=0.5)
+                break
+            except queue.Empty:
+                if not workers.alive():
+                    raise RuntimeError('the worker processes ended before drawing the '
+                                       'figures') from None
+        if got['error']:
+            failed.append(f'{got["figure"]}.png: {got["error"]}')
+    if failed:
+        raise RuntimeError('drawing ' + '; '.join(failed))
 
 
 def log_axis(ax, which: str) -> None:
@@ -441,16 +503,25 @@ def log_axis(ax, which: str) -> None:
 
 
 def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Path,
-               title: str) -> None:
+               title: str, figures: Sequence[str] = STUDY_FIGURES) -> None:
+    """The ``figures`` (of :data:`STUDY_FIGURES`) of a variant's runs, in ``folder``."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    from matplotlib.collections import LineCollection
-    from matplotlib.patches import Polygon
     ran = [r for r in rows if r['outcome'] in ('pass', 'fail')]
     if not ran:
         return
     err = np.array([max(r['true_final_position_error_m'], 1e-6) for r in ran])
+    if 'errors' in figures:
+        _plot_errors(plt, ran, err, tol, folder, title)
+    if 'sensitivity' in figures:
+        _plot_sensitivity(plt, ran, err, spec, tol, folder, title)
+    if 'trajectories' in figures:
+        _plot_trajectories(plt, ran, folder, title)
+
+
+def _plot_errors(plt, ran: list[dict], err: np.ndarray, tol: Tolerances, folder: Path,
+                 title: str) -> None:
     fig, ax = plt.subplots(figsize=(8, 4))
     bins = np.logspace(np.log10(err.min()) - 0.1, np.log10(max(err.max(), tol.position_m)) + 0.1, 30)
     ax.hist(err, bins=bins, color='C0', edgecolor='k', lw=0.5)
@@ -464,6 +535,9 @@ def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Pat
     fig.savefig(folder / 'errors.png', dpi=100)
     plt.close(fig)
 
+
+def _plot_sensitivity(plt, ran: list[dict], err: np.ndarray, spec: PerturbSpec,
+                      tol: Tolerances, folder: Path, title: str) -> None:
     keys = spec.keys
     cols = min(3, len(keys))
     nrow = math.ceil(len(keys) / cols)
@@ -486,6 +560,10 @@ def plot_study(rows: list[dict], spec: PerturbSpec, tol: Tolerances, folder: Pat
     fig.savefig(folder / 'sensitivity.png', dpi=100)
     plt.close(fig)
 
+
+def _plot_trajectories(plt, ran: list[dict], folder: Path, title: str) -> None:
+    from matplotlib.collections import LineCollection
+    from matplotlib.patches import Polygon
     fig, ax = plt.subplots(figsize=(10, 4.5))
     # One collection for the passes and one for the failures (drawn over them): a line
     # artist for each of hundreds of runs costs more to make than to draw.
@@ -637,24 +715,7 @@ def verify(args: argparse.Namespace, spec: PerturbSpec, vs: list[Variant],
 
 
 def run(args: argparse.Namespace) -> int:
-    spec = load_spec(args.perturb)
-    fixes = [k for k in spec.keys if k.startswith('rover_sim:pose_fix.')]
-    if fixes and not args.pose_fixes:
-        raise ValueError(f'{args.perturb} draws {", ".join(fixes)}, but nothing uses the fixes: '
-                         'add --pose-fixes HZ (odometry fuses them, the planner tracks the fused '
-                         'pose)')
     vs = variants(args)
-    unstable = check_draws(args, spec, sorted({v.config for v in vs}))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    if args.run is not None:
-        return replay(args, spec, vs, unstable, out)
-    total = args.runs * len(vs)
-    print(f'robustness: {total} missions ({args.runs} draws x {len(vs)} variant'
-          f'{"s" if len(vs) > 1 else ""}: {", ".join(v.name for v in vs)}), seed {args.seed}, '
-          f'{args.jobs} at a time, in {out}/' + (f'; {len(unstable)} draws with an unstable plant '
-                                                  'are not run' if unstable else ''), flush=True)
-    t0 = time.monotonic()
     # SIGTERM (``timeout``, a service manager) stops the study as Ctrl-C does: the workers
     # are stopped, the finished runs kept and reported, no process left.
     terminated = []
@@ -663,20 +724,64 @@ def run(args: argparse.Namespace) -> int:
         terminated.append(True)
         raise KeyboardInterrupt
     old = signal.signal(signal.SIGTERM, on_term)
+    workers = None
     try:
-        rows, interrupted = run_study(args, spec, vs, unstable, out)
+        if args.run is None:
+            # Started first: their imports (a second each) overlap this process's checks
+            # of the spec and of every draw, which end them at once if one is refused.
+            workers = Workers(min(args.jobs, args.runs * len(vs)))
+        spec = load_spec(args.perturb)
+        fixes = [k for k in spec.keys if k.startswith('rover_sim:pose_fix.')]
+        if fixes and not args.pose_fixes:
+            raise ValueError(f'{args.perturb} draws {", ".join(fixes)}, but nothing uses the '
+                             'fixes: add --pose-fixes HZ (odometry fuses them, the planner '
+                             'tracks the fused pose)')
+        unstable = check_draws(args, spec, sorted({v.config for v in vs}))
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        if workers is None:
+            return replay(args, spec, vs, unstable, out)
+        total = args.runs * len(vs)
+        print(f'robustness: {total} missions ({args.runs} draws x {len(vs)} variant'
+              f'{"s" if len(vs) > 1 else ""}: {", ".join(v.name for v in vs)}), seed '
+              f'{args.seed}, {args.jobs} at a time, in {out}/'
+              + (f'; {len(unstable)} draws with an unstable plant are not run'
+                 if unstable else ''), flush=True)
+        t0 = time.monotonic()
+        rows, interrupted = run_study(args, spec, vs, unstable, out, workers)
+        wall = time.monotonic() - t0
+        tol = Tolerances(args.tol_position, args.tol_heading, args.min_clearance)
+        stats = {}
+        plots = []
+        for v in vs:
+            folder = out / v.name if len(vs) > 1 else out
+            meta = {'variant': v.name, 'config': str(v.config),
+                    'tracking': v.tracking or 'as configured', 'seed': args.seed,
+                    'runs_asked': args.runs, 'spec': args.perturb,
+                    'pose_fixes_hz': args.pose_fixes, 'wall_s': wall, 'jobs': args.jobs,
+                    'interrupted': interrupted}
+            stats[v.name] = report(rows[v.name], tol, folder, meta)
+            plots += [{'rows': rows[v.name], 'spec': spec, 'tol': tol, 'folder': folder,
+                       'title': v.name, 'figure': f} for f in STUDY_FIGURES]
+
+        def side_by_side() -> None:
+            if len(vs) > 1:
+                compare(rows, stats, out, tol)
+        if interrupted:                          # the workers stopped with the runs
+            for t in plots:
+                plot_study(t['rows'], spec, tol, t['folder'], t['title'], (t['figure'],))
+            side_by_side()
+        else:
+            plot_on(workers, plots, side_by_side)
+    except BaseException:
+        if workers is not None:
+            workers.close(at_once=True)
+        raise
     finally:
         signal.signal(signal.SIGTERM, old)
-    wall = time.monotonic() - t0
-    tol = Tolerances(args.tol_position, args.tol_heading, args.min_clearance)
-    stats = {}
+        if workers is not None:
+            workers.close()
     for v in vs:
-        folder = out / v.name if len(vs) > 1 else out
-        meta = {'variant': v.name, 'config': str(v.config), 'tracking': v.tracking or 'as configured',
-                'seed': args.seed, 'runs_asked': args.runs, 'spec': args.perturb,
-                'pose_fixes_hz': args.pose_fixes, 'wall_s': wall, 'jobs': args.jobs,
-                'interrupted': interrupted}
-        stats[v.name] = report(rows[v.name], spec, tol, folder, v.name, meta)
         s = stats[v.name]
         rate = '-' if s['pass_rate'] is None else f'{100 * s["pass_rate"]:.0f} %'
         p = s['percentiles']['true_final_position_error_m']
@@ -686,7 +791,6 @@ def run(args: argparse.Namespace) -> int:
               + (f'; {s["errors"]} failed to run' if s['errors'] else '')
               + (f'; {s["unstable_plant"]} unstable plants' if s['unstable_plant'] else ''))
     if len(vs) > 1:
-        compare(rows, stats, out, tol)
         print((out / 'compare.md').read_text(), end='')
     done = sum(len(r) for r in rows.values())
     print(f'robustness: {done} of {total} runs in {wall:.0f} s ({wall / max(1, done):.2f} s a run '

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -44,9 +45,9 @@ class ActuatorLimits:
         return min(max(u, self.u_min), self.u_max)
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One sample of the law: the applied input and what happened."""
+class ControlOutput(NamedTuple):
+    """One sample of the law: the applied input and what happened (a NamedTuple: one is
+    made every sample, in half the time of a frozen dataclass)."""
 
     u: float
     saturated: bool
