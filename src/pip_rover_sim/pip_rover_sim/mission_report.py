@@ -9,6 +9,7 @@ the same summary.json, mission.csv and figures as the mission did.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sys
@@ -472,30 +473,61 @@ def stop_reason(plan_status: Mapping[str, Any]) -> str:
 
 
 def cross_track(points: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Each point's distance to the polyline ``path`` (the true rover against its plan)."""
-    # By components, not einsum and linalg.norm over (n, m, 2) arrays: the same sums in
-    # the same order (the same distances to the bit), in place, without the pairs'
-    # temporaries; the root of the smallest square only (the root is monotonic).
+    """Each point's distance to the polyline ``path`` (the true rover against its plan).
+
+    Only the segments that can be nearest are measured: a segment whose midpoint is
+    within ``U + h`` of the point, where ``U`` is the point's distance to the segment of
+    its nearest midpoint (scipy's k-d tree finds both) and ``h`` the longest half
+    segment.  The nearest segment is among them (its midpoint is within its distance
+    plus its half length), so the least of their distances is the least of all, and
+    each distance is the same arithmetic as every pair's would be (the same value to the
+    bit): a few segments a point rather than the path's hundreds."""
+    from scipy.spatial import cKDTree
     ax, ay = path[:-1, 0], path[:-1, 1]
     bx, by = path[1:, 0] - ax, path[1:, 1] - ay
     denom = np.maximum(bx * bx + by * by, 1e-300)
-    out = np.empty(points.shape[0])
-    for i in range(0, points.shape[0], 512):          # blocks: bounded memory
-        qx, qy = points[i:i + 512, 0, None], points[i:i + 512, 1, None]
-        t = (qx - ax) * bx
-        t += (qy - ay) * by
-        t /= denom
-        np.clip(t, 0.0, 1.0, out=t)
-        dx, dy = t * bx, t * by                       # the nearest point, less the vertex
-        dx += ax
-        dy += ay
-        np.subtract(qx, dx, out=dx)
-        np.subtract(qy, dy, out=dy)
-        dx *= dx
-        dy *= dy
-        dx += dy
-        out[i:i + 512] = np.sqrt(dx.min(axis=1))
+    n = points.shape[0]
+    out = np.empty(n)
+    if n == 0:
+        return out
+    tree = cKDTree(np.column_stack([ax + 0.5 * bx, ay + 0.5 * by]))
+    _, nearest = tree.query(points)
+    reach = np.sqrt(_squares_to_segments(points, np.arange(n), nearest, ax, ay, bx, by, denom))
+    reach += 0.5 * float(np.sqrt(bx * bx + by * by).max())
+    reach += 1e-9 * (1.0 + reach)              # rounding: never short of the nearest
+    for i in range(0, n, 512):                 # blocks: bounded memory for far points
+        near = tree.query_ball_point(points[i:i + 512], reach[i:i + 512])
+        counts = np.fromiter(map(len, near), np.intp, len(near))
+        segments = np.fromiter(itertools.chain.from_iterable(near), np.intp, int(counts.sum()))
+        of = np.repeat(np.arange(i, i + len(near)), counts)
+        starts = np.zeros(len(near), dtype=np.intp)
+        np.cumsum(counts[:-1], out=starts[1:])
+        out[i:i + 512] = np.sqrt(np.minimum.reduceat(
+            _squares_to_segments(points, of, segments, ax, ay, bx, by, denom), starts))
     return out
+
+
+def _squares_to_segments(points: np.ndarray, of: np.ndarray, segments: np.ndarray,
+                         ax: np.ndarray, ay: np.ndarray, bx: np.ndarray, by: np.ndarray,
+                         denom: np.ndarray) -> np.ndarray:
+    """The squared distance from each ``points[of]`` to its segment ``segments`` (from
+    ``(ax, ay)`` along ``(bx, by)``, ``denom`` its squared length), pair by pair, in
+    place: the nearest point of the segment, and the square of the distance to it."""
+    qx, qy = points[of, 0], points[of, 1]
+    ax, ay, bx, by = ax[segments], ay[segments], bx[segments], by[segments]
+    t = (qx - ax) * bx
+    t += (qy - ay) * by
+    t /= denom[segments]
+    np.clip(t, 0.0, 1.0, out=t)
+    dx, dy = t * bx, t * by                       # the nearest point, less the vertex
+    dx += ax
+    dy += ay
+    np.subtract(qx, dx, out=dx)
+    np.subtract(qy, dy, out=dy)
+    dx *= dx
+    dy *= dy
+    dx += dy
+    return dx
 
 
 def table(summary: dict[str, Any]) -> str:
