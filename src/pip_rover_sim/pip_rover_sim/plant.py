@@ -130,7 +130,7 @@ class RoverPlant:
         self.pose = config.initial_pose
         self.k = 0
         self.applied = {s: 0.0 for s in SIDES}
-        self._slip: tuple | None = None          # (k, config, slip) of the sample last asked
+        self._slip: tuple | None = None          # (k or None: any, config, slip) last asked
         self.measured = self._measure()
 
     def reconfigure(self, config: SimConfig) -> None:
@@ -162,13 +162,16 @@ class RoverPlant:
     def slip(self, k: int) -> tuple[float, float]:
         """Each wheel's slip over sample ``k``: its constant part plus noise drawn from
         ``(seed, k, 1)``, within [0, 0.99] (kept for the sample: both the step and the
-        twist ask for it)."""
+        twist ask for it; without noise, for every sample of the configuration)."""
         cached = self._slip
-        if cached is not None and cached[0] == k and cached[1] is self.config:
+        if (cached is not None and cached[1] is self.config
+                and (cached[0] == k or cached[0] is None)):
             return cached[2]
         out = [getattr(self.config, s).slip for s in SIDES]
         std = self.config.slip_noise_std
-        if std > 0:
+        if std <= 0:
+            k = None                            # the same for every sample
+        else:
             out = [a + b for a, b in zip(out, np.random.default_rng((self.config.seed, k, 1))
                                          .normal(0.0, std, size=2), strict=True)]
         value = tuple(min(max(float(x), 0.0), 0.99) for x in out)
