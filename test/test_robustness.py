@@ -166,6 +166,41 @@ def test_workers_start_with_blas_on_one_thread_unless_the_user_says(monkeypatch)
     assert dict(os.environ) == before
 
 
+def test_a_figure_that_fails_or_a_worker_that_ends_is_said_not_waited_for(tmp_path):
+    """The study's figures drawn by its workers (here a stand-in for them): a figure that
+    raises comes back as one line and fails the study; a worker that ends while the
+    figures are drawn fails it too, instead of waiting for the figure it took."""
+    import queue
+    from types import SimpleNamespace
+
+    from pip_rover_sim.robustness import STUDY_FIGURES, plot_on, plot_task
+    tol = Tolerances(0.1, 5.0, 0.0)
+    bad = {'rows': [{'outcome': 'pass'}], 'spec': None, 'tol': tol, 'folder': tmp_path,
+           'title': 'x', 'figure': 'errors'}
+    got = plot_task(bad)
+    assert got['figure'] == 'errors' and "KeyError: 'true_final_position_error_m'" == got['error']
+    assert plot_task({**bad, 'rows': []})['error'] == ''           # nothing ran: no figure
+
+    class Drawn:                           # the workers: each task answered at once
+        def __init__(self, answer):
+            self.tasks, self.results, self.answer = self, queue.Queue(), answer
+            self.procs = [SimpleNamespace(is_alive=lambda: True, exitcode=None)]
+
+        def put(self, task):
+            self.results.put(self.answer(task))
+    done = []
+    plot_on(Drawn(plot_task), [{**bad, 'rows': [], 'figure': f} for f in STUDY_FIGURES],
+            lambda: done.append(True))
+    assert done == [True]
+    with pytest.raises(RuntimeError, match=r'drawing errors.png: KeyError'):
+        plot_on(Drawn(plot_task), [bad], lambda: None)
+    ended = Drawn(lambda task: None)
+    ended.put = lambda task: None          # taken, never answered: the worker died
+    ended.procs = [SimpleNamespace(is_alive=lambda: False, exitcode=-9)]
+    with pytest.raises(RuntimeError, match=r'exit code -9\) while drawing'):
+        plot_on(ended, [bad], lambda: None)
+
+
 @pytest.mark.ros
 def test_an_unstable_draw_is_reported_as_such_with_allow_unstable(tmp_path):
     spec_file = tmp_path / 'unstable.yaml'

@@ -481,10 +481,11 @@ def plot_on(workers: Workers, plots: list[dict], meanwhile: Callable[[], None]) 
             try:
                 got = workers.results.get(timeout=0.5)
                 break
-            except queue.Empty:
-                if not workers.alive():
-                    raise RuntimeError('the worker processes ended before drawing the '
-                                       'figures') from None
+            except queue.Empty:                 # a worker that ended lost its figure
+                ended = [w.exitcode for w in workers.procs if not w.is_alive()]
+                if ended:
+                    raise RuntimeError(f'a worker process ended (exit code {ended[0]}) '
+                                       'while drawing the figures') from None
         if got['error']:
             failed.append(f'{got["figure"]}.png: {got["error"]}')
     if failed:
