@@ -72,3 +72,6 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if 'ros_context' in getattr(item, 'fixturenames', ()):
             item.add_marker(pytest.mark.ros)
+    # The README's and docs' steps (one ordered test, about 70 s) first: a worker starts on
+    # it while the other takes the rest, rather than one waiting for it at the end.
+    items.sort(key=lambda item: item.name != 'test_the_readme_runs_on_path_b')

@@ -224,8 +224,18 @@ STEPS = runnable_steps()
 
 @pytest.mark.ros
 @pytest.mark.processes
-@pytest.mark.parametrize('step', STEPS, ids=lambda s: f'{block_id(s[0])}-{s[1].split()[0]}')
-def test_the_readme_runs_on_path_b(step, workdir):
+def test_the_readme_runs_on_path_b(workdir):
+    """Every runnable step, in order, in one test: a later step reads what an earlier one
+    wrote (a file block's file; a CSV that an experiment recorded, which another
+    document's step identifies from), so the steps share one process and one directory
+    whichever xdist worker runs them (the conftest starts this test first: it is the
+    suite's longest)."""
+    for step in STEPS:
+        run_step(step, workdir)
+
+
+def run_step(step: tuple[Block, str, list[str]], workdir: Path) -> None:
+    """One step: write its file, or run its block or command and check what it printed."""
     block, script, printed = step
     if script == 'file':
         (workdir / printed[0][2:].strip()).write_text('\n'.join(printed[1:]) + '\n')
