@@ -283,8 +283,6 @@ def _worker(domain: int, tasks, results) -> None:
             task = tasks.get(timeout=0.2)
         except queue.Empty:
             continue
-        if task is None:
-            break
         results.put(plot_task(task) if task.get('kind') == 'plot' else run_one(task, stop))
 
 
@@ -315,11 +313,10 @@ class Workers:
         return any(w.is_alive() for w in self.procs)
 
     def close(self, at_once: bool = False) -> None:
-        """Each worker told to end after its queued tasks; one still running is stopped
-        (SIGTERM: it ends its mission, as on Ctrl-C), and killed after 15 s, or at once
-        (``at_once``: the study is refused or has failed, and nothing it does is kept)."""
-        for _ in self.procs:
-            self.tasks.put(None)
+        """Each worker stopped (SIGTERM: an idle one ends, a busy one ends its mission
+        first, as on Ctrl-C, and the tasks still queued are not run) and killed after
+        15 s, or at once (``at_once``: the study is refused or has failed, and nothing it
+        does is kept)."""
         for w in self.procs:
             if w.is_alive():
                 os.kill(w.pid, signal.SIGKILL if at_once else signal.SIGTERM)
