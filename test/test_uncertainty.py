@@ -15,7 +15,8 @@ from pip_rover_common.kinematics import DriveGeometry, Pose2D, integrate_pose, w
 from pip_rover_control.tdc import PAPER_MODELS, TransferFunction
 from pip_rover_control.tdc.model import ModelSimulator
 from pip_rover_control.wheel import ControllerConfig, DesignSpec, WheelController
-from pip_rover_planner.odometry import (OdometryConfig, OdometryIntegrator, WheelNoise,
+from pip_rover_planner.odometry import (NOISE_REPORT_DELAY_SAMPLES, OdometryConfig,
+                                        OdometryIntegrator, WheelNoise,
                                         lateral_variance_ahead)
 
 G = DriveGeometry(0.1, 0.5)
@@ -95,15 +96,20 @@ def test_a_model_gain_error_is_not_taken_for_noise(side):
         assert max(std for _, std in reports) < 0.005, reports
 
 
-def test_wheel_noise_applies_a_report_from_the_next_sample_and_rescales_the_first():
-    noise = WheelNoise(0.05)
+def test_wheel_noise_applies_a_report_ten_samples_on_and_rescales_the_first():
+    """A report stamped at sample k applies from sample k + 10 (NOISE_REPORT_DELAY_SAMPLES),
+    on the sample grid whatever the stamps' rounding."""
+    assert NOISE_REPORT_DELAY_SAMPLES == 10
+    noise = WheelNoise(0.05, T)
     noise.report('left', math.nan, 1.0)                  # nothing measured yet: ignored
     noise.report('left', 0.2, 1.0)
-    assert noise.at(1.0) == (0.05, 0.05) and noise.take_rescale() == 1.0
-    assert noise.at(1.05) == (0.2, 0.05)
+    for k in range(10):                                  # samples 1.0 .. 1.45: not yet
+        assert noise.at(1.0 + k * T) == (0.05, 0.05) and noise.take_rescale() == 1.0
+    assert noise.at(1.5 - 1e-9) == (0.2, 0.05)          # sample 1.5 s, its stamp rounded
     assert noise.take_rescale() == pytest.approx((0.04 + 0.0025) / (2 * 0.0025))
     noise.report('left', 0.1, 2.0)                       # a later report: no rescale
-    assert noise.at(2.05) == (0.1, 0.05) and noise.take_rescale() == 1.0
+    assert noise.at(2.45) == (0.2, 0.05)
+    assert noise.at(2.5) == (0.1, 0.05) and noise.take_rescale() == 1.0
     with pytest.raises(ValueError, match='left or right'):
         noise.report('middle', 0.1, 3.0)
 

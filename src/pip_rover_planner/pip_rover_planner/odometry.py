@@ -49,13 +49,24 @@ def planar_block(covariance: ArrayLike) -> NDArray[np.float64]:
     return np.asarray(covariance, dtype=float).reshape(36)[PLANAR_INDEX].reshape(3, 3)
 
 
+#: A wheel's noise report applies this many samples after its stamp.  In the graph the
+#: report (the controller's ClosedLoop) and the sim's next joint states reach odometry on
+#: two topics from two writers, which DDS does not order: applied from the next sample, a
+#: report that came late moved the covariance (and so the planner's margin) a sample
+#: later in one run of many.  Ten samples is ten lock-step rounds of every node's
+#: messages, which no report takes; the headless loop applies the same rule, so the two
+#: agree to the byte.  Half a second matters nothing to a covariance that is scaled to the
+#: first report anyway (:meth:`WheelNoise.take_rescale`).
+NOISE_REPORT_DELAY_SAMPLES = 10
+
+
 class WheelNoise:
     """Each wheel's speed noise (standard deviation, rad/s), as the covariances take it:
     ``default`` (``wheel_speed_noise_std_rad_s``) until the wheel's controller reports
-    what it measures (``ClosedLoop.speed_noise_std_rad_s``), then that, from the first
-    sample after the report's stamp on (so that the graph and the headless loop agree
-    whichever of the report and a sample comes first).  The odometry's integrator and
-    its fusion share one.
+    what it measures (``ClosedLoop.speed_noise_std_rad_s``), then that, from
+    :data:`NOISE_REPORT_DELAY_SAMPLES` samples after the report's stamp on (so that the
+    graph and the headless loop agree whichever of the report and a sample comes first).
+    The odometry's integrator and its fusion share one.
 
     A wheel's first report measures the noise its samples had all along, so the
     integrator's covariance so far, which is proportional to ``sigma_L^2 + sigma_R^2``
@@ -63,8 +74,12 @@ class WheelNoise:
     then as uncertain as the noise made it, not as the default said, from the first
     seconds on."""
 
-    def __init__(self, default: float) -> None:
+    def __init__(self, default: float,
+                 sample_time_s: float = 1.0 / SAMPLE_RATE_HZ.default) -> None:
         self.default = float(default)
+        # A report stamped s applies to the samples after s + (delay - 1/2) T: the half
+        # sample keeps the rule on the sample grid whatever the stamps' rounding.
+        self._after_s = (NOISE_REPORT_DELAY_SAMPLES - 0.5) * float(sample_time_s)
         self._std = {'left': self.default, 'right': self.default}
         self._pending: list[tuple[float, str, float]] = []     # (from t, side, std)
         self._reported: set[str] = set()
@@ -79,11 +94,12 @@ class WheelNoise:
             self._pending.append((float(stamp_s), side, float(std_rad_s)))
 
     def at(self, t_s: float) -> tuple[float, float]:
-        """(left, right) for the sample at ``t_s``: the reports stamped before it apply."""
+        """(left, right) for the sample at ``t_s``: the reports stamped at least
+        :data:`NOISE_REPORT_DELAY_SAMPLES` samples before it apply."""
         if self._pending:
             keep = []
             for item in self._pending:
-                if item[0] < t_s:
+                if item[0] + self._after_s < t_s:
                     side, std = item[1], item[2]
                     if side not in self._reported:
                         self._reported.add(side)
@@ -144,7 +160,7 @@ class OdometryIntegrator:
     def __init__(self, config: OdometryConfig, pose: Pose2D | None = None,
                  noise: WheelNoise | None = None) -> None:
         self.config = config
-        self.noise = noise or WheelNoise(config.wheel_speed_noise_std_rad_s)
+        self.noise = noise or WheelNoise(config.wheel_speed_noise_std_rad_s, config.sample_time_s)
         self.reset(pose or Pose2D())
 
     def reset(self, pose: Pose2D | None = None) -> None:

@@ -6,7 +6,7 @@
   in base_link; covariance from each wheel's speed noise: ``wheel_speed_noise_std_rad_s``
   until the wheel's controller reports what it measures);
 * sub ``wheel/<side>/closed_loop`` (pip_rover_interfaces/ClosedLoop): that noise, from
-  the first sample after the report's stamp;
+  ten samples after the report's stamp (``odometry.NOISE_REPORT_DELAY_SAMPLES``);
 * pub ``trajectory`` (nav_msgs/Path): the pose history (the newest
   ``trajectory_max_poses``), the paper's Figure 11;
 * srv ``~/reset`` (std_srvs/Trigger, ``/odometry/reset``): back to the initial pose,
