@@ -114,6 +114,25 @@ def test_wheel_noise_applies_a_report_ten_samples_on_and_rescales_the_first():
         noise.report('middle', 0.1, 3.0)
 
 
+def test_a_noise_report_that_comes_a_few_samples_late_changes_nothing():
+    """In the graph a wheel's report (ClosedLoop) and the sim's next samples reach odometry
+    on two topics, which DDS does not order: a report taken after up to nine of the samples
+    that follow its stamp gives the same covariance, to the bit, as one taken at once."""
+    def run(late: int) -> np.ndarray:
+        odo = OdometryIntegrator(OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.05,
+                                                sample_time_s=T))
+        for k in range(60):
+            if k == 41 + late:                             # on time: before sample 41
+                odo.noise.report('left', 0.2, 40 * T)      # the report of sample 40
+            odo.update(4.0 + 0.1 * math.sin(k / 7.0), 4.0, k * T)
+        return odo.P.copy()
+
+    on_time = run(0)
+    for late in (1, 5, 9):
+        assert np.array_equal(run(late), on_time), late
+    assert not np.array_equal(run(10), on_time)           # the rule's own limit
+
+
 def test_the_lateral_variance_ahead_is_the_integrators_own_recursion():
     for yaw, P0_steps, n in ((0.3, 50, 300), (-2.0, 7, 1), (1.0, 0, 450)):
         odo = OdometryIntegrator(OdometryConfig(geometry=G, wheel_speed_noise_std_rad_s=0.1),
