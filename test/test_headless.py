@@ -265,14 +265,14 @@ def _fixed_noisy(tmp_path, seed, approach):
 
 
 def test_a_final_approach_brings_a_noisy_rover_onto_the_goal_across_the_line(tmp_path):
-    """The worst seed of the noise bench at 0.1 rad/s: at cruise the tracking halves a
-    lateral error over 1.8 m, and the rover, held on the line its fused estimate drifts
-    from over the last metre, ends 7.1 cm off across it. Over a final 0.6 m at 0.1 m/s,
-    with the gains scheduled on the speed (the same poles in time: a quarter of the
-    distance), it ends within 5 cm."""
-    cruise = _fixed_noisy(tmp_path / 'cruise', 36, None)
-    assert cruise['true_final_position_error_m'] > 0.06
-    approach = _fixed_noisy(tmp_path / 'approach', 36, (0.6, 0.1))
+    """The worst of the noise bench's 50 seeds at 0.1 rad/s with 2 Hz fixes: at cruise the
+    tracking halves a lateral error over 1.8 m, and the rover, held on the line its fused
+    estimate drifts from over the last metre, ends 8.0 cm off. Over a final 0.6 m at 0.1
+    m/s, with the gains scheduled on the speed (the same poles in time: a quarter of the
+    distance), it ends within 4 cm (3.6)."""
+    cruise = _fixed_noisy(tmp_path / 'cruise', 40, None)
+    assert cruise['true_final_position_error_m'] > 0.07
+    approach = _fixed_noisy(tmp_path / 'approach', 40, (0.6, 0.1))
     assert approach['true_final_position_error_m'] < 0.04, approach['true_final_position_error_m']
     assert approach['ended'] == 'at rest'                        # finished, not cut short
     assert approach['stop_reason'] == ''

@@ -3,6 +3,7 @@ friction) against closed forms, and their parameters changed live on the node.""
 
 import math
 
+import numpy as np
 import pytest
 
 from helpers import make_node, spin_until
@@ -63,6 +64,29 @@ def test_dead_zone_subtracts_as_static_friction():
     assert plant.actuate('left', -30.0) == pytest.approx(-25.0) or cfg.left.u_min == 0.0
     _steady(plant, (30.0, 30.0))
     assert plant.true_speed_rad_s('left') == pytest.approx(25.0 * PAPER_MODELS['left'].dc_gain * RPM)
+
+
+def test_sample_noise_is_a_function_of_the_sample_alone_and_standard_normal():
+    """Read in any order, across blocks, from a fresh or a used stream: the same values;
+    10^4 samples are standard normal, and streams, seeds and blocks are uncorrelated."""
+    from scipy import stats
+
+    from pip_rover_sim.plant import NOISE_BLOCK, SampleNoise
+    ks = [0, 5, NOISE_BLOCK - 1, NOISE_BLOCK, 3 * NOISE_BLOCK + 7, 5]
+    fresh = [SampleNoise(0, 2)(7, k) for k in ks]
+    used = SampleNoise(0, 2)
+    assert [used(7, k) for k in reversed(ks)] == fresh[::-1]
+    n = 40 * NOISE_BLOCK
+    tach, slip, other_seed = (np.array([SampleNoise(stream, 2)(seed, k) for k in range(n)])
+                              for stream, seed in ((0, 7), (1, 7), (0, 8)))
+    for z in (tach, slip, other_seed):
+        assert stats.kstest(z.ravel(), 'norm').pvalue > 1e-3
+    pairs = [(tach[:, 0], tach[:, 1]), (tach[:, 0], slip[:, 0]), (tach[:, 0], other_seed[:, 0]),
+             (tach[:-NOISE_BLOCK, 0], tach[NOISE_BLOCK:, 0])]      # a block and the next
+    for a, b in pairs:
+        assert abs(np.corrcoef(a, b)[0, 1]) < 4.0 / math.sqrt(len(a))
+    with pytest.raises(ValueError, match='0 or more'):
+        used(7, -1)
 
 
 def test_slip_noise_is_drawn_by_sample_and_bounded():

@@ -12,6 +12,7 @@ wheels' true ground speeds exactly along arcs.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,36 @@ DRIVE_MAX = Param('drive_max', 100.0, 'actuator saturation: highest drive', (-10
                   unit='%')
 DEAD_ZONE = Param('dead_zone_percent', 0.0, 'static friction: a motor gets the command less '
                   'this much (toward 0; nothing below it)', (0.0, 100.0), unit='%')
+
+#: Samples whose noise is drawn at once (:class:`SampleNoise`).
+NOISE_BLOCK = 256
+
+
+class SampleNoise:
+    """The standard normals of sample ``k`` in one stream of the sim's noise (the
+    tachometers', the slip's, the fixes'): ``width`` values, a function of ``(seed,
+    stream, k)`` alone, so the same however often, or how late, a sample is read.
+
+    They are drawn a block of :data:`NOISE_BLOCK` samples at a time, from
+    ``numpy.random.default_rng((seed, stream, k // NOISE_BLOCK))``, row ``k %
+    NOISE_BLOCK``: a Generator costs about 20 us to make, and one a sample was a tenth of
+    a noisy headless mission.  The last block drawn is kept."""
+
+    def __init__(self, stream: int, width: int) -> None:
+        self.stream, self.width = int(stream), int(width)
+        self._key: tuple[int, int] | None = None
+        self._rows: list[list[float]] = []
+
+    def __call__(self, seed: int, k: int) -> list[float]:
+        if k < 0:
+            raise ValueError(f'a sample index is 0 or more, found {k}')
+        block, row = divmod(int(k), NOISE_BLOCK)
+        if self._key != (seed, block):
+            self._rows = (np.random.default_rng((int(seed), self.stream, block))
+                          .standard_normal((NOISE_BLOCK, self.width)).tolist())
+            self._key = (seed, block)
+        return self._rows[row]
+
 
 @dataclass(frozen=True)
 class MotorConfig:
@@ -131,6 +162,7 @@ class RoverPlant:
         self.k = 0
         self.applied = {s: 0.0 for s in SIDES}
         self._slip: tuple | None = None          # (k or None: any, config, slip) last asked
+        self._tach_noise, self._slip_noise = SampleNoise(0, 2), SampleNoise(1, 2)
         self.measured = self._measure()
 
     def reconfigure(self, config: SimConfig) -> None:
@@ -151,17 +183,17 @@ class RoverPlant:
         return motor.y * to_rad_s
 
     def noise(self, k: int) -> tuple[float, float]:
-        """The tachometer noise of sample ``k`` (left, right): drawn from ``(seed, k)``, so
-        it is the same for the same sample however often, or how late, it is read."""
+        """The tachometer noise of sample ``k`` (left, right): ``tach_noise_std_rad_s``
+        times stream 0 of :class:`SampleNoise`."""
         std = self.config.tach_noise_std_rad_s
         if std <= 0:
             return (0.0, 0.0)
-        left, right = np.random.default_rng((self.config.seed, k)).normal(0.0, std, size=2)
-        return (float(left), float(right))
+        left, right = self._tach_noise(self.config.seed, k)
+        return (std * left, std * right)
 
     def slip(self, k: int) -> tuple[float, float]:
-        """Each wheel's slip over sample ``k``: its constant part plus noise drawn from
-        ``(seed, k, 1)``, within [0, 0.99] (kept for the sample: both the step and the
+        """Each wheel's slip over sample ``k``: its constant part plus ``slip_noise_std``
+        times stream 1 of :class:`SampleNoise`, within [0, 0.99] (kept for the sample: both the step and the
         twist ask for it; without noise, for every sample of the configuration)."""
         cached = self._slip
         if (cached is not None and cached[1] is self.config
@@ -172,8 +204,8 @@ class RoverPlant:
         if std <= 0:
             k = None                            # the same for every sample
         else:
-            out = [a + b for a, b in zip(out, np.random.default_rng((self.config.seed, k, 1))
-                                         .normal(0.0, std, size=2), strict=True)]
+            out = [a + std * b for a, b in zip(out, self._slip_noise(self.config.seed, k),
+                                               strict=True)]
         value = tuple(min(max(float(x), 0.0), 0.99) for x in out)
         self._slip = (k, self.config, value)
         return value
@@ -264,11 +296,10 @@ class PoseFixConfig:
         cov[35] = NO_HEADING_VARIANCE if heading_std is None else heading_std ** 2
         return cov
 
-    def fix(self, k: int, pose: Pose2D, seed: int) -> tuple[Pose2D, float | None]:
-        """The fix of sample ``k``: the pose with noise drawn from ``(seed, k, 2)``, and the
-        heading's standard deviation (None: no heading; the yaw is then the true one,
-        unused)."""
-        n = np.random.default_rng((seed, k, 2)).normal(0.0, 1.0, size=3)
+    def fix(self, pose: Pose2D, n: Sequence[float]) -> tuple[Pose2D, float | None]:
+        """A fix of ``pose``, with ``n`` (three standard normals: x, y and yaw) its noise in
+        units of the standard deviations, and the heading's standard deviation (None: no
+        heading; the yaw is then the true one, unused)."""
         heading = self.heading_noise_std_rad if self.heading_noise_std_rad >= 0 else None
         yaw = pose.yaw + (n[2] * heading if heading else 0.0)
         return (Pose2D(pose.x + self.noise_std_m * n[0], pose.y + self.noise_std_m * n[1], yaw),
@@ -283,6 +314,7 @@ class PoseFixSource:
     def __init__(self, config: PoseFixConfig, sample_time_s: float, seed: int) -> None:
         from collections import deque
         self.config, self.sample_time_s, self.seed = config, sample_time_s, seed
+        self._noise = SampleNoise(2, 3)
         self._queue: deque[tuple[int, tuple[int, Pose2D, list[float]]]] = deque()
 
     def step(self, k: int, truth: Pose2D, stamp_ns: int) -> list[tuple[int, Pose2D, list[float]]]:
@@ -291,7 +323,7 @@ class PoseFixSource:
         fc = self.config
         every = fc.every(self.sample_time_s)
         if every and k % every == 0:
-            pose, heading_std = fc.fix(k, truth, self.seed)
+            pose, heading_std = fc.fix(truth, self._noise(self.seed, k))   # stream 2
             self._queue.append((k + int(round(fc.latency_s / self.sample_time_s)),
                                 (stamp_ns, pose, fc.covariance(heading_std))))
         out = []
