@@ -13,8 +13,10 @@ In one run, on this host:
   docs/robustness.md (``--compare config/rover.yaml config/rover_matched.yaml``, 200
   missions), each wall time with the host's load average (1 min) before it, and from
   its runs.csv the median wall time of a run in its worker (``wall_s``: the mission,
-  its report and its row) and of its mission alone (``wall_time_s``), and what the
-  study spends beyond its runs (its wall time less their sum over the workers);
+  its report and its row) and of its mission alone (``wall_time_s``), the missions'
+  sum over the workers (the study's floor on these cores: no study of them is faster
+  than its missions), and what the study spends beyond its runs (its wall time less
+  their sum over the workers);
 * BLAS threads in a study's workers: a 60-run study with the workers' default (BLAS on
   one thread) and with ``OPENBLAS_NUM_THREADS=2`` (OpenBLAS's threads, one a core
   here), alternating twice, the best of each;
@@ -99,6 +101,8 @@ def study(*args: str, env: dict | None = None) -> dict:
     return {'wall_s': round(wall, 2), 'load_1min_before': round(load, 2), 'runs': len(rows),
             'median_run_s': round(float(np.median(run_s)), 3),
             'median_mission_s': round(float(np.median(mission_s)), 3),
+            # The study's floor on these cores: its missions alone, shared over the jobs.
+            'missions_over_jobs_s': round(sum(mission_s) / jobs, 2),
             'beyond_runs_s': round(wall - sum(run_s) / jobs, 2)}
 
 
