@@ -165,8 +165,8 @@ def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
     ok = np.isfinite(x)
     assert ok[1:].all() and not ok[0]              # sample 0 is answered at rest, unplanned
     # The plan's pose follows its twist: exact arcs, so the chord per sample is v T; but
-    # for the one new plan of the run (the wheels' noise measured as 0 after 2 s, the pass
-    # is made anew without a margin for it), which starts where the rover is.
+    # for the one new plan of the run (the wheels' noise measured as 0 at 2 s, applied
+    # half a second later, the pass is made anew without a margin for it), which starts where the rover is.
     step = np.hypot(np.diff(x[ok]), np.diff(y[ok]))
     off = np.abs(step - v[ok][:-1] * T) > 2e-3
     assert off.sum() == 1, np.flatnonzero(off)
