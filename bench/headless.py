@@ -27,8 +27,8 @@ In one run, on this host:
 * with ``--against REV``, this tree's cores against those of the git revision REV,
   alternating in fresh processes (REV's packages taken with ``git archive`` ahead on the
   path, the interfaces this tree's): the best of 5 headless missions, of their
-  reports and of the PIP design of the paper's right motor (``lq_design``) each, and
-  their ratios;
+  reports, of a noisy mission with fixes and of the PIP design of the paper's right
+  motor (``lq_design``) each, and their ratios;
 * with ``--suite``, the test suite's wall times: ``scripts/test --quick`` (no DDS) and,
   with ``--full``, the whole ``scripts/test``, each with the load before it.
 
@@ -135,17 +135,24 @@ def host_speed() -> dict:
 
 
 #: Run by ``--against`` in a fresh process: the best wall times (s) of a headless
-#: mission and of its report, over ``argv[1]`` missions of the default job, as JSON.
+#: mission and of its report, over ``argv[1]`` missions of the default job, of a noisy
+#: one (0.1 rad/s of tachometer noise, seed 1, 2 Hz fixes of 3 cm) and of the PIP
+#: design of the paper's right motor, as JSON.
 TIME_ONE = '''
 import json, sys, tempfile, time
 from pathlib import Path
 from pip_rover_sim import mission
 from pip_rover_sim.headless import run_headless
 from pip_rover_sim.mission_report import report
-setup = mission.prepare(Path(sys.argv[2]) / 'config' / 'rover.yaml', {}, Path(tempfile.mkdtemp()))
+config = Path(sys.argv[2]) / 'config' / 'rover.yaml'
+setup = mission.prepare(config, {}, Path(tempfile.mkdtemp()))
+noisy = {'rover_sim': {'tach_noise_std_rad_s': 0.1, 'seed': 1, 'pose_fix.noise_std_m': 0.03}}
+for node, values in mission.pose_fix_overrides(2.0).items():
+    noisy.setdefault(node, {}).update(values)
+noisy = mission.prepare(config, noisy, Path(tempfile.mkdtemp()))
 from pip_rover_control.tdc.design import lq_design
 from pip_rover_control.tdc.model import PAPER_MODELS
-runs, reports, designs = [], [], []
+runs, reports, noisy_runs, designs = [], [], [], []
 for _ in range(int(sys.argv[1])):
     t0 = time.perf_counter()
     r = run_headless(setup.data, config=setup.label)
@@ -154,9 +161,13 @@ for _ in range(int(sys.argv[1])):
     runs.append(t1 - t0)
     reports.append(time.perf_counter() - t1)
     t2 = time.perf_counter()
+    run_headless(noisy.data, config=noisy.label)
+    noisy_runs.append(time.perf_counter() - t2)
+    t3 = time.perf_counter()
     lq_design(PAPER_MODELS['right'], [700, 1], 10)
-    designs.append(time.perf_counter() - t2)
-print(json.dumps({'mission_s': min(runs), 'report_s': min(reports), 'design_s': min(designs),
+    designs.append(time.perf_counter() - t3)
+print(json.dumps({'mission_s': min(runs), 'report_s': min(reports),
+                  'noisy_mission_s': min(noisy_runs), 'design_s': min(designs),
                   'where': mission.__file__}))
 '''
 
@@ -183,13 +194,15 @@ def against(rev: str, rounds: int = 3, missions: int = 5) -> dict:
                 got = json.loads(out.stdout)
                 if (who == 'this') == got['where'].startswith(tmp):
                     raise RuntimeError(f'--against {rev}: the {who} run imported {got["where"]}')
-                for k in ('mission_s', 'report_s', 'design_s'):
+                for k in KINDS:
                     best[who][k] = min(best[who].get(k, math.inf), got[k])
     return {'rev': rev, **{f'{who}_{k}': round(v, 4) for who, d in best.items()
                            for k, v in d.items()},
-            'mission_speedup': round(best[rev]['mission_s'] / best['this']['mission_s'], 2),
-            'report_speedup': round(best[rev]['report_s'] / best['this']['report_s'], 2),
-            'design_speedup': round(best[rev]['design_s'] / best['this']['design_s'], 2)}
+            **{f'{k[:-2]}_speedup': round(best[rev][k] / best['this'][k], 2) for k in KINDS}}
+
+
+#: What ``--against`` times (TIME_ONE's figures).
+KINDS = ('mission_s', 'report_s', 'noisy_mission_s', 'design_s')
 
 
 def suite(*args: str) -> dict:
