@@ -55,8 +55,8 @@ def planar_block(covariance: ArrayLike) -> NDArray[np.float64]:
 #: report that came late moved the covariance (and so the planner's margin) a sample
 #: later in one run of many.  Ten samples is ten lock-step rounds of every node's
 #: messages, which no report takes; the headless loop applies the same rule, so the two
-#: agree to the byte.  Half a second matters nothing to a covariance that is scaled to the
-#: first report anyway (:meth:`WheelNoise.take_rescale`).
+#: agree to the byte.  Half a second matters little to a covariance that is scaled to
+#: the first report anyway (:meth:`WheelNoise.take_rescale`).
 NOISE_REPORT_DELAY_SAMPLES = 10
 
 

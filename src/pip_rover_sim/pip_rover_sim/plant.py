@@ -42,8 +42,8 @@ class SampleNoise:
 
     They are drawn a block of :data:`NOISE_BLOCK` samples at a time, from
     ``numpy.random.default_rng((seed, stream, k // NOISE_BLOCK))``, row ``k %
-    NOISE_BLOCK``: a Generator costs about 20 us to make, and one a sample was a tenth of
-    a noisy headless mission.  The last block drawn is kept."""
+    NOISE_BLOCK``: a Generator costs about 20 us to make, and one a sample was about a
+    sixth of a noisy headless mission.  The last block drawn is kept."""
 
     def __init__(self, stream: int, width: int) -> None:
         self.stream, self.width = int(stream), int(width)
@@ -193,8 +193,9 @@ class RoverPlant:
 
     def slip(self, k: int) -> tuple[float, float]:
         """Each wheel's slip over sample ``k``: its constant part plus ``slip_noise_std``
-        times stream 1 of :class:`SampleNoise`, within [0, 0.99] (kept for the sample: both the step and the
-        twist ask for it; without noise, for every sample of the configuration)."""
+        times stream 1 of :class:`SampleNoise`, within [0, 0.99] (kept for the sample:
+        both the step and the twist ask for it; without noise, for every sample of the
+        configuration)."""
         cached = self._slip
         if (cached is not None and cached[1] is self.config
                 and (cached[0] == k or cached[0] is None)):
