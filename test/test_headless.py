@@ -166,7 +166,8 @@ def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
     assert ok[1:].all() and not ok[0]              # sample 0 is answered at rest, unplanned
     # The plan's pose follows its twist: exact arcs, so the chord per sample is v T; but
     # for the one new plan of the run (the wheels' noise measured as 0 at 2 s, applied
-    # half a second later, the pass is made anew without a margin for it), which starts where the rover is.
+    # half a second later, the pass is made anew without a margin for it), which starts
+    # where the rover is.
     step = np.hypot(np.diff(x[ok]), np.diff(y[ok]))
     off = np.abs(step - v[ok][:-1] * T) > 2e-3
     assert off.sum() == 1, np.flatnonzero(off)
@@ -179,6 +180,23 @@ def test_the_record_carries_the_plan_and_figure_12_compares_with_it():
     assert _plan_and_truth('rover_matched.yaml')[2] < 0.01
     open_loop = _plan_and_truth('rover.yaml', {'path_planner': {'tracking.mode': 'open_loop'}})
     assert open_loop[2] > 0.2
+
+
+def test_the_start_turns_the_default_rover_off_its_line_as_the_limits_say(tmp_path):
+    """docs/limits.md and the README: the blend into closed loop passes open loop's
+    unequalised references, so the default job turns 4.0 degrees right at the start and
+    drifts 4.8 cm off its line (y = 0) in its first 5 s; the plan made anew at 2.55 s
+    (the wheels' noise then known) starts where the rover is."""
+    import math
+
+    import numpy as np
+    from pip_rover_sim import mission
+    setup = mission.prepare(ROOT / 'config' / 'rover.yaml', {}, tmp_path)
+    rec, _ = _headless(setup, None)
+    first = rec.col('t') <= 5.0
+    assert math.degrees(rec.col('true_yaw')[first].min()) == pytest.approx(-4.0, abs=0.05)
+    assert np.abs(rec.col('true_y')[first]).max() == pytest.approx(0.048, abs=0.0005)
+    assert rec.planned_path_since_s == pytest.approx(2.55)
 
 
 def test_a_mission_that_stops_short_says_why_and_does_not_count_as_finished(tmp_path):

@@ -42,8 +42,9 @@ class SampleNoise:
 
     They are drawn a block of :data:`NOISE_BLOCK` samples at a time, from
     ``numpy.random.default_rng((seed, stream, k // NOISE_BLOCK))``, row ``k %
-    NOISE_BLOCK``: a Generator costs about 20 us to make, and one a sample was about a
-    sixth of a noisy headless mission.  The last block drawn is kept."""
+    NOISE_BLOCK``: a Generator costs about 20 us to make, and one a sample was about 13 %
+    of a noisy headless mission (``scripts/bench headless --against``).  The last block
+    drawn is kept."""
 
     def __init__(self, stream: int, width: int) -> None:
         self.stream, self.width = int(stream), int(width)
